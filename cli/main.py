@@ -13,6 +13,7 @@ import sys
 from typing import Any
 
 import click
+
 from amr_tool import __version__
 from amr_tool.errors import AmrToolError, ExitCode
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from amr_tool.errors import RobotDescriptionError
 
 FORMAT_VERSION = 1
