@@ -1,0 +1,397 @@
+"""The pybullet world: the only module that imports pybullet.
+
+One `World` is one `BulletClient` in DIRECT mode, so several worlds run in one process. The time
+step is fixed (default 1 ms) and the world only advances when `step` is called: no real-time
+mode. Joints and links are found by name when the URDF is loaded.
+
+Everything leaving this module is a numpy array or a small NamedTuple, in SI units, with
+vectors in base_link axes unless the name says `world`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+from amr_tool.datasets.robot import (
+    CASTERS,
+    DRIVE_WHEELS,
+    GRAVITY_MPS2,
+    WHEELS,
+    Robot,
+    mount_positions_m,
+)
+from amr_tool.datasets.topics import BASE_FRAME, caster_wheel_joint, drive_joint, swivel_joint
+from amr_tool.sim.urdf import caster_wheel_link, drive_link, robot_urdf
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WorldConfig:
+    """Engine settings that are not properties of the robot.
+
+    time_step_s : the fixed physics step.
+    solver_iterations : pybullet's constraint-solver iterations per step.
+    start_xy_yaw : initial base_link pose in the map (x_m, y_m, yaw_rad).
+    start_swivel_rad : initial caster swivel angles, `CASTERS` order; 0 is trailing.
+    """
+
+    time_step_s: float = 1e-3
+    solver_iterations: int = 50
+    start_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_swivel_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.time_step_s <= 0.01:
+            raise ValueError(f"time_step_s must be in (0, 0.01] s, got {self.time_step_s}")
+
+
+class BaseState(NamedTuple):
+    """Ground-truth motion of the base_link origin o' (not of pybullet's CoM frame).
+
+    position_m : (3,) in map.  quat_xyzw : (4,) map_from_base.
+    linear_velocity_mps, angular_velocity_radps : (3,) in base_link axes (the ROS twist).
+    linear_velocity_world_mps, angular_velocity_world_radps : (3,) the same in map axes.
+    """
+
+    position_m: np.ndarray
+    quat_xyzw: np.ndarray
+    linear_velocity_mps: np.ndarray
+    angular_velocity_radps: np.ndarray
+    linear_velocity_world_mps: np.ndarray
+    angular_velocity_world_radps: np.ndarray
+
+    @property
+    def yaw_rad(self) -> float:
+        x, y, z, w = self.quat_xyzw
+        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+    @property
+    def map_from_base(self) -> np.ndarray:
+        """Rotation matrix (3, 3)."""
+        return quat_xyzw_to_matrix(self.quat_xyzw)
+
+
+class JointReadout(NamedTuple):
+    """Joint angles and rates. drive_* : (2,) [right, left]; swivel_* : (4,) `CASTERS` order."""
+
+    drive_position_rad: np.ndarray
+    drive_velocity_radps: np.ndarray
+    swivel_rad: np.ndarray
+    swivel_velocity_radps: np.ndarray
+
+
+class MountWrenches(NamedTuple):
+    """What each wheel assembly applies to the chassis, at its mount point, base_link axes.
+
+    force_n, torque_nm : (6, 3), rows in `Wheel` order. At rest the z forces sum to +g times
+    the mass the wheels carry (chassis and payload).
+    """
+
+    force_n: np.ndarray
+    torque_nm: np.ndarray
+
+
+class Contacts(NamedTuple):
+    """True ground contact on each wheel, base_link axes, rows in `Wheel` order.
+
+    force_n : (6, 3) force of the floor on the wheel.
+    point_m : (6, 3) force-weighted contact point in base_link (NaN without contact).
+    n_points : (6,) number of contact points.
+    """
+
+    force_n: np.ndarray
+    point_m: np.ndarray
+    n_points: np.ndarray
+
+
+def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion in xyzw order."""
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _rot_y(angle: np.ndarray) -> np.ndarray:
+    """Stack of rotations about y, shape (n, 3, 3)."""
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.zeros((angle.shape[0], 3, 3))
+    out[:, 0, 0], out[:, 0, 2], out[:, 1, 1], out[:, 2, 0], out[:, 2, 2] = c, s, 1, -s, c
+    return out
+
+
+def _rot_z(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.zeros((angle.shape[0], 3, 3))
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1
+    return out
+
+
+class World:
+    """The robot on a flat floor.
+
+    Parameters
+    ----------
+    robot : the description; the URDF is generated from it (`World.urdf`).
+    config : engine settings.
+    """
+
+    def __init__(self, robot: Robot, config: WorldConfig | None = None) -> None:
+        self.robot = robot
+        self.config = config or WorldConfig()
+        self.urdf = robot_urdf(robot)
+        self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        c = self._client
+        c.resetSimulation()
+        c.setGravity(0.0, 0.0, -GRAVITY_MPS2)
+        c.setTimeStep(self.config.time_step_s)
+        c.setRealTimeSimulation(0)
+        c.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations)
+        self._plane = self._make_floor()
+        self._body = self._load_urdf()
+        self.time_step_s = self.config.time_step_s
+        self.t_s = 0.0
+        self.steps = 0
+
+        joints = {
+            c.getJointInfo(self._body, j)[1].decode(): j for j in range(c.getNumJoints(self._body))
+        }
+        links = {
+            c.getJointInfo(self._body, j)[12].decode(): j for j in range(c.getNumJoints(self._body))
+        }
+        self._links = links
+        self._drive_joints = [joints[drive_joint(w)] for w in DRIVE_WHEELS]
+        self._swivel_joints = [joints[swivel_joint(w)] for w in CASTERS]
+        self._caster_wheel_joints = [joints[caster_wheel_joint(w)] for w in CASTERS]
+        # Mount joints in `Wheel` order: drive-wheel joints, then caster swivels.
+        self._mount_joints = self._drive_joints + self._swivel_joints
+        # Ground-contact links in `Wheel` order.
+        self._wheel_links = [links[drive_link(w)] for w in DRIVE_WHEELS] + [
+            links[caster_wheel_link(w)] for w in CASTERS
+        ]
+        self._wheel_row = {link: row for row, link in enumerate(self._wheel_links)}
+        self._mount_pos_m = mount_positions_m(robot)
+        self._masses = np.array(
+            [c.getDynamicsInfo(self._body, j)[0] for j in [-1, *range(c.getNumJoints(self._body))]]
+        )
+        # pybullet's base frame is the base link's inertial frame: base_link = com - R @ offset.
+        self._base_inertial_offset_m = np.array(c.getDynamicsInfo(self._body, -1)[3])
+        self._set_contacts()
+        self._set_joint_friction()
+        for j in self._mount_joints:
+            c.enableJointForceTorqueSensor(self._body, j, True)
+        self._set_start()
+
+    # --- construction ----------------------------------------------------------------------
+
+    def _make_floor(self) -> int:
+        c = self._client
+        shape = c.createCollisionShape(pybullet.GEOM_PLANE)
+        plane = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
+        # Lateral friction combines as a product, rolling and spinning as rolling_a * mu_b +
+        # rolling_b * mu_a: a floor with mu = 1 and no rolling friction leaves the wheels' values.
+        c.changeDynamics(
+            plane, -1, lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0, restitution=0
+        )
+        return int(plane)
+
+    def _load_urdf(self) -> int:
+        c = self._client
+        g = self.robot.geometry
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="amr_tool_")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(self.urdf)
+            x, y, yaw = self.config.start_xy_yaw
+            body = c.loadURDF(
+                path,
+                basePosition=[x, y, g.drive_wheel_radius_m],
+                baseOrientation=c.getQuaternionFromEuler([0.0, 0.0, yaw]),
+                flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+            )
+        finally:
+            os.unlink(path)
+        return int(body)
+
+    def _set_contacts(self) -> None:
+        c, r = self._client, self.robot
+        for wheel, link in zip(WHEELS, self._wheel_links, strict=True):
+            contact = r.caster_contact if wheel.is_caster else r.drive_contact
+            radius = (
+                r.geometry.caster_wheel_radius_m
+                if wheel.is_caster
+                else r.geometry.drive_wheel_radius_m
+            )
+            c.changeDynamics(
+                self._body,
+                link,
+                # pybullet has one Coulomb coefficient: the static one bounds sticking.
+                lateralFriction=contact.static_friction,
+                # Bullet's rolling friction is a torque limit per unit normal force (a length):
+                # rolling-resistance coefficient F/N times the wheel radius.
+                rollingFriction=contact.rolling_resistance * radius,
+                spinningFriction=0.0,
+                contactStiffness=contact.stiffness_n_per_m,
+                contactDamping=contact.damping_n_s_per_m,
+                restitution=0.0,
+            )
+
+    def _set_joint_friction(self) -> None:
+        """Bearing friction as a zero-velocity motor of limited torque; this also replaces
+        the default velocity motors, which would lock the passive joints."""
+        c, r = self._client, self.robot
+        frictions = (
+            [(j, r.drive_contact.axle_friction_nm) for j in self._drive_joints]
+            + [(j, r.caster_contact.swivel_friction_nm) for j in self._swivel_joints]
+            + [(j, r.caster_contact.axle_friction_nm) for j in self._caster_wheel_joints]
+        )
+        for j, friction in frictions:
+            c.setJointMotorControl2(
+                self._body, j, pybullet.VELOCITY_CONTROL, targetVelocity=0.0, force=friction
+            )
+
+    def _set_start(self) -> None:
+        c = self._client
+        for j, psi in zip(self._swivel_joints, self.config.start_swivel_rad, strict=True):
+            c.resetJointState(self._body, j, psi, 0.0)
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def step(self, torques_nm: np.ndarray, n: int = 1) -> None:
+        """Apply drive torques [right, left] (N m) for `n` steps; torque mode lasts one step."""
+        c = self._client
+        forces = [float(torques_nm[0]), float(torques_nm[1])]
+        for _ in range(n):
+            c.setJointMotorControlArray(
+                self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
+            )
+            c.stepSimulation()
+        self.steps += n
+        self.t_s = self.steps * self.time_step_s
+
+    def step_bare(self, n: int) -> None:
+        """`n` bare `stepSimulation` calls (benchmark reference; applies no torque)."""
+        for _ in range(n):
+            self._client.stepSimulation()
+        self.steps += n
+        self.t_s = self.steps * self.time_step_s
+
+    def settle(self, duration_s: float) -> None:
+        """Let the robot sink into its compliant contacts with zero torque; time restarts at 0."""
+        self.step(np.zeros(2), round(duration_s / self.time_step_s))
+        self.steps = 0
+        self.t_s = 0.0
+
+    # --- readouts --------------------------------------------------------------------------
+
+    def base_state(self) -> BaseState:
+        c = self._client
+        com, quat = c.getBasePositionAndOrientation(self._body)
+        v_com, w = c.getBaseVelocity(self._body)
+        quat_xyzw = np.array(quat)
+        rot = quat_xyzw_to_matrix(quat_xyzw)
+        w_world = np.array(w)
+        offset_world = rot @ self._base_inertial_offset_m
+        position = np.array(com) - offset_world
+        v_world = np.array(v_com) - np.cross(w_world, offset_world)
+        return BaseState(
+            position_m=position,
+            quat_xyzw=quat_xyzw,
+            linear_velocity_mps=rot.T @ v_world,
+            angular_velocity_radps=rot.T @ w_world,
+            linear_velocity_world_mps=v_world,
+            angular_velocity_world_radps=w_world,
+        )
+
+    def joints(self) -> JointReadout:
+        c = self._client
+        drive = c.getJointStates(self._body, self._drive_joints)
+        swivel = c.getJointStates(self._body, self._swivel_joints)
+        return JointReadout(
+            drive_position_rad=np.array([s[0] for s in drive]),
+            drive_velocity_radps=np.array([s[1] for s in drive]),
+            swivel_rad=np.array([s[0] for s in swivel]),
+            swivel_velocity_radps=np.array([s[1] for s in swivel]),
+        )
+
+    def mount_wrenches(self) -> MountWrenches:
+        """Joint force/torque sensors of the six mount joints, rotated into base_link axes.
+
+        pybullet reports each reaction in the joint frame, which turns with the child link
+        (wheel spin about y, swivel about z), and as the force on the child: negate for the
+        force the wheel assembly applies to the chassis.
+        """
+        c = self._client
+        states = c.getJointStates(self._body, self._mount_joints)
+        raw = np.array([s[2] for s in states])  # (6, 6): Fx Fy Fz Mx My Mz, joint frame
+        angle = np.array([s[0] for s in states])
+        rot = np.concatenate([_rot_y(angle[:2]), _rot_z(angle[2:])])
+        force = -np.einsum("nij,nj->ni", rot, raw[:, :3])
+        torque = -np.einsum("nij,nj->ni", rot, raw[:, 3:])
+        return MountWrenches(force_n=force, torque_nm=torque)
+
+    def contacts(self) -> Contacts:
+        """Floor-on-wheel forces from `getContactPoints`, summed per wheel, in base_link axes."""
+        c = self._client
+        force_world = np.zeros((6, 3))
+        moment_world = np.zeros((6, 3))  # sum of p x f, for the force-weighted point
+        normal_sum = np.zeros(6)
+        point_sum = np.zeros((6, 3))
+        n_points = np.zeros(6, dtype=np.int64)
+        for pt in c.getContactPoints(bodyA=self._body, bodyB=self._plane):
+            row = self._wheel_row.get(pt[3])
+            if row is None:
+                continue
+            normal = np.array(pt[7])  # on B, pointing towards A (the robot)
+            f = pt[9] * normal + pt[10] * np.array(pt[11]) + pt[12] * np.array(pt[13])
+            p = np.array(pt[6])  # on the floor
+            force_world[row] += f
+            moment_world[row] += np.cross(p, f)
+            normal_sum[row] += pt[9]
+            point_sum[row] += pt[9] * p
+            n_points[row] += 1
+        base = self.base_state()
+        rot = base.map_from_base
+        with np.errstate(invalid="ignore", divide="ignore"):
+            point_world = point_sum / normal_sum[:, None]
+        point_base = (point_world - base.position_m) @ rot
+        return Contacts(force_n=force_world @ rot, point_m=point_base, n_points=n_points)
+
+    def com_in_base_m(self) -> np.ndarray:
+        """True centre of mass of the whole robot (every link) in base_link, shape (3,)."""
+        c = self._client
+        n = c.getNumJoints(self._body)
+        com_world = [np.array(c.getBasePositionAndOrientation(self._body)[0])]
+        for s in c.getLinkStates(self._body, list(range(n))):
+            com_world.append(np.array(s[0]))  # link CoM (inertial frame) in world
+        com = self._masses @ np.stack(com_world) / self._masses.sum()
+        base = self.base_state()
+        return np.asarray(base.map_from_base.T @ (com - base.position_m))
+
+    @property
+    def mount_positions_m(self) -> np.ndarray:
+        """Mount points in base_link, (6, 3), `Wheel` order."""
+        return self._mount_pos_m.copy()
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        return (BASE_FRAME, *self._links)
+
+    def close(self) -> None:
+        self._client.disconnect()
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
