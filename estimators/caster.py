@@ -1,0 +1,744 @@
+"""Caster swivel-angle prediction (thesis section 3.3): the thesis model and the exact no-slip ODE.
+
+Angle convention: psi is the swivel angle of a caster relative to base_link x, positive
+counter-clockwise about z, psi = 0 the neutral pose (wheel axle `trail_m` behind the pivot, the
+pose a caster takes while the robot drives forward). The caster's rolling direction in base_link
+is u(psi) = (cos psi, sin psi); the ground contact point sits at pivot - trail * u(psi).
+
+Models, both driven by the platform motion (forward speed v of o' and yaw rate omega):
+
+- exact: lateral no-slip at the contact point. With beta = yaw + psi the caster heading in the
+  world and n(beta) = (-sin beta, cos beta), beta_dot = (v_P . n(beta)) / e (NOTES.md). In base_link
+  that is psi_dot = (v_P_base . n(psi)) / e - omega, with v_P_base = (v - omega p_y, omega p_x).
+- thesis: per manoeuvre segment, eq. 3.23 (final angle: the wheel rolls along the pivot's
+  velocity, i.e. perpendicular to the line ICR -> pivot), eq. 3.26 (transition from the angle at
+  the start of a turn), eq. 3.31 (straight motion: tan(psi/2) = tan(psi_0/2) exp(-s/e)).
+
+Wrap-around: the ODE state is continuous (a caster flip while reversing takes it through +-pi);
+every comparison uses wrapped differences, `wrap_rad(a - b)` in [-pi, pi).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numba
+import numpy as np
+import pandas as pd
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.logdata import TopicData
+from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+
+NAME = "caster"
+MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
+
+
+def wrap_rad(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Wrap angles into [-pi, pi)."""
+    return np.mod(np.asarray(angle_rad, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CasterGeometry:
+    """Swivel pivots in base_link (x, y), shape (4, 2), rows in `CASTERS` order; trail in m."""
+
+    pivots_m: np.ndarray
+    trail_m: float
+
+    def __post_init__(self) -> None:
+        if self.pivots_m.ndim != 2 or self.pivots_m.shape[1] != 2:
+            raise ValueError(f"pivots_m must be (n, 2), got {self.pivots_m.shape}")
+        if not self.trail_m > 0:
+            raise ValueError(f"trail_m must be positive, got {self.trail_m}")
+
+    @classmethod
+    def from_robot(cls, robot: Robot) -> CasterGeometry:
+        pivots = np.stack([mount_position_m(robot, w)[:2] for w in CASTERS])
+        return cls(pivots_m=pivots, trail_m=robot.geometry.caster_trail_m)
+
+
+# --- closed forms ------------------------------------------------------------------------------
+
+
+def pivot_velocity_base(
+    v_mps: np.ndarray, omega_radps: np.ndarray, pivot_m: np.ndarray
+) -> np.ndarray:
+    """Velocity of a point fixed in base_link, in base_link axes, shape (..., 2)."""
+    v = np.asarray(v_mps, dtype=float)
+    w = np.asarray(omega_radps, dtype=float)
+    return np.stack([v - w * pivot_m[1], w * pivot_m[0]], axis=-1)
+
+
+def final_angle_thesis_rad(
+    v_mps: np.ndarray | float, omega_radps: np.ndarray | float, pivot_m: np.ndarray
+) -> np.ndarray:
+    """Eq. 3.23 generalised: the wheel points along the pivot's velocity.
+
+    For a left turn about an ICR at distance s on the base_link y axis this is the thesis's
+    pi/2 - alpha_i with tan(alpha_i) = (s -+ f)/h (eqs. 3.24, 3.25); the phi term of eq. 3.23 is
+    the world yaw, absent in base_link.
+    """
+    vp = pivot_velocity_base(np.asarray(v_mps), np.asarray(omega_radps), pivot_m)
+    return np.asarray(np.arctan2(vp[..., 1], vp[..., 0]))
+
+
+def final_angle_exact_rad(
+    v_mps: np.ndarray | float, omega_radps: np.ndarray | float, pivot_m: np.ndarray, trail_m: float
+) -> np.ndarray:
+    """Steady-turning fixed point of the no-slip ODE (the stable, trailing one).
+
+    The wheel rolls perpendicular to the line ICR -> contact point: with d = pivot - ICR,
+    d . u(psi) = e, and the contact point moves along +u. That gives
+    psi = angle(d) + sign(omega) acos(e / |d|). Straight motion (omega = 0): 0 forward, pi in
+    reverse. NaN when the ICR lies within the trail circle (no steady rolling solution).
+    """
+    v = np.asarray(v_mps, dtype=float)
+    w = np.asarray(omega_radps, dtype=float)
+    v, w = np.broadcast_arrays(v, w)
+    turning = w != 0.0
+    w_safe = np.where(turning, w, 1.0)
+    icr_y = np.where(turning, v / w_safe, 0.0)
+    dx = pivot_m[0] * np.ones_like(v)
+    dy = pivot_m[1] - icr_y
+    dist = np.hypot(dx, dy)
+    ratio = np.where(dist > 0, trail_m / np.where(dist > 0, dist, 1.0), np.inf)
+    with np.errstate(invalid="ignore"):
+        psi = np.arctan2(dy, dx) + np.sign(w) * np.arccos(np.where(ratio <= 1, ratio, np.nan))
+    straight = np.where(v >= 0, 0.0, np.pi)
+    return np.asarray(wrap_rad(np.where(turning, psi, straight)))
+
+
+def straight_return_rad(
+    distance_m: np.ndarray, psi_start_rad: float | np.ndarray, trail_m: float
+) -> np.ndarray:
+    """Eq. 3.31 (exact for straight motion): tan(psi/2) = tan(psi_start/2) exp(-s/e).
+
+    `distance_m` is signed (negative while reversing, when the caster swings towards pi).
+    Written with atan2 so that psi_start = pi is handled.
+    """
+    k = np.clip(np.asarray(distance_m, dtype=float) / (2.0 * trail_m), -300.0, 300.0)
+    half = 0.5 * np.asarray(psi_start_rad, dtype=float)
+    return np.asarray(2.0 * np.arctan2(np.sin(half) * np.exp(-k), np.cos(half) * np.exp(k)))
+
+
+def _unfolded_sin(psi_rad: np.ndarray | float) -> np.ndarray:
+    """sin psi, continued monotonically past +-90 deg: 2 sign(psi) - sin psi there, in (-2, 2)."""
+    psi = wrap_rad(psi_rad)
+    s = np.sin(psi)
+    return np.asarray(np.where(np.abs(psi) <= np.pi / 2, s, 2.0 * np.sign(psi) - s))
+
+
+def _unfolded_asin(value: np.ndarray) -> np.ndarray:
+    """Inverse of `_unfolded_sin` on [-2, 2] -> [-pi, pi]."""
+    s = np.clip(value, -2.0, 2.0)
+    inner = np.arcsin(np.clip(s, -1.0, 1.0))
+    return np.asarray(
+        np.where(
+            s > 1.0,
+            np.pi - np.arcsin(np.clip(2.0 - s, -1.0, 1.0)),
+            np.where(s < -1.0, -np.pi + np.arcsin(np.clip(2.0 + s, -1.0, 1.0)), inner),
+        )
+    )
+
+
+def turn_transition_thesis_rad(
+    yaw_turned_rad: np.ndarray,
+    v_mps: float,
+    omega_radps: float,
+    pivot_m: np.ndarray,
+    trail_m: float,
+    psi_init_rad: float,
+) -> np.ndarray:
+    """Eq. 3.26, generalised to a turn starting at psi_init, ending at the eq. 3.23 angle.
+
+    e (sin psi - sin psi_init) = |l| (sin(gamma + phi) - sin gamma): the lateral displacement of
+    the pivot turning about the ICR by phi (gamma: angle of ICR -> pivot from the x axis; the
+    thesis's alpha_i - phi with its sign conventions). Final angles beyond 90 deg (the inner
+    casters when spinning in place) cannot be reached through sin psi, which turns back at 90 deg;
+    there sin psi is continued monotonically (2 - sin psi), so psi passes 90 deg and goes on. psi
+    holds the final angle from the first sample that reaches it.
+    """
+    phi = np.asarray(yaw_turned_rad, dtype=float)
+    psi_f = float(final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
+    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
+    dx, dy = float(pivot_m[0]), float(pivot_m[1] - icr_y)
+    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
+    s0 = float(_unfolded_sin(psi_init_rad))
+    arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
+    span = float(_unfolded_sin(psi_f)) - s0
+    if abs(span) < 1e-12:
+        return np.full(phi.shape, psi_f)
+    reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
+    return np.asarray(np.where(reached, psi_f, _unfolded_asin(arg)))
+
+
+# --- exact ODE ---------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _psi_rate(psi: float, v: float, w: float, px: float, py: float, e: float) -> float:
+    return (-(v - w * py) * np.sin(psi) + w * px * np.cos(psi)) / e - w
+
+
+@numba.njit(cache=True)
+def _integrate_rk4(
+    t_s: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    pivots: np.ndarray,
+    e: float,
+    psi0: np.ndarray,
+    max_step: float,
+) -> np.ndarray:
+    n, m = t_s.shape[0], pivots.shape[0]
+    out = np.empty((n, m))
+    reach = 0.0
+    for j in range(m):
+        reach = max(reach, np.hypot(pivots[j, 0], pivots[j, 1]))
+    for j in range(m):
+        out[0, j] = psi0[j]
+    for k in range(n - 1):
+        dt = t_s[k + 1] - t_s[k]
+        v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
+        # Bound on |d psi_dot / d psi| over the interval: substep so that it times h stays small.
+        lip = (max(abs(v0), abs(v1)) + max(abs(w0), abs(w1)) * (reach + e)) / e
+        nsub = max(1, int(np.ceil(lip * dt / max_step)))
+        h = dt / nsub
+        for j in range(m):
+            px, py = pivots[j, 0], pivots[j, 1]
+            y = out[k, j]
+            for s in range(nsub):
+                a0 = s / nsub
+                am = (s + 0.5) / nsub
+                a1 = (s + 1.0) / nsub
+                va, wa = v0 + (v1 - v0) * a0, w0 + (w1 - w0) * a0
+                vm, wm = v0 + (v1 - v0) * am, w0 + (w1 - w0) * am
+                vb, wb = v0 + (v1 - v0) * a1, w0 + (w1 - w0) * a1
+                k1 = _psi_rate(y, va, wa, px, py, e)
+                k2 = _psi_rate(y + 0.5 * h * k1, vm, wm, px, py, e)
+                k3 = _psi_rate(y + 0.5 * h * k2, vm, wm, px, py, e)
+                k4 = _psi_rate(y + h * k3, vb, wb, px, py, e)
+                y += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            out[k + 1, j] = y
+    return out
+
+
+def integrate_exact(
+    t_s: np.ndarray,
+    v_mps: np.ndarray,
+    omega_radps: np.ndarray,
+    geometry: CasterGeometry,
+    psi0_rad: np.ndarray | None = None,
+    *,
+    max_step: float = 0.02,
+) -> np.ndarray:
+    """Integrate the no-slip ODE for every caster, shape (N, n_casters), unwrapped radians.
+
+    RK4 with v and omega linear between samples, substepped so that (Lipschitz bound x step)
+    stays below `max_step` (about 1e-9 rad error per metre travelled at the default).
+    """
+    t = np.ascontiguousarray(t_s, dtype=float)
+    n_c = geometry.pivots_m.shape[0]
+    psi0 = np.zeros(n_c) if psi0_rad is None else np.asarray(psi0_rad, dtype=float).reshape(n_c)
+    if t.size == 0:
+        return np.empty((0, n_c))
+    return np.asarray(
+        _integrate_rk4(
+            t,
+            np.ascontiguousarray(v_mps, dtype=float),
+            np.ascontiguousarray(omega_radps, dtype=float),
+            np.ascontiguousarray(geometry.pivots_m, dtype=float),
+            float(geometry.trail_m),
+            np.ascontiguousarray(psi0),
+            float(max_step),
+        )
+    )
+
+
+# --- segments and the thesis model ------------------------------------------------------------
+
+
+class SegmentKind(StrEnum):
+    STOP = "stop"
+    STRAIGHT = "straight"
+    TURN = "turn"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SegmentParams:
+    """How motion is cut into manoeuvres (constant kind, direction and turning radius).
+
+    stop: |v| and |omega| * reach below `stop_speed_mps`; straight: |omega| below
+    `straight_yaw_rate_radps`; a turn ends when omega changes sign or the ICR distance v/omega
+    moves more than `icr_tolerance_m` + `icr_relative_tolerance` * |R| from the segment's start.
+    A change must persist for `min_samples` samples (noise in the estimated motion).
+    """
+
+    stop_speed_mps: float = 0.01
+    reach_m: float = 0.7
+    straight_yaw_rate_radps: float = 0.02
+    icr_tolerance_m: float = 0.05
+    icr_relative_tolerance: float = 0.1
+    min_samples: int = 5
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Segments:
+    """Manoeuvre segments: sample index ranges [start, stop), kind, mean v and omega."""
+
+    start: np.ndarray
+    stop: np.ndarray
+    kind: tuple[SegmentKind, ...]
+    v_mps: np.ndarray
+    omega_radps: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.start.size)
+
+    @property
+    def icr_m(self) -> np.ndarray:
+        """Signed ICR distance on base_link y (left positive); inf when straight or stopped."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = self.v_mps / self.omega_radps
+        turn = np.array([k is SegmentKind.TURN for k in self.kind], dtype=bool)
+        return np.where(turn, r, np.inf)
+
+
+_KIND_CODES = (SegmentKind.STOP, SegmentKind.STRAIGHT, SegmentKind.TURN)
+
+
+@numba.njit(cache=True)
+def _cut(code: np.ndarray, sign: np.ndarray, icr: np.ndarray, tol: float, rel: float, k: int):
+    n = code.shape[0]
+    starts = np.empty(n, dtype=np.int64)
+    n_seg = 0
+    if n == 0:
+        return starts[:0]
+    starts[0] = 0
+    n_seg = 1
+    ref_code, ref_sign, ref_icr = code[0], sign[0], icr[0]
+    i = 1
+    while i < n:
+        differs = code[i] != ref_code or sign[i] != ref_sign
+        if not differs and code[i] == 2:
+            differs = abs(icr[i] - ref_icr) > tol + rel * abs(ref_icr)
+        if differs:
+            # Accept the change only if the next k samples agree with the new sample.
+            j_end = min(n, i + k)
+            same = True
+            for j in range(i, j_end):
+                if code[j] != code[i] or sign[j] != sign[i]:
+                    same = False
+                    break
+                if code[i] == 2 and abs(icr[j] - icr[i]) > tol + rel * abs(icr[i]):
+                    same = False
+                    break
+            if same:
+                starts[n_seg] = i
+                n_seg += 1
+                ref_code, ref_sign, ref_icr = code[i], sign[i], icr[i]
+        i += 1
+    return starts[:n_seg]
+
+
+def segment_motion(
+    v_mps: np.ndarray, omega_radps: np.ndarray, params: SegmentParams | None = None
+) -> Segments:
+    """Cut a motion into manoeuvres between changes of kind, direction or turning radius."""
+    p = params or SegmentParams()
+    v = np.asarray(v_mps, dtype=float)
+    w = np.asarray(omega_radps, dtype=float)
+    stop = (np.abs(v) < p.stop_speed_mps) & (np.abs(w) * p.reach_m < p.stop_speed_mps)
+    straight = ~stop & (np.abs(w) < p.straight_yaw_rate_radps)
+    code = np.where(stop, 0, np.where(straight, 1, 2)).astype(np.int64)
+    sign = np.where(code == 1, np.sign(v), np.where(code == 2, np.sign(w), 0)).astype(np.int64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        icr = np.where(code == 2, v / np.where(w != 0, w, 1.0), 0.0)
+    starts = _cut(code, sign, icr, p.icr_tolerance_m, p.icr_relative_tolerance, p.min_samples)
+    stops = np.append(starts[1:], v.size).astype(np.int64)
+    kinds = tuple(_KIND_CODES[int(code[s])] for s in starts)
+    v_mean = np.array([v[a:b].mean() for a, b in zip(starts, stops, strict=True)])
+    w_mean = np.array([w[a:b].mean() for a, b in zip(starts, stops, strict=True)])
+    return Segments(start=starts, stop=stops, kind=kinds, v_mps=v_mean, omega_radps=w_mean)
+
+
+def _cumulative(t_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """Trapezoidal integral from the first sample, shape (N,)."""
+    inc = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t_s)
+    return np.concatenate([[0.0], np.cumsum(inc)])
+
+
+def predict_thesis(
+    t_s: np.ndarray,
+    v_mps: np.ndarray,
+    omega_radps: np.ndarray,
+    geometry: CasterGeometry,
+    psi0_rad: np.ndarray | None = None,
+    *,
+    segments: Segments | None = None,
+) -> np.ndarray:
+    """The thesis model over a whole motion, shape (N, n_casters), radians in [-pi, pi).
+
+    Per segment: turn -> eq. 3.26 then eq. 3.23 with the segment's mean v and omega; straight ->
+    eq. 3.31 from the angle at the segment start; stop -> hold. Each segment starts from the
+    model's own angle at the end of the previous one (the thesis chains its stages this way).
+    """
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(v_mps, dtype=float)
+    w = np.asarray(omega_radps, dtype=float)
+    n_c = geometry.pivots_m.shape[0]
+    seg = segments or segment_motion(v, w)
+    psi = np.zeros(n_c) if psi0_rad is None else np.asarray(psi0_rad, dtype=float).copy()
+    out = np.empty((t.size, n_c))
+    distance = _cumulative(t, v)
+    yaw = _cumulative(t, w)
+    for a, b, kind, v_seg, w_seg in zip(
+        seg.start, seg.stop, seg.kind, seg.v_mps, seg.omega_radps, strict=True
+    ):
+        for j in range(n_c):
+            if kind is SegmentKind.STOP:
+                out[a:b, j] = psi[j]
+            elif kind is SegmentKind.STRAIGHT:
+                out[a:b, j] = straight_return_rad(
+                    distance[a:b] - distance[a], psi[j], geometry.trail_m
+                )
+            else:
+                out[a:b, j] = turn_transition_thesis_rad(
+                    yaw[a:b] - yaw[a], v_seg, w_seg, geometry.pivots_m[j], geometry.trail_m, psi[j]
+                )
+        psi = out[b - 1].copy()
+    return np.asarray(wrap_rad(out))
+
+
+# --- comparison --------------------------------------------------------------------------------
+
+
+def rmse_rad(predicted_rad: np.ndarray, measured_rad: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Root-mean-square of wrapped differences, NaNs ignored."""
+    d = wrap_rad(np.asarray(predicted_rad) - np.asarray(measured_rad))
+    with np.errstate(invalid="ignore"):
+        return np.asarray(np.sqrt(np.nanmean(d**2, axis=axis)))
+
+
+def time_to_fraction_s(
+    t_s: np.ndarray, psi_rad: np.ndarray, fraction: float = 0.9, final_rad: float | None = None
+) -> float:
+    """Time from t_s[0] until psi first covers `fraction` of the way to its final value.
+
+    The way is measured with wrapped differences from psi[0] to `final_rad` (default: psi[-1]).
+    NaN when the angle does not move or never gets there.
+    """
+    if psi_rad.size == 0:
+        return float("nan")
+    final = psi_rad[-1] if final_rad is None else final_rad
+    span = float(wrap_rad(final - psi_rad[0]))
+    if abs(span) < 1e-9:
+        return float("nan")
+    progress = wrap_rad(psi_rad - psi_rad[0]) / span
+    hit = np.flatnonzero(progress >= fraction)
+    return float(t_s[hit[0]] - t_s[0]) if hit.size else float("nan")
+
+
+# --- the four scenarios of section 3.3.3 -------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CasterScenario:
+    """One of the thesis's Fig. 3.5 cases: turn about an ICR `icr_m` left of o'.
+
+    turn_first False: straight, then turn (scenario 1, from neutral); True: turn to steady
+    state, then straight (scenario 2).
+    """
+
+    name: str
+    icr_m: float
+    turn_first: bool
+
+
+SCENARIOS: tuple[CasterScenario, ...] = (
+    CasterScenario(name="1a_turn_s0", icr_m=0.0, turn_first=False),
+    CasterScenario(name="1b_turn_s344", icr_m=0.344, turn_first=False),
+    CasterScenario(name="2c_straight_after_s0", icr_m=0.0, turn_first=True),
+    CasterScenario(name="2d_straight_after_s344", icr_m=0.344, turn_first=True),
+)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ScenarioRun:
+    """A scenario's motion and, when simulated, the measured angles (N, 4) on the motion's t_ns.
+
+    t_change_ns: when the manoeuvre under study starts (end of the lead-in).
+    """
+
+    scenario: CasterScenario
+    motion: pd.DataFrame
+    t_change_ns: int
+    measured_rad: np.ndarray | None = None
+
+
+def scenario_motion(
+    scenario: CasterScenario,
+    *,
+    speed_mps: float = 0.3,
+    yaw_rate_radps: float = 0.5,
+    lead_in_s: float = 4.0,
+    duration_s: float = 4.0,
+    rate_hz: float = 100.0,
+) -> ScenarioRun:
+    """The platform motion of a scenario: lead-in phase, then the phase under study.
+
+    Turns run at `yaw_rate_radps` about the ICR (v = omega * icr_m); straight phases at
+    `speed_mps`. Velocity steps are instantaneous (the ideal the thesis's model assumes).
+    """
+    n_lead = round(lead_in_s * rate_hz)
+    n = n_lead + round(duration_s * rate_hz) + 1
+    t_s = np.arange(n) / rate_hz
+    turn_v, turn_w = yaw_rate_radps * scenario.icr_m, yaw_rate_radps
+    in_lead = np.arange(n) < n_lead
+    turning = in_lead if scenario.turn_first else ~in_lead
+    v = np.where(turning, turn_v, speed_mps)
+    w = np.where(turning, turn_w, 0.0)
+    yaw = _cumulative(t_s, w)
+    speed_world = v
+    x = _cumulative(t_s, speed_world * np.cos(yaw))
+    y = _cumulative(t_s, speed_world * np.sin(yaw))
+    t_ns = np.round(t_s * 1e9).astype(np.int64)
+    motion = pd.DataFrame(
+        {"t_ns": t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
+    )
+    return ScenarioRun(scenario=scenario, motion=motion, t_change_ns=int(t_ns[n_lead]))
+
+
+def caster_scenario_table(
+    robot: Robot, runs: Sequence[ScenarioRun], *, fraction: float = 0.9
+) -> pd.DataFrame:
+    """The thesis's Fig. 3.5 in numbers: one row per scenario and caster.
+
+    Both models are integrated over the whole run from neutral (psi = 0) or from the measured
+    angle at the first sample; figures are over the phase after `t_change_ns`. Columns: final
+    angle at the end of the run (measured, thesis model, exact ODE) and the closed-form steady
+    angles (eq. 3.23, exact) for the phase's motion, RMSE of each model against the measured
+    angle, and the time to `fraction` of the way from the angle at the change to the final angle.
+    """
+    geometry = CasterGeometry.from_robot(robot)
+    rows: list[dict[str, object]] = []
+    for run in runs:
+        m = run.motion
+        t_ns = m["t_ns"].to_numpy(np.int64)
+        t_s = (t_ns - t_ns[0]) * 1e-9
+        v = m["v_mps"].to_numpy(float)
+        w = m["omega_radps"].to_numpy(float)
+        psi0 = None if run.measured_rad is None else run.measured_rad[0]
+        exact = wrap_rad(integrate_exact(t_s, v, w, geometry, psi0))
+        thesis = predict_thesis(t_s, v, w, geometry, psi0)
+        after = t_ns >= run.t_change_ns
+        t_after = t_s[after]
+        v_end, w_end = float(v[-1]), float(w[-1])
+        for j, wheel in enumerate(CASTERS):
+            pivot = geometry.pivots_m[j]
+            row: dict[str, object] = {
+                "scenario": run.scenario.name,
+                "icr_m": run.scenario.icr_m,
+                "caster": wheel.label,
+                "final_closed_thesis_rad": float(final_angle_thesis_rad(v_end, w_end, pivot)),
+                "final_closed_exact_rad": float(
+                    final_angle_exact_rad(v_end, w_end, pivot, geometry.trail_m)
+                ),
+                "final_thesis_rad": float(thesis[-1, j]),
+                "final_exact_rad": float(exact[-1, j]),
+                "t90_thesis_s": time_to_fraction_s(t_after, thesis[after, j], fraction),
+                "t90_exact_s": time_to_fraction_s(t_after, exact[after, j], fraction),
+            }
+            if run.measured_rad is not None:
+                meas = run.measured_rad[:, j]
+                row |= {
+                    "final_measured_rad": float(wrap_rad(meas[-1])),
+                    "t90_measured_s": time_to_fraction_s(t_after, meas[after], fraction),
+                    "rmse_thesis_rad": float(rmse_rad(thesis[after, j], meas[after])),
+                    "rmse_exact_rad": float(rmse_rad(exact[after, j], meas[after])),
+                }
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# --- inputs ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CleanSeries:
+    """Samples kept after dropping NaNs and non-increasing stamps, with the counts dropped."""
+
+    t_ns: np.ndarray
+    values: np.ndarray
+    dropped_nan: int = 0
+    dropped_order: int = 0
+    warnings: tuple[str, ...] = field(default=())
+
+
+def clean_series(topic: str, t_ns: np.ndarray, values: np.ndarray) -> CleanSeries:
+    """Drop rows with NaN values, then rows whose stamp does not increase; count both."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    vals = np.asarray(values, dtype=float)
+    finite = np.isfinite(vals).reshape(vals.shape[0], -1).all(axis=1)
+    t, vals = t[finite], vals[finite]
+    n_nan = int((~finite).sum())
+    keep = np.ones(t.size, dtype=bool)
+    if t.size > 1:
+        keep[1:] = t[1:] > np.maximum.accumulate(t)[:-1]
+    n_order = int((~keep).sum())
+    words = []
+    if n_nan:
+        words.append(f"{topic}: dropped {n_nan} samples with NaN")
+    if n_order:
+        words.append(f"{topic}: dropped {n_order} samples with non-increasing stamps")
+    return CleanSeries(
+        t_ns=t[keep],
+        values=vals[keep],
+        dropped_nan=n_nan,
+        dropped_order=n_order,
+        warnings=tuple(words),
+    )
+
+
+def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> pd.DataFrame:
+    """Platform motion from the drive-wheel speeds (dead reckoning), motion-DataFrame columns."""
+    right = joint_states.joint("velocity", topics.drive_joint(Wheel.RIGHT_DRIVE))
+    left = joint_states.joint("velocity", topics.drive_joint(Wheel.LEFT_DRIVE))
+    clean = clean_series(topics.JOINT_STATES, joint_states.stamp_ns, np.stack([right, left], 1))
+    r, track = robot.geometry.drive_wheel_radius_m, robot.geometry.track_m
+    v = r * (clean.values[:, 0] + clean.values[:, 1]) / 2.0
+    w = r * (clean.values[:, 0] - clean.values[:, 1]) / track
+    t_s = (clean.t_ns - clean.t_ns[0]) * 1e-9 if clean.t_ns.size else np.zeros(0)
+    yaw = _cumulative(t_s, w) if t_s.size else t_s
+    x = _cumulative(t_s, v * np.cos(yaw)) if t_s.size else t_s
+    y = _cumulative(t_s, v * np.sin(yaw)) if t_s.size else t_s
+    df = pd.DataFrame(
+        {"t_ns": clean.t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
+    )
+    df.attrs["warnings"] = clean.warnings
+    return df
+
+
+def measured_angles(true_casters: TopicData) -> CleanSeries:
+    """Swivel angles (N, 4) in `CASTERS` order from a JointState topic, cleaned."""
+    cols = np.stack([true_casters.joint("position", name) for name in topics.SWIVEL_JOINTS], 1)
+    return clean_series(true_casters.topic, true_casters.stamp_ns, cols)
+
+
+def interp_angles(t_ns: np.ndarray, src_t_ns: np.ndarray, src_rad: np.ndarray) -> np.ndarray:
+    """Interpolate angles (N, k) through their unwrapped form; NaN outside the source span."""
+    unwrapped = np.unwrap(src_rad, axis=0)
+    x = (np.asarray(t_ns) - src_t_ns[0]).astype(float)
+    xs = (src_t_ns - src_t_ns[0]).astype(float)
+    out = np.stack(
+        [
+            np.interp(x, xs, unwrapped[:, j], left=np.nan, right=np.nan)
+            for j in range(src_rad.shape[1])
+        ],
+        axis=1,
+    )
+    return np.asarray(wrap_rad(out))
+
+
+def predict_angles(
+    motion: pd.DataFrame, robot: Robot, psi0_rad: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(thesis, exact) swivel angles on the motion's stamps, each (N, 4) in [-pi, pi)."""
+    geometry = CasterGeometry.from_robot(robot)
+    t_ns = motion["t_ns"].to_numpy(np.int64)
+    t_s = (t_ns - t_ns[0]) * 1e-9
+    v = motion["v_mps"].to_numpy(float)
+    w = motion["omega_radps"].to_numpy(float)
+    exact = wrap_rad(integrate_exact(t_s, v, w, geometry, psi0_rad))
+    return predict_thesis(t_s, v, w, geometry, psi0_rad), np.asarray(exact)
+
+
+def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
+    """Predict swivel angles with both models; RMSE per segment against the measured angles."""
+    robot = inputs.robot
+    if robot is None:
+        return EstimatorResult(
+            name=NAME, skipped="needs a robot description (log metadata or --robot)"
+        )
+    warnings: list[str] = []
+    if motion is None:
+        if inputs.joint_states is None:
+            return EstimatorResult(
+                name=NAME,
+                skipped=(
+                    f"needs {topics.JOINT_STATES} ({topics.JOINT_STATE_TYPE}) or a motion estimate"
+                ),
+            )
+        motion = motion_from_joint_states(inputs.joint_states, robot)
+        warnings.extend(motion.attrs.get("warnings", ()))
+        source = "joint_states"
+    else:
+        clean = clean_series(
+            "motion", motion["t_ns"].to_numpy(np.int64), motion[["v_mps", "omega_radps"]].to_numpy()
+        )
+        warnings.extend(clean.warnings)
+        motion = pd.DataFrame(
+            {"t_ns": clean.t_ns, "v_mps": clean.values[:, 0], "omega_radps": clean.values[:, 1]}
+        )
+        source = "motion"
+    if len(motion) < 2:
+        return EstimatorResult(name=NAME, skipped="needs at least two motion samples")
+    t_ns = motion["t_ns"].to_numpy(np.int64)
+
+    measured: np.ndarray | None = None
+    if inputs.true_casters is not None:
+        meas = measured_angles(inputs.true_casters)
+        warnings.extend(meas.warnings)
+        if meas.t_ns.size >= 2:
+            measured = interp_angles(t_ns, meas.t_ns, meas.values)
+    psi0 = None
+    if measured is not None and np.isfinite(measured[0]).all():
+        psi0 = measured[0]
+    thesis, exact = predict_angles(motion, robot, psi0)
+
+    columns: dict[str, np.ndarray] = {"t_ns": t_ns}
+    for j, wheel in enumerate(CASTERS):
+        columns[f"{wheel.label}_thesis_rad"] = thesis[:, j]
+        columns[f"{wheel.label}_exact_rad"] = exact[:, j]
+        if measured is not None:
+            columns[f"{wheel.label}_measured_rad"] = measured[:, j]
+    tables = {"angles": pd.DataFrame(columns)}
+    metrics: dict[str, object] = {
+        "motion_source": source,
+        "psi0": "measured" if psi0 is not None else "neutral",
+    }
+
+    seg = segment_motion(motion["v_mps"].to_numpy(float), motion["omega_radps"].to_numpy(float))
+    rows = []
+    for i, (a, b, kind) in enumerate(zip(seg.start, seg.stop, seg.kind, strict=True)):
+        for j, wheel in enumerate(CASTERS):
+            row: dict[str, object] = {
+                "segment": i,
+                "kind": str(kind),
+                "t_start_ns": int(t_ns[a]),
+                "t_end_ns": int(t_ns[b - 1]),
+                "icr_m": float(seg.icr_m[i]),
+                "caster": wheel.label,
+            }
+            if measured is not None:
+                row["rmse_thesis_rad"] = float(rmse_rad(thesis[a:b, j], measured[a:b, j]))
+                row["rmse_exact_rad"] = float(rmse_rad(exact[a:b, j], measured[a:b, j]))
+            rows.append(row)
+    tables["segments"] = pd.DataFrame(rows)
+    metrics["segments"] = len(seg)
+    if measured is not None:
+        metrics["rmse_thesis_rad"] = {
+            w.label: float(rmse_rad(thesis[:, j], measured[:, j])) for j, w in enumerate(CASTERS)
+        }
+        metrics["rmse_exact_rad"] = {
+            w.label: float(rmse_rad(exact[:, j], measured[:, j])) for j, w in enumerate(CASTERS)
+        }
+        metrics["rmse_thesis_all_rad"] = float(rmse_rad(thesis.ravel(), measured.ravel()))
+        metrics["rmse_exact_all_rad"] = float(rmse_rad(exact.ravel(), measured.ravel()))
+    else:
+        warnings.append(f"no {topics.TRUE_CASTERS}: predictions only, no RMSE")
+    return EstimatorResult(name=NAME, tables=tables, metrics=metrics, warnings=tuple(warnings))
