@@ -279,6 +279,41 @@ class World:
         self.steps += n
         self.t_s = self.steps * self.time_step_s
 
+    def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
+        """Drive the wheels [right, left] with pybullet's implicit velocity servo, torque limited
+        by the motors' max_torque_nm, for `n` steps (open-loop wheel commands)."""
+        c = self._client
+        limit = self.robot.motors.max_torque_nm
+        c.setJointMotorControlArray(
+            self._body,
+            self._drive_joints,
+            pybullet.VELOCITY_CONTROL,
+            targetVelocities=[float(target_radps[0]), float(target_radps[1])],
+            forces=[limit, limit],
+        )
+        for _ in range(n):
+            c.stepSimulation()
+        self.steps += n
+        self.t_s = self.steps * self.time_step_s
+
+    def release_drives(self) -> None:
+        """Back from `step_velocity` to torque control: the drive axles get their bearing
+        friction motor again."""
+        c = self._client
+        for j in self._drive_joints:
+            c.setJointMotorControl2(
+                self._body,
+                j,
+                pybullet.VELOCITY_CONTROL,
+                targetVelocity=0.0,
+                force=self.robot.drive_contact.axle_friction_nm,
+            )
+
+    def applied_drive_torque_nm(self) -> np.ndarray:
+        """Torque the velocity servo applied in the last step, [right, left] (0 in torque mode)."""
+        states = self._client.getJointStates(self._body, self._drive_joints)
+        return np.array([s[3] for s in states])
+
     def step_bare(self, n: int) -> None:
         """`n` bare `stepSimulation` calls (benchmark reference; applies no torque)."""
         for _ in range(n):

@@ -1,0 +1,311 @@
+"""The simulate loop as a library function: world, sensors, controller, log.
+
+`run_world` steps the physics and returns every signal as arrays (`SimRecord`); `write_log`
+turns a record into an MCAP log; `simulate` does both. The controller runs at its own rate on
+the true pose and twist (as the thesis did) and on the *measured* (noisy) mount forces; the log
+holds exactly those inputs, as float64, so an offline replay reproduces its commands.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from math import gcd
+from typing import Any
+
+import numpy as np
+
+from amr_tool.datasets.robot import CASTERS, Robot
+from amr_tool.sim import sensors
+from amr_tool.sim.scenarios import Scenario
+from amr_tool.sim.world import World, WorldConfig
+
+# Logs start at a fixed epoch (2023-11-14T22:13:20Z), so stamps look like a real ROS bag's.
+EPOCH_NS = 1_700_000_000 * 1_000_000_000
+REFERENCE_COLUMNS = ("x_m", "y_m", "yaw_rad", "speed_mps", "yaw_rate_radps")
+SETTLE_S = 0.5  # zero-torque settling into the compliant contacts before t = 0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimRecord:
+    """Everything one run produced, as arrays. Times are seconds from the start (t = 0).
+
+    ctrl_* : at the control instants (n_c,). pose_xy_yaw (n_c, 3) and twist_v_w (n_c, 2) are
+        the controller's true inputs; base_* the full 3-D ground truth at those instants;
+        mount_force_n / mount_torque_nm (n_c, 6, 3) what the controller saw (noisy);
+        torque_nm (n_c, 2) its command [right, left]; ref (n_c, 5) x, y, yaw, v, w.
+    enc_* : encoder samples (n_e,), JointState positions/velocities (n_e, 2).
+    imu_* : IMU samples (n_i,), (n_i, 3) gyro and accelerometer readings.
+    gt_* : ground truth samples (n_g,): swivel angles (n_g, 4), CoM (n_g, 3), contact forces
+        and points (n_g, 6, 3) in base_link, base pose.
+    """
+
+    robot: Robot
+    scenario: Scenario
+    controller: dict[str, Any]
+    seed: int
+    urdf: str
+    time_step_s: float
+    ctrl_t_s: np.ndarray
+    base_position_m: np.ndarray
+    base_quat_xyzw: np.ndarray
+    base_linear_velocity_mps: np.ndarray
+    base_angular_velocity_radps: np.ndarray
+    mount_force_n: np.ndarray
+    mount_torque_nm: np.ndarray
+    torque_nm: np.ndarray
+    ref: np.ndarray
+    enc_t_s: np.ndarray
+    enc_position_rad: np.ndarray
+    enc_velocity_radps: np.ndarray
+    enc_effort_nm: np.ndarray
+    imu_t_s: np.ndarray
+    imu_gyro_radps: np.ndarray
+    imu_accel_mps2: np.ndarray
+    gt_t_s: np.ndarray
+    gt_position_m: np.ndarray
+    gt_quat_xyzw: np.ndarray
+    gt_linear_velocity_mps: np.ndarray
+    gt_angular_velocity_radps: np.ndarray
+    gt_swivel_rad: np.ndarray
+    gt_swivel_velocity_radps: np.ndarray
+    gt_drive_position_rad: np.ndarray
+    gt_com_m: np.ndarray
+    gt_contact_force_n: np.ndarray
+    gt_contact_point_m: np.ndarray
+    mount_force_true_n: np.ndarray
+    steps: int
+    wall_s: float
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def yaw_rad(self) -> np.ndarray:
+        q = self.base_quat_xyzw
+        x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+    @property
+    def tracking_rmse_m(self) -> float:
+        """RMS distance between the base_link origin and the reference position."""
+        err = self.base_position_m[:, :2] - self.ref[:, :2]
+        return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimSummary:
+    out_path: str
+    duration_s: float
+    steps: int
+    messages: int
+    wall_s: float
+    steps_per_s: float
+    real_time_factor: float
+    tracking_rmse_m: float
+    distance_m: float
+
+
+Progress = Callable[[float, float], None]  # (simulated seconds so far, total seconds)
+
+
+def _decimation(rate_hz: float, dt_s: float, what: str) -> int:
+    n = round(1.0 / (rate_hz * dt_s))
+    if n < 1 or abs(n * rate_hz * dt_s - 1.0) > 1e-9:
+        raise ValueError(f"{what} rate {rate_hz} Hz is not a whole number of {dt_s} s steps")
+    return n
+
+
+def run_world(
+    scenario: Scenario,
+    robot: Robot,
+    controller: Any | None,
+    *,
+    duration_s: float,
+    seed: int,
+    world_config: WorldConfig | None = None,
+    progress: Progress | None = None,
+    control_rate_hz: float = 100.0,
+) -> SimRecord:
+    """Step the world for duration_s and sample every sensor; see `SimRecord`.
+
+    controller : an object with ``rate_hz``, ``to_dict()`` and
+        ``step(t_s, pose_xy_yaw, twist_v_w, mount_force_n, ref_row) -> torques_nm (2,)``
+        (see `ClosedLoop`), or None for open-loop scenarios: wheel speeds from the profile,
+        followed by
+        pybullet's implicit velocity servo (torque-limited), whose torque is logged.
+    """
+    wall0 = time.perf_counter()
+    if world_config is None:
+        world_config = WorldConfig(start_xy_yaw=scenario.start_pose_xy_yaw)
+    rng = np.random.default_rng(seed)
+    s = robot.sensors
+    dt = world_config.time_step_s
+    rate = controller.rate_hz if controller is not None else control_rate_hz
+    dec = {
+        "ctrl": _decimation(rate, dt, "controller"),
+        "enc": _decimation(s.encoders.rate_hz, dt, "encoder"),
+        "imu": _decimation(s.imu.rate_hz, dt, "IMU"),
+        "force": _decimation(s.force.rate_hz, dt, "force sensor"),
+        "gt": _decimation(s.ground_truth.rate_hz, dt, "ground truth"),
+    }
+    tick = 0
+    for n in dec.values():
+        tick = gcd(tick, n)
+    n_steps = round(duration_s / dt)
+    g = robot.geometry
+    imu_pos = np.asarray(s.imu.position_m)
+
+    # Force-sensor noise is drawn up front from its own stream, so adding a sensor elsewhere
+    # never changes it.
+    force_rng, imu_rng = rng.spawn(2)
+    n_force = n_steps // dec["force"] + 1
+    force_noise = sensors.force_noise_n(force_rng, (n_force, 6, 3), s.force)
+    ref_grid = scenario.reference(np.arange(n_steps + 1) * dt)
+    ref_table = np.stack([ref_grid[c] for c in REFERENCE_COLUMNS], axis=1)
+
+    out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
+    torque = np.zeros(2)
+    wheel_target = np.zeros(2)
+    measured_force = np.zeros((6, 3))
+    measured_torque = np.zeros((6, 3))
+    with World(robot, world_config) as world:
+        world.settle(SETTLE_S)
+        base = world.base_state()
+        prev_imu_v = base.linear_velocity_world_mps + np.cross(
+            base.angular_velocity_world_radps, base.map_from_base @ imu_pos
+        )
+        out["imu_v"].append(prev_imu_v)
+        k = 0
+        next_progress = 0.0
+        while k <= n_steps:
+            due = {name: k % n == 0 for name, n in dec.items()}
+            t = k * dt
+            if any(due.values()):
+                base = world.base_state()
+                joints = world.joints()
+            if due["force"]:
+                mw = world.mount_wrenches()
+                i = k // dec["force"]
+                measured_force = mw.force_n + force_noise[i]
+                # The description specifies force noise only; mount torques are logged true.
+                measured_torque = mw.torque_nm
+                out["mount_true"].append(mw.force_n)
+            if due["ctrl"]:
+                ref = ref_table[k]
+                pose = np.array([base.position_m[0], base.position_m[1], base.yaw_rad])
+                twist = np.array([base.linear_velocity_mps[0], base.angular_velocity_radps[2]])
+                if controller is None or scenario.open_loop:
+                    v, w = ref[3], ref[4]
+                    target = (
+                        np.array([(v + g.half_track_m * w), (v - g.half_track_m * w)])
+                        / g.drive_wheel_radius_m
+                    )
+                    wheel_target = target
+                    torque = world.applied_drive_torque_nm()
+                else:
+                    torque = np.asarray(
+                        controller.step(t, pose, twist, measured_force.copy(), ref), dtype=float
+                    )
+                out["ctrl_t"].append(t)
+                out["pos"].append(base.position_m)
+                out["quat"].append(base.quat_xyzw)
+                out["lin"].append(base.linear_velocity_mps)
+                out["ang"].append(base.angular_velocity_radps)
+                out["mf"].append(measured_force.copy())
+                out["mt"].append(measured_torque.copy())
+                out["tq"].append(torque.copy())
+                out["ref"].append(ref)
+            if due["enc"]:
+                out["enc_t"].append(t)
+                out["enc_pos"].append(joints.drive_position_rad)
+                out["enc_eff"].append(torque.copy())
+            if due["imu"] and k > 0:
+                v_imu = base.linear_velocity_world_mps + np.cross(
+                    base.angular_velocity_world_radps, base.map_from_base @ imu_pos
+                )
+                out["imu_t"].append(t)
+                out["imu_v"].append(v_imu)
+                out["imu_rot"].append(base.map_from_base.T)
+                out["imu_w"].append(base.angular_velocity_radps)
+            if due["gt"]:
+                contacts = world.contacts()
+                out["gt_t"].append(t)
+                out["gt_pos"].append(base.position_m)
+                out["gt_quat"].append(base.quat_xyzw)
+                out["gt_lin"].append(base.linear_velocity_mps)
+                out["gt_ang"].append(base.angular_velocity_radps)
+                out["gt_swivel"].append(joints.swivel_rad)
+                out["gt_swivel_v"].append(joints.swivel_velocity_radps)
+                out["gt_drive"].append(joints.drive_position_rad)
+                out["gt_com"].append(world.com_in_base_m())
+                out["gt_cf"].append(contacts.force_n)
+                out["gt_cp"].append(contacts.point_m)
+            if k == n_steps:
+                break
+            if controller is None or scenario.open_loop:
+                world.step_velocity(wheel_target, tick)
+            else:
+                world.step(torque, tick)
+            k += tick
+            if progress is not None and t >= next_progress:
+                progress(t, duration_s)
+                next_progress = t + 0.5
+        steps = world.steps
+        urdf = world.urdf
+    if progress is not None:
+        progress(duration_s, duration_s)
+
+    a = {key: np.array(val) for key, val in out.items()}
+    enc = sensors.encoders(a["enc_pos"], dec["enc"] * dt, s.encoders)
+    imu_dt = dec["imu"] * dt
+    f_true = sensors.specific_force_mps2(a["imu_v"], a["imu_rot"], imu_dt)
+    imu = sensors.imu(imu_rng, a["imu_w"], f_true, s.imu)
+    # imu_link axes are those of base_link (description), so body rates need no rotation.
+    return SimRecord(
+        robot=robot,
+        scenario=scenario,
+        controller=controller.to_dict() if controller is not None else {"kind": "open_loop"},
+        seed=seed,
+        urdf=urdf,
+        time_step_s=dt,
+        ctrl_t_s=a["ctrl_t"],
+        base_position_m=a["pos"],
+        base_quat_xyzw=a["quat"],
+        base_linear_velocity_mps=a["lin"],
+        base_angular_velocity_radps=a["ang"],
+        mount_force_n=a["mf"],
+        mount_torque_nm=a["mt"],
+        torque_nm=a["tq"],
+        ref=a["ref"],
+        enc_t_s=a["enc_t"],
+        enc_position_rad=enc.position_rad,
+        enc_velocity_radps=enc.velocity_radps,
+        enc_effort_nm=a["enc_eff"],
+        imu_t_s=a["imu_t"],
+        imu_gyro_radps=imu.angular_velocity_radps,
+        imu_accel_mps2=imu.linear_acceleration_mps2,
+        gt_t_s=a["gt_t"],
+        gt_position_m=a["gt_pos"],
+        gt_quat_xyzw=a["gt_quat"],
+        gt_linear_velocity_mps=a["gt_lin"],
+        gt_angular_velocity_radps=a["gt_ang"],
+        gt_swivel_rad=a["gt_swivel"],
+        gt_swivel_velocity_radps=a["gt_swivel_v"],
+        gt_drive_position_rad=a["gt_drive"],
+        gt_com_m=a["gt_com"],
+        gt_contact_force_n=a["gt_cf"],
+        gt_contact_point_m=a["gt_cp"],
+        mount_force_true_n=a["mount_true"],
+        steps=steps,
+        wall_s=time.perf_counter() - wall0,
+    )
+
+
+_RECORD_LISTS = (
+    "ctrl_t pos quat lin ang mf mt tq ref enc_t enc_pos enc_eff imu_t imu_v imu_rot imu_w "
+    "gt_t gt_pos gt_quat gt_lin gt_ang gt_swivel gt_swivel_v gt_drive gt_com gt_cf gt_cp "
+    "mount_true"
+).split()
+
+
+__all__ = ["CASTERS", "EPOCH_NS", "SimRecord", "SimSummary", "run_world"]
