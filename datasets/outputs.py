@@ -1,0 +1,159 @@
+"""Atomic output writing for `amr-tool analyze`: one locked directory, whole files or none.
+
+Every file is written under a temporary name in the same directory and moved into place with
+`os.replace`, so a reader never sees half a file. A lock file in the directory makes a second run
+writing there at the same time fail with `OutputBusyError` instead of interleaving files. Files
+that are the run's inputs are never written over.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from amr_tool.errors import OutputBusyError, UsageError
+
+LOCK_NAME = ".amr-tool.lock"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class OutputDirectory:
+    """A locked output directory. Use as a context manager; files appear atomically.
+
+    path : the directory (created if missing). protect : input files that must not be written.
+    """
+
+    def __init__(self, path: str | Path, *, protect: Iterable[str | Path] = ()) -> None:
+        self.path = Path(path)
+        self._protect = [Path(p) for p in protect]
+        self._lock: Path | None = None
+        self.written: list[Path] = []
+
+    def __enter__(self) -> OutputDirectory:
+        self.path.mkdir(parents=True, exist_ok=True)
+        lock = self.path / LOCK_NAME
+        for _ in range(2):
+            try:
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                if self._stale(lock):
+                    lock.unlink(missing_ok=True)
+                    continue
+                raise OutputBusyError(
+                    f"Output directory {self.path} is in use by another amr-tool run (lock file "
+                    f"{lock}). Wait for it to finish or choose another -o DIR; if no other run is "
+                    "going, delete the lock file."
+                ) from None
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()}\n")
+            self._lock = lock
+            return self
+        raise OutputBusyError(f"Could not take the lock {lock}; delete it and retry.")
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._lock is not None:
+            self._lock.unlink(missing_ok=True)
+            self._lock = None
+
+    @staticmethod
+    def _stale(lock: Path) -> bool:
+        """A lock whose writer process no longer exists (same host) is stale."""
+        try:
+            pid = int(lock.read_text().strip() or "0")
+        except (OSError, ValueError):
+            return False
+        return pid > 0 and not _pid_alive(pid)
+
+    def _target(self, name: str) -> Path:
+        if self._lock is None:
+            raise RuntimeError("OutputDirectory used outside its with-block")  # a bug
+        if Path(name).name != name or name.startswith("."):
+            raise ValueError(f"output name {name!r} must be a plain file name")  # a bug
+        target = self.path / name
+        for p in self._protect:
+            if p.exists() and target.exists() and os.path.samefile(p, target):
+                raise UsageError(f"Output {target} is an input of this run; choose another -o DIR.")
+            if p.resolve() == target.resolve():
+                raise UsageError(f"Output {target} is an input of this run; choose another -o DIR.")
+        return target
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        """Write `data` to DIR/name atomically (temporary file + fsync + os.replace)."""
+        target = self._target(name)
+        tmp = self.path / f".{name}.{os.getpid()}.tmp"
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        finally:
+            tmp.unlink(missing_ok=True)
+        self.written.append(target)
+        return target
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default, allow_nan=True)
+        return self.write_bytes(name, (text + "\n").encode("utf-8"))
+
+    def write_table(self, stem: str, df: pd.DataFrame) -> tuple[Path, Path]:
+        """Write `stem`.parquet and `stem`.csv."""
+        import io
+
+        buf = io.BytesIO()
+        df.to_parquet(buf, index=False)
+        parquet = self.write_bytes(f"{stem}.parquet", buf.getvalue())
+        csv = self.write_bytes(f"{stem}.csv", df.to_csv(index=False).encode("utf-8"))
+        return parquet, csv
+
+    def write_tum(
+        self, name: str, t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray
+    ) -> Path:
+        """A planar trajectory in TUM format: `timestamp x y z qx qy qz qw` (seconds, quat xyzw)."""
+        half = 0.5 * np.asarray(yaw_rad, dtype=float)
+        zeros = np.zeros_like(half)
+        t_s = np.asarray(t_ns, dtype=np.int64)
+        sec, nsec = np.divmod(t_s, 1_000_000_000)
+        stamps = [f"{s}.{n:09d}" for s, n in zip(sec.tolist(), nsec.tolist(), strict=True)]
+        body = np.column_stack([x_m, y_m, zeros, zeros, zeros, np.sin(half), np.cos(half)])
+        rows = [
+            stamp + " " + " ".join(f"{v:.9g}" for v in row)
+            for stamp, row in zip(stamps, body.tolist(), strict=True)
+        ]
+        text = "# timestamp x y z qx qy qz qw\n" + "\n".join(rows) + "\n"
+        return self.write_bytes(name, text.encode("utf-8"))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -1,0 +1,843 @@
+"""EKF pose fusion for a differential-drive robot: wheel encoders (or an odometry twist) + IMU gyro.
+
+The state (`State`, names become DataFrame columns) is the planar pose in `odom`, the forward
+speed and yaw rate in base_link, the gyro bias, and optionally a wheel-radius and a track scale.
+Prediction is a unicycle with constant speed and yaw rate over each interval (process noise on
+their rates of change); measurements are processed in stamp order:
+
+- encoders: joint positions differenced over each interval -> mean wheel rates, stamped at the
+  interval's midpoint (the mean rate equals the midpoint rate to second order);
+- gyro: angular_velocity.z = omega + bias;
+- odometry twist (`nav_msgs/Odometry`, when the log has no encoders): linear.x, angular.z.
+
+The accelerometer is not fused: with encoders at 100 Hz the speed is measured directly, and
+integrating a_x (noise ~0.03 m/s^2 per sample, an unestimated bias of ~0.02 m/s^2, lever-arm and
+tilt terms) adds no information the encoders lack while biasing v if its model is off.
+
+Every measurement is gated on its NIS (chi-square, `EkfOptions.gate_probability`) and rejected
+ones are counted. The filter stores its posteriors; `rts_smooth` runs the backward
+Rauch-Tung-Striebel pass over the linearisations recomputed from them. `run_reference` is the
+filterpy implementation (the tested reference); `run_compiled` is the numba path analyze uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.logdata import TopicData
+from amr_tool.datasets.robot import Robot, Wheel
+from amr_tool.errors import UsageError
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+
+
+class State(IntEnum):
+    """EKF state layout; names (lower case) are the output columns. Scales only when enabled."""
+
+    X_M = 0
+    Y_M = 1
+    YAW_RAD = 2
+    V_MPS = 3
+    OMEGA_RADPS = 4
+    GYRO_BIAS_RADPS = 5
+    RADIUS_SCALE = 6
+    TRACK_SCALE = 7
+
+
+class Sensor(IntEnum):
+    """Measurement kinds, in the `Events.kind` column."""
+
+    ENCODERS = 0
+    GYRO = 1
+    ODOM_TWIST = 2
+
+
+MEASUREMENT_DOF = {Sensor.ENCODERS: 2, Sensor.GYRO: 1, Sensor.ODOM_TWIST: 2}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EkfOptions:
+    """EKF tuning. None means: from the robot description (or a documented default).
+
+    wheel_radius_m, half_track_m : nominal geometry (override the robot's).
+    estimate_radius_scale, estimate_track_scale : add the scale states (6 -> 7 or 8 states).
+    accel_psd_m2ps3, yaw_accel_psd_rad2ps3 : white-noise PSD of dv/dt and domega/dt.
+    gyro_std_radps : per-sample gyro noise; None: noise density * sqrt(sample rate).
+    gyro_bias_psd_rad2ps3 : bias random walk; None: from the robot (squared density).
+    encoder_slip_std_radps : wheel-rate noise added to the quantisation noise.
+    odom_twist_std : (m/s, rad/s) noise of an odometry twist measurement.
+    gate_probability : chi-square probability of the NIS gate (per measurement).
+    use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
+    right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
+        the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
+    """
+
+    wheel_radius_m: float | None = None
+    half_track_m: float | None = None
+    estimate_radius_scale: bool = False
+    estimate_track_scale: bool = False
+    accel_psd_m2ps3: float = 0.5
+    yaw_accel_psd_rad2ps3: float = 1.0
+    gyro_std_radps: float | None = None
+    gyro_bias_psd_rad2ps3: float | None = None
+    scale_psd_1ps: float = 1e-10
+    encoder_slip_std_radps: float = 0.02
+    odom_twist_std: tuple[float, float] = (0.01, 0.02)
+    initial_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
+    initial_rate_std: tuple[float, float] = (1.0, 1.0)
+    gyro_bias_initial_std_radps: float | None = None
+    scale_initial_std: float = 0.05
+    gate_probability: float = 0.9999
+    use_odom_twist: str = "auto"
+    right_joint: str | None = None
+    left_joint: str | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gate_probability <= 1.0:
+            raise UsageError(
+                f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "
+                "use 1.0 to switch the NIS gate off."
+            )
+        if self.use_odom_twist not in ("auto", "never", "always"):
+            raise UsageError(
+                f"EKF use_odom_twist must be auto, never or always (got {self.use_odom_twist!r})."
+            )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Events:
+    """Measurements merged in stamp order.
+
+    t_ns : int64 (N,); kind : int64 (N,) of `Sensor`; z, r_var : float64 (N, 2) measurement and
+    diagonal noise variance (unused second column is 0 for 1-D measurements).
+    """
+
+    t_ns: np.ndarray
+    kind: np.ndarray
+    z: np.ndarray
+    r_var: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FilterSetup:
+    """Everything both filter implementations need, as plain arrays and numbers.
+
+    params : float64 [wheel_radius_m, half_track_m, accel_psd, yaw_accel_psd, bias_psd,
+        scale_psd, gate_1dof, gate_2dof]; idx_radius, idx_track : state indices or -1.
+    """
+
+    x0: np.ndarray
+    P0: np.ndarray
+    params: np.ndarray
+    idx_radius: int
+    idx_track: int
+
+    @property
+    def n(self) -> int:
+        return int(self.x0.shape[0])
+
+    @property
+    def states(self) -> list[State]:
+        return [State(i) for i in range(self.n) if i < 6] + [
+            s
+            for s, idx in (
+                (State.RADIUS_SCALE, self.idx_radius),
+                (State.TRACK_SCALE, self.idx_track),
+            )
+            if idx >= 0
+        ]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FilterRun:
+    """Filter output at every event.
+
+    t_ns (N,); x (N, n) posterior; P (N, n, n) posterior covariance; dt_s (N,) interval from
+    the previous event; nis (N,); accepted (N,) bool (False: rejected by the gate).
+    """
+
+    t_ns: np.ndarray
+    kind: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    dt_s: np.ndarray
+    nis: np.ndarray
+    accepted: np.ndarray
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SmootherRun:
+    """RTS smoother output: t_ns (N,), x (N, n), P (N, n, n)."""
+
+    t_ns: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+
+
+# --- model: the one definition both implementations follow ------------------------------------
+
+
+def predict_state(x: np.ndarray, dt_s: float) -> np.ndarray:
+    """Unicycle, constant v and omega over dt, midpoint heading (second order); shape (n,)."""
+    out = x.copy()
+    heading = x[State.YAW_RAD] + 0.5 * x[State.OMEGA_RADPS] * dt_s
+    out[State.X_M] = x[State.X_M] + x[State.V_MPS] * dt_s * np.cos(heading)
+    out[State.Y_M] = x[State.Y_M] + x[State.V_MPS] * dt_s * np.sin(heading)
+    out[State.YAW_RAD] = x[State.YAW_RAD] + x[State.OMEGA_RADPS] * dt_s
+    return out
+
+
+def predict_jacobian(x: np.ndarray, dt_s: float) -> np.ndarray:
+    """d predict_state / d x, shape (n, n)."""
+    n = x.shape[0]
+    F = np.eye(n)
+    heading = x[State.YAW_RAD] + 0.5 * x[State.OMEGA_RADPS] * dt_s
+    c, s = np.cos(heading), np.sin(heading)
+    v = x[State.V_MPS]
+    F[State.X_M, State.YAW_RAD] = -v * dt_s * s
+    F[State.X_M, State.V_MPS] = dt_s * c
+    F[State.X_M, State.OMEGA_RADPS] = -v * dt_s * s * 0.5 * dt_s
+    F[State.Y_M, State.YAW_RAD] = v * dt_s * c
+    F[State.Y_M, State.V_MPS] = dt_s * s
+    F[State.Y_M, State.OMEGA_RADPS] = v * dt_s * c * 0.5 * dt_s
+    F[State.YAW_RAD, State.OMEGA_RADPS] = dt_s
+    return F
+
+
+def process_noise(setup: FilterSetup, dt_s: float) -> np.ndarray:
+    """Q for an interval dt: random walks of v, omega, bias and the scales, shape (n, n)."""
+    p = setup.params
+    Q = np.zeros((setup.n, setup.n))
+    Q[State.V_MPS, State.V_MPS] = p[2] * dt_s
+    Q[State.OMEGA_RADPS, State.OMEGA_RADPS] = p[3] * dt_s
+    Q[State.GYRO_BIAS_RADPS, State.GYRO_BIAS_RADPS] = p[4] * dt_s
+    for idx in (setup.idx_radius, setup.idx_track):
+        if idx >= 0:
+            Q[idx, idx] = p[5] * dt_s
+    return Q
+
+
+def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted measurement h(x) (m,) and its Jacobian H (m, n) for a `Sensor` kind."""
+    n = setup.n
+    if kind == Sensor.GYRO:
+        H = np.zeros((1, n))
+        H[0, State.OMEGA_RADPS] = 1.0
+        H[0, State.GYRO_BIAS_RADPS] = 1.0
+        return np.array([x[State.OMEGA_RADPS] + x[State.GYRO_BIAS_RADPS]]), H
+    if kind == Sensor.ODOM_TWIST:
+        H = np.zeros((2, n))
+        H[0, State.V_MPS] = 1.0
+        H[1, State.OMEGA_RADPS] = 1.0
+        return np.array([x[State.V_MPS], x[State.OMEGA_RADPS]]), H
+    r0, c0 = setup.params[0], setup.params[1]
+    kr = x[setup.idx_radius] if setup.idx_radius >= 0 else 1.0
+    kt = x[setup.idx_track] if setup.idx_track >= 0 else 1.0
+    r, c = r0 * kr, c0 * kt
+    v, w = x[State.V_MPS], x[State.OMEGA_RADPS]
+    # Right wheel faster -> positive yaw (NOTES.md conventions; eq. 3.6 corrected).
+    h = np.array([(v + w * c) / r, (v - w * c) / r])
+    H = np.zeros((2, n))
+    H[0, State.V_MPS] = 1.0 / r
+    H[1, State.V_MPS] = 1.0 / r
+    H[0, State.OMEGA_RADPS] = c / r
+    H[1, State.OMEGA_RADPS] = -c / r
+    if setup.idx_radius >= 0:
+        H[0, setup.idx_radius] = -h[0] / kr
+        H[1, setup.idx_radius] = -h[1] / kr
+    if setup.idx_track >= 0:
+        H[0, setup.idx_track] = w * c0 / r
+        H[1, setup.idx_track] = -w * c0 / r
+    return h, H
+
+
+# --- building the measurement stream -----------------------------------------------------------
+
+
+def _find_joint(names: tuple[str, ...], preferred: str | None, canonical: str, side: str) -> str:
+    if preferred is not None:
+        if preferred not in names:
+            raise UsageError(
+                f"Joint '{preferred}' is not in the JointState names {list(names)}; "
+                "set the EKF right_joint/left_joint options to names the log has."
+            )
+        return preferred
+    if canonical in names:
+        return canonical
+    candidates = [n for n in names if side in n.lower() and "wheel" in n.lower()]
+    if len(candidates) != 1:
+        raise UsageError(
+            f"Cannot tell the {side} drive wheel among the JointState names {list(names)}; "
+            f"name it '{canonical}' or set the EKF {side}_joint option."
+        )
+    return candidates[0]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WheelIncrements:
+    """Encoder increments per interval: t0_ns, t1_ns (M,); dtheta_right/left_rad (M,)."""
+
+    t0_ns: np.ndarray
+    t1_ns: np.ndarray
+    dtheta_right_rad: np.ndarray
+    dtheta_left_rad: np.ndarray
+    dropped: int
+
+
+def wheel_increments(joint_states: TopicData, options: EkfOptions) -> WheelIncrements:
+    """Difference the drive-wheel joint positions over each interval (stamp order).
+
+    Samples with a non-finite position or a stamp not after the previous one are dropped and
+    counted.
+    """
+    names = joint_states.names
+    right = _find_joint(names, options.right_joint, topics.drive_joint(Wheel.RIGHT_DRIVE), "right")
+    left = _find_joint(names, options.left_joint, topics.drive_joint(Wheel.LEFT_DRIVE), "left")
+    t = joint_states.stamp_ns.astype(np.int64)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    th_r = joint_states.joint("position", right)[order]
+    th_l = joint_states.joint("position", left)[order]
+    keep = np.isfinite(th_r) & np.isfinite(th_l)
+    keep[1:] &= np.diff(t) > 0
+    dropped = int((~keep).sum())
+    t, th_r, th_l = t[keep], th_r[keep], th_l[keep]
+    return WheelIncrements(
+        t0_ns=t[:-1],
+        t1_ns=t[1:],
+        dtheta_right_rad=np.diff(th_r),
+        dtheta_left_rad=np.diff(th_l),
+        dropped=dropped,
+    )
+
+
+def _median_period_s(t_ns: np.ndarray) -> float:
+    d = np.diff(t_ns)
+    d = d[d > 0]
+    return float(np.median(d)) * 1e-9 if d.size else 0.01
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PreparedInputs:
+    """The merged measurement stream, the filter setup, and counts of what was dropped."""
+
+    events: Events
+    setup: FilterSetup
+    mode: str  # "encoders" or "odom_twist"
+    increments: WheelIncrements | None
+    dropped: dict[str, int]
+    resolved: dict[str, Any]
+
+
+def prepare(
+    *,
+    robot: Robot | None,
+    joint_states: TopicData | None,
+    imu: TopicData | None,
+    wheel_odom: TopicData | None,
+    options: EkfOptions,
+) -> PreparedInputs:
+    """Build the time-ordered measurement stream and the filter setup.
+
+    Raises UsageError when geometry is needed (encoder mode) but neither robot nor options give it.
+    """
+    use_twist = options.use_odom_twist == "always" or (
+        options.use_odom_twist == "auto" and joint_states is None
+    )
+    use_enc = joint_states is not None and options.use_odom_twist != "always"
+    if use_twist and wheel_odom is None:
+        use_twist = False
+    radius = options.wheel_radius_m
+    half_track = options.half_track_m
+    if robot is not None:
+        radius = radius if radius is not None else robot.geometry.drive_wheel_radius_m
+        half_track = half_track if half_track is not None else robot.geometry.half_track_m
+    if use_enc and (radius is None or half_track is None):
+        raise UsageError(
+            "Encoder fusion needs the drive-wheel radius and half track: give --robot FILE, or the "
+            "EKF options wheel_radius_m and half_track_m."
+        )
+    parts_t: list[np.ndarray] = []
+    parts_k: list[np.ndarray] = []
+    parts_z: list[np.ndarray] = []
+    parts_r: list[np.ndarray] = []
+    dropped: dict[str, int] = {}
+    increments = None
+    if use_enc:
+        assert joint_states is not None and radius is not None
+        inc = wheel_increments(joint_states, options)
+        increments = inc
+        dropped["joint_states samples (non-finite or out of order)"] = inc.dropped
+        dt = (inc.t1_ns - inc.t0_ns) * 1e-9
+        z = np.column_stack([inc.dtheta_right_rad / dt, inc.dtheta_left_rad / dt])
+        counts = robot.sensors.encoders.counts_per_rev if robot is not None else 4096
+        q = 2.0 * np.pi / counts
+        var = (q / dt) ** 2 / 6.0 + options.encoder_slip_std_radps**2
+        parts_t.append(inc.t0_ns + (inc.t1_ns - inc.t0_ns) // 2)
+        parts_k.append(np.full(len(dt), Sensor.ENCODERS, dtype=np.int64))
+        parts_z.append(z)
+        parts_r.append(np.column_stack([var, var]))
+    if use_twist:
+        assert wheel_odom is not None
+        v = wheel_odom.column("twist.twist.linear.x")
+        w = wheel_odom.column("twist.twist.angular.z")
+        ok = np.isfinite(v) & np.isfinite(w)
+        dropped["odom twist samples (non-finite)"] = int((~ok).sum())
+        sv, sw = options.odom_twist_std
+        parts_t.append(wheel_odom.stamp_ns[ok].astype(np.int64))
+        parts_k.append(np.full(int(ok.sum()), Sensor.ODOM_TWIST, dtype=np.int64))
+        parts_z.append(np.column_stack([v[ok], w[ok]]))
+        parts_r.append(np.tile([sv**2, sw**2], (int(ok.sum()), 1)))
+    gyro_std = options.gyro_std_radps
+    if imu is not None:
+        g = imu.column("angular_velocity.z")
+        ok = np.isfinite(g)
+        dropped["imu samples (non-finite)"] = int((~ok).sum())
+        if gyro_std is None:
+            rate = 1.0 / _median_period_s(imu.stamp_ns)
+            density = robot.sensors.imu.gyro_noise_density_radps_per_sqrthz if robot else 2.4e-4
+            gyro_std = density * np.sqrt(rate)
+        parts_t.append(imu.stamp_ns[ok].astype(np.int64))
+        parts_k.append(np.full(int(ok.sum()), Sensor.GYRO, dtype=np.int64))
+        parts_z.append(np.column_stack([g[ok], np.zeros(int(ok.sum()))]))
+        parts_r.append(np.tile([gyro_std**2, 0.0], (int(ok.sum()), 1)))
+    if not parts_t:
+        raise UsageError("The EKF needs encoders or an odometry twist; the log has neither.")
+    t = np.concatenate(parts_t)
+    order = np.argsort(t, kind="stable")  # time order; ties keep the stream order above
+    events = Events(
+        t_ns=t[order],
+        kind=np.concatenate(parts_k)[order],
+        z=np.concatenate(parts_z)[order],
+        r_var=np.concatenate(parts_r)[order],
+    )
+
+    from scipy.stats import chi2
+
+    bias_psd = options.gyro_bias_psd_rad2ps3
+    if bias_psd is None:
+        bias_psd = (
+            robot.sensors.imu.gyro_bias_random_walk_radps2_per_sqrthz if robot else 2e-5
+        ) ** 2
+    bias0 = options.gyro_bias_initial_std_radps
+    if bias0 is None:
+        bias0 = robot.sensors.imu.gyro_bias_initial_std_radps if robot else 5e-3
+    n = 6
+    idx_r = idx_t = -1
+    if options.estimate_radius_scale and use_enc:
+        idx_r, n = n, n + 1
+    if options.estimate_track_scale and use_enc:
+        idx_t, n = n, n + 1
+    x0 = np.zeros(n)
+    std0 = [*options.initial_pose_std, *options.initial_rate_std, max(bias0, 1e-9)]
+    std0 += [options.scale_initial_std] * (n - 6)
+    for idx in (idx_r, idx_t):
+        if idx >= 0:
+            x0[idx] = 1.0
+    gate = [np.inf, np.inf]
+    if options.gate_probability < 1.0:
+        gate = [float(chi2.ppf(options.gate_probability, d)) for d in (1, 2)]
+    params = np.array(
+        [
+            radius if radius is not None else 1.0,
+            half_track if half_track is not None else 1.0,
+            options.accel_psd_m2ps3,
+            options.yaw_accel_psd_rad2ps3,
+            bias_psd,
+            options.scale_psd_1ps,
+            gate[0],
+            gate[1],
+        ]
+    )
+    setup = FilterSetup(
+        x0=x0, P0=np.diag(np.square(std0)), params=params, idx_radius=idx_r, idx_track=idx_t
+    )
+    resolved = {
+        "mode": "encoders" if use_enc else "odom_twist",
+        "uses_gyro": imu is not None,
+        "wheel_radius_m": radius,
+        "half_track_m": half_track,
+        "gyro_std_radps": gyro_std,
+        "gyro_bias_psd_rad2ps3": bias_psd,
+        "gate_probability": options.gate_probability,
+        "states": [s.name.lower() for s in setup.states],
+    }
+    return PreparedInputs(
+        events=events,
+        setup=setup,
+        mode="encoders" if use_enc else "odom_twist",
+        increments=increments,
+        dropped=dropped,
+        resolved=resolved,
+    )
+
+
+# --- the reference implementation: filterpy ----------------------------------------------------
+
+
+def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
+    """The filter on filterpy's ExtendedKalmanFilter (slow: ~50 µs a step). The tested reference."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    n, N = setup.n, len(events)
+    ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
+    dt_holder = [0.0]
+
+    def predict_x(u: Any = 0) -> None:
+        ekf.x = predict_state(ekf.x[:, 0], dt_holder[0])[:, None]
+
+    ekf.predict_x = predict_x
+    ekf.x = setup.x0.copy()[:, None]
+    ekf.P = setup.P0.copy()
+    xs = np.empty((N, n))
+    Ps = np.empty((N, n, n))
+    dts = np.zeros(N)
+    nis = np.zeros(N)
+    accepted = np.ones(N, dtype=bool)
+    t_prev = events.t_ns[0] if N else 0
+    for k in range(N):
+        dt = (int(events.t_ns[k]) - int(t_prev)) * 1e-9
+        t_prev = events.t_ns[k]
+        dts[k] = dt
+        if dt > 0.0:
+            ekf.F = predict_jacobian(ekf.x[:, 0], dt)
+            ekf.Q = process_noise(setup, dt)
+            dt_holder[0] = dt
+            ekf.predict()
+        kind = int(events.kind[k])
+        m = MEASUREMENT_DOF[Sensor(kind)]
+        z = events.z[k, :m][:, None]
+        R = np.diag(events.r_var[k, :m])
+        h, H = measure(setup, kind, ekf.x[:, 0])
+        y = z - h[:, None]
+        S = H @ ekf.P @ H.T + R
+        nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
+        if nis[k] > setup.params[6 if m == 1 else 7]:
+            accepted[k] = False
+        else:
+            ekf.dim_z = m
+            ekf.update(
+                z,
+                lambda x, kind: measure(setup, kind, x[:, 0])[1],
+                lambda x, kind: measure(setup, kind, x[:, 0])[0][:, None],
+                R=R,
+                args=(kind,),
+                hx_args=(kind,),
+            )
+        xs[k] = ekf.x[:, 0]
+        Ps[k] = ekf.P
+    return FilterRun(
+        t_ns=events.t_ns, kind=events.kind, x=xs, P=Ps, dt_s=dts, nis=nis, accepted=accepted
+    )
+
+
+def rts_smooth_reference(run: FilterRun, setup: FilterSetup) -> SmootherRun:
+    """Backward RTS pass in numpy, over linearisations recomputed from the stored posteriors."""
+    N = run.x.shape[0]
+    xs = run.x.copy()
+    Ps = run.P.copy()
+    for k in range(N - 2, -1, -1):
+        dt = run.dt_s[k + 1]
+        F = predict_jacobian(run.x[k], dt)
+        x_prior = predict_state(run.x[k], dt)
+        P_prior = F @ run.P[k] @ F.T + process_noise(setup, dt)
+        C = run.P[k] @ F.T @ np.linalg.inv(P_prior)
+        xs[k] = run.x[k] + C @ (xs[k + 1] - x_prior)
+        Ps[k] = run.P[k] + C @ (Ps[k + 1] - P_prior) @ C.T
+    return SmootherRun(t_ns=run.t_ns, x=xs, P=Ps)
+
+
+def run_compiled(events: Events, setup: FilterSetup) -> FilterRun:
+    """The same filter, compiled with numba (explicit loops); equal to `run_reference`."""
+    from amr_tool.estimators import ekf_compiled
+
+    x, P, dts, nis, acc = ekf_compiled.filter_loop(
+        events.t_ns.astype(np.int64),
+        events.kind.astype(np.int64),
+        np.ascontiguousarray(events.z, dtype=np.float64),
+        np.ascontiguousarray(events.r_var, dtype=np.float64),
+        setup.x0.astype(np.float64),
+        setup.P0.astype(np.float64),
+        setup.params.astype(np.float64),
+        setup.idx_radius,
+        setup.idx_track,
+    )
+    return FilterRun(t_ns=events.t_ns, kind=events.kind, x=x, P=P, dt_s=dts, nis=nis, accepted=acc)
+
+
+def rts_smooth(run: FilterRun, setup: FilterSetup) -> SmootherRun:
+    """Compiled backward RTS pass; equal to `rts_smooth_reference`."""
+    from amr_tool.estimators import ekf_compiled
+
+    x, P = ekf_compiled.smoother_loop(
+        run.x, run.P, run.dt_s, setup.params.astype(np.float64), setup.idx_radius, setup.idx_track
+    )
+    return SmootherRun(t_ns=run.t_ns, x=x, P=P)
+
+
+# --- consistency statistics -------------------------------------------------------------------
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap to [-pi, pi)."""
+    return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
+    """Ground truth (x, y, yaw, v, omega) interpolated linearly onto t_ns, shape (N, 5).
+
+    The pose is re-expressed in the frame of truth's pose at t_ns[0] (the filter's odom
+    origin); yaw is unwrapped before interpolating. Stamps outside truth's span give NaN.
+    """
+    tt = truth.stamp_ns.astype(np.int64)
+    order = np.argsort(tt, kind="stable")
+    tt = tt[order]
+    px = truth.column("pose.pose.position.x")[order]
+    py = truth.column("pose.pose.position.y")[order]
+    qz = truth.column("pose.pose.orientation.z")[order]
+    qw = truth.column("pose.pose.orientation.w")[order]
+    qx = truth.column("pose.pose.orientation.x")[order]
+    qy = truth.column("pose.pose.orientation.y")[order]
+    yaw = np.unwrap(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+    cols = [px, py, yaw]
+    for path in ("twist.twist.linear.x", "twist.twist.angular.z"):
+        cols.append(truth.columns.get(path, np.full(len(tt), np.nan))[order])
+    t0 = tt[0]
+    q = (t_ns.astype(np.int64) - t0).astype(np.float64)
+    base = (tt - t0).astype(np.float64)
+    out = np.column_stack([np.interp(q, base, c, left=np.nan, right=np.nan) for c in cols])
+    x0, y0, yaw0 = (np.interp(q[:1], base, c)[0] for c in cols[:3])
+    c0, s0 = np.cos(yaw0), np.sin(yaw0)
+    dx, dy = out[:, 0] - x0, out[:, 1] - y0
+    out[:, 0], out[:, 1] = c0 * dx + s0 * dy, -s0 * dx + c0 * dy
+    out[:, 2] = out[:, 2] - yaw0
+    return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ChiSquareStat:
+    """Consistency of a chi-square distributed statistic with `dof` degrees of freedom.
+
+    mean and its two-sided 95 % bounds for the mean of `count` independent samples
+    (chi2(count*dof)/count: valid for NIS, whose innovations are white when the filter is
+    consistent; too tight for NEES, whose errors are correlated over time);
+    fraction_inside: share of steps inside the per-step two-sided 95 % bounds (expect 0.95).
+    """
+
+    dof: int
+    count: int
+    mean: float
+    mean_bounds_95: tuple[float, float]
+    step_bounds_95: tuple[float, float]
+    fraction_inside: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "dof": self.dof,
+            "count": self.count,
+            "mean": self.mean,
+            "mean_bounds_95": list(self.mean_bounds_95),
+            "step_bounds_95": list(self.step_bounds_95),
+            "fraction_inside_step_bounds_95": self.fraction_inside,
+        }
+
+
+def chi_square_stat(values: np.ndarray, dof: int) -> ChiSquareStat:
+    from scipy.stats import chi2
+
+    v = values[np.isfinite(values)]
+    n = int(v.size)
+    lo, hi = (float(b) for b in chi2.ppf([0.025, 0.975], dof))
+    if n == 0:
+        return ChiSquareStat(
+            dof=dof,
+            count=0,
+            mean=float("nan"),
+            mean_bounds_95=(float("nan"), float("nan")),
+            step_bounds_95=(lo, hi),
+            fraction_inside=float("nan"),
+        )
+    mlo, mhi = (float(b) / n for b in chi2.ppf([0.025, 0.975], n * dof))
+    return ChiSquareStat(
+        dof=dof,
+        count=n,
+        mean=float(v.mean()),
+        mean_bounds_95=(mlo, mhi),
+        step_bounds_95=(lo, hi),
+        fraction_inside=float(((v >= lo) & (v <= hi)).mean()),
+    )
+
+
+def nees(
+    x: np.ndarray, P: np.ndarray, truth_xyyvw: np.ndarray, components: tuple[State, ...]
+) -> np.ndarray:
+    """Per-step NEES over `components` (yaw error wrapped), shape (N,); NaN where no truth."""
+    cols = {State.X_M: 0, State.Y_M: 1, State.YAW_RAD: 2, State.V_MPS: 3, State.OMEGA_RADPS: 4}
+    idx = [int(c) for c in components]
+    err = x[:, idx] - truth_xyyvw[:, [cols[c] for c in components]]
+    for j, c in enumerate(components):
+        if c == State.YAW_RAD:
+            err[:, j] = wrap_angle(err[:, j])
+    sub = P[:, idx][:, :, idx]
+    ok = np.all(np.isfinite(err), axis=1)
+    out = np.full(x.shape[0], np.nan)
+    if ok.any():
+        sol = np.linalg.solve(sub[ok], err[ok][:, :, None])[:, :, 0]
+        out[ok] = np.einsum("ij,ij->i", err[ok], sol)
+    return out
+
+
+# --- dead reckoning and the estimator entry point --------------------------------------------
+
+
+def dead_reckoning(inc: WheelIncrements, radius_m: float, half_track_m: float) -> pd.DataFrame:
+    """Wheel-only odometry from encoder increments (midpoint heading), vectorised.
+
+    Returns t_ns (int64), x_m, y_m, yaw_rad (wrapped), v_mps, omega_radps, starting at the
+    first sample's stamp at the origin.
+    """
+    ds = radius_m * (inc.dtheta_right_rad + inc.dtheta_left_rad) / 2.0
+    dyaw = radius_m * (inc.dtheta_right_rad - inc.dtheta_left_rad) / (2.0 * half_track_m)
+    yaw = np.concatenate([[0.0], np.cumsum(dyaw)])
+    heading = yaw[:-1] + 0.5 * dyaw
+    x = np.concatenate([[0.0], np.cumsum(ds * np.cos(heading))])
+    y = np.concatenate([[0.0], np.cumsum(ds * np.sin(heading))])
+    dt = (inc.t1_ns - inc.t0_ns) * 1e-9
+    v = np.concatenate([[0.0], ds / dt])
+    w = np.concatenate([[0.0], dyaw / dt])
+    t = np.concatenate([inc.t0_ns[:1], inc.t1_ns])
+    return pd.DataFrame(
+        {"t_ns": t, "x_m": x, "y_m": y, "yaw_rad": wrap_angle(yaw), "v_mps": v, "omega_radps": w}
+    )
+
+
+def twist_dead_reckoning(odom: TopicData) -> pd.DataFrame:
+    """Integrate an odometry twist (trapezoid on v and omega); columns as `dead_reckoning`."""
+    t = odom.stamp_ns.astype(np.int64)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    v = odom.column("twist.twist.linear.x")[order]
+    w = odom.column("twist.twist.angular.z")[order]
+    dt = np.diff(t) * 1e-9
+    dyaw = 0.5 * (w[1:] + w[:-1]) * dt
+    ds = 0.5 * (v[1:] + v[:-1]) * dt
+    inc = WheelIncrements(
+        t0_ns=t[:-1], t1_ns=t[1:], dtheta_right_rad=ds + dyaw, dtheta_left_rad=ds - dyaw, dropped=0
+    )
+    df = dead_reckoning(inc, 1.0, 1.0)
+    df["v_mps"], df["omega_radps"] = v, w
+    return df
+
+
+def to_frame(t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
+    """Estimate table: t_ns, one column per state (yaw wrapped), and <state>_std per state."""
+    data: dict[str, np.ndarray] = {"t_ns": t_ns.astype(np.int64)}
+    for i, s in enumerate(setup.states):
+        col = x[:, i]
+        data[s.name.lower()] = wrap_angle(col) if s == State.YAW_RAD else col
+    for i, s in enumerate(setup.states):
+        data[f"{s.name.lower()}_std"] = np.sqrt(np.maximum(P[:, i, i], 0.0))
+    return pd.DataFrame(data)
+
+
+def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
+    """The `motion` other estimators take: t_ns, x_m, y_m, yaw_rad, v_mps, omega_radps."""
+    return table[["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]].copy()
+
+
+def run(
+    inputs: AnalysisInputs,
+    *,
+    motion: pd.DataFrame | None = None,
+    options: EkfOptions | None = None,
+    compiled: bool = True,
+) -> EstimatorResult:
+    """The EKF estimator for analyze: filter, smoother, dead reckoning, NEES/NIS, ATE.
+
+    Tables: `filter`, `smoother`, `dead_reckoning` (time series; smoother is what other
+    estimators get as motion). `motion` is ignored (the EKF produces it).
+    """
+    from amr_tool.estimators import metrics
+
+    options = options or EkfOptions()
+    if inputs.joint_states is None and inputs.wheel_odom is None:
+        return EstimatorResult(
+            name="ekf",
+            skipped=f"ekf: needs {topics.JOINT_STATES} (encoders) or {topics.WHEEL_ODOM} (twist)",
+        )
+    prep = prepare(
+        robot=inputs.robot,
+        joint_states=inputs.joint_states,
+        imu=inputs.imu,
+        wheel_odom=inputs.wheel_odom,
+        options=options,
+    )
+    frun = (run_compiled if compiled else run_reference)(prep.events, prep.setup)
+    srun = (rts_smooth if compiled else rts_smooth_reference)(frun, prep.setup)
+    filt = to_frame(frun.t_ns, frun.x, frun.P, prep.setup)
+    filt["kind"] = frun.kind
+    filt["nis"] = frun.nis
+    filt["accepted"] = frun.accepted
+    smooth = to_frame(srun.t_ns, srun.x, srun.P, prep.setup)
+    if prep.increments is not None:
+        p = prep.setup.params
+        dr = dead_reckoning(prep.increments, float(p[0]), float(p[1]))
+    else:
+        assert inputs.wheel_odom is not None
+        dr = twist_dead_reckoning(inputs.wheel_odom)
+    warnings: list[str] = []
+    rejected: dict[str, int] = {}
+    for sensor in Sensor:
+        sel = frun.kind == sensor
+        if sel.any():
+            rejected[sensor.name.lower()] = int((~frun.accepted[sel]).sum())
+            if rejected[sensor.name.lower()]:
+                warnings.append(
+                    f"ekf: {rejected[sensor.name.lower()]} {sensor.name.lower()} measurements "
+                    "rejected by the NIS gate"
+                )
+    warnings += [f"ekf: {n} {what} dropped" for what, n in prep.dropped.items() if n]
+    nis_stats = {
+        Sensor(k).name.lower(): chi_square_stat(
+            frun.nis[frun.kind == k], MEASUREMENT_DOF[Sensor(k)]
+        ).to_dict()
+        for k in np.unique(frun.kind)
+    }
+    m: dict[str, Any] = {
+        "config": prep.resolved,
+        "events": len(prep.events),
+        "rejected_by_gate": rejected,
+        "nis": nis_stats,
+        "final_state": {
+            s.name.lower(): float(frun.x[-1, i]) for i, s in enumerate(prep.setup.states)
+        },
+    }
+    if inputs.true_odom is not None:
+        truth = truth_on(frun.t_ns, inputs.true_odom)
+        comps: tuple[State, ...] = (State.X_M, State.Y_M, State.YAW_RAD)
+        if np.isfinite(truth[:, 3]).any():
+            comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
+        m["nees"] = {
+            "components": [c.name.lower() for c in comps],
+            "filter": chi_square_stat(nees(frun.x, frun.P, truth, comps), len(comps)).to_dict(),
+            "smoother": chi_square_stat(nees(srun.x, srun.P, truth, comps), len(comps)).to_dict(),
+        }
+        m["trajectory"] = metrics.compare_trajectories(
+            {"ekf": filt, "smoother": smooth, "dead_reckoning": dr},
+            inputs.true_odom,
+            alignment="origin",
+        )
+    return EstimatorResult(
+        name="ekf",
+        tables={"filter": filt, "smoother": smooth, "dead_reckoning": dr},
+        metrics=m,
+        warnings=tuple(warnings),
+    )

@@ -1,0 +1,319 @@
+"""Compiled (numba) kernels of the EKF in `ekf.py`: the same maths with explicit loops.
+
+numba's `@` on small matrices goes through BLAS and is ~36x slower than loops (PITFALLS.md),
+so every product here is written out. State indices follow `ekf.State`; `params` and the
+measurement kinds follow `ekf.FilterSetup` and `ekf.Sensor`. Equality with the filterpy
+reference is tested to 1e-9 (tests/estimators/test_ekf.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+X, Y, YAW, V, W, B = 0, 1, 2, 3, 4, 5
+ENCODERS, GYRO, ODOM_TWIST = 0, 1, 2
+
+
+@njit(cache=True)
+def _jacobian(x: np.ndarray, dt: float, F: np.ndarray) -> None:
+    n = x.shape[0]
+    for i in range(n):
+        for j in range(n):
+            F[i, j] = 0.0
+        F[i, i] = 1.0
+    heading = x[YAW] + 0.5 * x[W] * dt
+    c, s = np.cos(heading), np.sin(heading)
+    v = x[V]
+    F[X, YAW] = -v * dt * s
+    F[X, V] = dt * c
+    F[X, W] = -v * dt * s * 0.5 * dt
+    F[Y, YAW] = v * dt * c
+    F[Y, V] = dt * s
+    F[Y, W] = v * dt * c * 0.5 * dt
+    F[YAW, W] = dt
+
+
+@njit(cache=True)
+def _predict_state(x: np.ndarray, dt: float, out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        out[i] = x[i]
+    heading = x[YAW] + 0.5 * x[W] * dt
+    out[X] = x[X] + x[V] * dt * np.cos(heading)
+    out[Y] = x[Y] + x[V] * dt * np.sin(heading)
+    out[YAW] = x[YAW] + x[W] * dt
+
+
+@njit(cache=True)
+def _fpft_q(
+    F: np.ndarray, P: np.ndarray, params: np.ndarray, dt: float, ir: int, it: int, out: np.ndarray
+) -> None:
+    """out = F P F^T + Q(dt), in the order filterpy evaluates it: (F P) F^T + Q."""
+    n = P.shape[0]
+    FP = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += F[i, k] * P[k, j]
+            FP[i, j] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += FP[i, k] * F[j, k]
+            out[i, j] = acc
+    out[V, V] += params[2] * dt
+    out[W, W] += params[3] * dt
+    out[B, B] += params[4] * dt
+    if ir >= 0:
+        out[ir, ir] += params[5] * dt
+    if it >= 0:
+        out[it, it] += params[5] * dt
+
+
+@njit(cache=True)
+def _measure(
+    kind: int, x: np.ndarray, params: np.ndarray, ir: int, it: int, h: np.ndarray, H: np.ndarray
+) -> int:
+    """Fill h (2,) and H (2, n); return the measurement dimension."""
+    n = x.shape[0]
+    for i in range(2):
+        h[i] = 0.0
+        for j in range(n):
+            H[i, j] = 0.0
+    if kind == GYRO:
+        h[0] = x[W] + x[B]
+        H[0, W] = 1.0
+        H[0, B] = 1.0
+        return 1
+    if kind == ODOM_TWIST:
+        h[0] = x[V]
+        h[1] = x[W]
+        H[0, V] = 1.0
+        H[1, W] = 1.0
+        return 2
+    kr = x[ir] if ir >= 0 else 1.0
+    kt = x[it] if it >= 0 else 1.0
+    r = params[0] * kr
+    c = params[1] * kt
+    v, w = x[V], x[W]
+    h[0] = (v + w * c) / r
+    h[1] = (v - w * c) / r
+    H[0, V] = 1.0 / r
+    H[1, V] = 1.0 / r
+    H[0, W] = c / r
+    H[1, W] = -c / r
+    if ir >= 0:
+        H[0, ir] = -h[0] / kr
+        H[1, ir] = -h[1] / kr
+    if it >= 0:
+        H[0, it] = w * params[1] / r
+        H[1, it] = -w * params[1] / r
+    return 2
+
+
+@njit(cache=True)
+def _inv_small(S: np.ndarray, m: int, out: np.ndarray) -> None:
+    if m == 1:
+        out[0, 0] = 1.0 / S[0, 0]
+        return
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    out[0, 0] = S[1, 1] / det
+    out[1, 1] = S[0, 0] / det
+    out[0, 1] = -S[0, 1] / det
+    out[1, 0] = -S[1, 0] / det
+
+
+@njit(cache=True)
+def _inv(A: np.ndarray) -> np.ndarray:
+    """Gauss-Jordan inverse with partial pivoting (n x n, n <= 8)."""
+    n = A.shape[0]
+    M = A.copy()
+    inv = np.eye(n)
+    for col in range(n):
+        piv = col
+        best = abs(M[col, col])
+        for r in range(col + 1, n):
+            if abs(M[r, col]) > best:
+                best = abs(M[r, col])
+                piv = r
+        if piv != col:
+            for j in range(n):
+                M[col, j], M[piv, j] = M[piv, j], M[col, j]
+                inv[col, j], inv[piv, j] = inv[piv, j], inv[col, j]
+        d = M[col, col]
+        for j in range(n):
+            M[col, j] /= d
+            inv[col, j] /= d
+        for r in range(n):
+            if r != col:
+                f = M[r, col]
+                if f != 0.0:
+                    for j in range(n):
+                        M[r, j] -= f * M[col, j]
+                        inv[r, j] -= f * inv[col, j]
+    return inv
+
+
+@njit(cache=True)
+def filter_loop(
+    t_ns: np.ndarray,
+    kind: np.ndarray,
+    z: np.ndarray,
+    r_var: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    params: np.ndarray,
+    ir: int,
+    it: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the EKF over all events; returns x (N, n), P (N, n, n), dt_s, nis, accepted."""
+    N = t_ns.shape[0]
+    n = x0.shape[0]
+    xs = np.empty((N, n))
+    Ps = np.empty((N, n, n))
+    dts = np.zeros(N)
+    nis = np.zeros(N)
+    acc = np.ones(N, dtype=np.bool_)
+    x = x0.copy()
+    xn = np.empty(n)
+    P = P0.copy()
+    Pn = np.empty((n, n))
+    F = np.empty((n, n))
+    h = np.zeros(2)
+    H = np.zeros((2, n))
+    PHT = np.zeros((n, 2))
+    S = np.zeros((2, 2))
+    SI = np.zeros((2, 2))
+    K = np.zeros((n, 2))
+    y = np.zeros(2)
+    IKH = np.empty((n, n))
+    T = np.empty((n, n))
+    t_prev = t_ns[0] if N > 0 else 0
+    for k in range(N):
+        dt = (t_ns[k] - t_prev) * 1e-9
+        t_prev = t_ns[k]
+        dts[k] = dt
+        if dt > 0.0:
+            _jacobian(x, dt, F)
+            _predict_state(x, dt, xn)
+            x[:] = xn
+            _fpft_q(F, P, params, dt, ir, it, Pn)
+            P[:, :] = Pn
+        m = _measure(kind[k], x, params, ir, it, h, H)
+        for i in range(m):
+            y[i] = z[k, i] - h[i]
+        for i in range(n):
+            for j in range(m):
+                a = 0.0
+                for l in range(n):
+                    a += P[i, l] * H[j, l]
+                PHT[i, j] = a
+        for i in range(m):
+            for j in range(m):
+                a = 0.0
+                for l in range(n):
+                    a += H[i, l] * PHT[l, j]
+                S[i, j] = a + (r_var[k, i] if i == j else 0.0)
+        _inv_small(S, m, SI)
+        q = 0.0
+        for i in range(m):
+            for j in range(m):
+                q += y[i] * SI[i, j] * y[j]
+        nis[k] = q
+        if q > params[6 if m == 1 else 7]:
+            acc[k] = False
+        else:
+            for i in range(n):
+                for j in range(m):
+                    a = 0.0
+                    for l in range(m):
+                        a += PHT[i, l] * SI[l, j]
+                    K[i, j] = a
+            for i in range(n):
+                a = 0.0
+                for j in range(m):
+                    a += K[i, j] * y[j]
+                x[i] += a
+            for i in range(n):
+                for j in range(n):
+                    a = 0.0
+                    for l in range(m):
+                        a += K[i, l] * H[l, j]
+                    IKH[i, j] = (1.0 if i == j else 0.0) - a
+            # Joseph form, as filterpy: (I-KH) P (I-KH)^T + K R K^T
+            for i in range(n):
+                for j in range(n):
+                    a = 0.0
+                    for l in range(n):
+                        a += IKH[i, l] * P[l, j]
+                    T[i, j] = a
+            for i in range(n):
+                for j in range(n):
+                    a = 0.0
+                    for l in range(n):
+                        a += T[i, l] * IKH[j, l]
+                    krk = 0.0
+                    for l in range(m):
+                        krk += K[i, l] * r_var[k, l] * K[j, l]
+                    P[i, j] = a + krk
+        xs[k] = x
+        Ps[k] = P
+    return xs, Ps, dts, nis, acc
+
+
+@njit(cache=True)
+def smoother_loop(
+    x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Backward RTS pass; linearisations recomputed from the posteriors x (N, n), P (N, n, n)."""
+    N, n = x.shape
+    xs = x.copy()
+    Ps = P.copy()
+    F = np.empty((n, n))
+    xp = np.empty(n)
+    Pp = np.empty((n, n))
+    PFt = np.empty((n, n))
+    C = np.empty((n, n))
+    D = np.empty((n, n))
+    CD = np.empty((n, n))
+    for k in range(N - 2, -1, -1):
+        dt = dt_s[k + 1]
+        _jacobian(x[k], dt, F)
+        _predict_state(x[k], dt, xp)
+        _fpft_q(F, P[k], params, dt, ir, it, Pp)
+        Pinv = _inv(Pp)
+        for i in range(n):
+            for j in range(n):
+                a = 0.0
+                for l in range(n):
+                    a += P[k, i, l] * F[j, l]
+                PFt[i, j] = a
+        for i in range(n):
+            for j in range(n):
+                a = 0.0
+                for l in range(n):
+                    a += PFt[i, l] * Pinv[l, j]
+                C[i, j] = a
+        for i in range(n):
+            a = 0.0
+            for l in range(n):
+                a += C[i, l] * (xs[k + 1, l] - xp[l])
+            xs[k, i] = x[k, i] + a
+        for i in range(n):
+            for j in range(n):
+                D[i, j] = Ps[k + 1, i, j] - Pp[i, j]
+        for i in range(n):
+            for j in range(n):
+                a = 0.0
+                for l in range(n):
+                    a += C[i, l] * D[l, j]
+                CD[i, j] = a
+        for i in range(n):
+            for j in range(n):
+                a = 0.0
+                for l in range(n):
+                    a += CD[i, l] * C[j, l]
+                Ps[k, i, j] = P[k, i, j] + a
+    return xs, Ps

@@ -1,0 +1,222 @@
+"""Trajectory error against ground truth: ATE (RMSE, max, per axis) and relative error per metre.
+
+Estimates are associated with the truth by linear interpolation of the truth onto the estimate
+stamps (yaw unwrapped first), never by nearest stamp; estimate stamps outside the truth's span
+are left out and counted. Every figure names its alignment:
+
+- "none": estimate and truth share a frame;
+- "origin": the estimate is moved so its pose at the first associated stamp equals the truth's
+  (for an odometry frame that starts where the robot starts);
+- "se2": the yaw + translation minimising the squared position error (Umeyama/Horn in 2-D,
+  no scale), for logs without a shared origin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from amr_tool.datasets.logdata import TopicData
+
+ALIGNMENTS = ("none", "origin", "se2")
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap to [-pi, pi)."""
+    return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def yaw_from_quat_xyzw(
+    qx: np.ndarray, qy: np.ndarray, qz: np.ndarray, qw: np.ndarray
+) -> np.ndarray:
+    """Yaw (rotation about z, ZYX convention) of quaternions in xyzw order, radians."""
+    return np.asarray(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Planar:
+    """A planar trajectory: t_ns (N,) int64, x_m, y_m, yaw_rad (N,) (yaw may be unwrapped)."""
+
+    t_ns: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    yaw_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @classmethod
+    def from_frame(cls, df: pd.DataFrame) -> Planar:
+        return cls(
+            t_ns=df["t_ns"].to_numpy(np.int64),
+            x_m=df["x_m"].to_numpy(float),
+            y_m=df["y_m"].to_numpy(float),
+            yaw_rad=df["yaw_rad"].to_numpy(float),
+        )
+
+    @classmethod
+    def from_odometry(cls, odom: TopicData) -> Planar:
+        """From a nav_msgs/Odometry TopicData (header stamps), sorted by stamp."""
+        t = odom.stamp_ns.astype(np.int64)
+        o = np.argsort(t, kind="stable")
+        c = odom.column
+        yaw = yaw_from_quat_xyzw(
+            c("pose.pose.orientation.x")[o],
+            c("pose.pose.orientation.y")[o],
+            c("pose.pose.orientation.z")[o],
+            c("pose.pose.orientation.w")[o],
+        )
+        return cls(
+            t_ns=t[o],
+            x_m=c("pose.pose.position.x")[o],
+            y_m=c("pose.pose.position.y")[o],
+            yaw_rad=yaw,
+        )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Associated:
+    """Estimate and truth at the same stamps: est, ref (N, 3) as x_m, y_m, yaw_rad."""
+
+    t_ns: np.ndarray
+    est: np.ndarray
+    ref: np.ndarray
+    outside: int
+
+
+def associate(est: Planar, truth: Planar) -> Associated:
+    """Interpolate the truth onto the estimate stamps inside the truth's span."""
+    inside = (est.t_ns >= truth.t_ns[0]) & (est.t_ns <= truth.t_ns[-1])
+    t = est.t_ns[inside]
+    base = truth.t_ns[0]
+    q = (t - base).astype(np.float64)
+    tt = (truth.t_ns - base).astype(np.float64)
+    ref = np.column_stack(
+        [
+            np.interp(q, tt, truth.x_m),
+            np.interp(q, tt, truth.y_m),
+            np.interp(q, tt, np.unwrap(truth.yaw_rad)),
+        ]
+    )
+    e = np.column_stack([est.x_m[inside], est.y_m[inside], est.yaw_rad[inside]])
+    return Associated(t_ns=t, est=e, ref=ref, outside=int((~inside).sum()))
+
+
+def align_se2(est_xy: np.ndarray, ref_xy: np.ndarray) -> tuple[float, np.ndarray]:
+    """Yaw and translation (2,) with ref ~ R(yaw) est + t, least squares (2-D Umeyama, no scale)."""
+    me, mr = est_xy.mean(axis=0), ref_xy.mean(axis=0)
+    a, b = est_xy - me, ref_xy - mr
+    # Closed form in 2-D: the angle of sum(conj(a) * b) in complex notation.
+    s = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    c = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
+    yaw = float(np.arctan2(s, c))
+    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    return yaw, mr - R @ me
+
+
+def apply_se2(xyyaw: np.ndarray, yaw: float, t: np.ndarray) -> np.ndarray:
+    """Transform poses (N, 3) by the SE(2) element (yaw, t)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.empty_like(xyyaw)
+    out[:, 0] = c * xyyaw[:, 0] - s * xyyaw[:, 1] + t[0]
+    out[:, 1] = s * xyyaw[:, 0] + c * xyyaw[:, 1] + t[1]
+    out[:, 2] = xyyaw[:, 2] + yaw
+    return out
+
+
+def aligned(assoc: Associated, alignment: str) -> np.ndarray:
+    """The estimate (N, 3) expressed in the truth's frame under `alignment`."""
+    if alignment == "none":
+        return assoc.est
+    if alignment == "origin":
+        # est_from_ref at the first stamp: move the estimate so its first pose is the truth's.
+        e0, r0 = assoc.est[0], assoc.ref[0]
+        yaw = float(r0[2] - e0[2])
+        c, s = np.cos(yaw), np.sin(yaw)
+        t = r0[:2] - np.array([c * e0[0] - s * e0[1], s * e0[0] + c * e0[1]])
+        return apply_se2(assoc.est, yaw, t)
+    if alignment == "se2":
+        yaw, t = align_se2(assoc.est[:, :2], assoc.ref[:, :2])
+        return apply_se2(assoc.est, yaw, t)
+    raise ValueError(f"unknown alignment {alignment!r}; known: {ALIGNMENTS}")
+
+
+def absolute_error(assoc: Associated, alignment: str) -> dict[str, Any]:
+    """ATE: translation RMSE and max, RMSE per axis (x, y in the truth frame) and yaw (wrapped)."""
+    e = aligned(assoc, alignment)
+    d = e - assoc.ref
+    dyaw = wrap_angle(d[:, 2])
+    dist = np.hypot(d[:, 0], d[:, 1])
+    return {
+        "alignment": alignment,
+        "samples": len(dist),
+        "rmse_m": float(np.sqrt(np.mean(dist**2))),
+        "max_m": float(dist.max()),
+        "rmse_x_m": float(np.sqrt(np.mean(d[:, 0] ** 2))),
+        "rmse_y_m": float(np.sqrt(np.mean(d[:, 1] ** 2))),
+        "rmse_yaw_rad": float(np.sqrt(np.mean(dyaw**2))),
+        "max_yaw_rad": float(np.abs(dyaw).max()),
+    }
+
+
+def relative_error_per_m(assoc: Associated, segment_m: float = 1.0) -> dict[str, Any]:
+    """Drift over segments of `segment_m` travelled (along the truth), per metre.
+
+    For every start sample i, j is the first sample at least segment_m further along; the error
+    of the relative pose (ref_i^-1 ref_j)^-1 (est_i^-1 est_j) is divided by the distance
+    travelled. Alignment-free (relative poses do not depend on the frame).
+    """
+    ref, est = assoc.ref, assoc.est
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(ref[:, 0]), np.diff(ref[:, 1])))])
+    j = np.searchsorted(s, s + segment_m)
+    i = np.nonzero(j < len(s))[0]
+    j = j[i]
+    if i.size == 0:
+        return {"segment_m": segment_m, "segments": 0}
+    length = s[j] - s[i]
+
+    def rel(p: np.ndarray) -> np.ndarray:
+        dx, dy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
+        c, sn = np.cos(p[i, 2]), np.sin(p[i, 2])
+        return np.column_stack([c * dx + sn * dy, -sn * dx + c * dy, p[j, 2] - p[i, 2]])
+
+    r, e = rel(ref), rel(est)
+    trans = np.hypot(e[:, 0] - r[:, 0], e[:, 1] - r[:, 1]) / length
+    yaw = np.abs(wrap_angle(e[:, 2] - r[:, 2])) / length
+    return {
+        "segment_m": segment_m,
+        "segments": int(i.size),
+        "translation_error_m_per_m_mean": float(trans.mean()),
+        "translation_error_m_per_m_rmse": float(np.sqrt(np.mean(trans**2))),
+        "yaw_error_rad_per_m_mean": float(yaw.mean()),
+        "yaw_error_rad_per_m_rmse": float(np.sqrt(np.mean(yaw**2))),
+    }
+
+
+def compare_trajectories(
+    estimates: dict[str, pd.DataFrame],
+    truth: TopicData,
+    *,
+    alignments: tuple[str, ...] = ("origin", "se2"),
+    segment_m: float = 1.0,
+) -> dict[str, Any]:
+    """ATE under each alignment and relative error per metre, for each named estimate.
+
+    estimates : name -> DataFrame with t_ns, x_m, y_m, yaw_rad.
+    """
+    ref = Planar.from_odometry(truth)
+    out: dict[str, Any] = {}
+    for name, df in estimates.items():
+        assoc = associate(Planar.from_frame(df), ref)
+        if len(assoc.t_ns) < 2:
+            out[name] = {"samples": len(assoc.t_ns), "outside_truth_span": assoc.outside}
+            continue
+        out[name] = {
+            "outside_truth_span": assoc.outside,
+            "ate": {a: absolute_error(assoc, a) for a in alignments},
+            "relative": relative_error_per_m(assoc, segment_m),
+        }
+    return out
