@@ -1,0 +1,389 @@
+"""The rerun recording, read back with rerun's own reader (`rerun.chunk.RrdReader`).
+
+Inputs are closed forms built here; values are checked against those closed forms (not against
+what the module computed), geometry against scipy's rotations and chi-square quantiles.
+Positions, vectors and quaternions are stored by rerun as float32, scalars as float64.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from amr_tool.datasets import rerun_recording as rrec
+from amr_tool.datasets.robot import CASTERS, WHEELS, Payload, Wheel, thesis_robot
+
+F32 = {"rtol": 2e-7, "atol": 2e-7}  # float32 storage: 2^-23 relative, ~1e-7 m near zero
+T0_NS = 1_700_000_000_123_456_789  # an epoch-like start: the timeline must stay exact
+RATE_HZ = 100.0
+N = 500
+RADIUS_M, OMEGA_RADPS = 2.0, 0.5
+PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
+
+
+def _s(t_ns: np.ndarray) -> np.ndarray:
+    return (t_ns - T0_NS) * 1e-9
+
+
+def _t_ns(n: int = N) -> np.ndarray:
+    return T0_NS + np.arange(n, dtype=np.int64) * int(1e9 / RATE_HZ)
+
+
+def _circle(t_ns: np.ndarray, phase: float = 0.0) -> pd.DataFrame:
+    """Counter-clockwise circle from the origin along x: x = R sin wt, y = R (1 - cos wt)."""
+    wt = OMEGA_RADPS * _s(t_ns) + phase
+    return pd.DataFrame(
+        {
+            "t_ns": t_ns,
+            "x_m": RADIUS_M * np.sin(wt),
+            "y_m": RADIUS_M * (1 - np.cos(wt)),
+            "yaw_rad": wt,
+        }
+    )
+
+
+def _straight_caster_rad(t_ns: np.ndarray, psi0_rad: float, speed_mps: float) -> np.ndarray:
+    """Caster swivel angle in straight motion (NOTES.md): tan(psi/2) = tan(psi0/2) exp(-s/e)."""
+    s_m = speed_mps * _s(t_ns)
+    e_m = thesis_robot().geometry.caster_trail_m
+    return 2 * np.arctan(np.tan(psi0_rad / 2) * np.exp(-s_m / e_m))
+
+
+@dataclass
+class Decoded:
+    """One entity as read back: static or over `time` (ns since t0), components -> arrays."""
+
+    static: bool = False
+    time_ns: list[np.ndarray] = field(default_factory=list)
+    components: dict[str, list[list[object]]] = field(default_factory=dict)
+    static_components: dict[str, list[list[object]]] = field(default_factory=dict)
+
+    def values(self, component: str, *, static: bool = False) -> np.ndarray:
+        parts = (self.static_components if static else self.components)[component]
+        rows = [row for part in parts for row in part]
+        return np.array([r[0] if len(r) == 1 else r for r in rows], dtype=float)
+
+    def times(self) -> np.ndarray:
+        return np.concatenate(self.time_ns)
+
+
+def _read(path: Path) -> dict[str, Decoded]:
+    entities: dict[str, Decoded] = {}
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        entity = entities.setdefault(chunk.entity_path.lstrip("/"), Decoded())
+        entity.static = entity.static or chunk.is_static
+        for name in batch.schema.names:
+            column = batch.column(name)
+            if name == rrec.TIMELINE:
+                entity.time_ns.append(column.cast(pa.int64()).to_numpy())
+            elif ":" in name:
+                store = entity.static_components if chunk.is_static else entity.components
+                store.setdefault(name, []).append(column.to_pylist())
+    return entities
+
+
+def _inputs(n: int = N) -> rrec.RecordingInputs:
+    t = _t_ns(n)
+    s = _s(t)
+    robot = thesis_robot().with_payload(PAYLOAD)
+    casters = {
+        "measured": pd.DataFrame(
+            {"t_ns": t}
+            | {
+                rrec.caster_column(w): _straight_caster_rad(t, 0.5 + 0.5 * k, 1.0)
+                for k, w in enumerate(CASTERS)
+            }
+        ),
+        "thesis": pd.DataFrame({"t_ns": t, rrec.caster_column(Wheel.FRONT_RIGHT_CASTER): 0.1 * s}),
+    }
+    loads = pd.DataFrame(
+        {"t_ns": t}
+        | {rrec.load_column(w): 100.0 + 10 * k + np.sin(s) for k, w in enumerate(WHEELS)}
+    )
+    diss = pd.DataFrame(
+        {"t_ns": t}
+        | {
+            c: (k + 1) * np.cos(s)
+            for k, w in enumerate(WHEELS)
+            for c in rrec.dissipative_columns(w)
+        }
+    )
+    com = pd.DataFrame(
+        {
+            "t_ns": t,
+            "x_m": 0.1 + 0 * s,
+            "y_m": 0.05 * s,
+            "cov_xx_m2": 4e-4 + 0 * s,
+            "cov_xy_m2": 0 * s,
+            "cov_yy_m2": 1e-4 + 0 * s,
+        }
+    )
+    nees = pd.DataFrame(
+        {"t_ns": t, "nees": 3 + np.sin(s), "nees_lower": 0 * s + 0.2, "nees_upper": 0 * s + 9.3}
+    )
+    return rrec.RecordingInputs(
+        robot=robot,
+        trajectories={"reference": _circle(t, 0.01), "truth": _circle(t), "ekf": _circle(t, -0.01)},
+        wheel_angles=pd.DataFrame({"t_ns": t, "right_drive_rad": 3 * s, "left_drive_rad": 2 * s}),
+        caster_angles=casters,
+        com_estimate=com,
+        wheel_loads_n=loads,
+        dissipative_n=diss,
+        series={"ekf/nees_nis": nees, "tracking": pd.DataFrame({"t_ns": t, "x_m": 0.01 * s})},
+    )
+
+
+@pytest.fixture(scope="module")
+def recording(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[rrec.RecordingSummary, dict[str, Decoded], Path]:
+    path = tmp_path_factory.mktemp("rrd") / "run.rrd"
+    summary = rrec.write_recording(path, _inputs(), recording_id="test-run")
+    return summary, _read(path), path
+
+
+def test_entity_tree_is_the_documented_one(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    summary, entities, _ = recording
+    expected = {
+        "world",
+        "world/floor",
+        "world/robot",
+        "world/robot/chassis",
+        "world/robot/payload",
+        "support",
+        "support/polygon",
+        "support/contacts",
+        "support/com/true",
+        "support/com/estimate",
+        "support/com/ellipse",
+        "world/robot/com/true",
+        "world/robot/com/estimate",
+        "plots/ekf/nees_nis/nees",
+        "plots/ekf/nees_nis/nees_lower",
+        "plots/ekf/nees_nis/nees_upper",
+        "plots/tracking/tracking/x_m",
+        *(
+            f"world/{kind}/{name}"
+            for kind in ("trajectories", "poses")
+            for name in ("reference", "truth", "ekf")
+        ),
+        *(
+            f"world/robot/{w.label}{part}"
+            for w in WHEELS[:2]
+            for part in ("", "/spin/tire", "/spin/spoke", "/spin")
+        ),
+        *(
+            f"world/robot/{w.label}{part}"
+            for w in CASTERS
+            for part in ("", "/swivel", "/swivel/fork", "/swivel/wheel")
+        ),
+        *(f"world/robot/{kind}/{w.label}" for kind in ("loads", "dissipative") for w in WHEELS),
+        *(f"plots/casters/{w.label}/measured_deg" for w in CASTERS),
+        "plots/casters/front_right_caster/thesis_deg",
+        *(f"plots/forces/vertical_loads/{w.label}_n" for w in WHEELS),
+        *(f"plots/forces/dissipative/{c}" for w in WHEELS for c in rrec.dissipative_columns(w)),
+    }
+    assert set(summary.entities) == expected
+    assert expected <= set(entities)  # the file holds them (plus rerun's own __properties)
+    assert entities["world/floor"].static and entities["world/robot/chassis"].static
+    assert not entities["world/robot"].static
+
+
+def test_timeline_is_exact_nanoseconds_from_t0(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    summary, entities, _ = recording
+    assert summary.t0_ns == T0_NS
+    expected = np.arange(N, dtype=np.int64) * 10_000_000
+    for entity in (
+        "world/robot",
+        "plots/casters/front_right_caster/measured_deg",
+        "support/com/ellipse",
+    ):
+        np.testing.assert_array_equal(entities[entity].times(), expected)
+
+
+def test_trajectory_and_chassis_pose_match_the_circle(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    _, entities, _ = recording
+    truth = _circle(_t_ns())
+    x, y, yaw = truth["x_m"].to_numpy(), truth["y_m"].to_numpy(), truth["yaw_rad"].to_numpy()
+    origins = entities["world/poses/truth"].values("Arrows3D:origins")
+    np.testing.assert_allclose(origins[:, :2], np.c_[x, y], **F32)
+    strip = np.array(
+        entities["world/trajectories/truth"].static_components["LineStrips3D:strips"][0][0][0]
+    )
+    np.testing.assert_allclose(strip[:, :2], np.c_[x, y], **F32)
+    # The chassis: base_link at axle height, rotated by yaw; check with scipy's quaternions.
+    translation = entities["world/robot"].values("Transform3D:translation")
+    np.testing.assert_allclose(translation, np.c_[x, y, np.full(N, 0.100)], **F32)
+    quat_xyzw = entities["world/robot"].values("Transform3D:quaternion")
+    heading = Rotation.from_quat(quat_xyzw).apply([1.0, 0.0, 0.0])
+    np.testing.assert_allclose(heading, np.c_[np.cos(yaw), np.sin(yaw), np.zeros(N)], atol=1e-6)
+
+
+def test_wheels_spin_about_the_axle_and_casters_swivel_about_z(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    _, entities, _ = recording
+    s = _s(_t_ns())
+    spin = Rotation.from_quat(
+        entities["world/robot/right_drive/spin"].values("Transform3D:quaternion")
+    )
+    # Rolling forward turns about +y: the wheel's top point moves forward (+x).
+    top = spin.apply([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(top, np.c_[np.sin(3 * s), np.zeros(N), np.cos(3 * s)], atol=1e-6)
+    swivel = Rotation.from_quat(
+        entities["world/robot/rear_left_caster/swivel"].values("Transform3D:quaternion")
+    )
+    psi = _straight_caster_rad(_t_ns(), 0.5 + 0.5 * 3, 1.0)
+    np.testing.assert_allclose(swivel.as_rotvec(), np.c_[np.zeros(N), np.zeros(N), psi], atol=1e-6)
+
+
+def test_caster_series_in_degrees_predicted_against_measured(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    _, entities, _ = recording
+    t = _t_ns()
+    measured = entities["plots/casters/front_left_caster/measured_deg"].values("Scalars:scalars")
+    np.testing.assert_array_equal(measured, np.rad2deg(_straight_caster_rad(t, 1.0, 1.0)))
+    thesis = entities["plots/casters/front_right_caster/thesis_deg"].values("Scalars:scalars")
+    np.testing.assert_array_equal(thesis, np.rad2deg(0.1 * _s(t)))
+    names = entities["plots/casters/front_right_caster/thesis_deg"].static_components[
+        "SeriesLines:names"
+    ]
+    assert names == [[["thesis (deg)"]]]
+
+
+def test_force_arrows_scale_the_loads_and_start_at_the_contacts(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    _, entities, _ = recording
+    s = _s(_t_ns())
+    inputs = _inputs()
+    g = inputs.robot.geometry
+    load = entities["world/robot/loads/front_left_caster"]
+    np.testing.assert_allclose(
+        load.values("Arrows3D:vectors")[:, 2], 2e-3 * (130.0 + np.sin(s)), **F32
+    )
+    # A trailing caster's contact: pivot minus the trail along x, on the floor (A.1: a, d, e).
+    origin = load.values("Arrows3D:origins", static=True)
+    np.testing.assert_allclose(origin[0], [0.631 - 0.034, 0.250, -g.drive_wheel_radius_m], **F32)
+    diss = entities["world/robot/dissipative/left_drive"].values("Arrows3D:vectors")
+    np.testing.assert_allclose(diss, 2e-2 * np.c_[2 * np.cos(s), 2 * np.cos(s), np.zeros(N)], **F32)
+    series = entities["plots/forces/vertical_loads/rear_right_caster_n"].values("Scalars:scalars")
+    np.testing.assert_array_equal(series, 140.0 + np.sin(s))
+
+
+def test_com_ellipse_is_the_95_percent_chi_square_contour(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    _, entities, _ = recording
+    k = np.sqrt(chi2.ppf(0.95, df=2))
+    half = entities["support/com/ellipse"].values("Ellipsoids3D:half_sizes")
+    np.testing.assert_allclose(half[:, :2], np.tile([k * 0.02, k * 0.01], (N, 1)), rtol=1e-6)
+    centers = entities["support/com/ellipse"].values("Ellipsoids3D:centers")
+    np.testing.assert_allclose(centers[:, 1], 0.05 * _s(_t_ns()), **F32)
+    true = entities["support/com/true"].values("Points3D:positions", static=True)
+    # Whole-robot CoM by hand from the TOML masses: casters trailing, payload 20 kg at (0.4, 0.2).
+    mass_kg = 60 + 2 * 3 + 4 * (0.5 + 0.3) + 20
+    x_moment = 20 * 0.4 + 0.5 * 2 * (0.631 - 0.562) + 0.3 * 2 * ((0.631 - 0.034) - (0.562 + 0.034))
+    np.testing.assert_allclose(true[0, :2], [x_moment / mass_kg, 20 * 0.2 / mass_kg], rtol=1e-6)
+
+
+def test_covariance_ellipses_recover_a_rotated_covariance() -> None:
+    rng = np.random.default_rng(7)
+    angle = rng.uniform(-np.pi / 2, np.pi / 2, 50)
+    sigma = np.sort(rng.uniform(0.01, 0.2, (50, 2)), axis=1)[:, ::-1]
+    c, s = np.cos(angle), np.sin(angle)
+    # P = R diag(sigma^2) R^T, built by hand.
+    xx = c**2 * sigma[:, 0] ** 2 + s**2 * sigma[:, 1] ** 2
+    yy = s**2 * sigma[:, 0] ** 2 + c**2 * sigma[:, 1] ** 2
+    xy = c * s * (sigma[:, 0] ** 2 - sigma[:, 1] ** 2)
+    half, got = rrec.covariance_ellipses(xx, xy, yy, 2.0)
+    np.testing.assert_allclose(half, 2 * sigma, rtol=1e-9)
+    np.testing.assert_allclose(np.cos(2 * (got - angle)), 1.0, atol=1e-9)  # an axis has no sign
+    assert rrec.confidence_scale(0.95) == pytest.approx(np.sqrt(chi2.ppf(0.95, 2)), rel=1e-12)
+
+
+def test_support_polygon_is_the_hexagon_of_the_contacts() -> None:
+    polygon = rrec.support_polygon_m(thesis_robot())
+    assert polygon.shape == (7, 2) and np.array_equal(polygon[0], polygon[-1])
+    x, y = polygon[:, 0], polygon[:, 1]
+    area = 0.5 * np.sum(x[:-1] * y[1:] - x[1:] * y[:-1])  # shoelace, positive: counter-clockwise
+    # Table A.1: contacts at (a - e, +-d), (-b - e, +-d), (0, +-c): two trapezoids about x = 0.
+    a, b, c, d, e = 0.631, 0.562, 0.344, 0.250, 0.034
+    expected = (a - e) * (c + d) + (b + e) * (c + d)
+    assert area == pytest.approx(expected, rel=1e-12)
+
+
+def test_blueprint_lays_out_3d_map_support_and_tabs(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    summary, _, path = recording
+    reader = RrdReader(path)
+    assert [r.recording_id for r in reader.recordings()] == ["test-run"]
+    (blueprint,) = reader.blueprints()
+    views: dict[str, str] = {}
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:class_identifier" in batch.schema.names:
+            kind = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
+            origin = batch.column("ViewBlueprint:space_origin").to_pylist()[0][0]
+            views[origin] = views.get(origin, "") + kind
+    assert views["world"] == "3D3D"  # the scene and the top-down map
+    assert views["support"] == "3D"
+    panels = {o.removeprefix("plots/") for o, kind in views.items() if kind == "TimeSeries"}
+    assert panels == set(summary.panels)
+    assert "ekf/nees_nis" in panels and "casters/front_right_caster" in panels
+
+
+def test_write_is_atomic_and_replaces(tmp_path: Path) -> None:
+    path = tmp_path / "out.rrd"
+    path.write_bytes(b"old")
+    rrec.write_recording(path, _inputs(20))
+    assert path.read_bytes()[:4] == b"RRF2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.rrd"]
+
+
+def test_bad_inputs_name_the_missing_column() -> None:
+    robot = thesis_robot()
+    with pytest.raises(ValueError, match=r"trajectories\['ekf'\] lacks columns \['yaw_rad'\]"):
+        rrec.RecordingInputs(
+            robot=robot,
+            trajectories={"ekf": pd.DataFrame({"t_ns": [0], "x_m": [0.0], "y_m": [0.0]})},
+        )
+    with pytest.raises(ValueError, match="pose_source"):
+        rrec.RecordingInputs(robot=robot, pose_source="truth")
+
+
+def test_an_empty_recording_still_has_the_robot(tmp_path: Path) -> None:
+    summary = rrec.write_recording(
+        tmp_path / "empty.rrd", rrec.RecordingInputs(robot=thesis_robot())
+    )
+    entities = _read(tmp_path / "empty.rrd")
+    assert {"world/robot", "world/robot/chassis", "support/polygon"} <= set(entities)
+    assert summary.values_logged == 0 and summary.panels == ()
+
+
+def test_export_throughput_on_a_tenth_of_an_hour(tmp_path: Path) -> None:
+    """36 k samples of everything (a tenth of an hour at 100 Hz): well over 1 M values/s."""
+    inputs = _inputs(36_000)
+    start = time.perf_counter()
+    summary = rrec.write_recording(tmp_path / "big.rrd", inputs)
+    elapsed = time.perf_counter() - start
+    assert summary.values_logged > 2_500_000
+    assert summary.values_logged / elapsed > 1e6, f"{summary.values_logged / elapsed:.3g} values/s"
