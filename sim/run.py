@@ -8,15 +8,17 @@ holds exactly those inputs, as float64, so an offline replay reproduces its comm
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from math import gcd
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from amr_tool.datasets.robot import CASTERS, Robot
+from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
 from amr_tool.sim import sensors
 from amr_tool.sim.scenarios import Scenario
 from amr_tool.sim.world import World, WorldConfig
@@ -308,4 +310,217 @@ _RECORD_LISTS = (
 ).split()
 
 
-__all__ = ["CASTERS", "EPOCH_NS", "SimRecord", "SimSummary", "run_world"]
+def _ns(t_s: np.ndarray) -> np.ndarray:
+    """Seconds from the start -> absolute int64 stamps from EPOCH_NS (exact to the ms grid)."""
+    return EPOCH_NS + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def _yaw_quat_xyzw(yaw_rad: np.ndarray) -> np.ndarray:
+    q = np.zeros((yaw_rad.shape[0], 4))
+    q[:, 2], q[:, 3] = np.sin(yaw_rad / 2), np.cos(yaw_rad / 2)
+    return q
+
+
+def _odom_columns(
+    position: np.ndarray, quat: np.ndarray, linear: np.ndarray, angular: np.ndarray
+) -> dict[str, np.ndarray]:
+    cols: dict[str, np.ndarray] = {}
+    for i, a in enumerate("xyz"):
+        cols[f"pose.pose.position.{a}"] = position[:, i]
+        cols[f"twist.twist.linear.{a}"] = linear[:, i]
+        cols[f"twist.twist.angular.{a}"] = angular[:, i]
+    for i, a in enumerate("xyzw"):
+        cols[f"pose.pose.orientation.{a}"] = quat[:, i]
+    # Explicit zeros: the bulk writer cannot broadcast a scalar default into an array field.
+    cols["pose.covariance"] = cols["twist.covariance"] = np.zeros((position.shape[0], 36))
+    return cols
+
+
+def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarray]:
+    cols = {f"wrench.force.{a}": force[:, i] for i, a in enumerate("xyz")}
+    cols.update({f"wrench.torque.{a}": torque[:, i] for i, a in enumerate("xyz")})
+    return cols
+
+
+def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = False) -> int:
+    """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
+    count. Written in bulk, one topic at a time, after the run."""
+    from amr_tool.datasets import topics as tp
+    from amr_tool.datasets.mcap_log import LogWriter, run_metadata
+
+    r = record
+    count = 0
+    with LogWriter(out_path, overwrite=overwrite) as log:
+        log.add_metadata(tp.META_RUN, run_metadata(seed=r.seed, created_by="amr-tool simulate"))
+        log.add_metadata(tp.META_ROBOT, {"toml": r.robot.source})
+        log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
+        log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
+        log.add_attachment(
+            tp.URDF_ATTACHMENT, r.urdf.encode(), "application/xml", log_time_ns=EPOCH_NS
+        )
+
+        t_c = _ns(r.ctrl_t_s)
+        # What the controller saw: true pose and twist ...
+        log.write_columns(
+            tp.TRUE_ODOM,
+            tp.ODOM_TYPE,
+            t_c,
+            _odom_columns(
+                r.base_position_m,
+                r.base_quat_xyzw,
+                r.base_linear_velocity_mps,
+                r.base_angular_velocity_radps,
+            ),
+            frame_id=tp.MAP_FRAME,
+            child_frame_id=tp.BASE_FRAME,
+        )
+        # ... the measured mount wrenches ...
+        for i, wheel in enumerate(WHEELS):
+            log.write_columns(
+                tp.mount_wrench_topic(wheel),
+                tp.WRENCH_TYPE,
+                t_c,
+                _wrench_columns(r.mount_force_n[:, i], r.mount_torque_nm[:, i]),
+                frame_id=tp.mount_frame(wheel),
+            )
+        # ... and the reference.
+        n_c = t_c.shape[0]
+        ref_pos = np.column_stack([r.ref[:, 0], r.ref[:, 1], np.zeros(n_c)])
+        ref_lin = np.column_stack([r.ref[:, 3], np.zeros((n_c, 2))])
+        ref_ang = np.column_stack([np.zeros((n_c, 2)), r.ref[:, 4]])
+        log.write_columns(
+            tp.REFERENCE,
+            tp.ODOM_TYPE,
+            t_c,
+            _odom_columns(ref_pos, _yaw_quat_xyzw(r.ref[:, 2]), ref_lin, ref_ang),
+            frame_id=tp.ODOM_FRAME,
+            child_frame_id=tp.BASE_FRAME,
+        )
+        count += n_c * 8
+        # Encoders, with effort = the commanded torque (pybullet reports 0 in torque mode).
+        log.write_columns(
+            tp.JOINT_STATES,
+            tp.JOINT_STATE_TYPE,
+            _ns(r.enc_t_s),
+            {
+                "position": r.enc_position_rad,
+                "velocity": r.enc_velocity_radps,
+                "effort": r.enc_effort_nm,
+            },
+            names=tp.DRIVE_JOINTS,
+        )
+        imu_cols = {f"angular_velocity.{a}": r.imu_gyro_radps[:, i] for i, a in enumerate("xyz")}
+        imu_cols.update(
+            {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
+        )
+        n_i = r.imu_t_s.shape[0]
+        imu_cols["angular_velocity_covariance"] = np.zeros((n_i, 9))
+        imu_cols["linear_acceleration_covariance"] = np.zeros((n_i, 9))
+        log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
+        count += r.enc_t_s.shape[0] + r.imu_t_s.shape[0]
+
+        t_g = _ns(r.gt_t_s)
+        log.write_columns(
+            tp.TRUE_CASTERS,
+            tp.JOINT_STATE_TYPE,
+            t_g,
+            {"position": r.gt_swivel_rad, "velocity": r.gt_swivel_velocity_radps},
+            names=tp.SWIVEL_JOINTS,
+        )
+        log.write_columns(
+            tp.TRUE_COM,
+            tp.POINT_TYPE,
+            t_g,
+            {f"point.{a}": r.gt_com_m[:, i] for i, a in enumerate("xyz")},
+            frame_id=tp.BASE_FRAME,
+        )
+        mounts = mount_positions_m(r.robot)
+        for i, wheel in enumerate(WHEELS):
+            force = r.gt_contact_force_n[:, i]
+            # Torque: moment of the contact force about the wheel's mount point (0 when the
+            # wheel is off the floor and the point is undefined).
+            arm = np.nan_to_num(r.gt_contact_point_m[:, i] - mounts[i])
+            log.write_columns(
+                tp.contact_wrench_topic(wheel),
+                tp.WRENCH_TYPE,
+                t_g,
+                _wrench_columns(force, np.cross(arm, force)),
+                frame_id=tp.BASE_FRAME,
+            )
+        count += t_g.shape[0] * 8
+    return count
+
+
+def simulate(
+    scenario: Scenario,
+    robot: Robot,
+    controller_config: Any | None,
+    *,
+    duration_s: float,
+    seed: int,
+    out_path: str | Path,
+    progress: Progress | None = None,
+    overwrite: bool = False,
+) -> SimSummary:
+    """Simulate `scenario` and write the MCAP log to out_path.
+
+    controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
+    """
+    controller = None
+    if controller_config is not None and not scenario.open_loop:
+        controller = ClosedLoop(controller_config, robot)
+    record = run_world(
+        scenario, robot, controller, duration_s=duration_s, seed=seed, progress=progress
+    )
+    wall0 = time.perf_counter()
+    messages = write_log(record, out_path, overwrite=overwrite)
+    wall = record.wall_s + time.perf_counter() - wall0
+    xy = record.gt_position_m[:, :2]
+    return SimSummary(
+        out_path=str(out_path),
+        duration_s=duration_s,
+        steps=record.steps,
+        messages=messages,
+        wall_s=wall,
+        steps_per_s=record.steps / wall,
+        real_time_factor=duration_s / wall,
+        tracking_rmse_m=record.tracking_rmse_m,
+        distance_m=float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
+    )
+
+
+class ClosedLoop:
+    """Adapter from `sim.control.controller_step` to the loop's ``step`` call."""
+
+    def __init__(self, config: Any, robot: Robot) -> None:
+        from amr_tool.sim import control
+        from amr_tool.sim.model import ModelParams
+
+        self._control = control
+        self.config = config
+        self.rate_hz = float(config.rate_hz)
+        self.params = ModelParams.from_robot(robot)
+        self.state = control.initial_state(config, self.params)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.config.to_dict())
+
+    def step(
+        self,
+        t_s: float,
+        pose_xy_yaw: np.ndarray,
+        twist_v_w: np.ndarray,
+        mount_force_n: np.ndarray,
+        ref_row: np.ndarray,
+    ) -> np.ndarray:
+        torques, self.state, _ = self._control.controller_step(
+            t_s,
+            pose_xy_yaw,
+            twist_v_w,
+            mount_force_n,
+            ref_row,
+            self.state,
+            self.config,
+            self.params,
+        )
+        return np.asarray(torques, dtype=np.float64)
