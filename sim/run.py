@@ -21,7 +21,7 @@ import numpy as np
 from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
 from amr_tool.sim import sensors
 from amr_tool.sim.scenarios import Scenario
-from amr_tool.sim.world import World, WorldConfig
+from amr_tool.sim.world import World, WorldConfig, cross3
 
 # Logs start at a fixed epoch (2023-11-14T22:13:20Z), so stamps look like a real ROS bag's.
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
@@ -173,7 +173,7 @@ def run_world(
     with World(robot, world_config) as world:
         world.settle(SETTLE_S)
         base = world.base_state()
-        prev_imu_v = base.linear_velocity_world_mps + np.cross(
+        prev_imu_v = base.linear_velocity_world_mps + cross3(
             base.angular_velocity_world_radps, base.map_from_base @ imu_pos
         )
         out["imu_v"].append(prev_imu_v)
@@ -222,7 +222,7 @@ def run_world(
                 out["enc_pos"].append(joints.drive_position_rad)
                 out["enc_eff"].append(torque.copy())
             if due["imu"] and k > 0:
-                v_imu = base.linear_velocity_world_mps + np.cross(
+                v_imu = base.linear_velocity_world_mps + cross3(
                     base.angular_velocity_world_radps, base.map_from_base @ imu_pos
                 )
                 out["imu_t"].append(t)

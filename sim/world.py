@@ -122,6 +122,13 @@ def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors; np.cross costs 15 us a call, this 1 us."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _rot_y(angle: np.ndarray) -> np.ndarray:
     """Stack of rotations about y, shape (n, 3, 3)."""
     c, s = np.cos(angle), np.sin(angle)
@@ -338,7 +345,7 @@ class World:
         w_world = np.array(w)
         offset_world = rot @ self._base_inertial_offset_m
         position = np.array(com) - offset_world
-        v_world = np.array(v_com) - np.cross(w_world, offset_world)
+        v_world = np.array(v_com) - cross3(w_world, offset_world)
         return BaseState(
             position_m=position,
             quat_xyzw=quat_xyzw,
@@ -377,24 +384,41 @@ class World:
 
     def contacts(self) -> Contacts:
         """Floor-on-wheel forces from `getContactPoints`, summed per wheel, in base_link axes."""
-        c = self._client
+        points = self._client.getContactPoints(bodyA=self._body, bodyB=self._plane)
         force_world = np.zeros((6, 3))
-        moment_world = np.zeros((6, 3))  # sum of p x f, for the force-weighted point
         normal_sum = np.zeros(6)
         point_sum = np.zeros((6, 3))
         n_points = np.zeros(6, dtype=np.int64)
-        for pt in c.getContactPoints(bodyA=self._body, bodyB=self._plane):
-            row = self._wheel_row.get(pt[3])
-            if row is None:
-                continue
-            normal = np.array(pt[7])  # on B, pointing towards A (the robot)
-            f = pt[9] * normal + pt[10] * np.array(pt[11]) + pt[12] * np.array(pt[13])
-            p = np.array(pt[6])  # on the floor
-            force_world[row] += f
-            moment_world[row] += np.cross(p, f)
-            normal_sum[row] += pt[9]
-            point_sum[row] += pt[9] * p
-            n_points[row] += 1
+        rows = [self._wheel_row.get(pt[3]) for pt in points]
+        keep = [i for i, row in enumerate(rows) if row is not None]
+        if keep:
+            idx = np.array([rows[i] for i in keep])
+            # Each point: position on the floor (6), normal on B towards the robot (7), normal
+            # force (9), two friction forces (10, 12) along their directions (11, 13).
+            data = np.array(
+                [
+                    (
+                        *points[i][6],
+                        *points[i][7],
+                        points[i][9],
+                        points[i][10],
+                        *points[i][11],
+                        points[i][12],
+                        *points[i][13],
+                    )
+                    for i in keep
+                ]
+            )
+            p, normal, fn = data[:, 0:3], data[:, 3:6], data[:, 6]
+            f = (
+                fn[:, None] * normal
+                + data[:, 7:8] * data[:, 8:11]
+                + data[:, 11:12] * data[:, 12:15]
+            )
+            np.add.at(force_world, idx, f)
+            np.add.at(normal_sum, idx, fn)
+            np.add.at(point_sum, idx, fn[:, None] * p)
+            np.add.at(n_points, idx, 1)
         base = self.base_state()
         rot = base.map_from_base
         with np.errstate(invalid="ignore", divide="ignore"):
