@@ -1,0 +1,172 @@
+"""`simulate` end to end: the log read back with the reader, determinism, sensors at rest."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from amr_tool.datasets import topics as tp
+from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.robot import GRAVITY_MPS2, Payload, parse_robot, thesis_robot
+from amr_tool.sim.run import EPOCH_NS, simulate
+from amr_tool.sim.scenarios import SCENARIOS, Scenario, scenario, stop_and_go
+from amr_tool.sim.urdf import robot_urdf
+
+pytestmark = pytest.mark.sim
+
+
+def _robot():
+    payload = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
+    return thesis_robot().with_payload(payload)
+
+
+def _open_loop_stop_and_go() -> Scenario:
+    # Open loop, so it needs no controller: 1 s standing still, then 1 s driving.
+    base = stop_and_go(speed_mps=0.3, go_s=1.0, stop_s=1.0)
+    segs = (dataclasses.replace(base.segments[1], duration_s=1.0), *base.segments[:2])
+    return dataclasses.replace(base, segments=segs, open_loop=True)
+
+
+@pytest.fixture(scope="session")
+def short_log(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "short.mcap"
+    summary = simulate(
+        _open_loop_stop_and_go(), _robot(), None, duration_s=3.0, seed=11, out_path=out
+    )
+    return summary, read_log(out)
+
+
+def test_log_has_every_topic_at_its_rate(short_log):
+    summary, log = short_log
+    assert not log.damaged and not log.warnings
+    expected = {
+        tp.JOINT_STATES: 100.0,
+        tp.IMU: 200.0,
+        tp.TRUE_ODOM: 100.0,
+        tp.REFERENCE: 100.0,
+        tp.TRUE_CASTERS: 100.0,
+        tp.TRUE_COM: 100.0,
+        **{t: 100.0 for t in tp.MOUNT_WRENCHES},
+        **{t: 100.0 for t in tp.TRUE_CONTACTS},
+    }
+    for topic, rate in expected.items():
+        data = log.topics[topic]
+        assert log.topic_types[topic] == tp.TOPIC_TYPES[topic]
+        np.testing.assert_allclose(np.diff(data.stamp_ns), 1e9 / rate)
+        assert data.stamp_ns[0] >= EPOCH_NS
+    assert summary.messages == sum(len(d) for d in log.topics.values())
+
+
+def test_metadata_reproduces_the_run(short_log):
+    _, log = short_log
+    robot = parse_robot(log.metadata[tp.META_ROBOT]["toml"])
+    assert robot == _robot()
+    scen = Scenario.from_dict(json.loads(log.metadata[tp.META_SCENARIO]["json"]))
+    assert scen == _open_loop_stop_and_go()
+    assert log.metadata[tp.META_RUN]["seed"] == "11"
+    assert log.attachments[tp.URDF_ATTACHMENT].decode() == robot_urdf(robot)
+
+
+def test_imu_at_rest_reads_gravity_and_a_small_bias(short_log):
+    _, log = short_log
+    imu = log.topics[tp.IMU]
+    t = (imu.stamp_ns - EPOCH_NS) * 1e-9
+    still = (t > 0.1) & (t < 1.0)
+    acc = np.column_stack([imu.column(f"linear_acceleration.{a}")[still] for a in "xyz"])
+    gyro = np.column_stack([imu.column(f"angular_velocity.{a}")[still] for a in "xyz"])
+    spec = _robot().sensors.imu
+    # Mean over 180 samples: noise averages to 0.002 m/s^2; bias within 4 sigma of its prior.
+    assert np.linalg.norm(
+        acc.mean(axis=0) - [0, 0, GRAVITY_MPS2]
+    ) < 4 * spec.accel_bias_initial_std_mps2 * np.sqrt(3)
+    assert np.all(np.abs(gyro.mean(axis=0)) < 4 * spec.gyro_bias_initial_std_radps)
+    # The spread is the white noise of the specification (the true body is still).
+    assert gyro.std(axis=0).mean() == pytest.approx(
+        spec.gyro_noise_density_radps_per_sqrthz * np.sqrt(spec.rate_hz), rel=0.2
+    )
+
+
+def test_encoders_are_quantised_and_efforts_are_the_commands(short_log):
+    _, log = short_log
+    js = log.topics[tp.JOINT_STATES]
+    assert js.names == tp.DRIVE_JOINTS
+    step = 2 * np.pi / _robot().sensors.encoders.counts_per_rev
+    counts = js.column("position") / step
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    assert np.abs(js.column("position")[-1]).min() > 0.5  # it drove
+    assert np.any(js.column("effort") != 0)
+
+
+def test_true_com_and_contacts_are_logged(short_log):
+    _, log = short_log
+    from amr_tool.datasets.robot import com_in_base_m, total_mass_kg
+
+    com = np.column_stack([log.topics[tp.TRUE_COM].column(f"point.{a}") for a in "xyz"])
+    np.testing.assert_allclose(com[:50].mean(axis=0), com_in_base_m(_robot()), atol=3e-3)
+    fz = sum(log.topics[t].column("wrench.force.z") for t in tp.TRUE_CONTACTS)
+    assert fz[20:100].mean() == pytest.approx(total_mass_kg(_robot()) * GRAVITY_MPS2, rel=0.005)
+
+
+def test_same_inputs_and_seed_give_identical_messages(tmp_path):
+    def run(path, seed):
+        simulate(
+            scenario("caster_turn_s0"),
+            thesis_robot(),
+            None,
+            duration_s=1.0,
+            seed=seed,
+            out_path=path,
+        )
+        return read_log(path)
+
+    a, b, c = run(tmp_path / "a.mcap", 5), run(tmp_path / "b.mcap", 5), run(tmp_path / "c.mcap", 6)
+    assert a.topics.keys() == b.topics.keys()
+    for topic, da in a.topics.items():
+        db = b.topics[topic]
+        np.testing.assert_array_equal(da.stamp_ns, db.stamp_ns)
+        for col, values in da.columns.items():
+            np.testing.assert_array_equal(values, db.columns[col], err_msg=f"{topic} {col}")
+    # A different seed changes the noise, not the (noise-free) ground truth's existence.
+    assert not np.array_equal(
+        a.topics[tp.IMU].column("angular_velocity.z"), c.topics[tp.IMU].column("angular_velocity.z")
+    )
+
+
+def test_scenarios_round_trip_through_json():
+    for name, make in SCENARIOS.items():
+        s = make()
+        assert Scenario.from_dict(json.loads(s.to_json())) == s, name
+        assert s.duration_s > 0
+
+
+def test_scenario_reference_integrates_the_twist_exactly_on_a_circle():
+    s = scenario("circle")
+    t = np.arange(0, s.duration_s, 1e-3)
+    ref = s.reference(t)
+    # Independent: after the run-in the path is a circle of radius v / w around (x1, y1 + R).
+    r = s.params["radius_m"]
+    on = t > 2.0 + s.ramp_s
+    x1 = ref["x_m"][np.searchsorted(t, 2.0 + s.ramp_s)]
+    y1 = ref["y_m"][np.searchsorted(t, 2.0 + s.ramp_s)]
+    yaw1 = ref["yaw_rad"][np.searchsorted(t, 2.0 + s.ramp_s)]
+    cx, cy = x1 - r * np.sin(yaw1), y1 + r * np.cos(yaw1)
+    dist = np.hypot(ref["x_m"][on] - cx, ref["y_m"][on] - cy)
+    np.testing.assert_allclose(dist, r, atol=1e-5)
+
+
+def test_twist_and_waypoint_csvs(tmp_path):
+    twist = tmp_path / "twist.csv"
+    twist.write_text("t_s,speed_mps,yaw_rate_radps\n0,0.5,0\n2,0.5,0.5\n")
+    s = scenario(f"twist:{twist}")
+    v, w = s.twist(np.array([1.0, 2.9]))
+    np.testing.assert_allclose([v[0], w[1]], [0.5, 0.5])
+    way = tmp_path / "way.csv"
+    way.write_text("x_m,y_m\n0,0\n1,0\n1,1\n")
+    s = scenario(f"waypoints:{way}")
+    t = np.arange(0, s.duration_s + 1e-9, 1e-3)
+    ref = s.reference(t)
+    assert ref["x_m"][-1] == pytest.approx(1.0, abs=2e-3)
+    assert ref["y_m"][-1] == pytest.approx(1.0, abs=2e-3)
