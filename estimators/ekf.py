@@ -833,7 +833,7 @@ def run(
         m["trajectory"] = metrics.compare_trajectories(
             {"ekf": filt, "smoother": smooth, "dead_reckoning": dr},
             inputs.true_odom,
-            alignment="origin",
+            alignments=("origin", "se2"),
         )
     return EstimatorResult(
         name="ekf",

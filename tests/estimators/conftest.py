@@ -60,7 +60,6 @@ def make_run(
     # Brownian v and omega around a gentle mean, clipped: a robot that drives and turns.
     v = 0.5 + np.cumsum(rng.normal(0, np.sqrt(accel_psd * dt), n))
     w = np.cumsum(rng.normal(0, np.sqrt(yaw_accel_psd * dt), n))
-    v[0] = w[0] = 0.0
     # Exact arc integration with v, w held over each 1 ms step.
     yaw = np.concatenate([[0.0], np.cumsum(w[:-1] * dt)])
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -127,6 +126,7 @@ def make_run(
     )
 
 
-@pytest.fixture
-def synthetic() -> Callable[..., SyntheticRun]:
+@pytest.fixture(name="make_run", scope="session")
+def make_run_fixture() -> Callable[..., SyntheticRun]:
+    """The `make_run` function (conftest modules cannot be imported by name)."""
     return make_run
