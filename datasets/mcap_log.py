@@ -64,6 +64,8 @@ _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian, no options
 _MAX_CHUNK_BYTES = 16 * 1024 * 1024  # uncompressed; bounds writer memory at high rates
 _MAX_UNCOMPRESSED = 1 << 31  # a chunk claiming more than this is treated as damaged
 _NS = 1_000_000_000
+_BATCH_BYTES = 8 * 1024 * 1024  # decompressed chunk data walked and gathered at once
+_ZSTD_D = zstandard.ZstdDecompressor()
 
 _REC = struct.Struct("<BQ")
 _MSG_HDR = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish_time
@@ -280,14 +282,23 @@ def _probe(msgtype: str, payload: bytes) -> _Layout | None:
 
 
 def _decode_rows(layout: _Layout, rows: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Stamps (int64 ns) and float64 columns of (N, size) payload rows of one layout."""
-    sec = np.ascontiguousarray(rows[:, 4:8]).view("<i4")[:, 0].astype(np.int64)
-    nsec = np.ascontiguousarray(rows[:, 8:12]).view("<u4")[:, 0].astype(np.int64)
+    """Stamps (int64 ns) and float64 columns of (N, >= size) payload rows of one layout."""
+    n = len(rows)
+    stamp = np.ascontiguousarray(rows[:, 4:12])
+    sec = stamp[:, :4].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec = stamp[:, 4:].copy().view("<u4")[:, 0].astype(np.int64)
+    blocks = [
+        (off, np.ascontiguousarray(rows[:, off : off + 8 * count]).view("<f8").reshape(n, count))
+        for off, count in layout.runs
+    ]
     columns: dict[str, np.ndarray] = {}
     for c in layout.columns:
-        block = np.ascontiguousarray(rows[:, c.offset : c.offset + 8 * c.width])
-        values = block.view("<f8").astype(np.float64, copy=False)
-        values = values.reshape(len(rows), c.width)
+        if c.width == 0:
+            columns[c.name] = np.zeros((n, 0))
+            continue
+        off, block = next((o, b) for o, b in blocks if o <= c.offset < o + 8 * b.shape[1])
+        j = (c.offset - off) // 8
+        values = block[:, j : j + c.width].astype(np.float64)  # a contiguous copy
         columns[c.name] = values if c.is_array else values[:, 0]
     return sec * _NS + nsec, columns
 
@@ -331,6 +342,7 @@ class LogWriter:
                 f"Cannot write log {self.path}: directory {self.path.parent} is missing."
             )
         self._compression = compression
+        self._zstd = zstandard.ZstdCompressor(level=3)
         self._interval_ns = round(chunk_interval_s * _NS)
         self._f = open(self.partial_path, "wb")
         self._closed = False
@@ -592,9 +604,7 @@ class LogWriter:
             if c.width == 0:
                 continue
             value = columns.get(c.name, defaults.get(c.name, 0.0))
-            block = np.broadcast_to(
-                np.asarray(value, dtype="<f8").reshape(-1, c.width), (n, c.width)
-            )
+            block = _column_block(topic, c, value, n)
             payload[:, c.offset : c.offset + 8 * c.width] = (
                 np.ascontiguousarray(block).view(np.uint8).reshape(n, 8 * c.width)
             )
@@ -735,7 +745,7 @@ class LogWriter:
     ) -> None:
         """One chunk record and its message index records; `indexes` holds (t, offset) u64 pairs."""
         if self._compression == "zstd":
-            packed = zstandard.ZstdCompressor(level=3).compress(data)
+            packed = self._zstd.compress(data)
         elif self._compression == "lz4":
             packed = lz4.frame.compress(data)
         else:
@@ -832,6 +842,21 @@ class LogWriter:
                 summary_crc=crc,
             )
         )
+
+
+def _column_block(topic: str, c: _Column, value: Any, n: int) -> np.ndarray:
+    """A column value as (n, width) float64: a scalar, one row for all, or one per message."""
+    arr = np.asarray(value, dtype="<f8")
+    if arr.ndim == 0 or arr.shape == (c.width,):
+        arr = arr.reshape(-1 if arr.ndim else 1)
+        return np.broadcast_to(
+            arr if arr.size == c.width else np.full(c.width, arr[0]), (n, c.width)
+        )
+    if arr.shape == (n,) and c.width == 1 and not c.is_array:
+        return arr.reshape(n, 1)
+    if arr.shape == (n, c.width):
+        return arr
+    raise ValueError(f"{topic}: column {c.name} has shape {arr.shape}; expected ({n}, {c.width})")
 
 
 def run_metadata(*, seed: int | None, created_by: str) -> dict[str, str]:
@@ -996,6 +1021,19 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
     size = len(mm)
     loose = _RecordCollector()
     pos = len(MAGIC)
+    pending: list[bytes] = []
+    pending_bytes = pending_pos = 0
+
+    def flush() -> None:
+        nonlocal pending_bytes
+        if pending:
+            data = pending[0] if len(pending) == 1 else b"".join(pending)
+            pending.clear()
+            pending_bytes = 0
+            batch = _walk_chunk(data, pending_pos, state)
+            if batch is not None:
+                on_batch(*batch)
+
     while True:
         if pos + 9 > size:
             if pos < size:
@@ -1021,13 +1059,24 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
         if op == Opcode.MESSAGE:
             loose.add_record(mm, body, length)
         elif op == Opcode.CHUNK:
-            _read_chunk(mm, body, end, pos, state, on_batch)
+            data = _read_chunk(mm, body, end, pos, state)
+            if data is not None:
+                if not pending:
+                    pending_pos = pos
+                pending.append(data)
+                pending_bytes += len(data)
+                # Chunk record sections are record sequences: joined, they walk as one.
+                if pending_bytes >= _BATCH_BYTES:
+                    flush()
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
             state.complete = True
             break
         else:
+            if op in (Opcode.SCHEMA, Opcode.CHANNEL):
+                flush()  # pending chunks came before this definition
             _control_record(op, mm, body, end, pos, state)
         pos = end
+    flush()
     if loose.ch:
         view = np.frombuffer(mm, dtype=np.uint8)
         batch = loose.batch(view)
@@ -1118,9 +1167,8 @@ def _add_channel(cur: _Cursor, state: _FileState) -> None:
     )
 
 
-def _read_chunk(
-    mm: mmap.mmap, body: int, end: int, pos: int, state: _FileState, on_batch: _OnBatch
-) -> None:
+def _read_chunk(mm: mmap.mmap, body: int, end: int, pos: int, state: _FileState) -> bytes | None:
+    """The verified, decompressed records of the chunk at `pos`, or None (damage noted)."""
     cur = _Cursor(mm, body, end)
     try:
         cur.u64()
@@ -1133,22 +1181,20 @@ def _read_chunk(
     except _Malformed:
         state.bad_chunks += 1
         state.damage(f"the chunk at byte {pos} has a malformed header; skipped")
-        return
+        return None
     state.chunks += 1
     if uncompressed_size > _MAX_UNCOMPRESSED:
         state.bad_chunks += 1
         state.damage(
             f"the chunk at byte {pos} claims {uncompressed_size} uncompressed bytes; skipped"
         )
-        return
-    packed = mm[start : start + n]
+        return None
+    packed = memoryview(mm)[start : start + n]
     try:
         if compression == "":
-            data = packed
+            data = bytes(packed)
         elif compression == "zstd":
-            data = zstandard.ZstdDecompressor().decompress(
-                packed, max_output_size=max(uncompressed_size, 1)
-            )
+            data = _ZSTD_D.decompress(packed, max_output_size=max(uncompressed_size, 1))
         elif compression == "lz4":
             data = lz4.frame.decompress(packed)
         else:
@@ -1157,29 +1203,51 @@ def _read_chunk(
                 f"the chunk at byte {pos} uses compression '{compression}', which amr-tool "
                 "cannot decompress (it reads zstd, lz4 and none); skipped"
             )
-            return
+            return None
     except (zstandard.ZstdError, RuntimeError, ValueError) as exc:
         state.bad_chunks += 1
         state.damage(f"the chunk at byte {pos} does not decompress ({exc}); skipped")
-        return
+        return None
+    finally:
+        packed.release()
     if len(data) != uncompressed_size:
         state.bad_chunks += 1
         state.damage(
             f"the chunk at byte {pos} decompresses to {len(data)} bytes, not the "
             f"{uncompressed_size} it declares; skipped"
         )
-        return
+        return None
     if crc != 0 and zlib.crc32(data) != crc:
         state.bad_chunks += 1
         state.damage(f"the chunk at byte {pos} fails its CRC check (corrupted); skipped")
-        return
-    batch = _walk_chunk(data, pos, state)
-    if batch is not None:
-        on_batch(*batch)
+        return None
+    return data
+
+
+_RUN_PROBE = 16  # equal-sized message records checked before trying a vectorised run
+
+
+def _equal_run(buf: np.ndarray, p: int, stride: int, length: int, m: int) -> int:
+    """How many records from p on are messages of the same length (doubling checks)."""
+    run, k = 0, _RUN_PROBE
+    while run < m:
+        k = min(k, m - run)
+        block = buf[p + run * stride : p + (run + k) * stride].reshape(k, stride)
+        ok = block[:, 0] == Opcode.MESSAGE
+        ok &= np.ascontiguousarray(block[:, 1:9]).view("<u8")[:, 0] == length
+        if not ok.all():
+            return run + int(np.argmin(ok))
+        run += k
+        k *= 2
+    return run
 
 
 def _walk_chunk(data: bytes, pos: int, state: _FileState) -> _Batch | None:
-    """Message records of one decompressed chunk; schema/channel records are registered."""
+    """Message records of decompressed chunk data; schema/channel records are registered.
+
+    Runs of equal-sized message records (what the bulk writer produces) are sliced with
+    numpy; everything else is walked record by record.
+    """
     n = len(data)
     buf = np.frombuffer(data, dtype=np.uint8)
     parts: list[tuple[np.ndarray, ...]] = []
@@ -1190,25 +1258,21 @@ def _walk_chunk(data: bytes, pos: int, state: _FileState) -> _Batch | None:
         end = p + 9 + length
         if end > n:
             state.damage(
-                f"the chunk at byte {pos} holds a record overrunning the chunk; rest skipped"
+                f"the chunk data from byte {pos} holds a record overrunning it; rest skipped"
             )
             break
         if op == Opcode.MESSAGE and length >= 22:
             stride = 9 + length
             m = (n - p) // stride
-            if m >= 16:  # a run of equal-sized message records: check and slice vectorised
-                heads = p + stride * np.arange(m)
-                same = buf[heads] == Opcode.MESSAGE
-                lens = buf[heads[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0]
-                same &= lens == length
-                run = int(np.argmin(same)) if not same.all() else m
-                heads = heads[:run]
-                cid = buf[heads[:, None] + np.arange(9, 11)].copy().view("<u2")[:, 0]
-                t = buf[heads[:, None] + np.arange(15, 23)].copy().view("<u8")[:, 0]
+            run = _equal_run(buf, p, stride, length, m) if m >= _RUN_PROBE else 0
+            if run >= _RUN_PROBE:
+                block = buf[p : p + run * stride].reshape(run, stride)
+                cid = np.ascontiguousarray(block[:, 9:11]).view("<u2")[:, 0]
+                t = np.ascontiguousarray(block[:, 15:23]).view("<u8")[:, 0]
                 parts.append(
                     (
                         cid.astype(np.int64),
-                        heads + 31,
+                        p + 31 + stride * np.arange(run, dtype=np.int64),
                         np.full(run, length - 22, dtype=np.int64),
                         t.astype(np.int64),
                     )
@@ -1346,13 +1410,13 @@ def _decode_fast(
         layout = _probe(msgtype, rows[todo[0]].tobytes())
         if layout is None:
             return parts, todo
-        sub = rows[todo]
-        width = layout.size
-        match = (
-            sub[:, layout.const_idx] == np.frombuffer(layout.template, np.uint8)[layout.const_idx]
-        ).all(axis=1)
-        idx = todo[match]
-        stamp, columns = _decode_rows(layout, rows[idx, :width])
+        everything = len(todo) == len(rows)
+        sub = rows if everything else rows[todo]
+        expected = np.frombuffer(layout.template, np.uint8)[layout.const_idx]
+        match = (sub[:, layout.const_idx] == expected).all(axis=1)
+        all_match = bool(match.all())
+        idx = todo if all_match else todo[match]
+        stamp, columns = _decode_rows(layout, sub if all_match else sub[match])
         parts.append(
             _Decoded(
                 log_time_ns=times[idx],
