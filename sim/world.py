@@ -10,7 +10,9 @@ vectors in base_link axes unless the name says `world`.
 
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
 import tempfile
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -144,6 +146,23 @@ def _rot_z(angle: np.ndarray) -> np.ndarray:
     return out
 
 
+def _quiet_client() -> bullet_client.BulletClient:
+    """A DIRECT client; pybullet's C banner ("argv[0]=", "build time") would land on stdout,
+    which belongs to the command's output, so it goes to /dev/null."""
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+            libc.fflush(None)
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return client
+
+
 class World:
     """The robot on a flat floor.
 
@@ -157,7 +176,7 @@ class World:
         self.robot = robot
         self.config = config or WorldConfig()
         self.urdf = robot_urdf(robot)
-        self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self._client = _quiet_client()
         c = self._client
         c.resetSimulation()
         c.setGravity(0.0, 0.0, -GRAVITY_MPS2)

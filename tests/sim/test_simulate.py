@@ -170,3 +170,43 @@ def test_twist_and_waypoint_csvs(tmp_path):
     ref = s.reference(t)
     assert ref["x_m"][-1] == pytest.approx(1.0, abs=2e-3)
     assert ref["y_m"][-1] == pytest.approx(1.0, abs=2e-3)
+
+
+def _cli(args, capsys):
+    from amr_tool.cli.main import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+        raise SystemExit(0)
+    captured = capsys.readouterr()
+    return exc.value.code, captured.out, captured.err
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--scenario", "nope"], "Known: circle"),
+        (["--scenario", "circle", "--payload-at", "0.4,0.2"], "without --payload-kg"),
+        (["--scenario", "circle", "--payload-kg", "20", "--payload-at", "3,0"], "off the tray"),
+        (["--scenario", "circle", "--payload-kg", "20", "--payload-at", "0.4"], "X,Y"),
+        (["--scenario", "circle", "--duration", "-1"], "positive"),
+    ],
+)
+def test_cli_rejects_bad_options_with_one_paragraph(tmp_path, capsys, args, needle):
+    code, _, err = _cli(["simulate", *args, "-o", str(tmp_path / "x.mcap")], capsys)
+    assert code == 2
+    assert needle in err and err.count("\n") == 1
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_cli_simulates_and_prints_one_summary_line(tmp_path, capsys):
+    out = tmp_path / "cli.mcap"
+    args = ["simulate", "--scenario", "caster_turn_s0", "--duration", "0.5", "--seed", "3"]
+    args += ["--payload-kg", "10", "--payload-at", "0.2,-0.1", "-o", str(out)]
+    code, stdout, err = _cli(args, capsys)
+    assert code == 0, err
+    assert stdout.count("\n") == 1 and "caster_turn_s0" in stdout
+    assert "simulating" in err  # the progress bar (its label off a terminal), on stderr
+    log = read_log(out)
+    robot = parse_robot(log.metadata[tp.META_ROBOT]["toml"])
+    assert robot.payload is not None and robot.payload.position_m == (0.2, -0.1)
