@@ -56,6 +56,8 @@ from amr_tool.datasets.robot import (
 )
 
 TIMELINE = "time"
+DEFAULT_PORT = 9876  # the viewer's gRPC port (rerun's default)
+DEFAULT_WEB_PORT = 9090  # the web viewer's HTTP port (rerun's default)
 TRAJECTORY_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad")
 COM_COLUMNS = ("t_ns", "x_m", "y_m", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2")
 TRAJECTORY_COLORS: dict[str, tuple[int, int, int]] = {
@@ -105,12 +107,14 @@ class RecordingInputs:
     pose_source : trajectory that moves the 3D robot; None picks truth, then ekf, then the first.
     wheel_angles : t_ns, right_drive_rad, left_drive_rad (see `drive_column`).
     caster_angles : source ("measured", "thesis", "exact", ...) -> t_ns + `caster_column`s.
-    caster_source : source that swivels the 3D casters; None picks measured, then the first.
+    caster_source : source that swivels the 3D casters; None picks measured, then exact, then the
+        first.
     com_estimate : t_ns, x_m, y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2 (base_link, plane).
     com_true_m : true CoM (x, y) in base_link; None derives it from `robot` (its payload).
     wheel_loads_n : t_ns + `load_column`s.  dissipative_n : t_ns + `dissipative_columns`.
     series : panel path ("ekf/nees_nis"; the first part names the tab) -> t_ns + one column per
-        series. Columns ending in _lower, _upper, _bound, _lo or _hi are drawn grey (bounds).
+        series. Columns ending in _lower, _upper, _bound, _lo or _hi are drawn grey (bounds). A
+        path nested under another ("ekf/error_x/smoother") joins that panel with its own stamps.
     t0_ns : origin of the `time` timeline; None takes the earliest t_ns of all inputs.
     """
 
@@ -163,7 +167,7 @@ class RecordingInputs:
 
     @property
     def chosen_caster_source(self) -> str | None:
-        return _choose(self.caster_source, self.caster_angles, ("measured", "truth"))
+        return _choose(self.caster_source, self.caster_angles, ("measured", "truth", "exact"))
 
     def earliest_ns(self) -> int | None:
         frames = [
@@ -268,6 +272,12 @@ def viewer_command(
     if port is not None:
         cmd += ["--port", str(port)]
     return cmd
+
+
+def web_viewer_url(*, port: int | None = None, web_port: int | None = None) -> str:
+    """Address of the page `viewer_command(..., web=True)` serves, with its data source."""
+    grpc = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port or DEFAULT_PORT}%2Fproxy"
+    return f"http://127.0.0.1:{web_port or DEFAULT_WEB_PORT}/?url={grpc}"
 
 
 # --- internals ----------------------------------------------------------------------------
@@ -433,7 +443,9 @@ class _Logger:
             panels.append("forces/vertical_loads")
         if i.dissipative_n is not None:
             panels.append("forces/dissipative")
-        panels += [p if "/" in p else f"{p}/{p}" for p in i.series]
+        keys = [p if "/" in p else f"{p}/{p}" for p in i.series]
+        # A panel nested under another one is drawn in that one's view.
+        panels += [p for p in keys if not any(p.startswith(f"{q}/") for q in keys)]
         return panels
 
     def log_all(self) -> None:

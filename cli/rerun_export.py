@@ -1,0 +1,326 @@
+"""From a log's topics and the estimators' results to `RecordingInputs` (the rerun recording).
+
+Everything here is plain numpy and pandas; rerun itself is only in datasets/rerun_recording.py.
+What comes from where:
+
+- log topics: truth (`/ground_truth/odom`), reference, a robot's own odometry, drive-wheel and
+  true caster angles, mount-wrench vertical loads, true contact loads, the true CoM, drive
+  torques (JointState effort), and the tracking error of truth against the reference;
+- ekf: filter, smoother and dead-reckoning trajectories (moved onto the truth's first pose for
+  display, the metrics' "origin" alignment), their errors against the truth with the filter's
+  3-sigma band, and the NIS per sensor with its two-sided 95 % chi-square bounds (and a
+  per-sample `nees` column, if the filter table ever carries one);
+- caster: the thesis and exact predictions beside the measured angles;
+- any other estimator: every numeric column of every table with a `t_ns`, one panel per table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import pandas as pd
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.logdata import TopicData
+from amr_tool.datasets.rerun_recording import (
+    RecordingInputs,
+    caster_column,
+    drive_column,
+    load_column,
+)
+from amr_tool.datasets.robot import CASTERS, DRIVE_WHEELS, WHEELS, Robot
+from amr_tool.estimators import metrics
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+
+NIS_PROBABILITY = 0.95  # two-sided band of the NIS / NEES panels
+SIGMA_BAND = 3.0  # the filter's +-k sigma band around its error
+_KNOWN = {"ekf", "caster"}
+
+
+def recording_inputs_from_log(
+    inputs: AnalysisInputs, *, robot: Robot | None = None
+) -> RecordingInputs:
+    """What the log alone shows. `robot` is used when the log carries none."""
+    return recording_inputs_from_results(inputs, {}, None, robot=robot)
+
+
+def recording_inputs_from_results(
+    inputs: AnalysisInputs,
+    results: Mapping[str, EstimatorResult],
+    motion: pd.DataFrame | None = None,
+    *,
+    robot: Robot | None = None,
+) -> RecordingInputs:
+    """The recording of one analysis: the log's topics plus every estimator's tables.
+
+    results : estimator name -> its result (skipped ones are ignored).
+    motion : the motion estimate the estimators were given (t_ns, x_m, y_m, yaw_rad, ...);
+        shown as trajectory "motion" when no EKF trajectory is there.
+    robot : used when `inputs.robot` is None; one of the two is required.
+    """
+    chosen = inputs.robot if inputs.robot is not None else robot
+    if chosen is None:
+        raise ValueError("a recording needs a robot description (inputs.robot or robot=)")
+    ran = {name: r for name, r in results.items() if r.skipped is None}
+
+    trajectories: dict[str, pd.DataFrame] = {}
+    truth = _planar_frame(inputs.true_odom) if inputs.true_odom is not None else None
+    if inputs.reference is not None:
+        trajectories["reference"] = _planar_frame(inputs.reference)
+    if truth is not None:
+        trajectories["truth"] = truth
+    if inputs.wheel_odom is not None:
+        trajectories["wheel_odom"] = _planar_frame(inputs.wheel_odom)
+    series: dict[str, pd.DataFrame] = {}
+    if truth is not None and "reference" in trajectories:
+        series["controller/tracking_error"] = tracking_error(trajectories["reference"], truth)
+    if inputs.joint_states is not None and len(inputs.joint_states.columns.get("effort", ())) > 0:
+        series["controller/torques"] = _joint_frame(
+            inputs.joint_states,
+            "effort",
+            {f"{w.label}_torque_nm": topics.drive_joint(w) for w in DRIVE_WHEELS},
+        )
+    if inputs.true_contacts:
+        series["truth/contact_loads"] = _wrench_z(inputs.true_contacts)
+
+    caster_angles: dict[str, pd.DataFrame] = {}
+    if inputs.true_casters is not None:
+        caster_angles["measured"] = _joint_frame(
+            inputs.true_casters,
+            "position",
+            {caster_column(w): topics.swivel_joint(w) for w in CASTERS},
+        )
+
+    if "ekf" in ran:
+        _add_ekf(ran["ekf"], truth, trajectories, series)
+    elif motion is not None and {"x_m", "y_m", "yaw_rad"} <= set(motion.columns):
+        trajectories["motion"] = _align_to(motion[["t_ns", "x_m", "y_m", "yaw_rad"]], truth)
+    if "caster" in ran and "angles" in ran["caster"].tables:
+        _add_caster(ran["caster"].tables["angles"], caster_angles)
+    for name, result in ran.items():
+        if name not in _KNOWN:
+            for table, df in result.tables.items():
+                frame = _numeric_series(df)
+                if frame is not None:
+                    series[f"{name}/{table}"] = frame
+
+    com_true = None
+    if inputs.true_com is not None and len(inputs.true_com) > 0:
+        com_true = (
+            float(np.nanmedian(inputs.true_com.column("point.x"))),
+            float(np.nanmedian(inputs.true_com.column("point.y"))),
+        )
+    return RecordingInputs(
+        robot=chosen,
+        trajectories=trajectories,
+        wheel_angles=(
+            _joint_frame(
+                inputs.joint_states,
+                "position",
+                {drive_column(w): topics.drive_joint(w) for w in DRIVE_WHEELS},
+            )
+            if inputs.joint_states is not None
+            else None
+        ),
+        caster_angles=caster_angles,
+        com_true_m=com_true,
+        wheel_loads_n=_wrench_z(inputs.mount_wrenches) if inputs.mount_wrenches else None,
+        dissipative_n=None,
+        series=series,
+    )
+
+
+# --- pieces -------------------------------------------------------------------------------
+
+
+def _planar_frame(odom: TopicData) -> pd.DataFrame:
+    p = metrics.Planar.from_odometry(odom)
+    return pd.DataFrame({"t_ns": p.t_ns, "x_m": p.x_m, "y_m": p.y_m, "yaw_rad": p.yaw_rad})
+
+
+def _joint_frame(data: TopicData, path: str, columns: Mapping[str, str]) -> pd.DataFrame:
+    """t_ns + the named joints' `path` values (missing joints are left out)."""
+    out = {"t_ns": data.stamp_ns.astype(np.int64)}
+    for column, joint in columns.items():
+        if joint in data.names:
+            out[column] = data.joint(path, joint)
+    return pd.DataFrame(out)
+
+
+def _on_stamps(t_ns: np.ndarray, data: TopicData, path: str) -> np.ndarray:
+    """`data`'s column on the stamps `t_ns`: as is when they match, else interpolated."""
+    values = data.column(path)
+    if data.stamp_ns.shape == t_ns.shape and np.array_equal(data.stamp_ns, t_ns):
+        return values
+    order = np.argsort(data.stamp_ns, kind="stable")
+    base = t_ns[0]
+    return np.interp(
+        (t_ns - base).astype(float), (data.stamp_ns[order] - base).astype(float), values[order]
+    )
+
+
+def _wrench_z(wrenches: Mapping[object, TopicData]) -> pd.DataFrame:
+    """t_ns (the first wheel's) + `load_column` per wheel: wrench.force.z in N."""
+    present = [w for w in WHEELS if w in wrenches]
+    t_ns = wrenches[present[0]].stamp_ns.astype(np.int64)
+    out = {"t_ns": t_ns}
+    for w in present:
+        out[load_column(w)] = _on_stamps(t_ns, wrenches[w], "wrench.force.z")
+    return pd.DataFrame(out)
+
+
+def tracking_error(reference: pd.DataFrame, actual: pd.DataFrame) -> pd.DataFrame:
+    """Kanayama's tracking error on the reference's stamps, in the actual robot's frame.
+
+    e_x, e_y = R(-yaw) (p_ref - p); e_yaw = wrap(yaw_ref - yaw). Stamps outside the actual
+    trajectory's span are dropped.
+    """
+    assoc = metrics.associate(
+        metrics.Planar.from_frame(reference), metrics.Planar.from_frame(actual)
+    )
+    ref, act = assoc.est, assoc.ref
+    dx, dy = ref[:, 0] - act[:, 0], ref[:, 1] - act[:, 1]
+    c, s = np.cos(act[:, 2]), np.sin(act[:, 2])
+    return pd.DataFrame(
+        {
+            "t_ns": assoc.t_ns,
+            "e_x_m": c * dx + s * dy,
+            "e_y_m": -s * dx + c * dy,
+            "e_yaw_rad": metrics.wrap_angle(ref[:, 2] - act[:, 2]),
+        }
+    )
+
+
+def _origin_transform(est: pd.DataFrame, truth: pd.DataFrame) -> tuple[float, np.ndarray] | None:
+    """SE(2) (yaw, t) moving `est`'s first pose inside the truth's span onto the truth's."""
+    assoc = metrics.associate(metrics.Planar.from_frame(est), metrics.Planar.from_frame(truth))
+    if len(assoc.t_ns) == 0:
+        return None
+    e0, r0 = assoc.est[0], assoc.ref[0]
+    yaw = float(r0[2] - e0[2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    return yaw, r0[:2] - np.array([c * e0[0] - s * e0[1], s * e0[0] + c * e0[1]])
+
+
+def _align_to(est: pd.DataFrame, truth: pd.DataFrame | None) -> pd.DataFrame:
+    out = est[["t_ns", "x_m", "y_m", "yaw_rad"]].copy()
+    if truth is None:
+        return out
+    transform = _origin_transform(out, truth)
+    if transform is None:
+        return out
+    moved = metrics.apply_se2(out[["x_m", "y_m", "yaw_rad"]].to_numpy(float), *transform)
+    out["x_m"], out["y_m"], out["yaw_rad"] = (
+        moved[:, 0],
+        moved[:, 1],
+        metrics.wrap_angle(moved[:, 2]),
+    )
+    return out
+
+
+def _add_ekf(
+    result: EstimatorResult,
+    truth: pd.DataFrame | None,
+    trajectories: dict[str, pd.DataFrame],
+    series: dict[str, pd.DataFrame],
+) -> None:
+    from scipy.stats import chi2
+
+    from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor
+
+    names = {"filter": "ekf", "smoother": "smoother", "dead_reckoning": "dead_reckoning"}
+    aligned: dict[str, pd.DataFrame] = {}
+    for table, name in names.items():
+        df = result.tables.get(table)
+        if df is not None and len(df) and {"x_m", "y_m", "yaw_rad"} <= set(df.columns):
+            aligned[name] = trajectories[name] = _align_to(df, truth)
+    filt = result.tables.get("filter")
+    if truth is not None and aligned:
+        _add_errors(aligned, filt, truth, series)
+    if filt is None or "nis" not in filt.columns:
+        return
+    lo_p, hi_p = (1 - NIS_PROBABILITY) / 2, (1 + NIS_PROBABILITY) / 2
+    if "kind" in filt.columns:
+        for sensor in Sensor:
+            rows = filt[filt["kind"].to_numpy() == int(sensor)]
+            if len(rows) == 0:
+                continue
+            dof = MEASUREMENT_DOF[sensor]
+            series[f"ekf/nis_{sensor.name.lower()}"] = pd.DataFrame(
+                {
+                    "t_ns": rows["t_ns"].to_numpy(np.int64),
+                    "nis": rows["nis"].to_numpy(float),
+                    "nis_lower": np.full(len(rows), chi2.ppf(lo_p, dof)),
+                    "nis_upper": np.full(len(rows), chi2.ppf(hi_p, dof)),
+                }
+            )
+    if "nees" in filt.columns:
+        dof = len(result.metrics.get("nees", {}).get("components", ("x", "y", "yaw")))
+        series["ekf/nees"] = pd.DataFrame(
+            {
+                "t_ns": filt["t_ns"].to_numpy(np.int64),
+                "nees": filt["nees"].to_numpy(float),
+                "nees_lower": np.full(len(filt), chi2.ppf(lo_p, dof)),
+                "nees_upper": np.full(len(filt), chi2.ppf(hi_p, dof)),
+            }
+        )
+
+
+def _add_errors(
+    aligned: Mapping[str, pd.DataFrame],
+    filt: pd.DataFrame | None,
+    truth: pd.DataFrame,
+    series: dict[str, pd.DataFrame],
+) -> None:
+    """Per axis: each estimate minus the truth (map axes), the filter's +-k sigma band beside it.
+
+    Panel `ekf/error_<axis>` holds the filter; the others are nested below it
+    (`ekf/error_<axis>/<name>`), so they share its view with their own stamps.
+    """
+    ref = metrics.Planar.from_frame(truth)
+    for name, df in aligned.items():
+        assoc = metrics.associate(metrics.Planar.from_frame(df), ref)
+        for i, (axis, unit) in enumerate((("x", "m"), ("y", "m"), ("yaw", "rad"))):
+            err = assoc.est[:, i] - assoc.ref[:, i]
+            frame = pd.DataFrame(
+                {"t_ns": assoc.t_ns, f"{name}_{unit}": metrics.wrap_angle(err) if i == 2 else err}
+            )
+            std = f"{('x_m', 'y_m', 'yaw_rad')[i]}_std"
+            if name == "ekf" and filt is not None and std in filt.columns:
+                t = filt["t_ns"].to_numpy(np.int64)
+                inside = (t >= ref.t_ns[0]) & (t <= ref.t_ns[-1])  # the rows `associate` keeps
+                band = SIGMA_BAND * filt[std].to_numpy(float)[inside]
+                frame[f"{name}_{unit}_upper"], frame[f"{name}_{unit}_lower"] = band, -band
+            key = f"ekf/error_{axis}" if name == "ekf" else f"ekf/error_{axis}/{name}"
+            series[key] = frame
+
+
+def _add_caster(angles: pd.DataFrame, caster_angles: dict[str, pd.DataFrame]) -> None:
+    t_ns = angles["t_ns"].to_numpy(np.int64)
+    for model in ("thesis", "exact", "measured"):
+        if model == "measured" and "measured" in caster_angles:
+            continue  # the log's own angles, at their full rate
+        cols = {caster_column(w): f"{w.label}_{model}_rad" for w in CASTERS}
+        present = {k: v for k, v in cols.items() if v in angles.columns}
+        if present:
+            caster_angles[model] = pd.DataFrame(
+                {"t_ns": t_ns} | {k: angles[v].to_numpy(float) for k, v in present.items()}
+            )
+
+
+def _numeric_series(df: pd.DataFrame) -> pd.DataFrame | None:
+    if "t_ns" not in df.columns or len(df) == 0:
+        return None
+    numeric = [
+        c
+        for c in df.columns
+        if c != "t_ns"
+        and pd.api.types.is_numeric_dtype(df[c])
+        and not pd.api.types.is_bool_dtype(df[c])
+    ]
+    if not numeric:
+        return None
+    return pd.DataFrame(
+        {"t_ns": df["t_ns"].to_numpy(np.int64)} | {c: df[c].to_numpy(float) for c in numeric}
+    )

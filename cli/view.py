@@ -1,0 +1,146 @@
+"""`amr-tool view LOG|RRD`: open a recording in the rerun viewer, making one from a log first."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import click
+
+from amr_tool.errors import AmrToolError, UsageError
+
+if TYPE_CHECKING:
+    from amr_tool.datasets.rerun_recording import RecordingSummary
+
+RRD_MAGIC = b"RRF"  # every .rrd starts with RRF0 / RRF2 (0.41 writes RRF2)
+MCAP_MAGIC = b"\x89MCAP"
+
+
+@click.command("view")
+@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead of the native one."
+)
+@click.option(
+    "--port",
+    type=click.IntRange(1, 65535),
+    default=None,
+    help="Port the viewer serves the recording on (gRPC; rerun's default 9876).",
+)
+@click.option(
+    "--web-port",
+    type=click.IntRange(1, 65535),
+    default=None,
+    help="With --web: HTTP port of the viewer page (rerun's default 9090).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="For a log: where to write its recording (default: beside the log, suffix .rrd).",
+)
+@click.option(
+    "--robot",
+    "robot_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Robot description TOML for a log without one (default: the log's, else thesis_amr).",
+)
+@click.option(
+    "--no-open", is_flag=True, help="Write the recording and print the viewer command only."
+)
+def view(
+    path: Path,
+    web: bool,
+    port: int | None,
+    web_port: int | None,
+    output: Path | None,
+    robot_path: Path | None,
+    no_open: bool,
+) -> None:
+    """Open PATH (.rrd, or an MCAP log turned into a recording first) in the rerun viewer.
+
+    A log shows its own topics (truth, reference, caster angles, loads, torques); run
+    `amr-tool analyze LOG --rrd FILE` for a recording with the estimators' results.
+    """
+    from amr_tool.datasets import rerun_recording
+
+    kind = _kind(path)
+    if web_port is not None and not web:
+        raise UsageError("--web-port only applies with --web.")
+    if kind == "mcap":
+        rrd = output if output is not None else path.with_suffix(".rrd")
+        if rrd.resolve() == path.resolve():
+            raise UsageError(f"--output {rrd} would overwrite the log; choose another path.")
+        summary = _recording_from_log(path, rrd, robot_path)
+        click.echo(
+            f"wrote {rrd}: {len(summary.entities)} entities, {summary.values_logged} values "
+            f"in {summary.export_s:.2f} s"
+        )
+    else:
+        if output is not None or robot_path is not None:
+            raise UsageError("--output and --robot apply to a log, not to an .rrd recording.")
+        rrd = path
+    try:
+        command = rerun_recording.viewer_command(rrd, web=web, port=port, web_port=web_port)
+    except FileNotFoundError:
+        raise AmrToolError(
+            "The rerun viewer binary is not installed (it comes with rerun-sdk). Install it "
+            "with `pip install 'rerun-sdk>=0.41,<0.42'`, or open the file elsewhere."
+        ) from None
+    if web:
+        click.echo(f"web viewer: {rerun_recording.web_viewer_url(port=port, web_port=web_port)}")
+    if no_open:
+        click.echo(shlex.join(command))
+        return
+    if not web and sys.platform.startswith("linux") and not _has_display():
+        raise UsageError(
+            "No display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset). Use "
+            "--web to serve the web viewer on localhost, or --no-open to only write the file."
+        )
+    click.echo("starting the viewer (Ctrl-C to stop)", err=True)
+    completed = subprocess.run(command, check=False)
+    if completed.returncode not in (0, 130, -2):
+        raise AmrToolError(f"The rerun viewer exited with status {completed.returncode}.")
+
+
+def _kind(path: Path) -> str:
+    with path.open("rb") as f:
+        head = f.read(8)
+    if head.startswith(RRD_MAGIC):
+        return "rrd"
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    raise UsageError(
+        f"{path} is neither a rerun recording (.rrd) nor an MCAP log: its first bytes are "
+        f"{head!r}. Pass an .rrd written by `amr-tool analyze --rrd` or an .mcap log."
+    )
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _recording_from_log(log_path: Path, rrd: Path, robot_path: Path | None) -> RecordingSummary:
+    from amr_tool.cli.rerun_export import recording_inputs_from_log
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.rerun_recording import write_recording
+    from amr_tool.datasets.robot import load_robot, thesis_robot
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+
+    log = read_log(log_path, topics=canonical_topics())
+    for warning in log.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    robot = load_robot(robot_path) if robot_path is not None else None
+    inputs = inputs_from_log(log, robot, topics.TopicMap())
+    fallback = None
+    if inputs.robot is None:
+        click.echo(f"{log_path} carries no robot description: showing thesis_amr", err=True)
+        fallback = thesis_robot()
+    return write_recording(rrd, recording_inputs_from_log(inputs, robot=fallback))
