@@ -179,3 +179,25 @@ def test_straight_driving_returns_casters_to_neutral(straight_after_runs, name):
     # Measured (docs/SIMULATOR.md): worst 3.3 deg in the first 30 mm, RMS at most 0.72 deg.
     assert err_deg.max() < 4.0, err_deg.max(axis=0)
     assert np.sqrt(np.mean(err_deg**2, axis=0)).max() < 1.0
+
+
+def test_reversing_flips_the_trailing_casters_by_half_a_turn():
+    from amr_tool.sim.scenarios import Scenario, Segment
+
+    flip = Scenario(
+        name="flip",
+        description="forward, stop, back",
+        open_loop=True,
+        ramp_s=0.3,
+        segments=(
+            Segment(duration_s=1.0, speed_mps=0.3, yaw_rate_radps=0.0),
+            Segment(duration_s=0.5, speed_mps=0.0, yaw_rate_radps=0.0),
+            Segment(duration_s=2.5, speed_mps=-0.3, yaw_rate_radps=0.0),
+        ),
+    )
+    rec = run_world(flip, thesis_robot(), None, duration_s=4.0, seed=0)
+    before = rec.gt_swivel_rad[np.searchsorted(rec.gt_t_s, 1.4)]
+    after = rec.gt_swivel_rad[-1]
+    assert np.all(np.degrees(np.abs(_wrap(before))) < 1.0)
+    # Trailing again, now behind the new direction of travel: psi = +-180 deg.
+    assert np.all(np.degrees(np.abs(_wrap(after - np.pi))) < 2.0)
