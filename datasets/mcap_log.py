@@ -1070,6 +1070,12 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
                     flush()
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
             state.complete = True
+            if mm[size - len(MAGIC) :] != MAGIC or size - len(MAGIC) < end:
+                # All data is here; only the index after it is cut off.
+                state.warnings.append(
+                    f"the summary after byte {end} is cut off (no closing magic); all messages "
+                    "were read, but indexed readers may refuse the file"
+                )
             break
         else:
             if op in (Opcode.SCHEMA, Opcode.CHANNEL):

@@ -1,0 +1,625 @@
+"""The MCAP log module against independent readers and encoders: mcap, mcap_ros2, rosbags."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer as McapWriter
+from mcap_ros2._dynamic import serialize_dynamic
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.rosbag2.storage_mcap import McapReader
+from rosbags.typesys import Stores, get_typestore
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.mcap_log import (
+    LogWriter,
+    read_log,
+    scan_log,
+    summarize_times,
+)
+from amr_tool.datasets.messages import MSGDEFS
+from amr_tool.errors import LogReadError, UsageError
+
+TURTLEBOT = Path("/work/shared/data/turtlebot3/turtlebot3.mcap")
+T0 = 1_700_000_000_123_456_789
+FRAMES = ["", "a", "ab", "abc", "abcd", "abcde", "abcdef", "abcdefg", "base_link"]
+
+
+def _raw_messages(path: Path) -> list[tuple[str, int, bytes]]:
+    """(topic, log_time, payload) through mcap's own indexed reader."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages()]
+
+
+def _decoded(path: Path) -> dict[str, list[Any]]:
+    """Decoded messages per topic through mcap_ros2's decoder."""
+    out: dict[str, list[Any]] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append(msg)
+    return out
+
+
+def _header(t_ns: int, frame: str) -> dict[str, Any]:
+    return {"stamp": {"sec": t_ns // 10**9, "nanosec": t_ns % 10**9}, "frame_id": frame}
+
+
+def _vec(v: Any) -> dict[str, float]:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _write_every_type(path: Path, rng: np.random.Generator) -> list[tuple[str, str, dict]]:
+    """One message of each type and layout per frame_id; returns (topic, type, ros dict)."""
+    written: list[tuple[str, str, dict]] = []
+    with LogWriter(path) as w:
+        t = T0
+        for i, frame in enumerate(FRAMES):
+            child = FRAMES[-1 - i]
+            t += 10_000_000
+            f, tq = rng.normal(size=3), rng.normal(size=3)
+            w.write_wrench(f"/w{i}", t, frame, f, tq)
+            written.append(
+                (
+                    f"/w{i}",
+                    topics.WRENCH_TYPE,
+                    {"header": _header(t, frame), "wrench": {"force": _vec(f), "torque": _vec(tq)}},
+                )
+            )
+            p = rng.normal(size=3)
+            w.write_point(f"/p{i}", t, frame, p)
+            written.append(
+                (f"/p{i}", topics.POINT_TYPE, {"header": _header(t, frame), "point": _vec(p)})
+            )
+            gyro, acc, quat = rng.normal(size=3), rng.normal(size=3), rng.normal(size=4)
+            covs = [rng.normal(size=9) for _ in range(3)]
+            w.write_imu(
+                f"/i{i}",
+                t,
+                frame,
+                gyro,
+                acc,
+                quat,
+                orientation_covariance=covs[0],
+                angular_velocity_covariance=covs[1],
+                linear_acceleration_covariance=covs[2],
+            )
+            written.append(
+                (
+                    f"/i{i}",
+                    topics.IMU_TYPE,
+                    {
+                        "header": _header(t, frame),
+                        "orientation": dict(zip("xyzw", map(float, quat), strict=True)),
+                        "orientation_covariance": covs[0].tolist(),
+                        "angular_velocity": _vec(gyro),
+                        "angular_velocity_covariance": covs[1].tolist(),
+                        "linear_acceleration": _vec(acc),
+                        "linear_acceleration_covariance": covs[2].tolist(),
+                    },
+                )
+            )
+            pos, q, lin, ang = (rng.normal(size=k) for k in (3, 4, 3, 3))
+            pc, tc = rng.normal(size=36), rng.normal(size=36)
+            w.write_odometry(
+                f"/o{i}", t, frame, child, pos, q, lin, ang, pose_covariance=pc, twist_covariance=tc
+            )
+            written.append(
+                (
+                    f"/o{i}",
+                    topics.ODOM_TYPE,
+                    {
+                        "header": _header(t, frame),
+                        "child_frame_id": child,
+                        "pose": {
+                            "pose": {
+                                "position": _vec(pos),
+                                "orientation": dict(zip("xyzw", map(float, q), strict=True)),
+                            },
+                            "covariance": pc.tolist(),
+                        },
+                        "twist": {
+                            "twist": {"linear": _vec(lin), "angular": _vec(ang)},
+                            "covariance": tc.tolist(),
+                        },
+                    },
+                )
+            )
+            for n_joints in (0, 1, 2, 4):
+                names = [f"j{k}" * (k + 1) for k in range(n_joints)]
+                pos_j = rng.normal(size=n_joints)
+                vel = rng.normal(size=n_joints) if i % 2 else np.zeros(0)
+                eff = rng.normal(size=n_joints)
+                topic = f"/j{i}_{n_joints}"
+                w.write_joint_state(topic, t, names, pos_j, vel, eff, frame_id=frame)
+                written.append(
+                    (
+                        topic,
+                        topics.JOINT_STATE_TYPE,
+                        {
+                            "header": _header(t, frame),
+                            "name": names,
+                            "position": pos_j.tolist(),
+                            "velocity": vel.tolist(),
+                            "effort": eff.tolist(),
+                        },
+                    )
+                )
+    return written
+
+
+def test_schemas_are_the_ros2_humble_definitions() -> None:
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for msgtype, text in MSGDEFS.items():
+        reference, _ = store.generate_msgdef(msgtype, ros_version=2)
+        assert text == reference, msgtype
+
+
+def test_hand_packed_cdr_is_byte_identical_to_mcap_ros2(tmp_path: Path) -> None:
+    path = tmp_path / "all.mcap"
+    written = _write_every_type(path, np.random.default_rng(1))
+    raw = {topic: data for topic, _, data in _raw_messages(path)}
+    encoders = {t: serialize_dynamic(t, MSGDEFS[t])[t] for t in MSGDEFS}
+    assert len(raw) == len(written)
+    for topic, msgtype, msg in written:
+        assert raw[topic] == encoders[msgtype](msg), topic
+
+
+def test_bulk_packing_equals_per_message_packing(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    n = 50
+    t = T0 + np.arange(n) * 5_000_000
+    force, torque = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    pos, vel = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    q = rng.normal(size=(n, 4))
+    one, bulk = tmp_path / "one.mcap", tmp_path / "bulk.mcap"
+    with LogWriter(one) as w:
+        for k in range(n):
+            w.write_wrench("/w", int(t[k]), "abc", force[k], torque[k])
+            w.write_joint_state("/j", int(t[k]), ["l", "rr", "sss"], pos[k], vel[k], ())
+            w.write_odometry("/o", int(t[k]), "odom", "base_link", pos[k], q[k], vel[k], force[k])
+            w.write_imu("/i", int(t[k]), "imu_link", vel[k], force[k])
+    with LogWriter(bulk) as w:
+        cols = {f"wrench.force.{a}": force[:, i] for i, a in enumerate("xyz")}
+        cols.update({f"wrench.torque.{a}": torque[:, i] for i, a in enumerate("xyz")})
+        w.write_columns("/w", topics.WRENCH_TYPE, t, cols, frame_id="abc")
+        w.write_columns(
+            "/j",
+            topics.JOINT_STATE_TYPE,
+            t,
+            {"position": pos, "velocity": vel},
+            names=("l", "rr", "sss"),
+        )
+        odom = {f"pose.pose.position.{a}": pos[:, i] for i, a in enumerate("xyz")}
+        odom.update({f"pose.pose.orientation.{a}": q[:, i] for i, a in enumerate("xyzw")})
+        odom.update({f"twist.twist.linear.{a}": vel[:, i] for i, a in enumerate("xyz")})
+        odom.update({f"twist.twist.angular.{a}": force[:, i] for i, a in enumerate("xyz")})
+        w.write_columns(
+            "/o", topics.ODOM_TYPE, t, odom, frame_id="odom", child_frame_id="base_link"
+        )
+        imu = {f"angular_velocity.{a}": vel[:, i] for i, a in enumerate("xyz")}
+        imu.update({f"linear_acceleration.{a}": force[:, i] for i, a in enumerate("xyz")})
+        w.write_columns("/i", topics.IMU_TYPE, t, imu, frame_id="imu_link")
+
+    def by_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+        out: dict[str, list[tuple[int, bytes]]] = {}
+        for topic, log_time, data in _raw_messages(path):
+            out.setdefault(topic, []).append((log_time, data))
+        return out
+
+    assert by_topic(one) == by_topic(bulk)
+
+
+def _assert_equal_decoded(td: Any, msgs: list[Any], msgtype: str) -> None:
+    """Our columns against mcap_ros2's decoded objects, field by field."""
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs]
+    np.testing.assert_array_equal(td.stamp_ns, stamps)
+    assert td.frame_id == msgs[0].header.frame_id
+    for path, column in td.columns.items():
+        expected = []
+        for m in msgs:
+            value: Any = m
+            for part in path.split("."):
+                value = getattr(value, part)
+            expected.append(value)
+        np.testing.assert_array_equal(
+            column, np.asarray(expected, dtype=float).reshape(column.shape)
+        )
+    if msgtype == topics.ODOM_TYPE:
+        assert td.child_frame_id == msgs[0].child_frame_id
+    if msgtype == topics.JOINT_STATE_TYPE:
+        assert list(td.names) == list(msgs[0].name)
+
+
+def test_fast_decoder_equals_mcap_ros2_decoder(tmp_path: Path) -> None:
+    path = tmp_path / "all.mcap"
+    written = _write_every_type(path, np.random.default_rng(3))
+    log = read_log(path)
+    assert not log.damaged and not log.warnings
+    reference = _decoded(path)
+    types = {topic: msgtype for topic, msgtype, _ in written}
+    assert set(log.topics) == set(reference) == set(types)
+    for topic, td in log.topics.items():
+        assert td.msgtype == types[topic]
+        _assert_equal_decoded(td, reference[topic], td.msgtype)
+
+
+def test_fast_decoder_on_many_messages_with_mixed_layouts(tmp_path: Path) -> None:
+    """One topic whose frame_id changes length: every layout is found, order kept."""
+    path = tmp_path / "mixed.mcap"
+    rng = np.random.default_rng(4)
+    with LogWriter(path, chunk_interval_s=0.05) as w:
+        for k in range(400):
+            t = T0 + k * 1_000_000
+            w.write_wrench("/w", t, FRAMES[k % 5], rng.normal(size=3), rng.normal(size=3))
+            w.write_imu("/i", t, "imu_link", rng.normal(size=3), rng.normal(size=3))
+    log = read_log(path)
+    reference = _decoded(path)
+    for topic in ("/w", "/i"):
+        _assert_equal_decoded(log.topics[topic], reference[topic], log.topics[topic].msgtype)
+    np.testing.assert_array_equal(np.diff(log.topics["/w"].log_time_ns), 1_000_000)
+
+
+def test_rosbags_reads_our_log(tmp_path: Path) -> None:
+    path = tmp_path / "all.mcap"
+    written = _write_every_type(path, np.random.default_rng(5))
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    reader = McapReader(path)
+    reader.open()
+    try:
+        got = {
+            conn.topic: store.deserialize_cdr(bytes(data), conn.msgtype)
+            for conn, _, data in reader.messages(reader.connections)
+        }
+    finally:
+        reader.close()
+    assert len(got) == len(written)
+    for topic, msgtype, msg in written:
+        m = got[topic]
+        assert m.header.frame_id == msg["header"]["frame_id"]
+        assert m.header.stamp.sec == msg["header"]["stamp"]["sec"]
+        if msgtype == topics.WRENCH_TYPE:
+            assert m.wrench.torque.z == msg["wrench"]["torque"]["z"]
+        elif msgtype == topics.ODOM_TYPE:
+            assert m.child_frame_id == msg["child_frame_id"]
+            np.testing.assert_array_equal(m.twist.covariance, msg["twist"]["covariance"])
+        elif msgtype == topics.JOINT_STATE_TYPE:
+            assert list(m.name) == msg["name"]
+            np.testing.assert_array_equal(m.effort, msg["effort"])
+        elif msgtype == topics.IMU_TYPE:
+            np.testing.assert_array_equal(
+                m.linear_acceleration_covariance, msg["linear_acceleration_covariance"]
+            )
+
+
+def test_summary_and_metadata_read_by_mcap(tmp_path: Path) -> None:
+    path = tmp_path / "meta.mcap"
+    with LogWriter(path, chunk_interval_s=0.5) as w:
+        w.add_metadata(topics.META_RUN, {"seed": "7", "created_by": "test"})
+        w.add_attachment(topics.URDF_ATTACHMENT, b"<robot name='x'/>", "application/xml")
+        for k in range(300):  # 3 s at 100 Hz
+            w.write_point(topics.TRUE_COM, T0 + k * 10_000_000, "base_link", (k, 0, 0))
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == 300
+        spans = [c.message_end_time - c.message_start_time for c in summary.chunk_indexes]
+        assert len(spans) == 6 and max(spans) < 500_000_000  # closed every 0.5 s of log time
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        atts = {a.name: a.data for a in reader.iter_attachments()}
+        assert reader.get_header().profile == "ros2"
+    assert meta[topics.META_RUN] == {"seed": "7", "created_by": "test"}
+    log = read_log(path)
+    assert log.metadata == meta
+    assert log.attachments == atts
+
+
+def test_selection_by_topic_and_time(tmp_path: Path) -> None:
+    path = tmp_path / "sel.mcap"
+    with LogWriter(path) as w:
+        t = T0 + np.arange(100) * 10_000_000
+        w.write_columns("/a", topics.POINT_TYPE, t, {"point.x": np.arange(100.0)})
+        w.write_columns("/b", topics.POINT_TYPE, t, {"point.x": -np.arange(100.0)})
+    log = read_log(path, ["/a", "/missing"], start_ns=int(t[10]), end_ns=int(t[20]))
+    assert list(log.topics) == ["/a"]
+    np.testing.assert_array_equal(log.topics["/a"].column("point.x"), np.arange(10.0, 20.0))
+    assert set(log.topic_types) == {"/a", "/b"}
+
+
+def test_turtlebot3_counts_and_values_against_rosbags() -> None:
+    log = read_log(TURTLEBOT)
+    assert not log.damaged, log.warnings
+    counts = {topic: len(td) for topic, td in log.topics.items()}
+    assert counts == {
+        "/joint_states": 2741,
+        "/imu": 2253,
+        "/odom": 2741,
+        "/cmd_vel": 2335,
+        "/scan": 457,
+    }
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    reader = McapReader(TURTLEBOT)
+    reader.open()
+    try:
+        ref: dict[str, list[Any]] = {}
+        for conn, _, data in reader.messages(reader.connections):
+            ref.setdefault(conn.topic, []).append(store.deserialize_cdr(bytes(data), conn.msgtype))
+    finally:
+        reader.close()
+    odom = log.topics["/odom"]
+    np.testing.assert_array_equal(
+        odom.column("pose.pose.position.x"), [m.pose.pose.position.x for m in ref["/odom"]]
+    )
+    np.testing.assert_array_equal(
+        odom.column("twist.covariance"), [m.twist.covariance for m in ref["/odom"]]
+    )
+    assert odom.child_frame_id == "base_footprint"
+    js = log.topics["/joint_states"]
+    assert js.names == ("wheel_right_joint", "wheel_left_joint")
+    np.testing.assert_array_equal(js.column("position"), [m.position for m in ref["/joint_states"]])
+    assert js.column("velocity").shape == (2741, 0)
+    imu = log.topics["/imu"]
+    np.testing.assert_array_equal(
+        imu.column("angular_velocity.z"), [m.angular_velocity.z for m in ref["/imu"]]
+    )
+    # Types without a fast path go through the generic decoder.
+    scan = log.topics["/scan"]
+    np.testing.assert_array_equal(scan.column("ranges"), [m.ranges for m in ref["/scan"]])
+    np.testing.assert_array_equal(
+        log.topics["/cmd_vel"].column("angular.z"), [m.angular.z for m in ref["/cmd_vel"]]
+    )
+
+
+# --- damage -------------------------------------------------------------------------------
+
+
+def _small_log(path: Path, n: int = 60) -> None:
+    with LogWriter(path, chunk_interval_s=0.1) as w:
+        w.add_metadata(topics.META_RUN, {"seed": "0"})
+        for k in range(n):
+            t = T0 + k * 10_000_000
+            w.write_wrench(topics.MOUNT_WRENCHES[0], t, "m", (k, 0, 0), (0, 0, 0))
+            w.write_joint_state(topics.JOINT_STATES, t, ["a", "b"], (k, k), (), ())
+
+
+def _message_count(log: Any) -> int:
+    return sum(len(td) for td in log.topics.values())
+
+
+def test_unusable_inputs_raise_log_read_error(tmp_path: Path) -> None:
+    with pytest.raises(LogReadError, match="does not exist"):
+        read_log(tmp_path / "nope.mcap")
+    with pytest.raises(LogReadError, match="directory"):
+        read_log(tmp_path)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LogReadError, match="empty"):
+        read_log(empty)
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello, this is not an MCAP file")
+    with pytest.raises(LogReadError, match="magic"):
+        read_log(text)
+    if os.geteuid() != 0:  # root reads anything
+        locked = tmp_path / "locked.mcap"
+        _small_log(locked)
+        locked.chmod(0)
+        with pytest.raises(LogReadError, match="cannot be opened"):
+            read_log(locked)
+
+
+def test_truncation_at_every_byte(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    _small_log(full, n=20)
+    data = full.read_bytes()
+    total = _message_count(read_log(full))
+    assert total == 40
+    footer = len(data) - 8 - 29
+    data_end = int.from_bytes(data[footer + 9 : footer + 17], "little") - 13
+    assert data[data_end] == 0x0F
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data)
+    following = total
+    for size in range(len(data), 0, -1):  # truncate in place: cheaper than rewriting
+        os.truncate(cut, size)
+        if size < 8:
+            with pytest.raises(LogReadError):
+                read_log(cut)
+            continue
+        log = read_log(cut)
+        count = _message_count(log)
+        assert count <= following, size  # recovered messages never decrease with the size
+        following = count
+        if size < data_end + 13:  # cut inside the data section: the loss is reported
+            assert log.damaged and log.warnings, size
+        else:  # cut inside the summary: every message is still there
+            assert count == total and not log.damaged, size
+            assert bool(log.warnings) == (size < len(data)), size
+    assert following == 0
+
+
+def test_crc_mismatch_skips_that_chunk_only(tmp_path: Path) -> None:
+    path = tmp_path / "crc.mcap"
+    with LogWriter(path, chunk_interval_s=0.1, compression="none") as w:
+        for k in range(50):
+            w.write_point("/p", T0 + k * 10_000_000, "base_link", (k, 0, 0))
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
+    assert len(chunks) == 5
+    victim = chunks[2]
+    data = bytearray(path.read_bytes())
+    data[victim.chunk_start_offset + victim.chunk_length - 5] ^= 0xFF
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    assert log.damaged
+    assert any(f"byte {victim.chunk_start_offset}" in w and "CRC" in w for w in log.warnings)
+    x = log.topics["/p"].column("point.x")
+    np.testing.assert_array_equal(x, [k for k in range(50) if not 20 <= k < 30])
+
+
+def test_length_beyond_the_file_is_truncation_not_allocation(tmp_path: Path) -> None:
+    path = tmp_path / "huge.mcap"
+    _small_log(path)
+    data = path.read_bytes()
+    # The DataEnd record (13 bytes just before the summary) now claims 2**62 bytes.
+    footer = len(data) - 8 - 29
+    assert data[footer] == 0x02
+    data_end = int.from_bytes(data[footer + 9 : footer + 17], "little") - 13
+    assert data[data_end] == 0x0F
+    bad = data[: data_end + 1] + (2**62).to_bytes(8, "little") + data[data_end + 9 :]
+    path.write_bytes(bad)
+    log = read_log(path)
+    assert log.damaged and any("claims" in w for w in log.warnings)
+    assert _message_count(log) == 120
+
+
+def test_unknown_compression_is_named(tmp_path: Path) -> None:
+    path = tmp_path / "comp.mcap"
+    _small_log(path)
+    data = path.read_bytes().replace(b"\x04\x00\x00\x00zstd", b"\x04\x00\x00\x00brot", 1)
+    path.write_bytes(data)
+    log = read_log(path)
+    assert log.damaged
+    assert any("'brot'" in w for w in log.warnings)
+    assert 0 < _message_count(log) < 120
+
+
+def _foreign_log(path: Path, *, with_ros2: bool) -> None:
+    with open(path, "wb") as f:
+        w = McapWriter(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema("Thing", "jsonschema", b"{}")
+        cid = w.register_channel("/json", "json", sid)
+        for k in range(5):
+            w.add_message(cid, log_time=k, publish_time=k, data=b'{"x": 1}')
+        if with_ros2:
+            rid = w.register_schema(
+                topics.POINT_TYPE, "ros2msg", MSGDEFS[topics.POINT_TYPE].encode()
+            )
+            rcid = w.register_channel("/p", "cdr", rid)
+            enc = serialize_dynamic(topics.POINT_TYPE, MSGDEFS[topics.POINT_TYPE])[
+                topics.POINT_TYPE
+            ]
+            good = enc({"header": _header(5, "f"), "point": _vec((1, 2, 3))})
+            for k in range(4):
+                w.add_message(rcid, log_time=k, publish_time=k, data=good)
+            w.add_message(rcid, log_time=9, publish_time=9, data=good[:13])  # cut payload
+        w.finish()
+
+
+def test_non_ros2_mcap(tmp_path: Path) -> None:
+    only_json = tmp_path / "json.mcap"
+    _foreign_log(only_json, with_ros2=False)
+    with pytest.raises(LogReadError, match="ROS 2"):
+        read_log(only_json)
+    mixed = tmp_path / "mixed.mcap"
+    _foreign_log(mixed, with_ros2=True)
+    log = read_log(mixed)
+    assert "/json" not in log.topics
+    assert any("/json" in w and "json" in w for w in log.warnings)
+    # The cut payload is skipped and counted; the four good messages are read.
+    assert len(log.topics["/p"]) == 4
+    assert any("/p: 1 messages do not match" in w for w in log.warnings)
+
+
+_KILLED_WRITER = """
+import sys, time
+from amr_tool.datasets.mcap_log import LogWriter
+w = LogWriter(sys.argv[1])
+for k in range(500):
+    w.write_point("/p", 10**18 + k * 10_000_000, "base_link", (k, 0.0, 0.0))
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_sigkilled_writer_leaves_a_readable_partial(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(_KILLED_WRITER), str(path)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    with proc:
+        try:
+            assert proc.stdout is not None
+            assert proc.stdout.readline().strip() == "ready"
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    partial = Path(str(path) + ".partial")
+    assert partial.exists() and not path.exists()
+    log = read_log(partial)
+    assert log.damaged
+    # 5 s at 100 Hz, chunks closed every 1 s of log time: four complete chunks on disk.
+    np.testing.assert_array_equal(log.topics["/p"].column("point.x"), np.arange(400.0))
+
+
+def test_writer_refuses_overwrite_and_renames_on_close(tmp_path: Path) -> None:
+    path = tmp_path / "out.mcap"
+    with LogWriter(path) as w:
+        assert w.partial_path == Path(str(path) + ".partial")
+        assert w.partial_path.exists() and not path.exists()
+        w.write_point("/p", T0, "", (0, 0, 0))
+    assert path.exists() and not w.partial_path.exists()
+    with pytest.raises(UsageError, match="exists"):
+        LogWriter(path)
+    with LogWriter(path, overwrite=True) as w:
+        w.write_point("/p", T0, "", (1, 0, 0))
+    assert read_log(path).topics["/p"].column("point.x").tolist() == [1.0]
+    with pytest.raises(RuntimeError), LogWriter(tmp_path / "boom.mcap") as w:
+        w.write_point("/p", T0, "", (2, 0, 0))
+        raise RuntimeError("simulated crash")
+    assert not (tmp_path / "boom.mcap").exists()
+    kept = read_log(tmp_path / "boom.mcap.partial")
+    assert kept.damaged and kept.topics["/p"].column("point.x").tolist() == [2.0]
+
+
+def test_scan_counts_rates_and_gaps(tmp_path: Path) -> None:
+    path = tmp_path / "gaps.mcap"
+    t = T0 + np.arange(200) * 10_000_000
+    t[100:] += 2_000_000_000  # one 2.01 s gap
+    with LogWriter(path) as w:
+        w.write_columns("/p", topics.POINT_TYPE, t, {})
+    scan = scan_log(path)
+    (summary,) = scan.topics
+    assert summary.message_count == 200
+    assert summary.max_gap_s == pytest.approx(2.01)
+    assert summary.gaps_over_5x_period == 1
+    assert summary.rate_hz == pytest.approx(199 / 3.99)
+    same = summarize_times("/p", topics.POINT_TYPE, t[::-1])
+    assert same == summary
+
+
+def test_read_throughput_smoke(tmp_path: Path) -> None:
+    """A 100 k-message bulk log reads in well under a second (the hour-long target is ~4 M)."""
+    path = tmp_path / "big.mcap"
+    n = 100_000
+    t = T0 + np.arange(n) * 5_000_000
+    with LogWriter(path) as w:
+        w.write_columns(
+            "/i",
+            topics.IMU_TYPE,
+            t,
+            {"angular_velocity.z": np.arange(n) * 1e-3},
+            frame_id="imu_link",
+        )
+    start = time.perf_counter()
+    log = read_log(path)
+    elapsed = time.perf_counter() - start
+    np.testing.assert_array_equal(
+        log.topics["/i"].column("angular_velocity.z"), np.arange(n) * 1e-3
+    )
+    assert elapsed < 2.0
