@@ -1,0 +1,422 @@
+"""Dissipative forces from the mount wrenches (thesis 4.2): drive wheels, casters, yaw moment.
+
+Sign conventions (base_link axes; F_i the force wheel assembly i applies to the chassis):
+
+- Drive wheel j (joint axis +y, positive speed rolls forward, effort tau_j > 0 pushes forward).
+  Wheel: m_w a = F_g - F_h (F_g the floor's longitudinal force on it, F_h = F_x of the mount),
+  spin: I theta_ddot = tau - r F_g - M_loss. Hence eq. 4.15, corrected:
+  F_D = tau / r - F_h = M_loss / r + (I / r + m_w r) theta_ddot, the loss torque as a force at the
+  contact (positive while rolling forward), plus an inertial term that `inertia_corrected`
+  removes and steady windows avoid.
+- Caster: rolling direction u(psi) = (cos psi, sin psi), n = (-sin psi, cos psi). Quasi-steady,
+  the mount force equals the floor's force on the caster, so the rolling resistance is
+  F_D = -(F . u) sign(v_C . u), v_C . u = v_P . u (the swivel term is along n), with v_P the pivot
+  velocity; F . n is the side force that steers the caster.
+- Normal load N = F_z + m_below g (the assembly's own weight sits below the sensor); the
+  rolling-resistance coefficient is F_D / N.
+- Eq. 4.12: the yaw moment of the caster forces about the centre of mass (x = b, y = a),
+  m_c = sum_i ((p_i - c) x F_i)_z. Expanded that is (f_h3 + f_h5)(f + a) - (f_h4 + f_h6)(f - a)
+  + (f_l3 + f_l4)(h_front - b) - (f_l5 + f_l6)(h_rear + b): the thesis's signs, but with the
+  front distance on the front casters, where eq. 4.12 prints h2 (562 mm, the rear one in
+  Table 3.1) and h1 on the rear casters (tests/estimators/test_dissipative.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.robot import (
+    CASTERS,
+    DRIVE_WHEELS,
+    GRAVITY_MPS2,
+    WHEELS,
+    Robot,
+    com_in_base_m,
+    mount_positions_m,
+)
+from amr_tool.estimators import caster, com
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+
+NAME = "dissipative"
+
+
+def below_mass_kg(robot: Robot, wheel: Any) -> float:
+    """Mass hanging below a wheel's mount sensor."""
+    m = robot.mass
+    return m.caster_fork_kg + m.caster_wheel_kg if wheel.is_caster else m.drive_wheel_kg
+
+
+def drive_dissipative_n(
+    torque_nm: np.ndarray,
+    mount_fx_n: np.ndarray,
+    robot: Robot,
+    wheel_accel_radps2: np.ndarray | None = None,
+) -> np.ndarray:
+    """Eq. 4.15, corrected: F_D = tau / r - F_h, shape like the inputs (N, 2) [right, left].
+
+    With `wheel_accel_radps2`, the wheel's inertial share (I / r + m_w r) theta_ddot is removed.
+    """
+    r = robot.geometry.drive_wheel_radius_m
+    out = np.asarray(torque_nm) / r - np.asarray(mount_fx_n)
+    if wheel_accel_radps2 is not None:
+        spin_inertia = robot.mass.drive_wheel_inertia_kgm2[1]
+        out = out - (spin_inertia / r + robot.mass.drive_wheel_kg * r) * wheel_accel_radps2
+    return np.asarray(out)
+
+
+def caster_force_components(
+    force_xy_n: np.ndarray, psi_rad: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(along u, across n) components of horizontal forces (N, k, 2) at swivel angles (N, k)."""
+    c, s = np.cos(psi_rad), np.sin(psi_rad)
+    along = force_xy_n[..., 0] * c + force_xy_n[..., 1] * s
+    across = -force_xy_n[..., 0] * s + force_xy_n[..., 1] * c
+    return along, across
+
+
+def caster_rolling_speed_mps(
+    v_mps: np.ndarray, omega_radps: np.ndarray, psi_rad: np.ndarray, pivots_m: np.ndarray
+) -> np.ndarray:
+    """Contact-point speed along each caster's rolling direction, (N, k): v_P . u(psi)."""
+    vp_x = v_mps[:, None] - omega_radps[:, None] * pivots_m[None, :, 1]
+    vp_y = omega_radps[:, None] * pivots_m[None, :, 0]
+    return np.asarray(vp_x * np.cos(psi_rad) + vp_y * np.sin(psi_rad))
+
+
+def yaw_moment_nm(force_n: np.ndarray, points_m: np.ndarray, com_xy_m: np.ndarray) -> np.ndarray:
+    """Yaw moment about the CoM of forces (N, k, >=2) at points (k, >=2): sum of r x F, (N,)."""
+    rx = points_m[None, :, 0] - com_xy_m[0]
+    ry = points_m[None, :, 1] - com_xy_m[1]
+    return np.asarray((rx * force_n[..., 1] - ry * force_n[..., 0]).sum(axis=1))
+
+
+def yaw_moment_eq_4_12(
+    f_h: np.ndarray, f_l: np.ndarray, *, a: float, b: float, f: float, h1: float, h2: float
+) -> np.ndarray:
+    """Eq. 4.12 as printed; f_h, f_l (N, 4) for sensors 3..6, a lateral and b longitudinal CoM."""
+    return np.asarray(
+        (f_h[:, 0] + f_h[:, 2]) * (f + a)
+        + (f_l[:, 0] + f_l[:, 1]) * (h2 - b)
+        - (f_h[:, 1] + f_h[:, 3]) * (f - a)
+        - (f_l[:, 2] + f_l[:, 3]) * (h1 + b)
+    )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DissipativeParams:
+    """Steady windows: moving (|rolling speed| >= min_speed_mps), wheel acceleration and
+    swivel rate small; `confidence` for the t-intervals of the coefficients."""
+
+    window_s: float = 0.5
+    min_speed_mps: float = 0.05
+    max_wheel_accel_radps2: float = 0.3
+    max_swivel_rate_radps: float = 0.05
+    min_samples_per_window: int = 5
+    confidence: float = 0.95
+    min_speed_spread_mps: float = 0.3
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Coefficient:
+    """Rolling-resistance coefficient F_D / N of one wheel over steady windows."""
+
+    wheel: str
+    mean: float
+    ci_low: float
+    ci_high: float
+    std: float
+    n_windows: int
+    configured: float
+    configured_with_axle: float
+    at_zero_speed: float = float("nan")
+    at_zero_speed_std: float = float("nan")
+    per_speed_s_per_m: float = float("nan")
+
+
+def speed_fit(
+    speed_mps: np.ndarray, coefficient: np.ndarray, min_spread_mps: float
+) -> tuple[float, float, float]:
+    """(intercept, its standard error, slope) of coefficient = mu_0 + k |speed| over windows.
+
+    A speed-proportional share (viscous losses, e.g. contact damping) separates from the
+    Coulomb-like rolling resistance mu_0 only when the windows span `min_spread_mps` of speed.
+    """
+    x = np.abs(np.asarray(speed_mps, dtype=float))
+    y = np.asarray(coefficient, dtype=float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if x.size < 3 or np.ptp(x) < min_spread_mps:
+        return float("nan"), float("nan"), float("nan")
+    design = np.column_stack([np.ones_like(x), x])
+    sol, *_ = np.linalg.lstsq(design, y, rcond=None)
+    sigma2 = float(np.sum((y - design @ sol) ** 2) / (x.size - 2))
+    cov = sigma2 * np.linalg.inv(design.T @ design)
+    return float(sol[0]), float(np.sqrt(cov[0, 0])), float(sol[1])
+
+
+def coefficient_interval(values: np.ndarray, confidence: float) -> tuple[float, float, float]:
+    """(mean, low, high): Student-t interval of the mean of per-window values."""
+    from scipy import stats
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    mean = float(v.mean())
+    if v.size < 2:
+        return mean, float("nan"), float("nan")
+    half = float(stats.t.ppf(0.5 + confidence / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+    return mean, mean - half, mean + half
+
+
+def _window_mean(idx: np.ndarray, n: int, x: np.ndarray) -> np.ndarray:
+    counts = np.bincount(idx, minlength=n).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.bincount(idx, weights=x, minlength=n) / counts
+
+
+def _window_slope(idx: np.ndarray, n: int, t_s: np.ndarray, x: np.ndarray) -> np.ndarray:
+    tm = _window_mean(idx, n, t_s)
+    xm = _window_mean(idx, n, x)
+    dt = t_s - tm[idx]
+    sxx = np.bincount(idx, weights=dt**2, minlength=n)
+    sxy = np.bincount(idx, weights=dt * (x - xm[idx]), minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return sxy / sxx
+
+
+def _configured(robot: Robot, wheel: Any, normal_n: float) -> tuple[float, float]:
+    if wheel.is_caster:
+        cc, radius = robot.caster_contact, robot.geometry.caster_wheel_radius_m
+    else:
+        cc, radius = robot.drive_contact, robot.geometry.drive_wheel_radius_m
+    axle = cc.axle_friction_nm / (radius * normal_n) if normal_n > 0 else float("nan")
+    return cc.rolling_resistance, cc.rolling_resistance + axle
+
+
+def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
+    """Dissipative forces per wheel, coefficients with t-intervals, eq. 4.12 yaw moment."""
+    robot = inputs.robot
+    if robot is None:
+        return EstimatorResult(
+            name=NAME, skipped="needs a robot description (log metadata or --robot)"
+        )
+    skip = com.missing_mounts(inputs)
+    if skip:
+        return EstimatorResult(name=NAME, skipped=skip)
+    js = inputs.joint_states
+    if js is None or "effort" not in js.columns or "velocity" not in js.columns:
+        return EstimatorResult(
+            name=NAME,
+            skipped=(
+                f"needs {topics.JOINT_STATES} ({topics.JOINT_STATE_TYPE}) with effort and velocity"
+            ),
+        )
+    params = DissipativeParams()
+    samples = com.align_mounts(inputs.mount_wrenches)
+    warnings = list(samples.warnings)
+    t_ns = samples.t_ns
+    if t_ns.size < 2:
+        return EstimatorResult(name=NAME, skipped="needs at least two mount-wrench samples")
+    t_s = (t_ns - t_ns[0]) * 1e-9
+
+    # Drive-wheel effort and speed on the mount stamps.
+    names = topics.DRIVE_JOINTS
+    js_vals = np.concatenate(
+        [
+            np.stack([js.joint("effort", j) for j in names], 1),
+            np.stack([js.joint("velocity", j) for j in names], 1),
+        ],
+        axis=1,
+    )
+    js_clean = caster.clean_series(js.topic, js.stamp_ns, js_vals)
+    warnings.extend(js_clean.warnings)
+    js_on = com.interp_columns(t_ns, js_clean.t_ns, js_clean.values)
+    tau, wheel_speed = js_on[:, :2], js_on[:, 2:]
+    wheel_accel = np.gradient(wheel_speed, t_s, axis=0)
+
+    # Platform motion on the mount stamps.
+    if motion is None:
+        motion = caster.motion_from_joint_states(js, robot)
+        motion_source = "joint_states"
+    else:
+        motion_source = "motion"
+    m_t = motion["t_ns"].to_numpy(np.int64)
+    mv = com.interp_columns(t_ns, m_t, motion[["v_mps", "omega_radps"]].to_numpy(float))
+    v, w = mv[:, 0], mv[:, 1]
+
+    # Swivel angles: measured when the log has them, else the exact no-slip model.
+    geometry = caster.CasterGeometry.from_robot(robot)
+    if inputs.true_casters is not None:
+        meas = caster.measured_angles(inputs.true_casters)
+        warnings.extend(meas.warnings)
+        psi = caster.interp_angles(t_ns, meas.t_ns, meas.values)
+        psi_source = "measured"
+    else:
+        ok = np.isfinite(v) & np.isfinite(w)
+        psi = np.full((t_ns.size, len(CASTERS)), np.nan)
+        psi[ok] = caster.wrap_rad(
+            caster.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
+        )
+        psi_source = "exact_model"
+        warnings.append(f"no {topics.TRUE_CASTERS}: swivel angles from the no-slip model")
+    swivel_rate = np.gradient(np.unwrap(np.nan_to_num(psi), axis=0), t_s, axis=0)
+
+    force = samples.force_n
+    drive_idx = [WHEELS.index(wh) for wh in DRIVE_WHEELS]
+    caster_idx = [WHEELS.index(wh) for wh in CASTERS]
+    f_d = np.empty((t_ns.size, 6))
+    f_d[:, drive_idx] = drive_dissipative_n(tau, force[:, drive_idx, 0], robot, wheel_accel)
+    along, across = caster_force_components(force[:, caster_idx, :2], psi)
+    roll_speed = np.empty((t_ns.size, 6))
+    roll_speed[:, drive_idx] = wheel_speed * robot.geometry.drive_wheel_radius_m
+    roll_speed[:, caster_idx] = caster_rolling_speed_mps(v, w, psi, geometry.pivots_m)
+    f_d[:, caster_idx] = -along * np.sign(roll_speed[:, caster_idx])
+    f_d[:, drive_idx] *= np.sign(roll_speed[:, drive_idx])  # resistance opposes the motion
+    below = np.array([below_mass_kg(robot, wh) for wh in WHEELS])
+    normal = force[:, :, 2] + below[None, :] * GRAVITY_MPS2
+
+    com_xy, com_source = _com_xy(inputs, robot)
+    mounts = mount_positions_m(robot)
+    yaw_casters = yaw_moment_nm(force[:, caster_idx], mounts[caster_idx], com_xy)
+    yaw_drive = yaw_moment_nm(force[:, drive_idx], mounts[drive_idx], com_xy)
+
+    # Steady windows and per-window coefficients.
+    window_ns = round(params.window_s * 1e9)
+    idx = ((t_ns - t_ns[0]) // window_ns).astype(np.int64)
+    n_win = int(idx.max()) + 1
+    counts = np.bincount(idx, minlength=n_win)
+    slopes = np.stack([_window_slope(idx, n_win, t_s, wheel_speed[:, j]) for j in range(2)], 1)
+    accel_w = np.nan_to_num(np.abs(slopes), nan=np.inf).max(axis=1)
+    rows = []
+    coefficients: list[Coefficient] = []
+    for k, wheel in enumerate(WHEELS):
+        speed_w = _window_mean(idx, n_win, roll_speed[:, k])
+        fd_w = _window_mean(idx, n_win, f_d[:, k])
+        n_w = _window_mean(idx, n_win, normal[:, k])
+        min_speed = np.minimum.reduceat(
+            np.abs(roll_speed[:, k]), np.r_[0, np.flatnonzero(np.diff(idx)) + 1]
+        )
+        present = np.unique(idx)
+        full_min = np.full(n_win, np.nan)
+        full_min[present] = min_speed
+        steady = (
+            (counts >= params.min_samples_per_window)
+            & (full_min >= params.min_speed_mps)
+            & (accel_w <= params.max_wheel_accel_radps2)
+        )
+        if wheel.is_caster:
+            j = caster_idx.index(k)
+            rate_w = np.sqrt(_window_mean(idx, n_win, swivel_rate[:, j] ** 2))
+            steady &= rate_w <= params.max_swivel_rate_radps
+        mu_w = fd_w / n_w
+        for i in np.flatnonzero(steady):
+            rows.append(
+                {
+                    "t_start_ns": int(t_ns[0] + i * window_ns),
+                    "wheel": wheel.label,
+                    "rolling_speed_mps": float(speed_w[i]),
+                    "dissipative_n": float(fd_w[i]),
+                    "normal_n": float(n_w[i]),
+                    "coefficient": float(mu_w[i]),
+                }
+            )
+        mean, low, high = coefficient_interval(mu_w[steady], params.confidence)
+        mu0, mu0_std, per_speed = speed_fit(
+            speed_w[steady], mu_w[steady], params.min_speed_spread_mps
+        )
+        configured, with_axle = _configured(
+            robot, wheel, float(np.nanmean(n_w[steady])) if steady.any() else float("nan")
+        )
+        coefficients.append(
+            Coefficient(
+                wheel=wheel.label,
+                mean=mean,
+                ci_low=low,
+                ci_high=high,
+                std=float(np.std(mu_w[steady], ddof=1)) if steady.sum() > 1 else float("nan"),
+                n_windows=int(steady.sum()),
+                configured=configured,
+                configured_with_axle=with_axle,
+                at_zero_speed=mu0,
+                at_zero_speed_std=mu0_std,
+                per_speed_s_per_m=per_speed,
+            )
+        )
+    if not any(c.n_windows for c in coefficients):
+        warnings.append("no steady windows: no rolling-resistance coefficients")
+
+    columns: dict[str, np.ndarray] = {"t_ns": t_ns}
+    for k, wheel in enumerate(WHEELS):
+        columns[f"{wheel.label}_dissipative_n"] = f_d[:, k]
+        columns[f"{wheel.label}_normal_n"] = normal[:, k]
+        columns[f"{wheel.label}_rolling_speed_mps"] = roll_speed[:, k]
+    for j, wheel in enumerate(CASTERS):
+        columns[f"{wheel.label}_along_n"] = along[:, j]
+        columns[f"{wheel.label}_across_n"] = across[:, j]
+        columns[f"{wheel.label}_psi_rad"] = psi[:, j]
+    columns["yaw_moment_casters_nm"] = yaw_casters
+    columns["yaw_moment_drive_nm"] = yaw_drive
+    coef_table = pd.DataFrame(
+        [
+            {
+                "wheel": c.wheel,
+                "coefficient": c.mean,
+                "ci_low": c.ci_low,
+                "ci_high": c.ci_high,
+                "std": c.std,
+                "windows": c.n_windows,
+                "configured": c.configured,
+                "configured_with_axle": c.configured_with_axle,
+                "at_zero_speed": c.at_zero_speed,
+                "at_zero_speed_std": c.at_zero_speed_std,
+                "per_speed_s_per_m": c.per_speed_s_per_m,
+            }
+            for c in coefficients
+        ]
+    )
+    metrics: dict[str, Any] = {
+        "coefficients": {
+            c.wheel: {
+                "mean": c.mean,
+                "ci_low": c.ci_low,
+                "ci_high": c.ci_high,
+                "windows": c.n_windows,
+                "configured": c.configured,
+                "configured_with_axle": c.configured_with_axle,
+                "at_zero_speed": c.at_zero_speed,
+                "at_zero_speed_std": c.at_zero_speed_std,
+                "per_speed_s_per_m": c.per_speed_s_per_m,
+            }
+            for c in coefficients
+        },
+        "confidence": params.confidence,
+        "yaw_moment_casters_mean_nm": float(np.nanmean(yaw_casters)),
+        "yaw_moment_casters_rms_nm": float(np.sqrt(np.nanmean(yaw_casters**2))),
+        "swivel_angles": psi_source,
+        "motion": motion_source,
+        "com": com_source,
+    }
+    return EstimatorResult(
+        name=NAME,
+        tables={
+            "samples": pd.DataFrame(columns),
+            "windows": pd.DataFrame(rows),
+            "coefficients": coef_table,
+        },
+        metrics=metrics,
+        warnings=tuple(warnings),
+    )
+
+
+def _com_xy(inputs: AnalysisInputs, robot: Robot) -> tuple[np.ndarray, str]:
+    """CoM (x, y) for eq. 4.12: the mount-load estimate, else the description's."""
+    estimate = com.run(inputs)
+    if estimate.skipped is None and "com_m" in estimate.metrics:
+        return np.asarray(estimate.metrics["com_m"][:2], dtype=float), "mount_loads"
+    return np.asarray(com_in_base_m(robot)[:2]), "description"
