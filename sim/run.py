@@ -25,7 +25,15 @@ from amr_tool.sim.world import World, WorldConfig, cross3
 
 # Logs start at a fixed epoch (2023-11-14T22:13:20Z), so stamps look like a real ROS bag's.
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
-REFERENCE_COLUMNS = ("x_m", "y_m", "yaw_rad", "speed_mps", "yaw_rate_radps")
+REFERENCE_COLUMNS = (
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "speed_mps",
+    "yaw_rate_radps",
+    "speed_rate_mps2",
+    "yaw_accel_radps2",
+)
 SETTLE_S = 0.5  # zero-torque settling into the compliant contacts before t = 0
 
 
@@ -110,6 +118,25 @@ class SimSummary:
 Progress = Callable[[float, float], None]  # (simulated seconds so far, total seconds)
 
 
+def yaw_from_quat_xyzw(q: np.ndarray) -> float:
+    """Yaw of a quaternion; the controller's pose uses exactly this on the logged quaternion."""
+    x, y, z, w = (float(v) for v in q)
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray:
+    """The reference on the physics grid, (n_steps + 1, 7) in `REFERENCE_COLUMNS` order.
+
+    Twist rates by central differences of the (smooth) ramps on the 1 ms grid. Pure and
+    deterministic, so a replay rebuilds it bit for bit from the logged scenario.
+    """
+    t = np.arange(n_steps + 1) * dt_s
+    ref = scenario.reference(t)
+    table = np.stack([ref[c] for c in REFERENCE_COLUMNS[:5]], axis=1)
+    rates = np.gradient(table[:, 3:5], dt_s, axis=0) if n_steps > 0 else np.zeros((1, 2))
+    return np.concatenate([table, rates], axis=1)
+
+
 def _decimation(rate_hz: float, dt_s: float, what: str) -> int:
     n = round(1.0 / (rate_hz * dt_s))
     if n < 1 or abs(n * rate_hz * dt_s - 1.0) > 1e-9:
@@ -162,8 +189,7 @@ def run_world(
     force_rng, imu_rng = rng.spawn(2)
     n_force = n_steps // dec["force"] + 1
     force_noise = sensors.force_noise_n(force_rng, (n_force, 6, 3), s.force)
-    ref_grid = scenario.reference(np.arange(n_steps + 1) * dt)
-    ref_table = np.stack([ref_grid[c] for c in REFERENCE_COLUMNS], axis=1)
+    ref_table = reference_table(scenario, n_steps, dt)
 
     out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
     torque = np.zeros(2)
@@ -181,7 +207,8 @@ def run_world(
         next_progress = 0.0
         while k <= n_steps:
             due = {name: k % n == 0 for name, n in dec.items()}
-            t = k * dt
+            # Time as the log will hold it (integer ns), so a replay sees the same float.
+            t = round(k * dt * 1e9) * 1e-9
             if any(due.values()):
                 base = world.base_state()
                 joints = world.joints()
@@ -194,7 +221,9 @@ def run_world(
                 out["mount_true"].append(mw.force_n)
             if due["ctrl"]:
                 ref = ref_table[k]
-                pose = np.array([base.position_m[0], base.position_m[1], base.yaw_rad])
+                pose = np.array(
+                    [base.position_m[0], base.position_m[1], yaw_from_quat_xyzw(base.quat_xyzw)]
+                )
                 twist = np.array([base.linear_velocity_mps[0], base.angular_velocity_radps[2]])
                 if controller is None or scenario.open_loop:
                     v, w = ref[3], ref[4]
@@ -351,7 +380,9 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
     r = record
     count = 0
     with LogWriter(out_path, overwrite=overwrite) as log:
-        log.add_metadata(tp.META_RUN, run_metadata(seed=r.seed, created_by="amr-tool simulate"))
+        run_meta = run_metadata(seed=r.seed, created_by="amr-tool simulate")
+        run_meta["time_step_s"] = repr(r.time_step_s)
+        log.add_metadata(tp.META_RUN, run_meta)
         log.add_metadata(tp.META_ROBOT, {"toml": r.robot.source})
         log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
         log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
@@ -524,3 +555,63 @@ class ClosedLoop:
             self.params,
         )
         return np.asarray(torques, dtype=np.float64)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ControllerInputs:
+    """What the controller saw at each control instant, rebuilt from a simulated log.
+
+    t_s (n,), pose_xy_yaw (n, 3), twist_v_w (n, 2), mount_force_n (n, 6, 3) in `Wheel` order,
+    ref (n, 7) in `REFERENCE_COLUMNS` order, torque_nm (n, 2) the logged commands.
+    """
+
+    t_s: np.ndarray
+    pose_xy_yaw: np.ndarray
+    twist_v_w: np.ndarray
+    mount_force_n: np.ndarray
+    ref: np.ndarray
+    torque_nm: np.ndarray
+
+
+def controller_inputs(log: Any) -> ControllerInputs:
+    """Rebuild the controller's inputs from a `Log` read from a simulated MCAP file.
+
+    The reference comes from the logged scenario (`reference_table` is deterministic); pose,
+    twist and forces are the logged float64 values; yaw via `yaw_from_quat_xyzw`.
+    """
+    from amr_tool.datasets import topics as tp
+
+    odom = log.topics[tp.TRUE_ODOM]
+    q = np.column_stack([odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"])
+    pose = np.column_stack(
+        [
+            odom.column("pose.pose.position.x"),
+            odom.column("pose.pose.position.y"),
+            [yaw_from_quat_xyzw(row) for row in q],
+        ]
+    )
+    twist = np.column_stack(
+        [odom.column("twist.twist.linear.x"), odom.column("twist.twist.angular.z")]
+    )
+    forces = np.stack(
+        [
+            np.column_stack([log.topics[t].column(f"wrench.force.{a}") for a in "xyz"])
+            for t in tp.MOUNT_WRENCHES
+        ],
+        axis=1,
+    )
+    t_s = (odom.stamp_ns - EPOCH_NS) * 1e-9
+    scen = Scenario.from_dict(json.loads(log.metadata[tp.META_SCENARIO]["json"]))
+    dt = float(log.metadata[tp.META_RUN].get("time_step_s", "0.001"))
+    steps = np.round((odom.stamp_ns - EPOCH_NS) / (dt * 1e9)).astype(np.int64)
+    table = reference_table(scen, int(steps[-1]), dt)
+    js = log.topics[tp.JOINT_STATES]
+    pick = np.searchsorted(js.stamp_ns, odom.stamp_ns)
+    return ControllerInputs(
+        t_s=t_s,
+        pose_xy_yaw=pose,
+        twist_v_w=twist,
+        mount_force_n=forces,
+        ref=table[steps],
+        torque_nm=js.column("effort")[pick],
+    )
