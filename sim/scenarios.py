@@ -243,10 +243,10 @@ def caster_turn(icr_m: float, *, straight_after: bool, yaw_rate_radps: float = 0
     segs = [
         _seg(1.5, 0.2, 0.0),
         _seg(0.5, 0.0, 0.0),
-        _seg(6.0, yaw_rate_radps * icr_m, yaw_rate_radps),
+        _seg(4.0, yaw_rate_radps * icr_m, yaw_rate_radps),
     ]
     if straight_after:
-        segs += [_seg(0.5, 0.0, 0.0), _seg(4.0, 0.2, 0.0)]
+        segs += [_seg(0.5, 0.0, 0.0), _seg(3.0, 0.2, 0.0)]
     kind = "straight_after" if straight_after else "turn"
     return Scenario(
         name=f"caster_{kind}_s{mm}",

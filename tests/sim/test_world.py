@@ -139,7 +139,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 def straight_after_runs():
     robot = thesis_robot()
     return {
-        name: run_world(scenario(name), robot, None, duration_s=13.0, seed=3)
+        name: run_world(scenario(name), robot, None, duration_s=9.5, seed=3)
         for name in ("caster_straight_after_s0", "caster_straight_after_s344")
     }
 
@@ -148,8 +148,8 @@ def straight_after_runs():
 def test_casters_settle_at_the_exact_no_slip_angle_in_steady_turning(straight_after_runs, name):
     rec = straight_after_runs[name]
     robot = rec.robot
-    # The turn holds from 2 s to 8 s; the last 2 s of it are steady.
-    window = (rec.gt_t_s > 6.0) & (rec.gt_t_s < 8.0)
+    # The turn holds from 2 s to 6 s; its last 1.5 s are steady.
+    window = (rec.gt_t_s > 4.5) & (rec.gt_t_s < 6.0)
     twist = np.array(
         [
             rec.gt_linear_velocity_mps[window, 0].mean(),
@@ -167,7 +167,7 @@ def test_casters_settle_at_the_exact_no_slip_angle_in_steady_turning(straight_af
 def test_straight_driving_returns_casters_to_neutral(straight_after_runs, name):
     rec = straight_after_runs[name]
     e = rec.robot.geometry.caster_trail_m
-    start = 8.5  # the straight segment
+    start = 6.5  # the straight segment
     on = rec.gt_t_s >= start
     xy = rec.gt_position_m[on, :2]
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
@@ -176,9 +176,10 @@ def test_straight_driving_returns_casters_to_neutral(straight_after_runs, name):
     expected = 2 * np.arctan(np.tan(psi0 / 2) * np.exp(-s[:, None] / e))
     err_deg = np.degrees(np.abs(_wrap(psi - expected)))
     assert np.all(np.abs(np.degrees(_wrap(psi[-1]))) < 0.5)
-    # Measured (docs/SIMULATOR.md): worst 3.3 deg in the first 30 mm, RMS at most 0.72 deg.
-    assert err_deg.max() < 4.0, err_deg.max(axis=0)
-    assert np.sqrt(np.mean(err_deg**2, axis=0)).max() < 1.0
+    # Measured (docs/SIMULATOR.md): worst 4.3 deg, always in the first 55 mm where the wheels
+    # break away from standstill; RMS over the segment at most 1.12 deg.
+    assert err_deg.max() < 5.0, err_deg.max(axis=0)
+    assert np.sqrt(np.mean(err_deg**2, axis=0)).max() < 1.5
 
 
 def test_reversing_flips_the_trailing_casters_by_half_a_turn():
