@@ -420,8 +420,6 @@ def prepare(
         r_var=np.concatenate(parts_r)[order],
     )
 
-    from scipy.stats import chi2
-
     bias_psd = options.gyro_bias_psd_rad2ps3
     if bias_psd is None:
         bias_psd = (
@@ -444,7 +442,7 @@ def prepare(
             x0[idx] = 1.0
     gate = [np.inf, np.inf]
     if options.gate_probability < 1.0:
-        gate = [float(chi2.ppf(options.gate_probability, d)) for d in (1, 2)]
+        gate = [float(chi2_ppf(options.gate_probability, d)) for d in (1, 2)]
     params = np.array(
         [
             radius if radius is not None else 1.0,
@@ -650,12 +648,20 @@ class ChiSquareStat:
         }
 
 
-def chi_square_stat(values: np.ndarray, dof: int) -> ChiSquareStat:
-    from scipy.stats import chi2
+def chi2_ppf(p: float | np.ndarray, dof: float | np.ndarray) -> np.ndarray:
+    """Chi-square quantile via the inverse regularised gamma function.
 
+    The same numbers as scipy.stats.chi2.ppf, without importing scipy.stats (about 1 s).
+    """
+    from scipy.special import gammaincinv
+
+    return np.asarray(2.0 * gammaincinv(np.asarray(dof, dtype=float) / 2.0, p))
+
+
+def chi_square_stat(values: np.ndarray, dof: int) -> ChiSquareStat:
     v = values[np.isfinite(values)]
     n = int(v.size)
-    lo, hi = (float(b) for b in chi2.ppf([0.025, 0.975], dof))
+    lo, hi = (float(b) for b in chi2_ppf(np.array([0.025, 0.975]), dof))
     if n == 0:
         return ChiSquareStat(
             dof=dof,
@@ -665,7 +671,7 @@ def chi_square_stat(values: np.ndarray, dof: int) -> ChiSquareStat:
             step_bounds_95=(lo, hi),
             fraction_inside=float("nan"),
         )
-    mlo, mhi = (float(b) / n for b in chi2.ppf([0.025, 0.975], n * dof))
+    mlo, mhi = (float(b) / n for b in chi2_ppf(np.array([0.025, 0.975]), n * dof))
     return ChiSquareStat(
         dof=dof,
         count=n,
@@ -686,13 +692,13 @@ def nees(
     for j, c in enumerate(components):
         if c == State.YAW_RAD:
             err[:, j] = wrap_angle(err[:, j])
-    sub = P[:, idx][:, :, idx]
-    ok = np.all(np.isfinite(err), axis=1)
-    out = np.full(x.shape[0], np.nan)
-    if ok.any():
-        sol = np.linalg.solve(sub[ok], err[ok][:, :, None])[:, :, 0]
-        out[ok] = np.einsum("ij,ij->i", err[ok], sol)
-    return out
+    from amr_tool.estimators import ekf_compiled
+
+    return np.asarray(
+        ekf_compiled.nees_loop(
+            np.ascontiguousarray(err), np.ascontiguousarray(P), np.asarray(idx, dtype=np.int64)
+        )
+    )
 
 
 # --- dead reckoning and the estimator entry point --------------------------------------------
@@ -749,8 +755,16 @@ def to_frame(t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup)
 
 
 def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
-    """The `motion` other estimators take: t_ns, x_m, y_m, yaw_rad, v_mps, omega_radps."""
-    return table[["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]].copy()
+    """The `motion` other estimators take: t_ns, x_m, y_m, yaw_rad, v_mps, omega_radps.
+
+    One row per stamp, strictly increasing: where several measurements share a stamp, the
+    state after the last of them.
+    """
+    last = np.ones(len(table), dtype=bool)
+    t = table["t_ns"].to_numpy()
+    last[:-1] = t[1:] != t[:-1]
+    cols = ["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]
+    return table.loc[last, cols].reset_index(drop=True)
 
 
 def run(
@@ -771,7 +785,7 @@ def run(
     if inputs.joint_states is None and inputs.wheel_odom is None:
         return EstimatorResult(
             name="ekf",
-            skipped=f"ekf: needs {topics.JOINT_STATES} (encoders) or {topics.WHEEL_ODOM} (twist)",
+            skipped=f"needs {topics.JOINT_STATES} (encoders) or {topics.WHEEL_ODOM} (twist)",
         )
     prep = prepare(
         robot=inputs.robot,
@@ -831,7 +845,7 @@ def run(
             "smoother": chi_square_stat(nees(srun.x, srun.P, truth, comps), len(comps)).to_dict(),
         }
         m["trajectory"] = metrics.compare_trajectories(
-            {"ekf": filt, "smoother": smooth, "dead_reckoning": dr},
+            {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr},
             inputs.true_odom,
             alignments=("origin", "se2"),
         )

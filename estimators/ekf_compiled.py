@@ -126,11 +126,13 @@ def _inv_small(S: np.ndarray, m: int, out: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _inv(A: np.ndarray) -> np.ndarray:
-    """Gauss-Jordan inverse with partial pivoting (n x n, n <= 8)."""
+def _inv(A: np.ndarray, M: np.ndarray, inv: np.ndarray) -> None:
+    """inv = A^-1 by Gauss-Jordan with partial pivoting (n x n, n <= 8); M is scratch."""
     n = A.shape[0]
-    M = A.copy()
-    inv = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = A[i, j]
+            inv[i, j] = 1.0 if i == j else 0.0
     for col in range(n):
         piv = col
         best = abs(M[col, col])
@@ -153,7 +155,6 @@ def _inv(A: np.ndarray) -> np.ndarray:
                     for j in range(n):
                         M[r, j] -= f * M[col, j]
                         inv[r, j] -= f * inv[col, j]
-    return inv
 
 
 @njit(cache=True)
@@ -278,12 +279,14 @@ def smoother_loop(
     C = np.empty((n, n))
     D = np.empty((n, n))
     CD = np.empty((n, n))
+    Pinv = np.empty((n, n))
+    scratch = np.empty((n, n))
     for k in range(N - 2, -1, -1):
         dt = dt_s[k + 1]
         _jacobian(x[k], dt, F)
         _predict_state(x[k], dt, xp)
         _fpft_q(F, P[k], params, dt, ir, it, Pp)
-        Pinv = _inv(Pp)
+        _inv(Pp, scratch, Pinv)
         for i in range(n):
             for j in range(n):
                 a = 0.0
@@ -317,3 +320,31 @@ def smoother_loop(
                     a += CD[i, l] * C[j, l]
                 Ps[k, i, j] = P[k, i, j] + a
     return xs, Ps
+
+
+@njit(cache=True)
+def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """err (N, m) @ inv(P[:, idx][:, :, idx]) @ err per row, NaN where err has a NaN."""
+    N, m = err.shape
+    out = np.empty(N)
+    sub = np.empty((m, m))
+    M = np.empty((m, m))
+    inv = np.empty((m, m))
+    for k in range(N):
+        bad = False
+        for i in range(m):
+            if not np.isfinite(err[k, i]):
+                bad = True
+        if bad:
+            out[k] = np.nan
+            continue
+        for i in range(m):
+            for j in range(m):
+                sub[i, j] = P[k, idx[i], idx[j]]
+        _inv(sub, M, inv)
+        q = 0.0
+        for i in range(m):
+            for j in range(m):
+                q += err[k, i] * inv[i, j] * err[k, j]
+        out[k] = q
+    return out

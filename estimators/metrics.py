@@ -38,7 +38,10 @@ def yaw_from_quat_xyzw(
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Planar:
-    """A planar trajectory: t_ns (N,) int64, x_m, y_m, yaw_rad (N,) (yaw may be unwrapped)."""
+    """A planar trajectory: t_ns (N,) int64, x_m, y_m, yaw_rad (N,).
+
+    As a reference for `associate`, yaw must be continuous (unwrapped): `from_odometry` does that.
+    """
 
     t_ns: np.ndarray
     x_m: np.ndarray
@@ -73,7 +76,7 @@ class Planar:
             t_ns=t[o],
             x_m=c("pose.pose.position.x")[o],
             y_m=c("pose.pose.position.y")[o],
-            yaw_rad=yaw,
+            yaw_rad=np.unwrap(yaw),
         )
 
 
@@ -98,7 +101,7 @@ def associate(est: Planar, truth: Planar) -> Associated:
         [
             np.interp(q, tt, truth.x_m),
             np.interp(q, tt, truth.y_m),
-            np.interp(q, tt, np.unwrap(truth.yaw_rad)),
+            np.interp(q, tt, truth.yaw_rad),
         ]
     )
     e = np.column_stack([est.x_m[inside], est.y_m[inside], est.yaw_rad[inside]])

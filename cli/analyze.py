@@ -1,0 +1,277 @@
+"""`amr-tool analyze`: run the estimators over a log and write their results to a directory."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from amr_tool.errors import UsageError
+
+ESTIMATORS = ("ekf", "com", "dissipative", "caster")
+
+
+def _progress(message: str) -> None:
+    click.echo(f"analyze: {message}", err=True)
+
+
+def _parse_only(value: str | None) -> tuple[str, ...]:
+    if not value:
+        return ESTIMATORS
+    names = tuple(n.strip() for n in value.split(",") if n.strip())
+    unknown = [n for n in names if n not in ESTIMATORS]
+    if unknown or not names:
+        raise UsageError(
+            f"--only {value!r}: unknown estimator {unknown[0] if unknown else '(none)'}; "
+            f"choose from {', '.join(ESTIMATORS)}, comma separated."
+        )
+    return tuple(n for n in ESTIMATORS if n in names)
+
+
+def _scalars(metrics: dict[str, Any], limit: int = 4) -> str:
+    parts = []
+    for key, value in metrics.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        parts.append(f"{key}={value:.4g}")
+        if len(parts) == limit:
+            break
+    return ", ".join(parts)
+
+
+def _ekf_summary(metrics: dict[str, Any]) -> str:
+    traj = metrics.get("trajectory")
+    rejected = sum(metrics.get("rejected_by_gate", {}).values())
+    text = f"mode={metrics['config']['mode']}, gated={rejected}"
+    if traj:
+        parts = []
+        for name in ("ekf", "smoother", "dead_reckoning"):
+            ate = traj.get(name, {}).get("ate", {}).get("origin")
+            if ate:
+                parts.append(f"{name} {ate['rmse_m']:.3f} m")
+        text += ", ATE (origin-aligned) " + " / ".join(parts)
+    nees = metrics.get("nees", {}).get("smoother")
+    if nees:
+        text += f", NEES {nees['mean']:.2f} (dof {nees['dof']})"
+    return text
+
+
+def _run_estimators(
+    inputs: Any, only: tuple[str, ...], ekf_options: Any, compiled: bool
+) -> tuple[dict[str, Any], dict[str, float], Any]:
+    """Run ekf (motion for the others), then com, dissipative, caster; results by name."""
+    from amr_tool.estimators import ekf
+
+    results: dict[str, Any] = {}
+    timing: dict[str, float] = {}
+    motion = None
+    t0 = time.perf_counter()
+    _progress("ekf: filter, smoother, dead reckoning ...")
+    ekf_result = ekf.run(inputs, options=ekf_options, compiled=compiled)
+    timing["ekf"] = time.perf_counter() - t0
+    if ekf_result.skipped is None:
+        motion = ekf.motion_frame(ekf_result.tables["smoother"])
+        _progress(f"ekf: {ekf_result.metrics['events']} measurements in {timing['ekf']:.2f} s")
+    if "ekf" in only:
+        results["ekf"] = ekf_result
+    for name in only:
+        if name == "ekf":
+            continue
+        module_name = f"amr_tool.estimators.{name}"
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            from amr_tool.estimators.base import EstimatorResult
+
+            results[name] = EstimatorResult(
+                name=name, skipped=f"not built in this version ({module_name} is missing)"
+            )
+            continue
+        _progress(f"{name} ...")
+        t0 = time.perf_counter()
+        results[name] = module.run(inputs, motion=motion)
+        timing[name] = time.perf_counter() - t0
+    return results, timing, ekf_result
+
+
+@click.command(name="analyze")
+@click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    "output_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output directory (default: LOG's name with '_analysis', beside the log).",
+)
+@click.option(
+    "--robot",
+    "robot_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Robot description TOML; overrides the one stored in the log's metadata.",
+)
+@click.option(
+    "--topics",
+    "topics_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Topic map TOML: a [topics] table of canonical name = this log's name, "
+    'e.g. "/imu/data" = "/imu".',
+)
+@click.option(
+    "--only",
+    default=None,
+    help=f"Comma-separated estimators to run (default all: {','.join(ESTIMATORS)}).",
+)
+@click.option(
+    "--wheel-radius-m",
+    type=float,
+    default=None,
+    help="EKF drive-wheel radius, for logs without a robot description.",
+)
+@click.option(
+    "--half-track-m",
+    type=float,
+    default=None,
+    help="EKF half the drive-wheel track, for logs without a robot description.",
+)
+@click.option(
+    "--reference-ekf",
+    is_flag=True,
+    help="Run the filterpy reference EKF instead of the compiled one (slow; for checking).",
+)
+def analyze(
+    log: Path,
+    output_dir: Path | None,
+    robot_file: Path | None,
+    topics_file: Path | None,
+    only: str | None,
+    wheel_radius_m: float | None,
+    half_track_m: float | None,
+    reference_ekf: bool,
+) -> None:
+    """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
+
+    Estimators run in this order: ekf (pose fusion; its smoothed motion feeds the others), com,
+    dissipative, caster. One whose topics the log lacks is skipped with a line naming the topic.
+    Written: metrics.json (metrics, resolved configuration, tool version, warnings), one Parquet
+    and one CSV per table (<estimator>_<table>), and trajectories in TUM format
+    (timestamp x y z qx qy qz qw) for evo.
+
+    The topic map (--topics) is a TOML file with one table:
+
+    \b
+        [topics]
+        "/imu/data" = "/imu"              # canonical name = the name in this log
+        "/joint_states" = "/wheel_states"
+
+    Canonical names: /joint_states, /imu/data, /odom, /wheel_mounts/<wheel>/wrench,
+    /controller/reference, /ground_truth/odom, /ground_truth/caster_joint_states,
+    /ground_truth/com, /ground_truth/contacts/<wheel>/wrench.
+    """
+    from amr_tool import __version__
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.datasets.robot import load_robot
+    from amr_tool.datasets.topics import TopicMap
+    from amr_tool.errors import DamagedLogError
+    from amr_tool.estimators.ekf import EkfOptions
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log, parse_topic_map
+
+    started = time.perf_counter()
+    selected = _parse_only(only)
+    robot = load_robot(robot_file) if robot_file is not None else None
+    topic_map = TopicMap()
+    if topics_file is not None:
+        topic_map = parse_topic_map(topics_file.read_text(encoding="utf-8"), str(topics_file))
+    ekf_options = EkfOptions(wheel_radius_m=wheel_radius_m, half_track_m=half_track_m)
+    out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")
+
+    with OutputDirectory(out, protect=[log]) as directory:
+        _progress(f"reading {log} ...")
+        t0 = time.perf_counter()
+        wanted = [topic_map.actual(t) for t in canonical_topics()]
+        data = read_log(log, wanted)
+        read_s = time.perf_counter() - t0
+        inputs = inputs_from_log(data, robot, topic_map)
+        _progress(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
+        results, timing, ekf_result = _run_estimators(
+            inputs, selected, ekf_options, compiled=not reference_ekf
+        )
+        timing["read_log"] = read_s
+
+        _progress(f"writing {out} ...")
+        for name, result in results.items():
+            for table_name, df in result.tables.items():
+                directory.write_table(f"{name}_{table_name}", df)
+        if ekf_result.skipped is None and "ekf" in results:
+            from amr_tool.estimators.ekf import motion_frame
+
+            for table_name, stem in (
+                ("filter", "ekf_filter"),
+                ("smoother", "ekf_smoother"),
+                ("dead_reckoning", "dead_reckoning"),
+            ):
+                df = ekf_result.tables[table_name]
+                if table_name != "dead_reckoning":
+                    df = motion_frame(df)  # one pose per stamp
+                directory.write_tum(f"{stem}.tum", df["t_ns"], df["x_m"], df["y_m"], df["yaw_rad"])
+            if inputs.true_odom is not None:
+                from amr_tool.estimators.metrics import Planar
+
+                truth = Planar.from_odometry(inputs.true_odom)
+                directory.write_tum(
+                    "ground_truth.tum", truth.t_ns, truth.x_m, truth.y_m, truth.yaw_rad
+                )
+        warnings = {name: list(r.warnings) for name, r in results.items() if r.warnings}
+        if data.warnings:
+            warnings["log"] = list(data.warnings)
+        report = {
+            "tool_version": __version__,
+            "log": {"path": str(log), "damaged": data.damaged},
+            "configuration": {
+                "robot": inputs.robot.name if inputs.robot is not None else None,
+                "robot_from": (
+                    str(robot_file)
+                    if robot_file is not None
+                    else ("log metadata" if inputs.robot is not None else None)
+                ),
+                "topic_map": dict(topic_map.renames),
+                "only": list(selected),
+                "ekf_options": dataclasses.asdict(ekf_options),
+                "ekf_implementation": "filterpy" if reference_ekf else "compiled",
+            },
+            "estimators": {n: r.metrics for n, r in results.items() if r.skipped is None},
+            "skipped": {n: r.skipped for n, r in results.items() if r.skipped is not None},
+            "warnings": warnings,
+            "warning_count": sum(len(w) for w in warnings.values()),
+            "timing_s": {**timing, "total": time.perf_counter() - started},
+        }
+        directory.write_json("metrics.json", report)
+
+    for name, result in results.items():
+        if result.skipped is not None:
+            click.echo(f"{name}: skipped, {result.skipped}", err=True)
+    click.echo(f"{'estimator':<12} {'status':<8} {'time_s':>7}  summary")
+    for name, result in results.items():
+        status = "skipped" if result.skipped else "ok"
+        summary = result.skipped or (
+            _ekf_summary(result.metrics) if name == "ekf" else _scalars(result.metrics)
+        )
+        click.echo(f"{name:<12} {status:<8} {timing.get(name, 0.0):>7.2f}  {summary}")
+    for name, lines in warnings.items():
+        for line in lines:
+            click.echo(f"warning ({name}): {line}", err=True)
+    click.echo(f"wrote {out}")
+    if data.damaged:
+        raise DamagedLogError(
+            f"Log {log} is damaged ({'; '.join(data.warnings)}); the results in {out} cover the "
+            "readable part only. Re-record or repair the log for complete results."
+        )
