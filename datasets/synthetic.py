@@ -161,6 +161,7 @@ def integrate(profile: TwistProfile, t_s: np.ndarray) -> Trajectory:
     Within a knot interval v = v_j + a tau, omega = omega_j + b tau, so the heading is
     yaw_j + omega_j tau + b tau^2 / 2 exactly; x, y are its Gauss-Legendre integrals.
     Times outside the knots are clamped to the first or last interval (extrapolated).
+    dv_mps2 and domega_radps2 are the interval slopes; at a knot, the mean of the two.
     """
     tk, vk, wk = profile.t_s, profile.v_mps, profile.omega_radps
     h = np.diff(tk)
@@ -187,6 +188,14 @@ def integrate(profile: TwistProfile, t_s: np.ndarray) -> Trajectory:
     j = np.clip(np.searchsorted(tk, t_s, side="right") - 1, 0, len(h) - 1)
     tau = t_s - tk[j]
     px, py = partial(j, tau)
+    # The twist bends at knots: there take the mean of both slopes (the derivative of the
+    # smooth profile the knots sample, to O(h^2)), not one side's.
+    last = len(h) - 1
+    left = (tau <= 1e-6 * h[j]) & (j > 0)  # on knot j (to rounding)
+    right = (h[j] - tau <= 1e-6 * h[j]) & (j < last)  # on knot j + 1
+    other = np.where(left, np.maximum(j - 1, 0), np.where(right, np.minimum(j + 1, last), j))
+    dv = (a[j] + a[other]) / 2
+    dw = (b[j] + b[other]) / 2
     return Trajectory(
         t_s=t_s,
         x_m=x_k[j] + px,
@@ -195,8 +204,8 @@ def integrate(profile: TwistProfile, t_s: np.ndarray) -> Trajectory:
         distance_m=s_k[j] + vk[j] * tau + a[j] * tau * tau / 2,
         v_mps=vk[j] + a[j] * tau,
         omega_radps=wk[j] + b[j] * tau,
-        dv_mps2=a[j],
-        domega_radps2=b[j],
+        dv_mps2=dv,
+        domega_radps2=dw,
     )
 
 
