@@ -11,6 +11,14 @@ What comes from where:
   3-sigma band, and the NIS per sensor with its two-sided 95 % chi-square bounds (and a
   per-sample `nees` column, if the filter table ever carries one);
 - caster: the thesis and exact predictions beside the measured angles;
+- com: the per-window apparent CoM corrected for load transfer (`corrected_*_m`, stamped at the
+  window's end) over time, and the final estimate with its std as a static ellipse (the
+  estimator gives no x-y correlation, so the ellipse is axis-aligned); mass and acceleration
+  panels;
+- dissipative: per wheel the dissipative force as a vector in base_link, -F_D sign(v) u with u
+  the rolling direction (x for drive wheels, (cos psi, sin psi) for casters), and the normal
+  loads N = F_z + m_below g in place of the raw mount F_z; rolling-resistance and yaw-moment
+  panels;
 - any other estimator: every numeric column of every table with a `t_ns`, one panel per table.
 """
 
@@ -26,6 +34,7 @@ from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.rerun_recording import (
     RecordingInputs,
     caster_column,
+    dissipative_columns,
     drive_column,
     load_column,
 )
@@ -35,7 +44,7 @@ from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 
 NIS_PROBABILITY = 0.95  # two-sided band of the NIS / NEES panels
 SIGMA_BAND = 3.0  # the filter's +-k sigma band around its error
-_KNOWN = {"ekf", "caster"}
+_KNOWN = {"ekf", "caster", "com", "dissipative"}
 
 
 def recording_inputs_from_log(
@@ -105,6 +114,15 @@ def recording_inputs_from_results(
                 if frame is not None:
                     series[f"{name}/{table}"] = frame
 
+    com_parts = _com(ran["com"]) if "com" in ran else (None, None, None)
+    loads = _wrench_z(inputs.mount_wrenches) if inputs.mount_wrenches else None
+    dissipative = None
+    if "dissipative" in ran and "samples" in ran["dissipative"].tables:
+        dissipative, normal = _dissipative(ran["dissipative"].tables["samples"], series)
+        loads = normal if normal is not None else loads
+    if "com" in ran and "windows" in ran["com"].tables:
+        _com_series(ran["com"].tables["windows"], series)
+
     com_true = None
     if inputs.true_com is not None and len(inputs.true_com) > 0:
         com_true = (
@@ -124,9 +142,12 @@ def recording_inputs_from_results(
             else None
         ),
         caster_angles=caster_angles,
+        com_estimate=com_parts[0],
+        com_final_m=com_parts[1],
+        com_final_cov_m2=com_parts[2],
         com_true_m=com_true,
-        wheel_loads_n=_wrench_z(inputs.mount_wrenches) if inputs.mount_wrenches else None,
-        dissipative_n=None,
+        wheel_loads_n=loads,
+        dissipative_n=dissipative,
         series=series,
     )
 
@@ -307,6 +328,83 @@ def _add_caster(angles: pd.DataFrame, caster_angles: dict[str, pd.DataFrame]) ->
             caster_angles[model] = pd.DataFrame(
                 {"t_ns": t_ns} | {k: angles[v].to_numpy(float) for k, v in present.items()}
             )
+
+
+def _com(
+    result: EstimatorResult,
+) -> tuple[pd.DataFrame | None, tuple[float, float] | None, tuple[float, float, float] | None]:
+    """(per-window estimate over time, final (x, y), final covariance (xx, xy, yy))."""
+    windows = result.tables.get("windows")
+    over_time = None
+    if (
+        windows is not None
+        and len(windows)
+        and {"t_end_ns", "corrected_x_m"} <= set(windows.columns)
+    ):
+        over_time = pd.DataFrame(
+            {
+                "t_ns": windows["t_end_ns"].to_numpy(np.int64),
+                "x_m": windows["corrected_x_m"].to_numpy(float),
+                "y_m": windows["corrected_y_m"].to_numpy(float),
+            }
+        )
+    com_m, std_m = result.metrics.get("com_m"), result.metrics.get("com_std_m")
+    final = (float(com_m[0]), float(com_m[1])) if com_m is not None else None
+    cov = None
+    if final is not None and std_m is not None and np.isfinite(std_m[:2]).all():
+        cov = (float(std_m[0]) ** 2, 0.0, float(std_m[1]) ** 2)
+    return over_time, final, cov
+
+
+def _com_series(windows: pd.DataFrame, series: dict[str, pd.DataFrame]) -> None:
+    t_ns = {"t_ns": windows["t_end_ns"].to_numpy(np.int64)}
+    panels = {
+        "com/apparent": ("apparent_x_m", "apparent_y_m", "corrected_x_m", "corrected_y_m"),
+        "com/sensed_mass": ("sensed_mass_kg",),
+        "com/specific_force": ("ax_over_g", "ay_over_g"),
+    }
+    for panel, columns in panels.items():
+        present = [c for c in columns if c in windows.columns]
+        if present:
+            series[panel] = pd.DataFrame(t_ns | {c: windows[c].to_numpy(float) for c in present})
+
+
+def _dissipative(
+    samples: pd.DataFrame, series: dict[str, pd.DataFrame]
+) -> tuple[pd.DataFrame | None, pd.DataFrame | None]:
+    """(dissipative force vectors, normal loads) per wheel, and the estimator's panels."""
+    t_ns = samples["t_ns"].to_numpy(np.int64)
+    vectors: dict[str, np.ndarray] = {"t_ns": t_ns}
+    normal: dict[str, np.ndarray] = {"t_ns": t_ns}
+    for w in WHEELS:
+        f_d, speed = f"{w.label}_dissipative_n", f"{w.label}_rolling_speed_mps"
+        if f"{w.label}_normal_n" in samples.columns:
+            normal[load_column(w)] = samples[f"{w.label}_normal_n"].to_numpy(float)
+        if f_d not in samples.columns or speed not in samples.columns:
+            continue
+        # F_D is positive while it resists: the force opposes the rolling direction of travel.
+        magnitude = -samples[f_d].to_numpy(float) * np.sign(samples[speed].to_numpy(float))
+        if w.is_caster:
+            psi = samples[f"{w.label}_psi_rad"].to_numpy(float)
+            ux, uy = np.cos(psi), np.sin(psi)
+        else:
+            ux, uy = np.ones(len(t_ns)), np.zeros(len(t_ns))
+        x_col, y_col = dissipative_columns(w)
+        vectors[x_col], vectors[y_col] = magnitude * ux, magnitude * uy
+    panels = {
+        "dissipative/rolling_resistance": [f"{w.label}_dissipative_n" for w in WHEELS],
+        "dissipative/yaw_moment": ["yaw_moment_casters_nm", "yaw_moment_drive_nm"],
+    }
+    for panel, columns in panels.items():
+        present = [c for c in columns if c in samples.columns]
+        if present:
+            series[panel] = pd.DataFrame(
+                {"t_ns": t_ns} | {c: samples[c].to_numpy(float) for c in present}
+            )
+    return (
+        pd.DataFrame(vectors) if len(vectors) > 1 else None,
+        pd.DataFrame(normal) if len(normal) > 1 else None,
+    )
 
 
 def _numeric_series(df: pd.DataFrame) -> pd.DataFrame | None:

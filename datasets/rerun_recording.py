@@ -23,6 +23,7 @@ Entity tree (stable; documented in docs/VIEWER.md). Every 3D space is z up, metr
     support/polygon, support/contacts   convex hull of the wheel contacts (casters trailing)
     support/com/true                    true centre of mass (static)
     support/com/estimate, .../ellipse   estimate over time and its confidence ellipse
+    support/com/final, .../final_ellipse  the final estimate and its confidence ellipse (static)
     plots/<tab>/<panel>/<series>        scalar time series (`casters`, `forces`, estimators)
 
 One timeline, `time`: a duration, `t_ns - t0_ns`, exact to the nanosecond.
@@ -59,7 +60,8 @@ TIMELINE = "time"
 DEFAULT_PORT = 9876  # the viewer's gRPC port (rerun's default)
 DEFAULT_WEB_PORT = 9090  # the web viewer's HTTP port (rerun's default)
 TRAJECTORY_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad")
-COM_COLUMNS = ("t_ns", "x_m", "y_m", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2")
+COM_COLUMNS = ("t_ns", "x_m", "y_m")
+COV_COLUMNS = ("cov_xx_m2", "cov_xy_m2", "cov_yy_m2")
 TRAJECTORY_COLORS: dict[str, tuple[int, int, int]] = {
     "reference": (150, 150, 150),
     "truth": (40, 180, 60),
@@ -109,7 +111,10 @@ class RecordingInputs:
     caster_angles : source ("measured", "thesis", "exact", ...) -> t_ns + `caster_column`s.
     caster_source : source that swivels the 3D casters; None picks measured, then exact, then the
         first.
-    com_estimate : t_ns, x_m, y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2 (base_link, plane).
+    com_estimate : t_ns, x_m, y_m (base_link, plane), optionally cov_xx_m2, cov_xy_m2, cov_yy_m2
+        (then drawn with its `com_confidence` ellipse over time).
+    com_final_m, com_final_cov_m2 : one final estimate (x, y) and its covariance (xx, xy, yy),
+        drawn static with its ellipse.
     com_true_m : true CoM (x, y) in base_link; None derives it from `robot` (its payload).
     wheel_loads_n : t_ns + `load_column`s.  dissipative_n : t_ns + `dissipative_columns`.
     series : panel path ("ekf/nees_nis"; the first part names the tab) -> t_ns + one column per
@@ -125,6 +130,8 @@ class RecordingInputs:
     caster_angles: Mapping[str, pd.DataFrame] = field(default_factory=dict)
     caster_source: str | None = None
     com_estimate: pd.DataFrame | None = None
+    com_final_m: tuple[float, float] | None = None
+    com_final_cov_m2: tuple[float, float, float] | None = None
     com_true_m: tuple[float, float] | None = None
     wheel_loads_n: pd.DataFrame | None = None
     dissipative_n: pd.DataFrame | None = None
@@ -490,7 +497,7 @@ class _Logger:
             strip = np.stack([x[keep], y[keep], np.full(keep.size, 0.002)], axis=1)
             self.static(
                 f"world/trajectories/{name}",
-                rr.LineStrips3D([strip], colors=[color], radii=[0.01], labels=[name]),
+                rr.LineStrips3D([strip], colors=[color], radii=[0.01]),
             )
             self.static(
                 f"world/poses/{name}",
@@ -716,10 +723,33 @@ class _Logger:
                     labels=["true CoM"],
                 ),
             )
+        scale = confidence_scale(i.com_confidence)
+        if i.com_final_m is not None:
+            fx, fy = i.com_final_m
+            self.static(
+                "support/com/final",
+                rr.Points3D(
+                    [[fx, fy, 0.002]], radii=[0.025], colors=[(230, 70, 50)], labels=["estimate"]
+                ),
+            )
+            if i.com_final_cov_m2 is not None:
+                xx, xy, yy = (np.array([v]) for v in i.com_final_cov_m2)
+                half, angle = covariance_ellipses(xx, xy, yy, scale)
+                self.static(
+                    "support/com/final_ellipse",
+                    rr.Ellipsoids3D(
+                        centers=[[fx, fy, 0.0]],
+                        half_sizes=[[half[0, 0], half[0, 1], 1e-4]],
+                        quaternions=_yaw_quat_xyzw(angle),
+                        colors=[(230, 70, 50)],
+                    ),
+                )
         est = i.com_estimate
         if est is None:
             return
-        est = est[np.isfinite(est[list(COM_COLUMNS[1:])].to_numpy(dtype=float)).all(axis=1)]
+        with_cov = all(c in est.columns for c in COV_COLUMNS)
+        used = [*COM_COLUMNS[1:], *(COV_COLUMNS if with_cov else ())]
+        est = est[np.isfinite(est[used].to_numpy(dtype=float)).all(axis=1)]
         t = est["t_ns"].to_numpy(dtype=np.int64)
         x, y = est["x_m"].to_numpy(dtype=np.float64), est["y_m"].to_numpy(dtype=np.float64)
         for entity, z in (
@@ -733,10 +763,10 @@ class _Logger:
                 rr.Points3D.columns(positions=np.stack([x, y, np.full_like(x, z)], axis=1)),
                 2 * x.size,
             )
-        cov_xx, cov_xy, cov_yy = (est[c].to_numpy(dtype=np.float64) for c in COM_COLUMNS[3:])
-        half, angle = covariance_ellipses(
-            cov_xx, cov_xy, cov_yy, confidence_scale(i.com_confidence)
-        )
+        if not with_cov:
+            return
+        cov_xx, cov_xy, cov_yy = (est[c].to_numpy(dtype=np.float64) for c in COV_COLUMNS)
+        half, angle = covariance_ellipses(cov_xx, cov_xy, cov_yy, scale)
         self.static(
             "support/com/ellipse",
             rr.Ellipsoids3D.from_fields(colors=[(40, 110, 230)]),
