@@ -126,13 +126,12 @@ def _error(tmp_path: Path, text: str) -> RobotDescriptionError:
     ],
 )
 def test_bad_values_name_key_and_file(
-    tmp_path: Path, pattern: str, replacement: str, key: str, words: str | None
+    tmp_path: Path, pattern: str, replacement: str, key: str, words: str
 ) -> None:
     exc = _error(tmp_path, _edit(pattern, replacement))
     assert exc.key == key
     assert f"'{key}'" in str(exc)
-    if words is not None:
-        assert words in str(exc)
+    assert words in str(exc)
 
 
 def test_a_table_given_as_a_number_is_rejected(tmp_path: Path) -> None:
