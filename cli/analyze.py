@@ -143,6 +143,14 @@ def _run_estimators(
     help="EKF half the drive-wheel track, for logs without a robot description.",
 )
 @click.option(
+    "--ekf-option",
+    "ekf_option",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Set an EKF tuning option (repeatable), e.g. encoder_slip_std_radps=0.3; "
+    "see amr_tool.estimators.ekf.EkfOptions for the keys.",
+)
+@click.option(
     "--reference-ekf",
     is_flag=True,
     help="Run the filterpy reference EKF instead of the compiled one (slow; for checking).",
@@ -155,6 +163,7 @@ def analyze(
     only: str | None,
     wheel_radius_m: float | None,
     half_track_m: float | None,
+    ekf_option: tuple[str, ...],
     reference_ekf: bool,
 ) -> None:
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
@@ -182,7 +191,7 @@ def analyze(
     from amr_tool.datasets.robot import load_robot
     from amr_tool.datasets.topics import TopicMap
     from amr_tool.errors import DamagedLogError
-    from amr_tool.estimators.ekf import EkfOptions
+    from amr_tool.estimators.ekf import EkfOptions, options_from_strings
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log, parse_topic_map
 
     started = time.perf_counter()
@@ -191,7 +200,16 @@ def analyze(
     topic_map = TopicMap()
     if topics_file is not None:
         topic_map = parse_topic_map(topics_file.read_text(encoding="utf-8"), str(topics_file))
-    ekf_options = EkfOptions(wheel_radius_m=wheel_radius_m, half_track_m=half_track_m)
+    pairs: dict[str, str] = {}
+    for item in ekf_option:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UsageError(f"--ekf-option {item!r}: write KEY=VALUE.")
+        pairs[key.strip()] = value
+    # Precedence: --ekf-option over --wheel-radius-m/--half-track-m over defaults.
+    ekf_options = options_from_strings(
+        pairs, EkfOptions(wheel_radius_m=wheel_radius_m, half_track_m=half_track_m)
+    )
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")
 
     with OutputDirectory(out, protect=[log]) as directory:

@@ -109,6 +109,42 @@ class EkfOptions:
             )
 
 
+def options_from_strings(pairs: dict[str, str], base: EkfOptions | None = None) -> EkfOptions:
+    """EkfOptions from KEY=VALUE text (the CLI's --ekf-option); unknown keys are errors.
+
+    Numbers as written, booleans true/false, tuples comma separated, "none" for None.
+    """
+    import dataclasses
+    import typing
+
+    base = base or EkfOptions()
+    hints = typing.get_type_hints(EkfOptions)
+    values: dict[str, Any] = {}
+    for key, text in pairs.items():
+        if key not in hints:
+            raise UsageError(f"Unknown EKF option '{key}'; known: {', '.join(sorted(hints))}.")
+        hint = str(hints[key])
+        raw = text.strip()
+        try:
+            if raw.lower() == "none" and "None" in hint:
+                values[key] = None
+            elif "bool" in hint:
+                if raw.lower() not in ("true", "false"):
+                    raise ValueError(raw)
+                values[key] = raw.lower() == "true"
+            elif "tuple" in hint:
+                values[key] = tuple(float(v) for v in raw.split(","))
+            elif "float" in hint:
+                values[key] = float(raw)
+            else:
+                values[key] = raw
+        except ValueError:
+            raise UsageError(
+                f"EKF option {key}={text!r}: expected a value of type {hint}."
+            ) from None
+    return dataclasses.replace(base, **values)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Events:
     """Measurements merged in stamp order.
@@ -347,23 +383,31 @@ def prepare(
 ) -> PreparedInputs:
     """Build the time-ordered measurement stream and the filter setup.
 
-    Raises UsageError when geometry is needed (encoder mode) but neither robot nor options give it.
+    Mode "auto": the encoders when the geometry is known (robot or options), else the odometry
+    twist. Raises UsageError when only encoders are usable and no geometry is given.
     """
-    use_twist = options.use_odom_twist == "always" or (
-        options.use_odom_twist == "auto" and joint_states is None
-    )
-    use_enc = joint_states is not None and options.use_odom_twist != "always"
-    if use_twist and wheel_odom is None:
-        use_twist = False
     radius = options.wheel_radius_m
     half_track = options.half_track_m
     if robot is not None:
         radius = radius if radius is not None else robot.geometry.drive_wheel_radius_m
         half_track = half_track if half_track is not None else robot.geometry.half_track_m
-    if use_enc and (radius is None or half_track is None):
+    geometry_known = radius is not None and half_track is not None
+    use_enc = joint_states is not None and options.use_odom_twist != "always"
+    # auto: encoders when they can be used (geometry known), else the odometry twist.
+    if (
+        use_enc
+        and not geometry_known
+        and options.use_odom_twist == "auto"
+        and wheel_odom is not None
+    ):
+        use_enc = False
+    use_twist = wheel_odom is not None and (
+        options.use_odom_twist == "always" or (options.use_odom_twist == "auto" and not use_enc)
+    )
+    if use_enc and not geometry_known:
         raise UsageError(
-            "Encoder fusion needs the drive-wheel radius and half track: give --robot FILE, or the "
-            "EKF options wheel_radius_m and half_track_m."
+            "Encoder fusion needs the drive-wheel radius and half track: give --robot FILE, or "
+            "--wheel-radius-m and --half-track-m (EKF options wheel_radius_m, half_track_m)."
         )
     parts_t: list[np.ndarray] = []
     parts_k: list[np.ndarray] = []
@@ -744,13 +788,17 @@ def twist_dead_reckoning(odom: TopicData) -> pd.DataFrame:
 
 
 def to_frame(t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
-    """Estimate table: t_ns, one column per state (yaw wrapped), and <state>_std per state."""
+    """Estimate table: t_ns, one column per state (yaw wrapped), <state>_std per state, and the
+    pose covariances cov_x_m_y_m, cov_x_m_yaw_rad, cov_y_m_yaw_rad."""
     data: dict[str, np.ndarray] = {"t_ns": t_ns.astype(np.int64)}
     for i, s in enumerate(setup.states):
         col = x[:, i]
         data[s.name.lower()] = wrap_angle(col) if s == State.YAW_RAD else col
     for i, s in enumerate(setup.states):
         data[f"{s.name.lower()}_std"] = np.sqrt(np.maximum(P[:, i, i], 0.0))
+    # The pose block's cross terms, for error ellipses (the full P stays in FilterRun).
+    for a, b in ((State.X_M, State.Y_M), (State.X_M, State.YAW_RAD), (State.Y_M, State.YAW_RAD)):
+        data[f"cov_{a.name.lower()}_{b.name.lower()}"] = P[:, a, b]
     return pd.DataFrame(data)
 
 
@@ -815,10 +863,10 @@ def run(
             rejected[sensor.name.lower()] = int((~frun.accepted[sel]).sum())
             if rejected[sensor.name.lower()]:
                 warnings.append(
-                    f"ekf: {rejected[sensor.name.lower()]} {sensor.name.lower()} measurements "
+                    f"{rejected[sensor.name.lower()]} {sensor.name.lower()} measurements "
                     "rejected by the NIS gate"
                 )
-    warnings += [f"ekf: {n} {what} dropped" for what, n in prep.dropped.items() if n]
+    warnings += [f"{n} {what} dropped" for what, n in prep.dropped.items() if n]
     nis_stats = {
         Sensor(k).name.lower(): chi_square_stat(
             frun.nis[frun.kind == k], MEASUREMENT_DOF[Sensor(k)]

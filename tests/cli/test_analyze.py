@@ -74,14 +74,15 @@ def test_tum_files_read_by_evo(analysis: tuple[Path, str]) -> None:
     assert est.num_poses == len(table)
     np.testing.assert_allclose(est.positions_xyz[:, 0], table["x_m"], atol=1e-8)
     np.testing.assert_allclose(est.timestamps, table["t_ns"] * 1e-9, atol=1e-9)
-    # evo's own pipeline (nearest-stamp sync, origin alignment) lands on the same ATE scale.
+    # evo's own pipeline (stamp sync, origin alignment) on the truth's 100 Hz stamps, where ours
+    # interpolates onto every estimate stamp: the same figure to well under 0.1 %.
     ref_s, est_s = sync.associate_trajectories(ref, est, max_diff=1e-4)
     est_s.align_origin(ref_s)
     ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
     ape.process_data((ref_s, est_s))
     report = json.loads((out / "metrics.json").read_text())
     ours = report["estimators"]["ekf"]["trajectory"]["smoother"]["ate"]["origin"]["rmse_m"]
-    assert ape.get_statistic(evo_metrics.StatisticsType.rmse) == pytest.approx(ours, rel=0.2)
+    assert ape.get_statistic(evo_metrics.StatisticsType.rmse) == pytest.approx(ours, rel=1e-3)
 
 
 def test_missing_topic_skips_with_one_line(
