@@ -56,8 +56,6 @@ def test_robot_from_metadata_unless_given() -> None:
     assert inputs.robot == robot
     assert inputs.scenario == scenario and inputs.controller is None
     other = dataclasses.replace(robot, name="x")
-        **{**{f: getattr(robot, f) for f in robot.__dataclass_fields__}, "name": "x"}
-    )
     assert inputs_from_log(log, other, topics.TopicMap()).robot.name == "x"  # type: ignore[union-attr]
 
 
