@@ -253,3 +253,27 @@ def test_odometry_twist_mode_on_turtlebot3() -> None:
     motion = ekf.motion_frame(result.tables["smoother"])
     assert list(motion.columns) == ["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]
     assert motion["t_ns"].dtype == np.int64
+
+
+@pytest.mark.skipif(not TURTLEBOT.exists(), reason="third-party TurtleBot3 log not present")
+def test_encoder_mode_on_turtlebot3_beats_wheel_odometry() -> None:
+    """Encoders + gyro against the log's /odom pose (which the gyro matches to 0.0065 rad/s while
+    the slipping Gazebo wheels are off by 0.12 rad/s): fusion beats wheel-only dead reckoning
+    with the nominal Waffle geometry, and more so with the encoder noise set to the slip level."""
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.estimators.inputs import inputs_from_log
+
+    log = read_log(TURTLEBOT, [topics.WHEEL_ODOM, "/imu", topics.JOINT_STATES])
+    inputs = inputs_from_log(log, None, topics.TopicMap(renames=((topics.IMU, "/imu"),)))
+    inputs = dataclasses.replace(inputs, true_odom=inputs.wheel_odom)
+    ate = {}
+    for slip in (0.02, 1.0):
+        options = EkfOptions(wheel_radius_m=0.033, half_track_m=0.1435, encoder_slip_std_radps=slip)
+        result = ekf.run(inputs, options=options)
+        assert result.metrics["config"]["mode"] == "encoders"
+        traj = result.metrics["trajectory"]
+        ate[slip] = traj["smoother"]["ate"]["origin"]["rmse_m"]
+        dead_reckoning = traj["dead_reckoning"]["ate"]["origin"]["rmse_m"]
+    assert ate[0.02] < 0.9 * dead_reckoning
+    assert ate[1.0] < 0.5 * dead_reckoning, (ate, dead_reckoning)
