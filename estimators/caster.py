@@ -160,7 +160,8 @@ def turn_transition_thesis_rad(
     thesis's alpha_i - phi with its sign conventions). Final angles beyond 90 deg (the inner
     casters when spinning in place) cannot be reached through sin psi, which turns back at 90 deg;
     there sin psi is continued monotonically (2 - sin psi), so psi passes 90 deg and goes on. psi
-    holds the final angle from the first sample that reaches it.
+    holds the final angle from the first sample that reaches it, and from the start when the
+    turn moves it away from the final angle (a case the thesis, starting at neutral, omits).
     """
     phi = np.asarray(yaw_turned_rad, dtype=float)
     psi_f = float(final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
@@ -170,7 +171,10 @@ def turn_transition_thesis_rad(
     s0 = float(_unfolded_sin(psi_init_rad))
     arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
     span = float(_unfolded_sin(psi_f)) - s0
-    if abs(span) < 1e-12:
+    # Where the turn starts to move it: towards the final angle, or away (the caster is already
+    # past it, e.g. after a small change of turning radius); away, the final angle holds at once.
+    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
+    if abs(span) < 1e-12 or not towards:
         return np.full(phi.shape, psi_f)
     reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
     return np.asarray(np.where(reached, psi_f, _unfolded_asin(arg)))
@@ -519,10 +523,11 @@ def caster_scenario_table(
     """The thesis's Fig. 3.5 in numbers: one row per scenario and caster.
 
     Both models are integrated over the whole run from neutral (psi = 0) or from the measured
-    angle at the first sample; figures are over the phase after `t_change_ns`. Columns: final
-    angle at the end of the run (measured, thesis model, exact ODE) and the closed-form steady
-    angles (eq. 3.23, exact) for the phase's motion, RMSE of each model against the measured
-    angle, and the time to `fraction` of the way from the angle at the change to the final angle.
+    angle at the first sample; figures are over the phase after `t_change_ns`. Columns: the
+    angle at the change and at the end of the run (measured, thesis model, exact ODE), the
+    closed-form steady angles (eq. 3.23, exact) for the final motion, the RMSE of each model
+    against the measured angle, and the time to `fraction` of the way from the angle at the
+    change to the final angle.
     """
     geometry = CasterGeometry.from_robot(robot)
     rows: list[dict[str, object]] = []
@@ -548,6 +553,8 @@ def caster_scenario_table(
                 "final_closed_exact_rad": float(
                     final_angle_exact_rad(v_end, w_end, pivot, geometry.trail_m)
                 ),
+                "at_change_thesis_rad": float(thesis[after, j][0]),
+                "at_change_exact_rad": float(exact[after, j][0]),
                 "final_thesis_rad": float(thesis[-1, j]),
                 "final_exact_rad": float(exact[-1, j]),
                 "t90_thesis_s": time_to_fraction_s(t_after, thesis[after, j], fraction),
@@ -556,6 +563,7 @@ def caster_scenario_table(
             if run.measured_rad is not None:
                 meas = run.measured_rad[:, j]
                 row |= {
+                    "at_change_measured_rad": float(wrap_rad(meas[after][0])),
                     "final_measured_rad": float(wrap_rad(meas[-1])),
                     "t90_measured_s": time_to_fraction_s(t_after, meas[after], fraction),
                     "rmse_thesis_rad": float(rmse_rad(thesis[after, j], meas[after])),
