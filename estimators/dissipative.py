@@ -36,6 +36,7 @@ from amr_tool.datasets.robot import (
     GRAVITY_MPS2,
     WHEELS,
     Robot,
+    Wheel,
     com_in_base_m,
     mount_positions_m,
 )
@@ -45,7 +46,7 @@ from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 NAME = "dissipative"
 
 
-def below_mass_kg(robot: Robot, wheel: Any) -> float:
+def below_mass_kg(robot: Robot, wheel: Wheel) -> float:
     """Mass hanging below a wheel's mount sensor."""
     m = robot.mass
     return m.caster_fork_kg + m.caster_wheel_kg if wheel.is_caster else m.drive_wheel_kg
@@ -190,7 +191,7 @@ def _window_slope(idx: np.ndarray, n: int, t_s: np.ndarray, x: np.ndarray) -> np
         return sxy / sxx
 
 
-def _configured(robot: Robot, wheel: Any, normal_n: float) -> tuple[float, float]:
+def _configured(robot: Robot, wheel: Wheel, normal_n: float) -> tuple[float, float]:
     if wheel.is_caster:
         cc, radius = robot.caster_contact, robot.geometry.caster_wheel_radius_m
     else:

@@ -241,3 +241,22 @@ def test_simulator_swivel_angles(sim_inputs: AnalysisInputs) -> None:
     result = caster.run(sim_inputs, motion=_true_motion(sim_inputs))
     assert result.metrics["rmse_exact_all_rad"] < np.deg2rad(5.0)
     assert result.metrics["rmse_exact_all_rad"] < result.metrics["rmse_thesis_all_rad"]
+
+
+def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() -> None:
+    """NOTES.md: positive yaw when the right wheel turns faster; omega = r (w_R - w_L) / track."""
+    t_ns = np.arange(100, dtype=np.int64) * 10_000_000
+    wheel = np.column_stack([np.full(100, 6.0), np.full(100, 4.0)])  # right, left (rad/s)
+    js = TopicData(
+        topic=topics.JOINT_STATES,
+        msgtype=topics.JOINT_STATE_TYPE,
+        log_time_ns=t_ns,
+        stamp_ns=t_ns,
+        columns={"velocity": wheel},
+        names=topics.DRIVE_JOINTS,
+    )
+    motion = caster.motion_from_joint_states(js, ROBOT)
+    g = ROBOT.geometry
+    np.testing.assert_allclose(motion["v_mps"], 5.0 * g.drive_wheel_radius_m)
+    np.testing.assert_allclose(motion["omega_radps"], 2.0 * g.drive_wheel_radius_m / g.track_m)
+    assert motion["y_m"].iloc[-1] > 0  # drifting left
