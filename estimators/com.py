@@ -307,6 +307,7 @@ class ComEstimate:
 def _sensed_to_whole(
     robot: Robot, sensed_com: np.ndarray, sensed_mass: float
 ) -> tuple[np.ndarray, float]:
+    """Whole-robot CoM (..., 3) from the sensed body's, adding the bodies below the sensors."""
     below = [(m, p) for name, m, p in rigid_bodies(robot) if name not in SENSED_BODIES]
     m_below = sum(m for m, _ in below)
     moment = sum((m * p for m, p in below), np.zeros(3))
@@ -454,7 +455,12 @@ def _metrics(est: ComEstimate, truth: np.ndarray | None, robot: Robot) -> dict[s
 
 
 def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
-    """CoM and mass at rest and over the whole log; per-window apparent CoM table."""
+    """CoM and mass at rest and over the whole log; a per-window table.
+
+    Window columns: apparent_* is the thesis's load-weighted mean of the sensed loads (with the
+    mount moments); sensed_corrected_* removes the load transfer -c_z a/g; corrected_* is that
+    converted to the whole robot (the figure comparable with /ground_truth/com).
+    """
     del motion  # window classes come from the wheel speeds and the IMU
     robot = inputs.robot
     if robot is None:
@@ -511,6 +517,10 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
 
     c_z = everything.sensed_com_m[2]
     s, m = ws.s_n, ws.m_nm
+    sensed_x = (c_z * s[:, 0] - m[:, 1]) / s[:, 2]
+    sensed_y = (m[:, 0] + c_z * s[:, 1]) / s[:, 2]
+    sensed_xyz = np.column_stack([sensed_x, sensed_y, np.full(sensed_x.size, c_z)])
+    whole, _ = _sensed_to_whole(robot, sensed_xyz, best.sensed_mass_kg)
     table = pd.DataFrame(
         {
             "t_start_ns": ws.t_start_ns,
@@ -522,8 +532,10 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
             "ay_over_g": s[:, 1] / s[:, 2],
             "apparent_x_m": -m[:, 1] / s[:, 2],
             "apparent_y_m": m[:, 0] / s[:, 2],
-            "corrected_x_m": (c_z * s[:, 0] - m[:, 1]) / s[:, 2],
-            "corrected_y_m": (m[:, 0] + c_z * s[:, 1]) / s[:, 2],
+            "sensed_corrected_x_m": sensed_x,
+            "sensed_corrected_y_m": sensed_y,
+            "corrected_x_m": whole[:, 0],
+            "corrected_y_m": whole[:, 1],
         }
     )
     return EstimatorResult(

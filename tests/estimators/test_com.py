@@ -143,7 +143,7 @@ def test_apparent_shift_is_minus_height_times_a_over_g() -> None:
     slope_y = np.polyfit(table["ay_over_g"], table["apparent_y_m"], 1)[0]
     assert slope_x == pytest.approx(-0.15, abs=1e-6)
     assert slope_y == pytest.approx(-0.15, abs=1e-6)
-    np.testing.assert_allclose(table["corrected_x_m"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(table["sensed_corrected_x_m"], 0.0, atol=1e-6)
 
 
 def test_whole_robot_com_and_payload_mass_match_the_description() -> None:
@@ -159,6 +159,9 @@ def test_whole_robot_com_and_payload_mass_match_the_description() -> None:
     assert result.metrics["total_mass_kg"] == pytest.approx(total_mass_kg(robot), abs=0.01)
     assert result.metrics["payload_mass_kg"] == pytest.approx(20.0, abs=0.01)
     assert result.metrics["from"] == "rest"
+    windows = result.tables["windows"]
+    np.testing.assert_allclose(windows["corrected_x_m"], com_in_base_m(robot)[0], atol=1e-3)
+    np.testing.assert_allclose(windows["corrected_y_m"], com_in_base_m(robot)[1], atol=1e-3)
     assert result.metrics["height_m"] == pytest.approx(com_in_base_m(robot)[2], abs=0.005)
 
 
