@@ -521,7 +521,10 @@ def simulate(
 
 
 class ClosedLoop:
-    """Adapter from `sim.control.controller_step` to the loop's ``step`` call."""
+    """Adapter from `sim.control.controller_step` to the loop's ``step`` call.
+
+    Keeps the controller state and the diagnostics of every step (`diagnostics`).
+    """
 
     def __init__(self, config: Any, robot: Robot) -> None:
         from amr_tool.sim import control
@@ -531,7 +534,8 @@ class ClosedLoop:
         self.config = config
         self.rate_hz = float(config.rate_hz)
         self.params = ModelParams.from_robot(robot)
-        self.state = control.initial_state(config, self.params)
+        self.state = control.initial_state(config)
+        self.diagnostics: list[Any] = []
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.config.to_dict())
@@ -544,17 +548,35 @@ class ClosedLoop:
         mount_force_n: np.ndarray,
         ref_row: np.ndarray,
     ) -> np.ndarray:
-        torques, self.state, _ = self._control.controller_step(
+        torques, self.state, diag = self._control.controller_step(
             t_s,
-            pose_xy_yaw,
-            twist_v_w,
+            (float(pose_xy_yaw[0]), float(pose_xy_yaw[1]), float(pose_xy_yaw[2])),
+            (float(twist_v_w[0]), float(twist_v_w[1])),
             mount_force_n,
-            ref_row,
+            reference_sample(t_s, ref_row),
             self.state,
             self.config,
             self.params,
         )
+        self.diagnostics.append(diag)
         return np.asarray(torques, dtype=np.float64)
+
+
+def reference_sample(t_s: float, ref_row: np.ndarray) -> Any:
+    """A `sim.reference.ReferenceSample` from a `reference_table` row."""
+    from amr_tool.sim.reference import ReferenceSample
+
+    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in ref_row)
+    return ReferenceSample(
+        t_s=t_s,
+        x_m=x,
+        y_m=y,
+        yaw_rad=yaw,
+        v_mps=v,
+        omega_radps=w,
+        v_dot_mps2=v_dot,
+        omega_dot_radps2=w_dot,
+    )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
