@@ -226,6 +226,7 @@ def analyze(
         timing["read_log"] = read_s
 
         _progress(f"writing {out} ...")
+        t0 = time.perf_counter()
         for name, result in results.items():
             for table_name, df in result.tables.items():
                 directory.write_table(f"{name}_{table_name}", df)
@@ -248,6 +249,7 @@ def analyze(
                 directory.write_tum(
                     "ground_truth.tum", truth.t_ns, truth.x_m, truth.y_m, truth.yaw_rad
                 )
+        timing["write_outputs"] = time.perf_counter() - t0
         warnings = {name: list(r.warnings) for name, r in results.items() if r.warnings}
         if data.warnings:
             warnings["log"] = list(data.warnings)

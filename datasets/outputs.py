@@ -118,31 +118,49 @@ class OutputDirectory:
         return self.write_bytes(name, (text + "\n").encode("utf-8"))
 
     def write_table(self, stem: str, df: pd.DataFrame) -> tuple[Path, Path]:
-        """Write `stem`.parquet and `stem`.csv."""
-        import io
+        """Write `stem`.parquet and `stem`.csv (pyarrow's writers: pandas' CSV is ~20x slower)."""
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
 
-        buf = io.BytesIO()
-        df.to_parquet(buf, index=False)
-        parquet = self.write_bytes(f"{stem}.parquet", buf.getvalue())
-        csv = self.write_bytes(f"{stem}.csv", df.to_csv(index=False).encode("utf-8"))
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        buf = pa.BufferOutputStream()
+        pq.write_table(table, buf)
+        parquet = self.write_bytes(f"{stem}.parquet", buf.getvalue().to_pybytes())
+        buf = pa.BufferOutputStream()
+        pacsv.write_csv(table, buf)
+        csv = self.write_bytes(f"{stem}.csv", buf.getvalue().to_pybytes())
         return parquet, csv
 
     def write_tum(
         self, name: str, t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray
     ) -> Path:
-        """A planar trajectory in TUM format: `timestamp x y z qx qy qz qw` (seconds, quat xyzw)."""
+        """A planar trajectory in TUM format: `timestamp x y z qx qy qz qw` (seconds, quat xyzw).
+
+        The timestamp is written exactly (integer seconds, nine decimals) from the int64 stamps.
+        """
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        import pyarrow.csv as pacsv
+
         half = 0.5 * np.asarray(yaw_rad, dtype=float)
         zeros = np.zeros_like(half)
-        t_s = np.asarray(t_ns, dtype=np.int64)
-        sec, nsec = np.divmod(t_s, 1_000_000_000)
-        stamps = [f"{s}.{n:09d}" for s, n in zip(sec.tolist(), nsec.tolist(), strict=True)]
-        body = np.column_stack([x_m, y_m, zeros, zeros, zeros, np.sin(half), np.cos(half)])
-        rows = [
-            stamp + " " + " ".join(f"{v:.9g}" for v in row)
-            for stamp, row in zip(stamps, body.tolist(), strict=True)
+        sec, nsec = np.divmod(np.asarray(t_ns, dtype=np.int64), 1_000_000_000)
+        stamp = pc.binary_join_element_wise(
+            pc.cast(pa.array(sec), pa.string()),
+            pc.utf8_lpad(pc.cast(pa.array(nsec), pa.string()), width=9, padding="0"),
+            ".",
+        )
+        columns = [stamp] + [
+            pa.array(np.asarray(c, dtype=float))
+            for c in (x_m, y_m, zeros, zeros, zeros, np.sin(half), np.cos(half))
         ]
-        text = "# timestamp x y z qx qy qz qw\n" + "\n".join(rows) + "\n"
-        return self.write_bytes(name, text.encode("utf-8"))
+        table = pa.table(columns, names=["timestamp", "x", "y", "z", "qx", "qy", "qz", "qw"])
+        buf = pa.BufferOutputStream()
+        options = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
+        pacsv.write_csv(table, buf, write_options=options)
+        text = b"# timestamp x y z qx qy qz qw\n" + buf.getvalue().to_pybytes()
+        return self.write_bytes(name, text)
 
 
 def _json_default(obj: Any) -> Any:
