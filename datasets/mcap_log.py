@@ -29,6 +29,7 @@ from types import TracebackType
 from typing import Any
 
 import lz4.frame
+import numba
 import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
@@ -1230,75 +1231,56 @@ def _read_chunk(mm: mmap.mmap, body: int, end: int, pos: int, state: _FileState)
     return data
 
 
-_RUN_PROBE = 16  # equal-sized message records checked before trying a vectorised run
+@numba.njit(cache=True)
+def _scan_records(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Record starts, opcodes and lengths of a record sequence (uint8 buffer).
+
+    Stops at the first record whose length runs past the buffer; returns where it stopped.
+    Compiled: the per-record loop of an interleaved chunk is the reader's hot path.
+    """
+    n = buf.shape[0]
+    cap = n // 9 + 1
+    starts = np.empty(cap, np.int64)
+    ops = np.empty(cap, np.uint8)
+    lengths = np.empty(cap, np.int64)
+    count = 0
+    p = 0
+    while p + 9 <= n:
+        length = np.uint64(0)
+        for k in range(8):
+            length |= np.uint64(buf[p + 1 + k]) << np.uint64(8 * k)
+        if length > np.uint64(n - p - 9):
+            break
+        starts[count] = p
+        ops[count] = buf[p]
+        lengths[count] = np.int64(length)
+        count += 1
+        p += 9 + int(length)
+    return starts[:count], ops[:count], lengths[:count], p
 
 
-def _equal_run(buf: np.ndarray, p: int, stride: int, length: int, m: int) -> int:
-    """How many records from p on are messages of the same length (doubling checks)."""
-    run, k = 0, _RUN_PROBE
-    while run < m:
-        k = min(k, m - run)
-        block = buf[p + run * stride : p + (run + k) * stride].reshape(k, stride)
-        ok = block[:, 0] == Opcode.MESSAGE
-        ok &= np.ascontiguousarray(block[:, 1:9]).view("<u8")[:, 0] == length
-        if not ok.all():
-            return run + int(np.argmin(ok))
-        run += k
-        k *= 2
-    return run
+def _gather_le(buf: np.ndarray, at: np.ndarray, width: int, dtype: str) -> np.ndarray:
+    """Little-endian integers of `width` bytes at byte positions `at`."""
+    block = buf[at[:, None] + np.arange(width)]
+    return block.view(dtype)[:, 0].astype(np.int64)
 
 
 def _walk_chunk(data: bytes, pos: int, state: _FileState) -> _Batch | None:
-    """Message records of decompressed chunk data; schema/channel records are registered.
-
-    Runs of equal-sized message records (what the bulk writer produces) are sliced with
-    numpy; everything else is walked record by record.
-    """
-    n = len(data)
+    """Message records of decompressed chunk data; schema/channel records are registered."""
     buf = np.frombuffer(data, dtype=np.uint8)
-    parts: list[tuple[np.ndarray, ...]] = []
-    loose = _RecordCollector()
-    p = 0
-    while p + 9 <= n:
-        op, length = _REC.unpack_from(data, p)
-        end = p + 9 + length
-        if end > n:
-            state.damage(
-                f"the chunk data from byte {pos} holds a record overrunning it; rest skipped"
-            )
-            break
-        if op == Opcode.MESSAGE and length >= 22:
-            stride = 9 + length
-            m = (n - p) // stride
-            run = _equal_run(buf, p, stride, length, m) if m >= _RUN_PROBE else 0
-            if run >= _RUN_PROBE:
-                block = buf[p : p + run * stride].reshape(run, stride)
-                cid = np.ascontiguousarray(block[:, 9:11]).view("<u2")[:, 0]
-                t = np.ascontiguousarray(block[:, 15:23]).view("<u8")[:, 0]
-                parts.append(
-                    (
-                        cid.astype(np.int64),
-                        p + 31 + stride * np.arange(run, dtype=np.int64),
-                        np.full(run, length - 22, dtype=np.int64),
-                        t.astype(np.int64),
-                    )
-                )
-                p += run * stride
-                continue
-            loose.add_record(data, p + 9, length)
-        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-            _control_record(op, data, p + 9, end, pos, state)
-        p = end
-    single = loose.batch(buf)
-    if single is not None:
-        parts.append(single[1:])
-    if not parts:
+    starts, ops, lengths, stop = _scan_records(buf)
+    if stop < len(buf):
+        state.damage(f"the chunk data from byte {pos} holds a record overrunning it; rest skipped")
+    for i in np.flatnonzero((ops == Opcode.SCHEMA) | (ops == Opcode.CHANNEL)).tolist():
+        p = int(starts[i])
+        _control_record(int(ops[i]), data, p + 9, p + 9 + int(lengths[i]), pos, state)
+    is_msg = (ops == Opcode.MESSAGE) & (lengths >= 22)
+    if not is_msg.any():
         return None
-    if len(parts) == 1:
-        ch, off, ln, t = parts[0]
-    else:
-        ch, off, ln, t = (np.concatenate([q[i] for q in parts]) for i in range(4))
-    return buf, ch, off, ln, t
+    heads = starts[is_msg]
+    cid = _gather_le(buf, heads + 9, 2, "<u2")
+    t = _gather_le(buf, heads + 15, 8, "<u8")
+    return buf, cid, heads + 31, lengths[is_msg] - 22, t
 
 
 # --- reading: decoding -----------------------------------------------------------------------
