@@ -15,6 +15,7 @@ Damage is reported in `Log.warnings` and `Log.damaged`; unusable files raise `Lo
 from __future__ import annotations
 
 import gc
+import io
 import mmap
 import os
 import struct
@@ -1201,7 +1202,7 @@ def _read_chunk(mm: mmap.mmap, body: int, end: int, pos: int, state: _FileState)
         if compression == "":
             data = bytes(packed)
         elif compression == "zstd":
-            data = _ZSTD_D.decompress(packed, max_output_size=max(uncompressed_size, 1))
+            data = _unzstd(packed, uncompressed_size)
         elif compression == "lz4":
             data = lz4.frame.decompress(packed)
         else:
@@ -1229,6 +1230,25 @@ def _read_chunk(mm: mmap.mmap, body: int, end: int, pos: int, state: _FileState)
         state.damage(f"the chunk at byte {pos} fails its CRC check (corrupted); skipped")
         return None
     return data
+
+
+def _unzstd(packed: memoryview, declared: int) -> bytes:
+    """Decompress a zstd chunk, allocating no more than the data really holds (+16 MiB)."""
+    size = zstandard.frame_content_size(packed)
+    if size >= 0:
+        if size != declared:
+            raise ValueError(f"its zstd frame holds {size} bytes, the chunk declares {declared}")
+        return _ZSTD_D.decompress(packed)
+    # No size in the frame: read in pieces, so a corrupt declared size cannot allocate.
+    reader = _ZSTD_D.stream_reader(io.BytesIO(packed))
+    pieces, total = [], 0
+    while total <= declared:
+        piece = reader.read(16 * 1024 * 1024)
+        if not piece:
+            break
+        pieces.append(piece)
+        total += len(piece)
+    return b"".join(pieces)
 
 
 @numba.njit(cache=True)

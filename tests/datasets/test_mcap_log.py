@@ -484,6 +484,22 @@ def test_length_beyond_the_file_is_truncation_not_allocation(tmp_path: Path) -> 
     assert _message_count(log) == 120
 
 
+@pytest.mark.parametrize("claimed", [2**40, 1_500_000_000])
+def test_absurd_uncompressed_size_is_not_allocated(tmp_path: Path, claimed: int) -> None:
+    path = tmp_path / "size.mcap"
+    _small_log(path)
+    with open(path, "rb") as f:
+        first = make_reader(f).get_summary().chunk_indexes[0]  # type: ignore[union-attr]
+    data = bytearray(path.read_bytes())
+    field = first.chunk_start_offset + 9 + 16  # opcode, length, start and end times
+    data[field : field + 8] = claimed.to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    assert log.damaged
+    assert any(f"chunk at byte {first.chunk_start_offset}" in w for w in log.warnings)
+    assert 0 < _message_count(log) < 120
+
+
 def test_unknown_compression_is_named(tmp_path: Path) -> None:
     path = tmp_path / "comp.mcap"
     _small_log(path)
