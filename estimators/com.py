@@ -225,6 +225,15 @@ def classify_windows(
     warnings: list[str] = []
     kind = np.full(n_windows, "unknown", dtype=object)
     rest = np.ones(n_windows, dtype=bool)
+    if joint_states is not None and "velocity" not in joint_states.columns:
+        warnings.append(f"{joint_states.topic} has no velocity: windows classified without it")
+        joint_states = None
+    imu_fields = ("angular_velocity.z", "linear_acceleration.x", "linear_acceleration.y")
+    if imu is not None and not all(f in imu.columns for f in imu_fields):
+        warnings.append(
+            f"{imu.topic} lacks gyro or accelerometer fields: windows classified without it"
+        )
+        imu = None
     if joint_states is not None:
         speeds = np.stack([joint_states.joint("velocity", j) for j in topics.DRIVE_JOINTS], 1)
         clean = clean_series(joint_states.topic, joint_states.stamp_ns, speeds)

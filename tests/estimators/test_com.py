@@ -19,6 +19,7 @@ from amr_tool.datasets.robot import (
     Payload,
     com_in_base_m,
     mount_positions_m,
+    rigid_bodies,
     thesis_robot,
     total_mass_kg,
 )
@@ -240,3 +241,30 @@ def test_simulator_com_and_payload_mass(sim_inputs: AnalysisInputs) -> None:
     assert driving["com_error_xy_m"] < 0.02
     assert abs(rest["payload_mass_error_rel"]) < 0.02
     assert result.metrics["motor_reaction"] in ("added", "in_sensor")
+
+
+def test_runs_with_a_gyro_only_imu_and_no_wheel_speeds() -> None:
+    """Without wheel speeds or accelerometer there are no rest windows: whole-log fit, warned."""
+    robot = thesis_robot()
+    sensed = np.array([0.03, -0.02, 0.1])
+    inputs = synthetic_loads(robot, sensed, 60.0, _accel_profile(), rng=np.random.default_rng(9))
+    imu = inputs.imu
+    js = inputs.joint_states
+    assert imu is not None and js is not None
+    gyro_only = _td(
+        imu.topic, imu.stamp_ns, {"angular_velocity.z": imu.columns["angular_velocity.z"]}
+    )
+    no_speed = _td(js.topic, js.stamp_ns, {"effort": js.columns["effort"]}, js.names)
+    result = com.run(
+        AnalysisInputs(
+            robot=robot, joint_states=no_speed, imu=gyro_only, mount_wrenches=inputs.mount_wrenches
+        )
+    )
+    assert result.skipped is None
+    assert result.metrics["from"] == "driving"
+    assert any("lacks gyro or accelerometer" in w for w in result.warnings)
+    assert any("has no velocity" in w for w in result.warnings)
+    # Whole robot: the sensed body plus every description body but the chassis (unloaded robot).
+    parts = [(m, p) for name, m, p in rigid_bodies(robot) if name != "chassis"] + [(60.0, sensed)]
+    expected = sum(m * p for m, p in parts) / sum(m for m, _ in parts)
+    np.testing.assert_allclose(result.metrics["driving"]["com_m"], expected, atol=1e-3)
