@@ -81,18 +81,7 @@ def _run_estimators(
     for name in only:
         if name == "ekf":
             continue
-        module_name = f"amr_tool.estimators.{name}"
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            from amr_tool.estimators.base import EstimatorResult
-
-            results[name] = EstimatorResult(
-                name=name, skipped=f"not built in this version ({module_name} is missing)"
-            )
-            continue
+        module = importlib.import_module(f"amr_tool.estimators.{name}")
         _progress(f"{name} ...")
         t0 = time.perf_counter()
         results[name] = module.run(inputs, motion=motion)
@@ -168,10 +157,11 @@ def analyze(
 ) -> None:
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
 
-    Estimators run in this order: ekf (pose fusion; its smoothed motion feeds the others), com,
-    dissipative, caster. One whose topics the log lacks is skipped with a line naming the topic.
-    Written: metrics.json (metrics, resolved configuration, tool version, warnings), one Parquet
-    and one CSV per table (<estimator>_<table>), and trajectories in TUM format
+    Estimators run in this order: ekf (pose fusion; its smoothed motion feeds the others, so it
+    runs even when --only leaves it out), com, dissipative, caster. One whose topics the log
+    lacks is skipped with a line naming the topic. Written: metrics.json (metrics, resolved
+    configuration, tool version, warnings), one Parquet and one CSV per table
+    (<estimator>_<table>), and trajectories in TUM format
     (timestamp x y z qx qy qz qw) for evo.
 
     The topic map (--topics) is a TOML file with one table:

@@ -835,6 +835,15 @@ def run(
             name="ekf",
             skipped=f"needs {topics.JOINT_STATES} (encoders) or {topics.WHEEL_ODOM} (twist)",
         )
+    geometry_known = inputs.robot is not None or (
+        options.wheel_radius_m is not None and options.half_track_m is not None
+    )
+    if inputs.wheel_odom is None and not geometry_known:
+        return EstimatorResult(
+            name="ekf",
+            skipped="needs the drive-wheel geometry for the encoders: a robot description "
+            "(log metadata or --robot FILE) or --wheel-radius-m and --half-track-m",
+        )
     prep = prepare(
         robot=inputs.robot,
         joint_states=inputs.joint_states,
