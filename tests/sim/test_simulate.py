@@ -210,3 +210,70 @@ def test_cli_simulates_and_prints_one_summary_line(tmp_path, capsys):
     log = read_log(out)
     robot = parse_robot(log.metadata[tp.META_ROBOT]["toml"])
     assert robot.payload is not None and robot.payload.position_m == (0.2, -0.1)
+
+
+@pytest.fixture(scope="session")
+def circle_log(tmp_path_factory):
+    from amr_tool.sim.control import ControllerConfig
+
+    out = tmp_path_factory.mktemp("sim") / "circle.mcap"
+    # 2 s run-in and 10 s (0.8 laps) of the default circle, closed loop with force feedback,
+    # the default (unloaded) robot.
+    summary = simulate(
+        scenario("circle"),
+        thesis_robot(),
+        ControllerConfig(),
+        duration_s=12.0,
+        seed=2,
+        out_path=out,
+    )
+    return summary, read_log(out)
+
+
+def test_closed_loop_tracks_the_default_circle(circle_log):
+    summary, log = circle_log
+    odom, ref = log.topics[tp.TRUE_ODOM], log.topics[tp.REFERENCE]
+    err = np.hypot(
+        odom.column("pose.pose.position.x") - ref.column("pose.pose.position.x"),
+        odom.column("pose.pose.position.y") - ref.column("pose.pose.position.y"),
+    )
+    rmse = float(np.sqrt(np.mean(err**2)))
+    assert rmse == pytest.approx(summary.tracking_rmse_m)
+    # Measured (docs/SIMULATOR.md): RMSE 1.0 mm over the whole 27 s circle.
+    assert rmse < 0.005
+    assert err.max() < 0.02
+    # It went round: 10 s on a 1 m circle at 0.5 m/s turns the heading by 5 rad.
+    yaw = np.unwrap(
+        2
+        * np.arctan2(odom.column("pose.pose.orientation.z"), odom.column("pose.pose.orientation.w"))
+    )
+    assert yaw[-1] - yaw[0] == pytest.approx(5.0, abs=0.3)
+
+
+def test_logged_inputs_replay_the_controller_bit_for_bit(circle_log):
+    from amr_tool.sim import control
+    from amr_tool.sim.model import ModelParams
+    from amr_tool.sim.run import controller_inputs, reference_sample
+
+    _, log = circle_log
+    inputs = controller_inputs(log)
+    config = control.ControllerConfig.from_dict(
+        json.loads(log.metadata[tp.META_CONTROLLER]["json"])
+    )
+    params = ModelParams.from_robot(parse_robot(log.metadata[tp.META_ROBOT]["toml"]))
+    state = control.initial_state(config)
+    replayed = []
+    for i in range(inputs.t_s.shape[0]):
+        torques, state, _ = control.controller_step(
+            float(inputs.t_s[i]),
+            tuple(float(v) for v in inputs.pose_xy_yaw[i]),
+            tuple(float(v) for v in inputs.twist_v_w[i]),
+            inputs.mount_force_n[i],
+            reference_sample(float(inputs.t_s[i]), inputs.ref[i]),
+            state,
+            config,
+            params,
+        )
+        replayed.append(torques)
+    np.testing.assert_array_equal(np.array(replayed), inputs.torque_nm)
+    assert np.abs(inputs.torque_nm).max() > 0.1
