@@ -373,7 +373,6 @@ def from_waypoints(
         durations.append(length / speed_mps)
         vs.append(speed_mps)
         ws.append(0.0)
-    start = (pts[0, 0], pts[0, 1], headings[0] if start_yaw_rad is None else start_yaw_rad)
-    return _piecewise(
-        "waypoints", np.array(durations), np.array(vs), np.array(ws), tuple(map(float, start))
-    )
+    yaw0 = float(headings[0]) if start_yaw_rad is None else float(start_yaw_rad)
+    start = (float(pts[0, 0]), float(pts[0, 1]), yaw0)
+    return _piecewise("waypoints", np.array(durations), np.array(vs), np.array(ws), start)
