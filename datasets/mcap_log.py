@@ -456,6 +456,7 @@ class LogWriter:
     ) -> None:
         """sensor_msgs/msg/JointState; velocity and effort may be empty (ROS convention)."""
         counts = {"position": len(position), "velocity": len(velocity), "effort": len(effort)}
+        _check_joint_counts(topic, names, counts)
         layout = self._layout(topics.JOINT_STATE_TYPE, {"frame_id": frame_id}, tuple(names), counts)
         values = (*position, *velocity, *effort)
         self._write_one(topic, layout, t_ns, values, log_time_ns)
@@ -585,6 +586,7 @@ class LogWriter:
             for key in ("position", "velocity", "effort"):
                 col = columns.get(key)
                 counts[key] = 0 if col is None else int(np.asarray(col).reshape(n, -1).shape[1])
+            _check_joint_counts(topic, names, counts)
         strings = {"frame_id": frame_id}
         if msgtype == topics.ODOM_TYPE:
             strings["child_frame_id"] = child_frame_id
@@ -844,6 +846,13 @@ class LogWriter:
                 summary_crc=crc,
             )
         )
+
+
+def _check_joint_counts(topic: str, names: Sequence[str], counts: Mapping[str, int]) -> None:
+    """JointState arrays are empty or one value per joint name (sensor_msgs/JointState)."""
+    bad = {k: n for k, n in counts.items() if n not in (0, len(names))}
+    if bad:
+        raise ValueError(f"{topic}: {len(names)} joint names but array lengths {bad}")
 
 
 def _column_block(topic: str, c: _Column, value: Any, n: int) -> np.ndarray:
@@ -1610,10 +1619,13 @@ def read_log(
 
     by_topic: dict[str, list[_Decoded]] = defaultdict(list)
     with _gc_paused():
-        for (cid, _length), group in sorted(gather.groups.items()):
+        for key in sorted(gather.groups):
+            cid = key[0]
+            group = gather.groups.pop(key)  # free each group's payload bytes once decoded
             info = state.channels[cid]
             rows = np.concatenate(group.rows) if len(group.rows) > 1 else group.rows[0]
             times = np.concatenate(group.times) if len(group.times) > 1 else group.times[0]
+            del group
             todo = np.arange(len(rows))
             if info.msgtype in _SPECS:
                 parts, todo = _decode_fast(info.msgtype, rows, times)

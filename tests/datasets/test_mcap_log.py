@@ -639,3 +639,17 @@ def test_read_throughput_smoke(tmp_path: Path) -> None:
         log.topics["/i"].column("angular_velocity.z"), np.arange(n) * 1e-3
     )
     assert elapsed < 2.0
+
+
+def test_joint_arrays_must_match_the_names(tmp_path: Path) -> None:
+    with LogWriter(tmp_path / "j.mcap") as w:
+        with pytest.raises(ValueError, match="2 joint names"):
+            w.write_joint_state("/j", T0, ["a", "b"], (1.0, 2.0, 3.0))
+        with pytest.raises(ValueError, match="1 joint names"):
+            w.write_columns(
+                "/j",
+                topics.JOINT_STATE_TYPE,
+                np.array([T0]),
+                {"position": np.zeros((1, 2))},
+                names=("a",),
+            )
