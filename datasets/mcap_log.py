@@ -1328,12 +1328,12 @@ class _Gatherer:
 
     def __init__(
         self,
-        state_ref: list[_FileState],
+        state: _FileState,
         wanted: set[str] | None,
         start_ns: int | None,
         end_ns: int | None,
     ) -> None:
-        self.state_ref = state_ref
+        self.state = state
         self.wanted = wanted
         self.start_ns = start_ns
         self.end_ns = end_ns
@@ -1353,7 +1353,7 @@ class _Gatherer:
     def __call__(
         self, buf: np.ndarray, ch: np.ndarray, off: np.ndarray, ln: np.ndarray, t: np.ndarray
     ) -> None:
-        state = self.state_ref[0]
+        state = self.state
         keep = np.ones(len(ch), dtype=bool)
         if self.start_ns is not None:
             keep &= t >= self.start_ns
@@ -1606,15 +1606,10 @@ def read_log(
     `Log.damaged` set; a file that is not a usable MCAP raises `LogReadError`.
     """
     path = Path(path)
-    ref: list[_FileState] = [_FileState(path=str(path))]
+    state = _FileState(path=str(path))
     wanted = None if topics is None else set(topics)
-    gather = _Gatherer(ref, wanted, start_ns, end_ns)
-
-    def on_batch(*batch: np.ndarray) -> None:
-        gather(*batch)
-
-    state = ref[0]
-    _walk(path, state, on_batch)
+    gather = _Gatherer(state, wanted, start_ns, end_ns)
+    _walk(path, state, gather)
     _check_usable(state)
 
     by_topic: dict[str, list[_Decoded]] = defaultdict(list)
