@@ -25,12 +25,12 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import lz4.frame
-import numba
 import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
@@ -1260,12 +1260,12 @@ def _unzstd(packed: memoryview, declared: int) -> bytes:
     return b"".join(pieces)
 
 
-@numba.njit(cache=True)
 def _scan_records(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Record starts, opcodes and lengths of a record sequence (uint8 buffer).
 
     Stops at the first record whose length runs past the buffer; returns where it stopped.
-    Compiled: the per-record loop of an interleaved chunk is the reader's hot path.
+    Run compiled (`_record_scanner`): the per-record loop of interleaved chunks is the
+    reader's hot path.
     """
     n = buf.shape[0]
     cap = n // 9 + 1
@@ -1288,6 +1288,13 @@ def _scan_records(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     return starts[:count], ops[:count], lengths[:count], p
 
 
+@cache
+def _record_scanner() -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+    import numba  # imported on first read: the writer's users need not pay ~0.3 s for it
+
+    return numba.njit(cache=True)(_scan_records)  # type: ignore[no-any-return]
+
+
 def _gather_le(buf: np.ndarray, at: np.ndarray, width: int, dtype: str) -> np.ndarray:
     """Little-endian integers of `width` bytes at byte positions `at`."""
     block = buf[at[:, None] + np.arange(width)]
@@ -1297,7 +1304,7 @@ def _gather_le(buf: np.ndarray, at: np.ndarray, width: int, dtype: str) -> np.nd
 def _walk_chunk(data: bytes, pos: int, state: _FileState) -> _Batch | None:
     """Message records of decompressed chunk data; schema/channel records are registered."""
     buf = np.frombuffer(data, dtype=np.uint8)
-    starts, ops, lengths, stop = _scan_records(buf)
+    starts, ops, lengths, stop = _record_scanner()(buf)
     if stop < len(buf):
         state.damage(f"the chunk data from byte {pos} holds a record overrunning it; rest skipped")
     for i in np.flatnonzero((ops == Opcode.SCHEMA) | (ops == Opcode.CHANNEL)).tolist():
