@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -122,14 +122,16 @@ class ControllerConfig:
         return cls(**kw)
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerState:
+class ControllerState(NamedTuple):
     """What the controller carries between steps (all floats; `initial_state` to start).
 
-    t_s: time of the last step (nan before the first). integral_v, integral_omega: int e dt.
-    v_cmd_mps, omega_cmd_radps: the last commanded twist (for qdd_c). tau1_nm, tau2_nm: the
-    last torques sent (for eq. 4.15 and the motor reaction in the CoM balance). saturated:
-    whether they were clipped.
+    t_s: time of the last step (nan before the first). integral_v_m, integral_omega_rad:
+    int e dt. v_cmd_mps, omega_cmd_radps: the last commanded twist (for qdd_c). tau1_nm,
+    tau2_nm: the last torques sent (for eq. 4.15 and the motor reaction in the CoM balance).
+    saturated: whether they were clipped.
+
+    Immutable. A NamedTuple rather than a frozen dataclass: building a frozen dataclass
+    costs one object.__setattr__ per field, which was a third of the 20 us step budget.
     """
 
     t_s: float = math.nan
@@ -142,9 +144,12 @@ class ControllerState:
     saturated: bool = False
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerDiagnostics:
-    """Intermediate signals of one step, for logging (names are the log's columns)."""
+class ControllerDiagnostics(NamedTuple):
+    """Intermediate signals of one step, for logging (names are the log's columns).
+
+    Body-frame pose error, commanded twist, twist error, sliding variables, k5, the CoM
+    (b, a) and wheel-space dissipative force Q_D the model used, the torques before clipping.
+    """
 
     e_x_m: float
     e_y_m: float
@@ -164,7 +169,7 @@ class ControllerDiagnostics:
     tau2_unclipped_nm: float
 
 
-DIAGNOSTIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(ControllerDiagnostics))
+DIAGNOSTIC_COLUMNS: tuple[str, ...] = ControllerDiagnostics._fields
 
 
 def initial_state(config: ControllerConfig) -> ControllerState:
@@ -238,7 +243,8 @@ def controller_step(
         i_v = state.integral_v_m + e_v * dt
         i_w = state.integral_omega_rad + e_w * dt
     s_v, s_w = e_v + k4 * i_v, e_w + k4 * i_w
-    k5 = config.k5_of(e_v)
+    table = config._k5_table
+    k5 = table(e_v) if table is not None else float(config.k5)
 
     # desired twist acceleration: equivalent control (5.9) plus switching (5.10-5.12)
     acc_v = a_v + k4 * e_v + k5 * config.sigma1 * _sign(s_v)
