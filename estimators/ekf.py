@@ -31,9 +31,17 @@ import pandas as pd
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.robot import Robot, Wheel
+from amr_tool.datasets.robot import Robot
 from amr_tool.errors import UsageError
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.consistency import chi2_ppf, chi_square_stat
+from amr_tool.estimators.deadreckoning import (
+    WheelIncrements,
+    dead_reckoning,
+    twist_dead_reckoning,
+    wheel_increments,
+)
+from amr_tool.estimators.metrics import wrap_angle
 
 
 class State(IntEnum):
@@ -298,63 +306,6 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
 # --- building the measurement stream -----------------------------------------------------------
 
 
-def _find_joint(names: tuple[str, ...], preferred: str | None, canonical: str, side: str) -> str:
-    if preferred is not None:
-        if preferred not in names:
-            raise UsageError(
-                f"Joint '{preferred}' is not in the JointState names {list(names)}; "
-                "set the EKF right_joint/left_joint options to names the log has."
-            )
-        return preferred
-    if canonical in names:
-        return canonical
-    candidates = [n for n in names if side in n.lower() and "wheel" in n.lower()]
-    if len(candidates) != 1:
-        raise UsageError(
-            f"Cannot tell the {side} drive wheel among the JointState names {list(names)}; "
-            f"name it '{canonical}' or set the EKF {side}_joint option."
-        )
-    return candidates[0]
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class WheelIncrements:
-    """Encoder increments per interval: t0_ns, t1_ns (M,); dtheta_right/left_rad (M,)."""
-
-    t0_ns: np.ndarray
-    t1_ns: np.ndarray
-    dtheta_right_rad: np.ndarray
-    dtheta_left_rad: np.ndarray
-    dropped: int
-
-
-def wheel_increments(joint_states: TopicData, options: EkfOptions) -> WheelIncrements:
-    """Difference the drive-wheel joint positions over each interval (stamp order).
-
-    Samples with a non-finite position or a stamp not after the previous one are dropped and
-    counted.
-    """
-    names = joint_states.names
-    right = _find_joint(names, options.right_joint, topics.drive_joint(Wheel.RIGHT_DRIVE), "right")
-    left = _find_joint(names, options.left_joint, topics.drive_joint(Wheel.LEFT_DRIVE), "left")
-    t = joint_states.stamp_ns.astype(np.int64)
-    order = np.argsort(t, kind="stable")
-    t = t[order]
-    th_r = joint_states.joint("position", right)[order]
-    th_l = joint_states.joint("position", left)[order]
-    keep = np.isfinite(th_r) & np.isfinite(th_l)
-    keep[1:] &= np.diff(t) > 0
-    dropped = int((~keep).sum())
-    t, th_r, th_l = t[keep], th_r[keep], th_l[keep]
-    return WheelIncrements(
-        t0_ns=t[:-1],
-        t1_ns=t[1:],
-        dtheta_right_rad=np.diff(th_r),
-        dtheta_left_rad=np.diff(th_l),
-        dropped=dropped,
-    )
-
-
 def _median_period_s(t_ns: np.ndarray) -> float:
     d = np.diff(t_ns)
     d = d[d > 0]
@@ -417,7 +368,9 @@ def prepare(
     increments = None
     if use_enc:
         assert joint_states is not None and radius is not None
-        inc = wheel_increments(joint_states, options)
+        inc = wheel_increments(
+            joint_states, right_joint=options.right_joint, left_joint=options.left_joint
+        )
         increments = inc
         dropped["joint_states samples (non-finite or out of order)"] = inc.dropped
         dt = (inc.t1_ns - inc.t0_ns) * 1e-9
@@ -625,12 +578,7 @@ def rts_smooth(run: FilterRun, setup: FilterSetup) -> SmootherRun:
     return SmootherRun(t_ns=run.t_ns, x=x, P=P)
 
 
-# --- consistency statistics -------------------------------------------------------------------
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap to [-pi, pi)."""
-    return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
+# --- consistency against ground truth ----------------------------------------------------------
 
 
 def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
@@ -664,68 +612,6 @@ def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class ChiSquareStat:
-    """Consistency of a chi-square distributed statistic with `dof` degrees of freedom.
-
-    mean and its two-sided 95 % bounds for the mean of `count` independent samples
-    (chi2(count*dof)/count: valid for NIS, whose innovations are white when the filter is
-    consistent; too tight for NEES, whose errors are correlated over time);
-    fraction_inside: share of steps inside the per-step two-sided 95 % bounds (expect 0.95).
-    """
-
-    dof: int
-    count: int
-    mean: float
-    mean_bounds_95: tuple[float, float]
-    step_bounds_95: tuple[float, float]
-    fraction_inside: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "dof": self.dof,
-            "count": self.count,
-            "mean": self.mean,
-            "mean_bounds_95": list(self.mean_bounds_95),
-            "step_bounds_95": list(self.step_bounds_95),
-            "fraction_inside_step_bounds_95": self.fraction_inside,
-        }
-
-
-def chi2_ppf(p: float | np.ndarray, dof: float | np.ndarray) -> np.ndarray:
-    """Chi-square quantile via the inverse regularised gamma function.
-
-    The same numbers as scipy.stats.chi2.ppf, without importing scipy.stats (about 1 s).
-    """
-    from scipy.special import gammaincinv
-
-    return np.asarray(2.0 * gammaincinv(np.asarray(dof, dtype=float) / 2.0, p))
-
-
-def chi_square_stat(values: np.ndarray, dof: int) -> ChiSquareStat:
-    v = values[np.isfinite(values)]
-    n = int(v.size)
-    lo, hi = (float(b) for b in chi2_ppf(np.array([0.025, 0.975]), dof))
-    if n == 0:
-        return ChiSquareStat(
-            dof=dof,
-            count=0,
-            mean=float("nan"),
-            mean_bounds_95=(float("nan"), float("nan")),
-            step_bounds_95=(lo, hi),
-            fraction_inside=float("nan"),
-        )
-    mlo, mhi = (float(b) / n for b in chi2_ppf(np.array([0.025, 0.975]), n * dof))
-    return ChiSquareStat(
-        dof=dof,
-        count=n,
-        mean=float(v.mean()),
-        mean_bounds_95=(mlo, mhi),
-        step_bounds_95=(lo, hi),
-        fraction_inside=float(((v >= lo) & (v <= hi)).mean()),
-    )
-
-
 def nees(
     x: np.ndarray, P: np.ndarray, truth_xyyvw: np.ndarray, components: tuple[State, ...]
 ) -> np.ndarray:
@@ -745,46 +631,7 @@ def nees(
     )
 
 
-# --- dead reckoning and the estimator entry point --------------------------------------------
-
-
-def dead_reckoning(inc: WheelIncrements, radius_m: float, half_track_m: float) -> pd.DataFrame:
-    """Wheel-only odometry from encoder increments (midpoint heading), vectorised.
-
-    Returns t_ns (int64), x_m, y_m, yaw_rad (wrapped), v_mps, omega_radps, starting at the
-    first sample's stamp at the origin.
-    """
-    ds = radius_m * (inc.dtheta_right_rad + inc.dtheta_left_rad) / 2.0
-    dyaw = radius_m * (inc.dtheta_right_rad - inc.dtheta_left_rad) / (2.0 * half_track_m)
-    yaw = np.concatenate([[0.0], np.cumsum(dyaw)])
-    heading = yaw[:-1] + 0.5 * dyaw
-    x = np.concatenate([[0.0], np.cumsum(ds * np.cos(heading))])
-    y = np.concatenate([[0.0], np.cumsum(ds * np.sin(heading))])
-    dt = (inc.t1_ns - inc.t0_ns) * 1e-9
-    v = np.concatenate([[0.0], ds / dt])
-    w = np.concatenate([[0.0], dyaw / dt])
-    t = np.concatenate([inc.t0_ns[:1], inc.t1_ns])
-    return pd.DataFrame(
-        {"t_ns": t, "x_m": x, "y_m": y, "yaw_rad": wrap_angle(yaw), "v_mps": v, "omega_radps": w}
-    )
-
-
-def twist_dead_reckoning(odom: TopicData) -> pd.DataFrame:
-    """Integrate an odometry twist (trapezoid on v and omega); columns as `dead_reckoning`."""
-    t = odom.stamp_ns.astype(np.int64)
-    order = np.argsort(t, kind="stable")
-    t = t[order]
-    v = odom.column("twist.twist.linear.x")[order]
-    w = odom.column("twist.twist.angular.z")[order]
-    dt = np.diff(t) * 1e-9
-    dyaw = 0.5 * (w[1:] + w[:-1]) * dt
-    ds = 0.5 * (v[1:] + v[:-1]) * dt
-    inc = WheelIncrements(
-        t0_ns=t[:-1], t1_ns=t[1:], dtheta_right_rad=ds + dyaw, dtheta_left_rad=ds - dyaw, dropped=0
-    )
-    df = dead_reckoning(inc, 1.0, 1.0)
-    df["v_mps"], df["omega_radps"] = v, w
-    return df
+# --- tables and the estimator entry point ------------------------------------------------------
 
 
 def to_frame(t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
