@@ -211,30 +211,54 @@ def sim_inputs(tmp_path_factory: pytest.TempPathFactory) -> AnalysisInputs:
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_simulator_coefficients_match_its_contact_forces(sim_inputs: AnalysisInputs) -> None:
-    """Independent reference: the floor's force on each wheel from pybullet's contact points.
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "pybullet's readouts do not balance: at a steady 0.5 m/s the six mount F_x sum to "
+        "+3.0 N on a chassis that does not accelerate. About 2 N of it is pybullet's default "
+        "link damping (linearDamping/angularDamping 0.04, not zeroed in sim/world.py), a drag "
+        "outside the mounts; with it zeroed the contacts balance but the mounts still sum to "
+        "+1.1 N and their F_z to 58 of 60 kg. Remove this mark when the readouts balance."
+    ),
+)
+def test_simulator_dissipation_balances_the_motor_effort(sim_inputs: AnalysisInputs) -> None:
+    """Steady straight rolling: the chassis does not accelerate, so the motors' push sum(tau)/r
+    is spent on the six wheels' losses, sum F_D. That ties both sign conventions (drive and
+    caster) to the logged effort."""
+    result = dissipative.run(sim_inputs)
+    samples = result.tables["samples"]
+    js = sim_inputs.joint_states
+    assert js is not None
+    t0 = js.stamp_ns[0] + 1_500_000_000  # after the run-in ramp
+    sel = samples["t_ns"].to_numpy() >= t0
+    losses = sum(samples[f"{w.label}_dissipative_n"].to_numpy()[sel].mean() for w in WHEELS)
+    r = thesis_robot().geometry.drive_wheel_radius_m
+    push = js.column("effort")[js.stamp_ns >= t0].sum(axis=1).mean() / r
+    assert losses == pytest.approx(push, rel=0.05)
 
-    Caster: -F_contact,x / N_contact (casters trail straight ahead). Drive wheel: its spin
-    balance, tau / r - F_contact,x, over N_contact. (pybullet's rolling friction gives about
-    0.04 here for both wheel kinds, not the configured 0.01 and 0.02: its rollingFriction is
-    a torque limit, PITFALLS.md; this test checks the estimator, not the engine.)
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_simulator_caster_coefficients_match_its_contact_forces(sim_inputs: AnalysisInputs) -> None:
+    """Independent reference: the floor's force on each trailing caster from pybullet's contact
+    points, -F_x / F_z.
+
+    Not for the drive wheels: there pybullet's mount F_x exceeds the contact F_x by about 0.5 N
+    at steady speed (a wheel cannot be in equilibrium with both), which is the whole loss signal
+    (about 0.5 N of 4 N push). Measured here at 0.5 m/s: drive 0.003, casters 0.014, against
+    the configured 0.01 and 0.02: pybullet's rollingFriction is a torque limit (PITFALLS.md).
     """
     result = dissipative.run(sim_inputs)
     table = result.tables["coefficients"].set_index("wheel")
     js = sim_inputs.joint_states
     assert js is not None
-    t0 = js.stamp_ns[0] + 1_500_000_000  # after the run-in ramp
-    r = thesis_robot().geometry.drive_wheel_radius_m
-    for i, wheel in enumerate(WHEELS):
+    t0 = js.stamp_ns[0] + 1_500_000_000
+    for wheel in CASTERS:
         contact = sim_inputs.true_contacts[wheel]
         sel = contact.stamp_ns >= t0
-        fx = contact.column("wrench.force.x")[sel].mean()
-        fz = contact.column("wrench.force.z")[sel].mean()
-        if wheel.is_caster:
-            reference = -fx / fz
-        else:
-            tau = js.column("effort")[js.stamp_ns >= t0, i].mean()
-            reference = (tau / r - fx) / fz
+        reference = -contact.column("wrench.force.x")[sel].mean() / (
+            contact.column("wrench.force.z")[sel].mean()
+        )
         row = table.loc[wheel.label]
         assert row["windows"] >= 5
         assert row["coefficient"] == pytest.approx(reference, rel=0.15)
