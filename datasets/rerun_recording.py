@@ -16,15 +16,16 @@ Entity tree (stable; documented in docs/VIEWER.md). Every 3D space is z up, metr
     world/robot/<drive>/spin            wheel angle about base_link y (tire, spoke below it)
     world/robot/<caster>                static: the swivel pivot
     world/robot/<caster>/swivel         swivel angle about z (0 = trailing; fork, wheel below)
-    world/robot/loads/<wheel>           arrow: vertical load, up from the contact point
-    world/robot/dissipative/<wheel>     arrow: dissipative force in base_link, at the contact
+    world/robot/loads                   arrows: vertical loads, up from the contact points
+    world/robot/dissipative             arrows: dissipative forces in base_link, at the contacts
     world/robot/com/{true,estimate}     centres of mass on the floor
     support                             base_link seen from above (z up, floor at z = 0)
     support/polygon, support/contacts   convex hull of the wheel contacts (casters trailing)
     support/com/true                    true centre of mass (static)
     support/com/estimate, .../ellipse   estimate over time and its confidence ellipse
     support/com/final, .../final_ellipse  the final estimate and its confidence ellipse (static)
-    plots/<tab>/<panel>/<series>        scalar time series (`casters`, `forces`, estimators)
+    plots/<tab>/<panel>                 scalar time series, one instance per column of its frame
+    plots/casters/<caster>/<source>_deg swivel angles, one entity per source
 
 One timeline, `time`: a duration, `t_ns - t0_ns`, exact to the nanosecond.
 """
@@ -76,7 +77,16 @@ SOURCE_COLORS: dict[str, tuple[int, int, int]] = {
     "exact": (40, 110, 230),
 }
 BOUND_COLOR = (160, 160, 160)
-_PALETTE = ((230, 70, 50), (40, 110, 230), (40, 180, 60), (240, 140, 20), (150, 60, 200))
+_PALETTE = (
+    (230, 70, 50),
+    (40, 110, 230),
+    (40, 180, 60),
+    (240, 140, 20),
+    (150, 60, 200),
+    (20, 170, 170),
+    (200, 60, 150),
+    (120, 120, 40),
+)
 _BOUND_SUFFIXES = ("_lower", "_upper", "_bound", "_lo", "_hi")
 
 
@@ -431,8 +441,23 @@ class _Logger:
         color: tuple[int, int, int],
         width: float = 1.5,
     ) -> None:
+        self.scalars(
+            entity, t_ns, np.asarray(values, dtype=np.float64)[:, None], [name], [color], [width]
+        )
+
+    def scalars(
+        self,
+        entity: str,
+        t_ns: np.ndarray,
+        values: np.ndarray,
+        names: list[str],
+        colors: list[tuple[int, int, int]],
+        widths: list[float] | None = None,
+    ) -> None:
+        """k series (N, k) on one entity: one row per stamp shared by all of them."""
         values = np.asarray(values, dtype=np.float64)
-        self.static(entity, rr.SeriesLines(names=name, colors=[color], widths=width))
+        lines = rr.SeriesLines(names=names, colors=colors, widths=widths or [1.5] * len(names))
+        self.static(entity, lines)
         self.columns(entity, t_ns, rr.Scalars.columns(scalars=values), values.size)
 
     # -- the recording --
@@ -635,62 +660,62 @@ class _Logger:
                     )
 
     def log_forces(self) -> None:
+        """One entity per kind: instance k is the k-th wheel present, in `Wheel` order."""
         i = self.inputs
         contacts = np.c_[contact_points_m(i.robot), np.full(len(WHEELS), self.floor_z)]
         loads, diss = i.wheel_loads_n, i.dissipative_n
-        for k, wheel in enumerate(WHEELS):
-            color = _PALETTE[k % len(_PALETTE)]
-            if loads is not None and load_column(wheel) in loads:
+        if loads is not None:
+            present = [k for k, w in enumerate(WHEELS) if load_column(w) in loads]
+            if present:
                 t = loads["t_ns"].to_numpy(dtype=np.int64)
-                f = loads[load_column(wheel)].to_numpy(dtype=np.float64)
-                vec = np.zeros((f.size, 3))
-                vec[:, 2] = f * i.load_arrow_m_per_n
-                entity = f"world/robot/loads/{wheel.label}"
-                self.static(
-                    entity,
-                    rr.Arrows3D.from_fields(
-                        origins=[contacts[k]],
-                        colors=[(60, 160, 230)],
-                        radii=[0.01],
-                    ),
-                )
-                self.columns(entity, t, rr.Arrows3D.columns(vectors=vec), f.size)
-                self.scalar(
-                    f"plots/forces/vertical_loads/{load_column(wheel)}",
+                f = loads[[load_column(WHEELS[k]) for k in present]].to_numpy(dtype=np.float64)
+                vec = np.zeros((*f.shape, 3))
+                vec[:, :, 2] = f * i.load_arrow_m_per_n
+                self.arrows("world/robot/loads", t, vec, contacts[present], (60, 160, 230), 0.01)
+                self.scalars(
+                    "plots/forces/vertical_loads",
                     t,
                     f,
-                    f"{wheel.label} (N)",
-                    color,
+                    [load_column(WHEELS[k]) for k in present],
+                    [_PALETTE[k % len(_PALETTE)] for k in present],
                 )
-            x_col, y_col = dissipative_columns(wheel)
-            if diss is not None and x_col in diss and y_col in diss:
+        if diss is not None:
+            present = [k for k, w in enumerate(WHEELS) if set(dissipative_columns(w)) <= set(diss)]
+            if present:
                 t = diss["t_ns"].to_numpy(dtype=np.int64)
-                fx, fy = (
-                    diss[x_col].to_numpy(dtype=np.float64),
-                    diss[y_col].to_numpy(dtype=np.float64),
+                names = [c for k in present for c in dissipative_columns(WHEELS[k])]
+                f = diss[names].to_numpy(dtype=np.float64)
+                vec = np.zeros((f.shape[0], len(present), 3))
+                vec[:, :, :2] = i.dissipative_arrow_m_per_n * f.reshape(f.shape[0], -1, 2)
+                self.arrows(
+                    "world/robot/dissipative", t, vec, contacts[present], (230, 70, 50), 0.008
                 )
-                vec = i.dissipative_arrow_m_per_n * np.stack([fx, fy, np.zeros_like(fx)], axis=1)
-                entity = f"world/robot/dissipative/{wheel.label}"
-                self.static(
-                    entity,
-                    rr.Arrows3D.from_fields(
-                        origins=[contacts[k]],
-                        colors=[(230, 70, 50)],
-                        radii=[0.008],
-                    ),
-                )
-                self.columns(entity, t, rr.Arrows3D.columns(vectors=vec), 2 * fx.size)
-                self.scalar(
-                    f"plots/forces/dissipative/{x_col}", t, fx, f"{wheel.label} x (N)", color
-                )
-                self.scalar(
-                    f"plots/forces/dissipative/{y_col}",
+                colors = [_PALETTE[k % len(_PALETTE)] for k in present for _ in range(2)]
+                self.scalars(
+                    "plots/forces/dissipative",
                     t,
-                    fy,
-                    f"{wheel.label} y (N)",
-                    color,
-                    width=0.8,
+                    f,
+                    names,
+                    colors,
+                    widths=[1.5, 0.8] * len(present),
                 )
+
+    def arrows(
+        self,
+        entity: str,
+        t_ns: np.ndarray,
+        vectors: np.ndarray,
+        origins: np.ndarray,
+        color: tuple[int, int, int],
+        radius: float,
+    ) -> None:
+        """Arrows (N, k, 3) over time from k static origins; counts the N k forces as values."""
+        n, k = vectors.shape[:2]
+        self.static(
+            entity, rr.Arrows3D.from_fields(origins=origins, colors=[color], radii=[radius])
+        )
+        columns = rr.Arrows3D.columns(vectors=vectors.reshape(n * k, 3)).partition(np.full(n, k))
+        self.columns(entity, t_ns, columns, n * k)
 
     def log_com(self) -> None:
         i = self.inputs
@@ -785,22 +810,22 @@ class _Logger:
     def log_series(self) -> None:
         for panel, df in self.inputs.series.items():
             path = panel if "/" in panel else f"{panel}/{panel}"
-            t = df["t_ns"].to_numpy(dtype=np.int64)
-            plain = 0
-            for column in df.columns:
-                if column == "t_ns":
-                    continue
-                bound = column.endswith(_BOUND_SUFFIXES)
-                color = BOUND_COLOR if bound else _PALETTE[plain % len(_PALETTE)]
-                plain += 0 if bound else 1
-                self.scalar(
-                    f"plots/{path}/{column}",
-                    t,
-                    df[column].to_numpy(dtype=np.float64),
-                    column,
-                    color,
-                    width=1.0 if bound else 1.5,
-                )
+            names = [c for c in df.columns if c != "t_ns"]
+            if not names:
+                continue
+            bound = [c.endswith(_BOUND_SUFFIXES) for c in names]
+            plain = np.cumsum([not b for b in bound]) - 1
+            self.scalars(
+                f"plots/{path}",
+                df["t_ns"].to_numpy(dtype=np.int64),
+                df[names].to_numpy(dtype=np.float64),
+                names,
+                [
+                    BOUND_COLOR if b else _PALETTE[p % len(_PALETTE)]
+                    for b, p in zip(bound, plain, strict=True)
+                ],
+                [1.0 if b else 1.5 for b in bound],
+            )
 
 
 def _blueprint(inputs: RecordingInputs, panels: list[str]) -> rrb.Blueprint:

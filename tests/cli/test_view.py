@@ -29,7 +29,7 @@ from amr_tool.cli.main import cli, main
 from amr_tool.datasets import topics
 from amr_tool.datasets.mcap_log import LogWriter
 from amr_tool.datasets.rerun_recording import RecordingInputs, write_recording
-from amr_tool.datasets.robot import CASTERS, DRIVE_WHEELS, WHEELS, Payload, thesis_robot
+from amr_tool.datasets.robot import CASTERS, WHEELS, Payload, thesis_robot
 from amr_tool.errors import ExitCode
 
 T0_NS = 1_000_000_000
@@ -110,7 +110,7 @@ def _write_log(path: Path) -> None:
 
 
 def _scalars(path: Path) -> dict[str, np.ndarray]:
-    """Entity -> its temporal values (first instance per row), read with rerun's reader."""
+    """Entity:component -> its temporal values, (N,) or (N, instances), with rerun's reader."""
     out: dict[str, list[np.ndarray]] = {}
     for chunk in RrdReader(path).stream():
         if chunk.is_static:
@@ -120,7 +120,7 @@ def _scalars(path: Path) -> dict[str, np.ndarray]:
             if name in ("Scalars:scalars", "Arrows3D:origins", "Transform3D:quaternion"):
                 rows = batch.column(name).to_pylist()
                 out.setdefault(f"{chunk.entity_path.lstrip('/')}:{name}", []).append(
-                    np.array([r[0] for r in rows])
+                    np.array([r[0] if len(r) == 1 else r for r in rows])
                 )
             elif name == "time":
                 t = batch.column(name).cast(pa.int64()).to_numpy()
@@ -155,22 +155,15 @@ def test_a_log_becomes_a_recording_of_its_own_topics(log_path: Path, tmp_path: P
         np.testing.assert_allclose(
             got, np.rad2deg(0.1 * (k + 1) * np.sin(s)), rtol=1e-12, atol=1e-12
         )
-    for wheel, load in zip(WHEELS, LOADS_N, strict=True):
-        got = values[f"plots/forces/vertical_loads/{wheel.label}_n:Scalars:scalars"]
-        np.testing.assert_allclose(got, load + np.sin(s), rtol=1e-12)
+    loads = values["plots/forces/vertical_loads:Scalars:scalars"]  # instances in Wheel order
+    np.testing.assert_allclose(loads, np.array(LOADS_N) + np.sin(s)[:, None], rtol=1e-12)
     # The reference is the truth shifted left by the offset at the same yaw: Kanayama's error in
-    # the robot frame is (0, offset, 0) exactly.
-    np.testing.assert_allclose(
-        values["plots/controller/tracking_error/e_y_m:Scalars:scalars"], LATERAL_OFFSET_M, rtol=1e-9
-    )
-    np.testing.assert_allclose(
-        values["plots/controller/tracking_error/e_x_m:Scalars:scalars"], 0.0, atol=1e-12
-    )
-    np.testing.assert_allclose(
-        values["plots/controller/tracking_error/e_yaw_rad:Scalars:scalars"], 0.0, atol=1e-12
-    )
-    torque = values[f"plots/controller/torques/{DRIVE_WHEELS[1].label}_torque_nm:Scalars:scalars"]
-    np.testing.assert_array_equal(torque, -0.5)
+    # the robot frame is (0, offset, 0) exactly. Columns: e_x_m, e_y_m, e_yaw_rad.
+    error = values["plots/controller/tracking_error:Scalars:scalars"]
+    np.testing.assert_allclose(error[:, 1], LATERAL_OFFSET_M, rtol=1e-9)
+    np.testing.assert_allclose(error[:, [0, 2]], 0.0, atol=1e-12)
+    torque = values["plots/controller/torques:Scalars:scalars"]
+    np.testing.assert_array_equal(torque, np.tile([1.5, -0.5], (N, 1)))
 
 
 def test_an_rrd_opens_with_the_viewer_binary(tmp_path: Path) -> None:

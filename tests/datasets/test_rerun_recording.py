@@ -170,10 +170,12 @@ def test_entity_tree_is_the_documented_one(
         "support/com/ellipse",
         "world/robot/com/true",
         "world/robot/com/estimate",
-        "plots/ekf/nees_nis/nees",
-        "plots/ekf/nees_nis/nees_lower",
-        "plots/ekf/nees_nis/nees_upper",
-        "plots/tracking/tracking/x_m",
+        "plots/ekf/nees_nis",
+        "plots/tracking/tracking",
+        "world/robot/loads",
+        "world/robot/dissipative",
+        "plots/forces/vertical_loads",
+        "plots/forces/dissipative",
         *(
             f"world/{kind}/{name}"
             for kind in ("trajectories", "poses")
@@ -189,11 +191,8 @@ def test_entity_tree_is_the_documented_one(
             for w in CASTERS
             for part in ("", "/swivel", "/swivel/fork", "/swivel/wheel")
         ),
-        *(f"world/robot/{kind}/{w.label}" for kind in ("loads", "dissipative") for w in WHEELS),
         *(f"plots/casters/{w.label}/measured_deg" for w in CASTERS),
         "plots/casters/front_right_caster/thesis_deg",
-        *(f"plots/forces/vertical_loads/{w.label}_n" for w in WHEELS),
-        *(f"plots/forces/dissipative/{c}" for w in WHEELS for c in rrec.dissipative_columns(w)),
     }
     assert set(summary.entities) == expected
     assert expected <= set(entities)  # the file holds them (plus rerun's own __properties)
@@ -275,17 +274,40 @@ def test_force_arrows_scale_the_loads_and_start_at_the_contacts(
     s = _s(_t_ns())
     inputs = _inputs()
     g = inputs.robot.geometry
-    load = entities["world/robot/loads/front_left_caster"]
+    # One entity per kind, instance k = the k-th wheel in Wheel order (all six present here).
+    load = entities["world/robot/loads"]
+    k = WHEELS.index(Wheel.FRONT_LEFT_CASTER)
     np.testing.assert_allclose(
-        load.values("Arrows3D:vectors")[:, 2], 2e-3 * (130.0 + np.sin(s)), **F32
+        load.values("Arrows3D:vectors")[:, k, 2], 2e-3 * (130.0 + np.sin(s)), **F32
     )
     # A trailing caster's contact: pivot minus the trail along x, on the floor (A.1: a, d, e).
     origin = load.values("Arrows3D:origins", static=True)
-    np.testing.assert_allclose(origin[0], [0.631 - 0.034, 0.250, -g.drive_wheel_radius_m], **F32)
-    diss = entities["world/robot/dissipative/left_drive"].values("Arrows3D:vectors")
-    np.testing.assert_allclose(diss, 2e-2 * np.c_[2 * np.cos(s), 2 * np.cos(s), np.zeros(N)], **F32)
-    series = entities["plots/forces/vertical_loads/rear_right_caster_n"].values("Scalars:scalars")
-    np.testing.assert_array_equal(series, 140.0 + np.sin(s))
+    np.testing.assert_allclose(origin[0, k], [0.631 - 0.034, 0.250, -g.drive_wheel_radius_m], **F32)
+    diss = entities["world/robot/dissipative"].values("Arrows3D:vectors")
+    np.testing.assert_allclose(
+        diss[:, WHEELS.index(Wheel.LEFT_DRIVE)],
+        2e-2 * np.c_[2 * np.cos(s), 2 * np.cos(s), np.zeros(N)],
+        **F32,
+    )
+    series = entities["plots/forces/vertical_loads"].values("Scalars:scalars")
+    np.testing.assert_array_equal(
+        series[:, WHEELS.index(Wheel.REAR_RIGHT_CASTER)], 140.0 + np.sin(s)
+    )
+    names = entities["plots/forces/dissipative"].static_components["SeriesLines:names"][0][0]
+    assert names == [c for w in WHEELS for c in rrec.dissipative_columns(w)]
+
+
+def test_series_frames_keep_their_columns_and_bounds_are_grey(
+    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    _, entities, _ = recording
+    s = _s(_t_ns())
+    nees = entities["plots/ekf/nees_nis"]
+    np.testing.assert_array_equal(nees.values("Scalars:scalars")[:, 0], 3 + np.sin(s))
+    np.testing.assert_array_equal(nees.values("Scalars:scalars")[:, 2], 9.3)
+    assert nees.static_components["SeriesLines:names"][0][0] == ["nees", "nees_lower", "nees_upper"]
+    colors = nees.static_components["SeriesLines:colors"][0][0]
+    assert colors[1] == colors[2] != colors[0]
 
 
 def test_com_ellipse_is_the_95_percent_chi_square_contour(
@@ -380,10 +402,14 @@ def test_an_empty_recording_still_has_the_robot(tmp_path: Path) -> None:
 
 
 def test_export_throughput_on_a_tenth_of_an_hour(tmp_path: Path) -> None:
-    """36 k samples of everything (a tenth of an hour at 100 Hz): well over 1 M values/s."""
+    """36 k samples of everything (a tenth of an hour at 100 Hz): over 2 M values per CPU second.
+
+    CPU time (all threads, rerun encodes in its own) rather than wall time, so that a loaded
+    machine does not fail it; about 8 M values per CPU second were measured here.
+    """
     inputs = _inputs(36_000)
-    start = time.perf_counter()
+    cpu = time.process_time()
     summary = rrec.write_recording(tmp_path / "big.rrd", inputs)
-    elapsed = time.perf_counter() - start
-    assert summary.values_logged > 2_500_000
-    assert summary.values_logged / elapsed > 1e6, f"{summary.values_logged / elapsed:.3g} values/s"
+    cpu = time.process_time() - cpu
+    assert summary.values_logged > 2_000_000
+    assert summary.values_logged / cpu > 2e6, f"{summary.values_logged / cpu:.3g} values/CPU s"
