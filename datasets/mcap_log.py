@@ -1557,9 +1557,12 @@ def _assemble(topic: str, msgtype: str, parts: list[_Decoded], state: _FileState
             f"topic {topic}: {dropped} messages have other fields or array lengths than the "
             "first (e.g. a changed joint list); skipped"
         )
-    log_t = np.concatenate([p.log_time_ns for p in same])
-    stamp = np.concatenate([p.stamp_ns for p in same])
-    columns = {k: np.concatenate([p.columns[k] for p in same]) for k in first.columns}
+    if len(same) == 1:  # the usual case: no copy
+        log_t, stamp, columns = first.log_time_ns, first.stamp_ns, first.columns
+    else:
+        log_t = np.concatenate([p.log_time_ns for p in same])
+        stamp = np.concatenate([p.stamp_ns for p in same])
+        columns = {k: np.concatenate([p.columns[k] for p in same]) for k in first.columns}
     if len(log_t) > 1 and np.any(np.diff(log_t) < 0):
         order = np.argsort(log_t, kind="stable")
         log_t, stamp = log_t[order], stamp[order]

@@ -653,3 +653,14 @@ def test_joint_arrays_must_match_the_names(tmp_path: Path) -> None:
                 {"position": np.zeros((1, 2))},
                 names=("a",),
             )
+
+
+def test_topics_come_back_in_log_time_order(tmp_path: Path) -> None:
+    path = tmp_path / "order.mcap"
+    t = T0 + np.arange(20) * 10_000_000
+    with LogWriter(path) as w:  # the later half first: its chunks precede in the file
+        w.write_columns("/p", topics.POINT_TYPE, t[10:], {"point.x": np.arange(10.0, 20.0)})
+        w.write_columns("/p", topics.POINT_TYPE, t[:10], {"point.x": np.arange(10.0)})
+    td = read_log(path).topics["/p"]
+    np.testing.assert_array_equal(td.log_time_ns, t)
+    np.testing.assert_array_equal(td.column("point.x"), np.arange(20.0))
