@@ -119,16 +119,6 @@ class TopicColumns:
     names: tuple[str, ...] = ()
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SyntheticTruth:
-    """Constants of the synthetic robot that a test or estimator may compare against."""
-
-    sprung_mass_kg: float
-    sprung_com_m: np.ndarray  # (3,) base_link
-    com_in_base_m: np.ndarray  # (3,) whole robot, base_link
-    static_loads_n: np.ndarray  # (6,) vertical mount forces, Wheel order
-
-
 def _smoothstep(u: np.ndarray) -> np.ndarray:
     u = np.clip(u, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
@@ -257,16 +247,6 @@ def _yaw_inertia_about_origin_kgm2(robot: Robot) -> float:
     for _, m, pos in rigid_bodies(robot):
         inertia += m * float(pos[0] ** 2 + pos[1] ** 2)
     return float(inertia)
-
-
-def synthetic_truth(robot: Robot) -> SyntheticTruth:
-    mass, com = sprung_body(robot)
-    return SyntheticTruth(
-        sprung_mass_kg=mass,
-        sprung_com_m=com,
-        com_in_base_m=com_in_base_m(robot),
-        static_loads_n=static_mount_loads_n(robot),
-    )
 
 
 def _quat_xyzw_from_yaw(yaw: np.ndarray) -> np.ndarray:
