@@ -32,7 +32,7 @@ from amr_tool.errors import LogReadError, UsageError
 
 TURTLEBOT = Path("/work/shared/data/turtlebot3/turtlebot3.mcap")
 T0 = 1_700_000_000_123_456_789
-FRAMES = ["", "a", "ab", "abc", "abcd", "abcde", "abcdef", "abcdefg", "base_link"]
+FRAMES = ["", "a", "ab", "abc", "abcd", "abcde", "abcdef", "abcdefg", "base_link", "größe_帧"]
 
 
 def _raw_messages(path: Path) -> list[tuple[str, int, bytes]]:
