@@ -8,6 +8,7 @@ holds exactly those inputs, as float64, so an offline replay reproduces its comm
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -49,6 +50,7 @@ class SimRecord:
     imu_* : IMU samples (n_i,), (n_i, 3) gyro and accelerometer readings.
     gt_* : ground truth samples (n_g,): swivel angles (n_g, 4), CoM (n_g, 3), contact forces
         and points (n_g, 6, 3) in base_link, base pose.
+    diagnostics : the controller's per-step diagnostics by name, (n_c,) each (closed loop).
     """
 
     robot: Robot
@@ -329,6 +331,7 @@ def run_world(
         mount_force_true_n=a["mount_true"],
         steps=steps,
         wall_s=time.perf_counter() - wall0,
+        diagnostics=_diagnostic_columns(getattr(controller, "diagnostics", [])),
     )
 
 
@@ -337,6 +340,19 @@ _RECORD_LISTS = (
     "gt_t gt_pos gt_quat gt_lin gt_ang gt_swivel gt_swivel_v gt_drive gt_com gt_cf gt_cp "
     "mount_true"
 ).split()
+
+
+def _diagnostic_columns(rows: list[Any]) -> dict[str, np.ndarray]:
+    """Per-step controller diagnostics (NamedTuples or dataclasses) as named columns, (n_c,)."""
+    if not rows:
+        return {}
+    first = rows[0]
+    names = (
+        list(first._fields)
+        if hasattr(first, "_fields")
+        else [f.name for f in dataclasses.fields(first)]
+    )
+    return {name: np.array([getattr(r, name) for r in rows], dtype=np.float64) for name in names}
 
 
 def _ns(t_s: np.ndarray) -> np.ndarray:
