@@ -187,7 +187,8 @@ def test_run_skips_without_motion_or_joint_states() -> None:
 
 
 def test_long_motion_is_fast() -> None:
-    """Ten minutes at 100 Hz; about 0.25 s here, so an hour takes seconds."""
+    """Ten minutes at 100 Hz: about 0.25 s on an idle machine, so an hour takes seconds. The
+    bound is loose (CI shares cores); plain Python would take minutes."""
     import time
 
     n = 60_000
@@ -197,7 +198,7 @@ def test_long_motion_is_fast() -> None:
     caster.integrate_exact(t[:10], v[:10], w[:10], GEOMETRY)  # compile (cached)
     start = time.perf_counter()
     caster.integrate_exact(t, v, w, GEOMETRY)
-    assert time.perf_counter() - start < 2.0
+    assert time.perf_counter() - start < 10.0
 
 
 @pytest.fixture(scope="module")
