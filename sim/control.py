@@ -24,7 +24,8 @@ Force feedback (FF): the CoM from the six vertical mount loads (static moment ba
 including the motors' reaction torque) and the dissipative wrench from the horizontal mount
 forces (casters: all of it, moments about o' as eq. 4.12 does about the CoM; drive wheels:
 F_D = tau / r - F_h, eq. 4.15 corrected, with the previous step's torque). No-FF: CoM at o',
-Q_D = 0. Torques are clipped to the motor limit.
+Q_D = 0. Non-finite sensor readings fall back to the params' CoM and Q_D = 0 for that step.
+Torques are clipped to the motor limit.
 
 The hot path is plain Python floats (no numpy): about 10 us a step. The same function runs
 online and in replay, so identical inputs give bit-identical torques.
@@ -283,6 +284,8 @@ def controller_step(
             f_d = tau_prev / r - forces[j][0]
             fx -= f_d
             nz += mounts[j][1] * f_d
+        if not math.isfinite(fx + nz):  # a sensor dropout (NaN): no dissipative estimate
+            fx = nz = 0.0
     else:
         b, a = 0.0, 0.0
 

@@ -28,72 +28,62 @@ def derive() -> tuple[Callable[..., object], tuple[sp.Matrix, sp.Matrix]]:
     f(phi, theta1_dot, theta2_dot, tau1, tau2, F_h, F_l, p_h, p_l, *PARAM_NAMES values)
     returns [theta1_ddot, theta2_ddot].
     """
-    t = sp.symbols("t")
     r, c, m_p, b, a, i_p, m_w, i_s, i_d = sp.symbols(PARAM_NAMES, real=True)
     tau1, tau2, f_h, f_l, p_h, p_l = sp.symbols("tau1 tau2 F_h F_l p_h p_l", real=True)
-    x, y, phi, th1, th2 = (sp.Function(n)(t) for n in ("x", "y", "phi", "theta1", "theta2"))
-    q = sp.Matrix([x, y, phi, th1, th2])
-    qd = q.diff(t)
+    # coordinates, rates and accelerations as plain symbols; d/dt by the chain rule
+    q = sp.Matrix(sp.symbols("x y phi theta1 theta2", real=True))
+    qd = sp.Matrix(sp.symbols("xd yd phid theta1d theta2d", real=True))
+    qdd = sp.Matrix(sp.symbols("xdd ydd phidd theta1dd theta2dd", real=True))
+    phi, phid = q[2], qd[2]
+
+    def ddt(expr: sp.Expr) -> sp.Expr:
+        return sum(expr.diff(q[i]) * qd[i] + expr.diff(qd[i]) * qdd[i] for i in range(5))
 
     rot = sp.Matrix([[sp.cos(phi), -sp.sin(phi)], [sp.sin(phi), sp.cos(phi)]])
-    origin = sp.Matrix([x, y])
+    origin = sp.Matrix([q[0], q[1]])
 
     def world(point_body: sp.Matrix) -> sp.Matrix:
         return origin + rot * point_body
 
-    p_com = world(sp.Matrix([b, a]))
-    p_right = world(sp.Matrix([0, -c]))
-    p_left = world(sp.Matrix([0, c]))
-    phid = phi.diff(t)
+    def velocity(point_body: sp.Matrix) -> sp.Matrix:
+        return world(point_body).jacobian(q) * qd
 
     def sq(vec: sp.Matrix) -> sp.Expr:
         return (vec.T * vec)[0, 0]
 
     kinetic = (
-        m_p * sq(p_com.diff(t)) / 2
+        m_p * sq(velocity(sp.Matrix([b, a]))) / 2
         + i_p * phid**2 / 2
-        + m_w * sq(p_right.diff(t)) / 2
-        + m_w * sq(p_left.diff(t)) / 2
-        + i_s * (th1.diff(t) ** 2 + th2.diff(t) ** 2) / 2
+        + m_w * sq(velocity(sp.Matrix([0, -c]))) / 2
+        + m_w * sq(velocity(sp.Matrix([0, c]))) / 2
+        + i_s * (qd[3] ** 2 + qd[4] ** 2) / 2
         + 2 * i_d * phid**2 / 2
     )
-    lagrange = sp.Matrix(
-        [kinetic.diff(qi_d).diff(t) - kinetic.diff(qi) for qi, qi_d in zip(q, qd, strict=True)]
-    )
+    lagrange = sp.Matrix([ddt(kinetic.diff(qd[i])) - kinetic.diff(q[i]) for i in range(5)])
 
-    # generalized forces: motor torques on the wheel angles, plus the platform force
-    # (its reaction torque on the chassis does no work in planar motion)
-    p_force = world(sp.Matrix([p_h, p_l]))
+    # generalized forces: motor torques on the wheel angles, plus the platform force by
+    # virtual work (the motors' reaction torque on the chassis does no work in planar motion)
     f_world = rot * sp.Matrix([f_h, f_l])
-    gen_force = sp.Matrix([(p_force.diff(qi).T * f_world)[0, 0] for qi in q])
+    gen_force = world(sp.Matrix([p_h, p_l])).jacobian(q).T * f_world
     gen_force += sp.Matrix([0, 0, 0, tau1, tau2])
 
     # constraints: no lateral skid of o'; each wheel rolls: forward speed of its centre = r th
-    xd, yd, phid_s, w1, w2 = sp.symbols("xd yd phid w1 w2")
-    fwd = sp.cos(phi) * xd + sp.sin(phi) * yd
-    lat = -sp.sin(phi) * xd + sp.cos(phi) * yd
-    constraints = [lat, fwd + c * phid_s - r * w1, fwd - c * phid_s - r * w2]
-    sol = sp.solve(constraints, [xd, yd, phid_s], dict=True)[0]
-    g_cols = sp.Matrix([sol[xd], sol[yd], sol[phid_s], w1, w2])
-    g = g_cols.jacobian([w1, w2])  # null-space basis G(q), 5 x 2
-
-    a1, a2 = sp.symbols("acc1 acc2")
+    fwd = sp.cos(phi) * qd[0] + sp.sin(phi) * qd[1]
+    lat = -sp.sin(phi) * qd[0] + sp.cos(phi) * qd[1]
+    constraints = [lat, fwd + c * phid - r * qd[3], fwd - c * phid - r * qd[4]]
+    sol = sp.solve(constraints, [qd[0], qd[1], qd[2]], dict=True)[0]
+    w1, w2, a1, a2 = sp.symbols("w1 w2 acc1 acc2", real=True)
+    g = sp.Matrix([sol[qd[0]], sol[qd[1]], sol[qd[2]], qd[3], qd[4]]).jacobian([qd[3], qd[4]])
+    g = g.xreplace({qd[3]: w1, qd[4]: w2})  # null-space basis G(phi), 5 x 2
     w = sp.Matrix([w1, w2])
     qd_sub = g * w
     # q_ddot = d/dt (G(phi) w) = (dG/dphi) phi_dot w + G w_dot
-    qdd_sub = sp.Matrix(
-        [sum(g[i, j].diff(phi) * qd_sub[2] * w[j] for j in range(2)) for i in range(5)]
-    ) + g * sp.Matrix([a1, a2])
-
-    subs: dict[sp.Basic, sp.Basic] = {}
-    for i in range(5):
-        subs[q[i].diff(t, 2)] = qdd_sub[i]
-    for i in range(5):
-        subs[q[i].diff(t)] = qd_sub[i]
-    phi_s = sp.symbols("phi")
-    projected = (g.T * (lagrange - gen_force)).subs(subs).subs(phi, phi_s)
+    qdd_sub = g.diff(phi) * qd_sub[2] * w + g * sp.Matrix([a1, a2])
+    subs = {qd[i]: qd_sub[i] for i in range(5)} | {qdd[i]: qdd_sub[i] for i in range(5)}
+    projected = (g.T * (lagrange - gen_force)).xreplace(subs)
     # linear in the accelerations: projected = mass * acc - rhs
     mass, rhs = sp.linear_eq_to_matrix(list(projected), [a1, a2])
+    phi_s = phi
     args = (
         phi_s,
         w1,

@@ -335,3 +335,15 @@ def test_config_round_trip_and_validation():
         ControllerConfig(k5="adaptive")
     with pytest.raises(UsageError, match="k4"):
         ControllerConfig(k4=0.0)
+
+
+def test_a_sensor_dropout_falls_back_instead_of_propagating_nan():
+    config = ControllerConfig()
+    forces = measured_forces(LOADED, np.zeros(2), np.zeros(2), CASTER_DRAG, DRIVE_DRAG)
+    forces[3, :] = np.nan
+    sample = ref.circle(radius_m=2.0, speed_mps=1.0).at(0.0)
+    tau, _, d = controller_step(
+        0.0, (0.0, 0.0, 0.0), (0.5, 0.1), forces, sample, initial_state(config), config, LOADED
+    )
+    assert np.all(np.isfinite(tau))
+    assert (d.com_x_m, d.com_y_m, d.q_d1_nm) == (LOADED.com_x_m, LOADED.com_y_m, 0.0)
