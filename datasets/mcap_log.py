@@ -1032,16 +1032,15 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
     size = len(mm)
     loose = _RecordCollector()
     pos = len(MAGIC)
-    pending: list[bytes] = []
-    pending_bytes = pending_pos = 0
+    pending: list[tuple[bytes, int]] = []
+    pending_bytes = 0
 
     def flush() -> None:
         nonlocal pending_bytes
         if pending:
-            data = pending[0] if len(pending) == 1 else b"".join(pending)
+            batch = _walk_chunks(pending, state)
             pending.clear()
             pending_bytes = 0
-            batch = _walk_chunk(data, pending_pos, state)
             if batch is not None:
                 on_batch(*batch)
 
@@ -1072,11 +1071,9 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
         elif op == Opcode.CHUNK:
             data = _read_chunk(mm, body, end, pos, state)
             if data is not None:
-                if not pending:
-                    pending_pos = pos
-                pending.append(data)
+                pending.append((data, pos))
                 pending_bytes += len(data)
-                # Chunk record sections are record sequences: joined, they walk as one.
+                # Chunks are gathered in batches: numpy's per-call cost is paid once per batch.
                 if pending_bytes >= _BATCH_BYTES:
                     flush()
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
@@ -1301,15 +1298,32 @@ def _gather_le(buf: np.ndarray, at: np.ndarray, width: int, dtype: str) -> np.nd
     return block.view(dtype)[:, 0].astype(np.int64)
 
 
-def _walk_chunk(data: bytes, pos: int, state: _FileState) -> _Batch | None:
-    """Message records of decompressed chunk data; schema/channel records are registered."""
+def _walk_chunks(chunks: list[tuple[bytes, int]], state: _FileState) -> _Batch | None:
+    """Message records of decompressed chunks (data, file offset), gathered as one batch.
+
+    Each chunk is scanned on its own, so a bad record length cannot run into the next chunk;
+    schema and channel records inside chunks are registered.
+    """
+    data = chunks[0][0] if len(chunks) == 1 else b"".join(c for c, _ in chunks)
     buf = np.frombuffer(data, dtype=np.uint8)
-    starts, ops, lengths, stop = _record_scanner()(buf)
-    if stop < len(buf):
-        state.damage(f"the chunk data from byte {pos} holds a record overrunning it; rest skipped")
+    scan = _record_scanner()
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    base = 0
+    for chunk, pos in chunks:
+        starts, ops, lengths, stop = scan(buf[base : base + len(chunk)])
+        if stop < len(chunk):
+            state.damage(
+                f"the chunk at byte {pos} holds a record at inner offset {stop} that overruns "
+                "it; the rest of that chunk was skipped"
+            )
+        parts.append((starts + base, ops, lengths))
+        base += len(chunk)
+    starts, ops, lengths = (
+        parts[0] if len(parts) == 1 else tuple(np.concatenate(x) for x in zip(*parts, strict=True))
+    )
     for i in np.flatnonzero((ops == Opcode.SCHEMA) | (ops == Opcode.CHANNEL)).tolist():
         p = int(starts[i])
-        _control_record(int(ops[i]), data, p + 9, p + 9 + int(lengths[i]), pos, state)
+        _control_record(int(ops[i]), data, p + 9, p + 9 + int(lengths[i]), chunks[0][1], state)
     is_msg = (ops == Opcode.MESSAGE) & (lengths >= 22)
     if not is_msg.any():
         return None

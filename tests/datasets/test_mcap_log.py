@@ -468,6 +468,30 @@ def test_crc_mismatch_skips_that_chunk_only(tmp_path: Path) -> None:
     np.testing.assert_array_equal(x, [k for k in range(50) if not 20 <= k < 30])
 
 
+def test_bad_record_inside_an_unchecked_chunk_stays_in_that_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "inner.mcap"
+    with LogWriter(path, chunk_interval_s=0.1, compression="none") as w:
+        for k in range(50):
+            w.write_point("/p", T0 + k * 10_000_000, "base_link", (k, 0, 0))
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
+    victim = chunks[1].chunk_start_offset
+    data = bytearray(path.read_bytes())
+    data[victim + 33 : victim + 37] = bytes(4)  # CRC 0: "not computed", so nothing catches it
+    # The third message record's length now runs 1 kB past its chunk (and into the next).
+    first = victim + 49
+    third = first + 2 * (9 + int.from_bytes(data[first + 1 : first + 9], "little"))
+    assert data[third] == 0x05
+    length = int.from_bytes(data[third + 1 : third + 9], "little")
+    data[third + 1 : third + 9] = (length + 1000).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    assert log.damaged
+    assert any(f"chunk at byte {victim}" in w and "overruns" in w for w in log.warnings)
+    x = log.topics["/p"].column("point.x")
+    np.testing.assert_array_equal(x, [k for k in range(50) if k not in range(12, 20)])
+
+
 def test_length_beyond_the_file_is_truncation_not_allocation(tmp_path: Path) -> None:
     path = tmp_path / "huge.mcap"
     _small_log(path)
