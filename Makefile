@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 OUT ?= out/demo
 
-.PHONY: demo test lint clean
+.PHONY: demo test lint clean reference
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,13 @@ lint: $(TEST_STAMP)
 test: $(TEST_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+	@mkdir -p out
+	$(BIN)/amr-tool check datasets/reference --junit out/reference-junit.xml
+
+# Re-simulate the reference logs from datasets/reference/manifest.toml, show what changed in
+# their decoded content and analysis results, and replace them (docs/CHECKS.md).
+reference: $(TEST_STAMP)
+	$(BIN)/python -m amr_tool.cli.reference regenerate
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "simulate": ("amr_tool.cli.simulate", "simulate", "Simulate the robot and write an MCAP log."),
     "analyze": ("amr_tool.cli.analyze", "analyze", "Run the estimators over a log."),
     "view": ("amr_tool.cli.view", "view", "Open a log or recording in the rerun viewer."),
+    "check": ("amr_tool.cli.check", "check", "Check logs against expectation files (CI gates)."),
 }
 
 
