@@ -948,15 +948,14 @@ class _Cursor:
         return self.raw(self.u32()).decode("utf-8", errors="replace")
 
     def string_map(self) -> dict[str, str]:
-        end = self.take(self.u32()) + 0
-        stop = self.pos
-        self.pos = end
+        start = self.take(self.u32())  # the map's bytes; pos is now past them
+        stop, outer_end = self.pos, self.end
+        self.pos, self.end = start, stop
         out: dict[str, str] = {}
-        saved_end, self.end = self.end, stop
         while self.pos < stop:
             key = self.string()
             out[key] = self.string()
-        self.end = saved_end
+        self.end = outer_end
         return out
 
 

@@ -688,3 +688,21 @@ def test_topics_come_back_in_log_time_order(tmp_path: Path) -> None:
     td = read_log(path).topics["/p"]
     np.testing.assert_array_equal(td.log_time_ns, t)
     np.testing.assert_array_equal(td.column("point.x"), np.arange(20.0))
+
+
+def test_unchunked_file_from_another_writer(tmp_path: Path) -> None:
+    path = tmp_path / "flat.mcap"
+    enc = serialize_dynamic(topics.POINT_TYPE, MSGDEFS[topics.POINT_TYPE])[topics.POINT_TYPE]
+    with open(path, "wb") as f:
+        w = McapWriter(f, use_chunking=False)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(topics.POINT_TYPE, "ros2msg", MSGDEFS[topics.POINT_TYPE].encode())
+        cid = w.register_channel("/p", "cdr", sid)
+        for k in range(30):
+            msg = enc({"header": _header(T0 + k, "map"), "point": _vec((k, -k, 0.5))})
+            w.add_message(cid, log_time=T0 + k, publish_time=T0 + k, data=msg)
+        w.finish()
+    td = read_log(path).topics["/p"]
+    np.testing.assert_array_equal(td.column("point.y"), -np.arange(30.0))
+    np.testing.assert_array_equal(td.stamp_ns, T0 + np.arange(30))
+    assert td.frame_id == "map"
