@@ -2,20 +2,22 @@
 
 A body twist profile (v, omega) of base_link, piecewise linear between knots, is integrated
 exactly: heading in closed form, position by 6-point Gauss-Legendre quadrature per interval
-(exact to rounding for this integrand). Every sensor is sampled from that one trajectory at
-its own rate (`robot.sensors.*.rate_hz`):
+(exact to rounding at knot steps of milliseconds; checked against an ODE solver). Every
+sensor is sampled from that one trajectory at its own rate (`robot.sensors.*.rate_hz`):
 
 - encoders: wheel angles (s +/- c yaw) / r quantised to whole counts (floor), velocity by
   backward difference of counts, effort the rigid-body torque of the motion (no friction);
 - IMU in imu_link (aligned with base_link): gyro = (0, 0, yaw rate) + bias + white noise;
-  accelerometer = specific force at the IMU point, a - g with g = (0, 0, -9.80665), so it reads
-  +g on z at rest; biases start from N(0, initial std) and random-walk;
+  accelerometer = instantaneous specific force at the IMU point, a - g with g = (0, 0, -9.80665),
+  so it reads +g on z at rest (the simulator reports the mean over each sample interval
+  instead); biases start from N(0, initial std) and random-walk;
 - mount wrenches: the static load split of the sprung mass (chassis and payload; the wheel
   assemblies stand on the floor themselves) over the six mounts, stiffness-weighted, which is
   the exact static solution for a rigid chassis on linear contact springs; plus force noise.
   No dynamic load transfer, no traction forces, torques zero;
 - ground truth: pose and twist (map -> base_link), the reference (odom -> base_link, the same
-  noise-free trajectory) and the whole robot's centre of mass in base_link.
+  noise-free trajectory) and the whole robot's centre of mass in base_link. No caster angles
+  or contact wrenches (they need the caster dynamics: use the simulator).
 
 Pure numpy; the log is written through `LogWriter.write_columns`, one topic at a time.
 """
