@@ -15,26 +15,23 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from math import gcd
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
 from amr_tool.sim import sensors
+from amr_tool.sim.replay_inputs import (  # noqa: F401  (re-exported: sim.run API)
+    REFERENCE_COLUMNS,
+    reference_sample,
+    reference_table,
+    yaw_from_quat_xyzw,
+)
 from amr_tool.sim.scenarios import Scenario
 from amr_tool.sim.world import World, WorldConfig, cross3
 
 # Logs start at a fixed epoch (2023-11-14T22:13:20Z), so stamps look like a real ROS bag's.
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
-REFERENCE_COLUMNS = (
-    "x_m",
-    "y_m",
-    "yaw_rad",
-    "speed_mps",
-    "yaw_rate_radps",
-    "speed_rate_mps2",
-    "yaw_accel_radps2",
-)
 SETTLE_S = 0.5  # zero-torque settling into the compliant contacts before t = 0
 
 
@@ -89,6 +86,7 @@ class SimRecord:
     mount_force_true_n: np.ndarray
     steps: int
     wall_s: float
+    pose_source: str = "truth"
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
@@ -120,23 +118,21 @@ class SimSummary:
 Progress = Callable[[float, float], None]  # (simulated seconds so far, total seconds)
 
 
-def yaw_from_quat_xyzw(q: np.ndarray) -> float:
-    """Yaw of a quaternion; the controller's pose uses exactly this on the logged quaternion."""
-    x, y, z, w = (float(v) for v in q)
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+class PoseSource(Protocol):
+    """An online state estimator the controller can use instead of the true pose and twist.
 
-
-def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray:
-    """The reference on the physics grid, (n_steps + 1, 7) in `REFERENCE_COLUMNS` order.
-
-    Twist rates by central differences of the (smooth) ramps on the 1 ms grid. Pure and
-    deterministic, so a replay rebuilds it bit for bit from the logged scenario.
+    The loop feeds it the sensors as they arrive (quantised encoder angles [right, left], the
+    gyro's z reading, both exactly as logged) before each control step, then asks it for the
+    pose (x_m, y_m, yaw_rad) in odom and the twist (v_mps, omega_radps) of o'.
     """
-    t = np.arange(n_steps + 1) * dt_s
-    ref = scenario.reference(t)
-    table = np.stack([ref[c] for c in REFERENCE_COLUMNS[:5]], axis=1)
-    rates = np.gradient(table[:, 3:5], dt_s, axis=0) if n_steps > 0 else np.zeros((1, 2))
-    return np.concatenate([table, rates], axis=1)
+
+    name: str
+
+    def encoders(self, t_s: float, position_rad: np.ndarray) -> None: ...
+
+    def gyro(self, t_s: float, rate_z_radps: float) -> None: ...
+
+    def estimate(self, t_s: float) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 def _decimation(rate_hz: float, dt_s: float, what: str) -> int:
@@ -156,6 +152,7 @@ def run_world(
     world_config: WorldConfig | None = None,
     progress: Progress | None = None,
     control_rate_hz: float = 100.0,
+    pose_source: PoseSource | None = None,
 ) -> SimRecord:
     """Step the world for duration_s and sample every sensor; see `SimRecord`.
 
@@ -164,6 +161,9 @@ def run_world(
         (see `ClosedLoop`), or None for open-loop scenarios: wheel speeds from the profile,
         followed by
         pybullet's implicit velocity servo (torque-limited), whose torque is logged.
+    pose_source : None (the controller sees the true pose and twist, as in the thesis) or an
+        online estimator fed with the encoder and gyro samples (`PoseSource`). Then the IMU
+        noise is drawn up front so the estimator sees exactly the values the log holds.
     """
     wall0 = time.perf_counter()
     if world_config is None:
@@ -192,6 +192,11 @@ def run_world(
     n_force = n_steps // dec["force"] + 1
     force_noise = sensors.force_noise_n(force_rng, (n_force, 6, 3), s.force)
     ref_table = reference_table(scenario, n_steps, dt)
+    imu_noise = None
+    rad_per_count = s.encoders.rad_per_count
+    if pose_source is not None:
+        zeros = np.zeros((n_steps // dec["imu"], 3))
+        imu_noise = sensors.imu(imu_rng, zeros, zeros, s.imu)
 
     out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
     torque = np.zeros(2)
@@ -221,12 +226,27 @@ def run_world(
                 # The description specifies force noise only; mount torques are logged true.
                 measured_torque = mw.torque_nm
                 out["mount_true"].append(mw.force_n)
+            if pose_source is not None and imu_noise is not None:
+                # The estimator sees this instant's samples before the controller runs.
+                if due["enc"]:
+                    q = np.floor(joints.drive_position_rad / rad_per_count) * rad_per_count
+                    pose_source.encoders(t, q)
+                if due["imu"] and k > 0:
+                    noise_z = imu_noise.angular_velocity_radps[k // dec["imu"] - 1, 2]
+                    pose_source.gyro(t, float(base.angular_velocity_radps[2] + noise_z))
             if due["ctrl"]:
                 ref = ref_table[k]
-                pose = np.array(
-                    [base.position_m[0], base.position_m[1], yaw_from_quat_xyzw(base.quat_xyzw)]
-                )
-                twist = np.array([base.linear_velocity_mps[0], base.angular_velocity_radps[2]])
+                if pose_source is not None and not (controller is None or scenario.open_loop):
+                    pose, twist = pose_source.estimate(t)
+                else:
+                    pose = np.array(
+                        [
+                            base.position_m[0],
+                            base.position_m[1],
+                            yaw_from_quat_xyzw(base.quat_xyzw),
+                        ]
+                    )
+                    twist = np.array([base.linear_velocity_mps[0], base.angular_velocity_radps[2]])
                 if controller is None or scenario.open_loop:
                     v, w = ref[3], ref[4]
                     target = (
@@ -292,7 +312,15 @@ def run_world(
     enc = sensors.encoders(a["enc_pos"], dec["enc"] * dt, s.encoders)
     imu_dt = dec["imu"] * dt
     f_true = sensors.specific_force_mps2(a["imu_v"], a["imu_rot"], imu_dt)
-    imu = sensors.imu(imu_rng, a["imu_w"], f_true, s.imu)
+    if imu_noise is None:
+        imu = sensors.imu(imu_rng, a["imu_w"], f_true, s.imu)
+    else:  # the same sums the estimator saw online
+        imu = sensors.ImuReadout(
+            angular_velocity_radps=a["imu_w"] + imu_noise.angular_velocity_radps,
+            linear_acceleration_mps2=f_true + imu_noise.linear_acceleration_mps2,
+            gyro_bias_radps=imu_noise.gyro_bias_radps,
+            accel_bias_mps2=imu_noise.accel_bias_mps2,
+        )
     # imu_link axes are those of base_link (description), so body rates need no rotation.
     return SimRecord(
         robot=robot,
@@ -331,6 +359,7 @@ def run_world(
         mount_force_true_n=a["mount_true"],
         steps=steps,
         wall_s=time.perf_counter() - wall0,
+        pose_source="truth" if pose_source is None else pose_source.name,
         diagnostics=_diagnostic_columns(getattr(controller, "diagnostics", [])),
     )
 
@@ -398,6 +427,7 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
     with LogWriter(out_path, overwrite=overwrite) as log:
         run_meta = run_metadata(seed=r.seed, created_by="amr-tool simulate")
         run_meta["time_step_s"] = repr(r.time_step_s)
+        run_meta["pose_source"] = r.pose_source
         log.add_metadata(tp.META_RUN, run_meta)
         log.add_metadata(tp.META_ROBOT, {"toml": r.robot.source})
         log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
@@ -508,16 +538,24 @@ def simulate(
     out_path: str | Path,
     progress: Progress | None = None,
     overwrite: bool = False,
+    pose_source: PoseSource | None = None,
 ) -> SimSummary:
     """Simulate `scenario` and write the MCAP log to out_path.
 
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
+    pose_source : see `run_world` (None: the controller sees the true pose).
     """
     controller = None
     if controller_config is not None and not scenario.open_loop:
         controller = ClosedLoop(controller_config, robot)
     record = run_world(
-        scenario, robot, controller, duration_s=duration_s, seed=seed, progress=progress
+        scenario,
+        robot,
+        controller,
+        duration_s=duration_s,
+        seed=seed,
+        progress=progress,
+        pose_source=pose_source,
     )
     wall0 = time.perf_counter()
     messages = write_log(record, out_path, overwrite=overwrite)
@@ -576,23 +614,6 @@ class ClosedLoop:
         )
         self.diagnostics.append(diag)
         return np.asarray(torques, dtype=np.float64)
-
-
-def reference_sample(t_s: float, ref_row: np.ndarray) -> Any:
-    """A `sim.reference.ReferenceSample` from a `reference_table` row."""
-    from amr_tool.sim.reference import ReferenceSample
-
-    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in ref_row)
-    return ReferenceSample(
-        t_s=t_s,
-        x_m=x,
-        y_m=y,
-        yaw_rad=yaw,
-        v_mps=v,
-        omega_radps=w,
-        v_dot_mps2=v_dot,
-        omega_dot_radps2=w_dot,
-    )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -1,0 +1,57 @@
+"""The controller's inputs as pure functions, shared by the simulate loop and offline replay.
+
+`sim/run.py` (which imports the pybullet world) and `estimators/replay.py` (which must not)
+both build the controller's reference and yaw with these, so a replay sees the same floats the
+loop did, bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from amr_tool.sim.reference import ReferenceSample
+from amr_tool.sim.scenarios import Scenario
+
+REFERENCE_COLUMNS = (
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "speed_mps",
+    "yaw_rate_radps",
+    "speed_rate_mps2",
+    "yaw_accel_radps2",
+)
+
+
+def yaw_from_quat_xyzw(q: np.ndarray) -> float:
+    """Yaw of a quaternion; the controller's pose uses exactly this on the logged quaternion."""
+    x, y, z, w = (float(v) for v in q)
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray:
+    """The reference on the physics grid, (n_steps + 1, 7) in `REFERENCE_COLUMNS` order.
+
+    Twist rates by central differences of the (smooth) ramps on the 1 ms grid. Pure and
+    deterministic, so a replay rebuilds it bit for bit from the logged scenario.
+    """
+    t = np.arange(n_steps + 1) * dt_s
+    ref = scenario.reference(t)
+    table = np.stack([ref[c] for c in REFERENCE_COLUMNS[:5]], axis=1)
+    rates = np.gradient(table[:, 3:5], dt_s, axis=0) if n_steps > 0 else np.zeros((1, 2))
+    return np.concatenate([table, rates], axis=1)
+
+
+def reference_sample(t_s: float, ref_row: np.ndarray) -> ReferenceSample:
+    """A `sim.reference.ReferenceSample` from a `reference_table` row."""
+    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in ref_row)
+    return ReferenceSample(
+        t_s=t_s,
+        x_m=x,
+        y_m=y,
+        yaw_rad=yaw,
+        v_mps=v,
+        omega_radps=w,
+        v_dot_mps2=v_dot,
+        omega_dot_radps2=w_dot,
+    )
