@@ -82,6 +82,8 @@ def view(
             f"wrote {rrd}: {len(summary.entities)} entities, {summary.values_logged} values "
             f"in {summary.export_s:.2f} s"
         )
+        for entity, rows in summary.dropped.items():
+            click.echo(f"warning: {entity}: {rows} non-finite samples left out", err=True)
     else:
         if output is not None or robot_path is not None:
             raise UsageError("--output and --robot apply to a log, not to an .rrd recording.")

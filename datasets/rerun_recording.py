@@ -211,8 +211,10 @@ class RecordingSummary:
     """What `write_recording` wrote.
 
     entities : every entity path logged, sorted.  panels : the time-series panels.
-    values_logged : number of scalar values sent over time (coordinates count one each).
+    values_logged : number of values sent over time (a coordinate counts one, a force arrow one).
     export_s : wall time of the export.  t0_ns : origin of the `time` timeline.
+    dropped : entity -> rows left out because a pose, angle or CoM was not finite (scalar
+        series keep their NaNs: the plots show gaps).
     """
 
     path: Path
@@ -223,6 +225,7 @@ class RecordingSummary:
     values_logged: int
     export_s: float
     t0_ns: int
+    dropped: Mapping[str, int] = field(default_factory=dict)
 
     @property
     def values_per_s(self) -> float:
@@ -261,6 +264,7 @@ def write_recording(
         values_logged=logger.values,
         export_s=time.perf_counter() - start,
         t0_ns=t0_ns,
+        dropped=dict(sorted(logger.dropped.items())),
     )
 
 
@@ -407,10 +411,18 @@ class _Logger:
         self.rec = rec
         self.entities: set[str] = set()
         self.values = 0
+        self.dropped: dict[str, int] = {}
         g = inputs.robot.geometry
         self.floor_z = -g.drive_wheel_radius_m  # the floor in base_link
 
     # -- primitives --
+    def finite(self, entity: str, ok: np.ndarray) -> np.ndarray:
+        """Keep the rows `ok`; count the others as dropped (geometry cannot show NaN)."""
+        dropped = int(ok.size - ok.sum())
+        if dropped:
+            self.dropped[entity] = self.dropped.get(entity, 0) + dropped
+        return ok
+
     def static(self, entity: str, *archetypes: rr.AsComponents) -> None:
         # Static data wins over temporal data of the same component in rerun: static styling
         # (colours, origins) is logged with `from_fields`, never the component sent over time.
@@ -509,7 +521,8 @@ class _Logger:
 
     def log_trajectories(self) -> None:
         for k, (name, df) in enumerate(self.inputs.trajectories.items()):
-            df = df[np.isfinite(df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)).all(axis=1)]
+            xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
+            df = df[self.finite(f"world/poses/{name}", np.isfinite(xyz).all(axis=1))]
             if len(df) == 0:
                 continue
             color = _color(name, TRAJECTORY_COLORS, k)
@@ -542,7 +555,8 @@ class _Logger:
         source = i.chosen_pose_source
         if source is not None:
             df = i.trajectories[source]
-            df = df[np.isfinite(df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)).all(axis=1)]
+            xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
+            df = df[self.finite("world/robot", np.isfinite(xyz).all(axis=1))]
             x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
             translation = np.stack([x, y, np.full_like(x, g.drive_wheel_radius_m)], axis=1)
             self.columns(
@@ -602,7 +616,7 @@ class _Logger:
             column = drive_column(wheel)
             if i.wheel_angles is not None and column in i.wheel_angles:
                 angle = i.wheel_angles[column].to_numpy(dtype=np.float64)
-                ok = np.isfinite(angle)
+                ok = self.finite(f"{base}/spin", np.isfinite(angle))
                 self.columns(
                     f"{base}/spin",
                     i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)[ok],
@@ -642,7 +656,7 @@ class _Logger:
             if source is not None and caster_column(wheel) in i.caster_angles[source]:
                 df = i.caster_angles[source]
                 angle = df[caster_column(wheel)].to_numpy(dtype=np.float64)
-                ok = np.isfinite(angle)
+                ok = self.finite(f"{base}/swivel", np.isfinite(angle))
                 self.columns(
                     f"{base}/swivel",
                     df["t_ns"].to_numpy(dtype=np.int64)[ok],
@@ -774,7 +788,9 @@ class _Logger:
             return
         with_cov = all(c in est.columns for c in COV_COLUMNS)
         used = [*COM_COLUMNS[1:], *(COV_COLUMNS if with_cov else ())]
-        est = est[np.isfinite(est[used].to_numpy(dtype=float)).all(axis=1)]
+        est = est[
+            self.finite("support/com/estimate", np.isfinite(est[used].to_numpy(float)).all(1))
+        ]
         t = est["t_ns"].to_numpy(dtype=np.int64)
         x, y = est["x_m"].to_numpy(dtype=np.float64), est["y_m"].to_numpy(dtype=np.float64)
         for entity, z in (

@@ -413,3 +413,26 @@ def test_export_throughput_on_a_tenth_of_an_hour(tmp_path: Path) -> None:
     cpu = time.process_time() - cpu
     assert summary.values_logged > 2_000_000
     assert summary.values_logged / cpu > 2e6, f"{summary.values_logged / cpu:.3g} values/CPU s"
+
+
+def test_non_finite_poses_are_left_out_and_counted(tmp_path: Path) -> None:
+    t = _t_ns(50)
+    truth = _circle(t)
+    truth.loc[[3, 10, 11], "x_m"] = np.nan
+    casters = pd.DataFrame(
+        {"t_ns": t, rrec.caster_column(Wheel.REAR_RIGHT_CASTER): np.r_[np.nan, np.zeros(49)]}
+    )
+    inputs = rrec.RecordingInputs(
+        robot=thesis_robot(), trajectories={"truth": truth}, caster_angles={"measured": casters}
+    )
+    summary = rrec.write_recording(tmp_path / "nan.rrd", inputs)
+    assert summary.dropped == {
+        "world/poses/truth": 3,
+        "world/robot": 3,
+        "world/robot/rear_right_caster/swivel": 1,
+    }
+    entities = _read(tmp_path / "nan.rrd")
+    keep = np.setdiff1d(np.arange(50), [3, 10, 11])
+    np.testing.assert_array_equal(entities["world/robot"].times(), (t - T0_NS)[keep])
+    # The series keeps its NaN (a gap in the plot): 50 rows.
+    assert len(entities["plots/casters/rear_right_caster/measured_deg"].times()) == 50
