@@ -186,8 +186,10 @@ def thesis_circle() -> Scenario:
     return Scenario(
         name="thesis_circle",
         description="thesis section 5.2 circle: 5 m radius at 2 m/s (0.4 rad/s)",
-        segments=s.segments,
-        ramp_s=1.5,
+        # A 4 s run-in with 3 s ramps: the peak acceleration pi v / (2 ramp) = 1.05 m/s^2 stays
+        # within the drive wheels' grip (mu 0.4 on the about 340 N they carry: 1.7 m/s^2).
+        segments=(_seg(4.0, 2.0, 0.0), s.segments[1]),
+        ramp_s=3.0,
         params=s.params,
     )
 
