@@ -644,7 +644,7 @@ def test_scan_counts_rates_and_gaps(tmp_path: Path) -> None:
 
 
 def test_read_throughput_smoke(tmp_path: Path) -> None:
-    """A 100 k-message bulk log reads in well under a second (the hour-long target is ~4 M)."""
+    """A 100 k-message bulk log reads in well under a second of CPU (an hour is ~4.3 M)."""
     path = tmp_path / "big.mcap"
     n = 100_000
     t = T0 + np.arange(n) * 5_000_000
@@ -656,9 +656,9 @@ def test_read_throughput_smoke(tmp_path: Path) -> None:
             {"angular_velocity.z": np.arange(n) * 1e-3},
             frame_id="imu_link",
         )
-    start = time.perf_counter()
+    start = time.process_time()  # CPU time: robust to a busy machine
     log = read_log(path)
-    elapsed = time.perf_counter() - start
+    elapsed = time.process_time() - start
     np.testing.assert_array_equal(
         log.topics["/i"].column("angular_velocity.z"), np.arange(n) * 1e-3
     )
