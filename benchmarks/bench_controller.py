@@ -23,15 +23,19 @@ TARGET_US = 20.0
 
 
 def median_us(fn: Callable[[], object], repeats: int, batch: int = 1000) -> float:
-    """Median over `repeats` batches of the per-call time, microseconds."""
+    """Median over `repeats` batches of the per-call time, microseconds.
+
+    Thread CPU time, not wall time, so that other processes on a busy machine (parallel test
+    runs) do not count; the baseline ratio absorbs the machine's speed.
+    """
     for _ in range(batch):  # warm up
         fn()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(batch):
             fn()
-        times.append((time.perf_counter() - t0) / batch * 1e6)
+        times.append((time.thread_time() - t0) / batch * 1e6)
     return statistics.median(times)
 
 
