@@ -182,6 +182,7 @@ class ComParams:
     steady_wheel_accel_radps2 : moving windows with a smaller mean wheel acceleration are steady.
     max_height_std_m : above this standard error the height is unobservable (too little
         acceleration); the description's height is used instead.
+    min_excitation : nor below this span of a/g over the windows.
     """
 
     window_s: float = 0.5
@@ -190,6 +191,7 @@ class ComParams:
     rest_accel_std_mps2: float = 0.3
     steady_wheel_accel_radps2: float = 0.3
     max_height_std_m: float = 0.02
+    min_excitation: float = 0.08
     min_samples_per_window: int = 5
 
 
@@ -335,6 +337,7 @@ def estimate_com(
     m_nm: np.ndarray,
     *,
     max_height_std_m: float = 0.02,
+    min_excitation: float = 0.08,
     sensed_height_m: float | None = None,
 ) -> ComEstimate:
     """Least squares over window means S (K, 3) and M (K, 3) for the sensed body's c.
@@ -344,6 +347,9 @@ def estimate_com(
     independent samples). When the fitted height's standard error exceeds `max_height_std_m`,
     c_z is fixed to the description's value and only (c_x, c_y) are fitted; `sensed_height_m`
     fixes it to a given value instead (e.g. at rest, the height fitted over a driving log).
+    The height also counts as unobservable when the windows' a/g (S_x/S_z, S_y/S_z) spans less
+    than `min_excitation`: the shift it causes (h times that) would then be of the order of the
+    sensors' biases, which the residual scatter does not show.
     """
     k = s_n.shape[0]
     zeros = np.zeros(k)
@@ -364,7 +370,14 @@ def estimate_com(
     height_observed = False
     if sensed_height_m is None:
         sol, cov = solve([0, 1, 2], b)
-        height_observed = bool(np.isfinite(cov[2, 2]) and np.sqrt(cov[2, 2]) <= max_height_std_m)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratios = s_n[:, :2] / s_n[:, 2:3]
+        excitation = float(np.nanmax(np.ptp(ratios, axis=0))) if k > 1 else 0.0
+        height_observed = bool(
+            np.isfinite(cov[2, 2])
+            and np.sqrt(cov[2, 2]) <= max_height_std_m
+            and excitation >= min_excitation
+        )
     if height_observed:
         sensed, sensed_std = sol, np.sqrt(np.diag(cov))
     else:
@@ -489,7 +502,13 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
             warnings=tuple(warnings),
         )
     metrics: dict[str, Any] = {}
-    everything = estimate_com(robot, ws.s_n, ws.m_nm, max_height_std_m=params.max_height_std_m)
+    everything = estimate_com(
+        robot,
+        ws.s_n,
+        ws.m_nm,
+        max_height_std_m=params.max_height_std_m,
+        min_excitation=params.min_excitation,
+    )
     truth = _truth_mean(inputs.true_com, int(ws.t_start_ns[0]), int(ws.t_end_ns[-1]))
     metrics["driving"] = _metrics(everything, truth, robot)
     at_rest = ws.kind == "rest"

@@ -268,3 +268,18 @@ def test_runs_with_a_gyro_only_imu_and_no_wheel_speeds() -> None:
     parts = [(m, p) for name, m, p in rigid_bodies(robot) if name != "chassis"] + [(60.0, sensed)]
     expected = sum(m * p for m, p in parts) / sum(m for m, _ in parts)
     np.testing.assert_allclose(result.metrics["driving"]["com_m"], expected, atol=1e-3)
+
+
+def test_height_needs_enough_acceleration() -> None:
+    """a/g spanning 0.04 (+-0.2 m/s^2) leaves the height to the description, and says so."""
+    robot = thesis_robot()
+    accel = np.concatenate([np.tile(b, (100, 1)) for b in [(0, 0), (0.2, 0), (-0.2, 0)] * 2])
+    sensed = np.array([0.02, 0.01, 0.2])
+    inputs = synthetic_loads(robot, sensed, 60.0, accel, rng=np.random.default_rng(10))
+    result = com.run(inputs)
+    assert result.metrics["height_m"] is None
+    assert any("CoM height" in w for w in result.warnings)
+    # x and y stay right at rest, where the height does not enter.
+    parts = [(m, p) for name, m, p in rigid_bodies(robot) if name != "chassis"] + [(60.0, sensed)]
+    expected = sum(m * p for m, p in parts) / sum(m for m, _ in parts)
+    np.testing.assert_allclose(result.metrics["rest"]["com_m"][:2], expected[:2], atol=1e-3)
