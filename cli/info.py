@@ -62,6 +62,7 @@ def info_report(scan: LogScan) -> dict[str, Any]:
                 "message_count": t.message_count,
                 "first_ns": t.first_ns,
                 "last_ns": t.last_ns,
+                "span_s": (t.last_ns - t.first_ns) * 1e-9,
                 "rate_hz": t.rate_hz,
                 "max_gap_s": t.max_gap_s,
                 "gaps_over_5x_period": t.gaps_over_5x_period,
@@ -107,13 +108,13 @@ def _text(report: dict[str, Any]) -> str:
         wm = max(len("type"), *(len(r["msgtype"]) for r in rows))
         lines.append("")
         lines.append(
-            f"{'topic':<{wt}}  {'type':<{wm}}  {'count':>9}  {'rate_hz':>9}  "
+            f"{'topic':<{wt}}  {'type':<{wm}}  {'count':>9}  {'span_s':>9}  {'rate_hz':>9}  "
             f"{'max_gap_s':>9}  {'gaps>5T':>7}"
         )
         for r in rows:
             lines.append(
                 f"{r['topic']:<{wt}}  {r['msgtype']:<{wm}}  {r['message_count']:>9,}  "
-                f"{r['rate_hz']:>9.2f}  {r['max_gap_s']:>9.3f}  {r['gaps_over_5x_period']:>7}"
+                f"{r['span_s']:>9.3f}  {r['rate_hz']:>9.2f}  {r['max_gap_s']:>9.3f}  {r['gaps_over_5x_period']:>7}"
             )
     return "\n".join(lines)
 

@@ -51,6 +51,7 @@ def test_demo_log_then_info_json(demo: Path, capsys: pytest.CaptureFixture[str])
     assert report["run"]["created_by"] == "amr-tool demo-log"
     assert report["message_count"] == sum(t["message_count"] for t in report["topics"])
     assert report["duration_s"] == pytest.approx(3.0)
+    assert by_topic[topics.IMU]["span_s"] == pytest.approx(3.0)
     assert report["damaged"] is False
 
 
