@@ -114,7 +114,8 @@ def _text(report: dict[str, Any]) -> str:
         for r in rows:
             lines.append(
                 f"{r['topic']:<{wt}}  {r['msgtype']:<{wm}}  {r['message_count']:>9,}  "
-                f"{r['span_s']:>9.3f}  {r['rate_hz']:>9.2f}  {r['max_gap_s']:>9.3f}  {r['gaps_over_5x_period']:>7}"
+                f"{r['span_s']:>9.3f}  {r['rate_hz']:>9.2f}  {r['max_gap_s']:>9.3f}  "
+                f"{r['gaps_over_5x_period']:>7}"
             )
     return "\n".join(lines)
 
