@@ -27,6 +27,7 @@ class AnalysisInputs:
     true_contacts: dict[Wheel, TopicData] = field(default_factory=dict)
     scenario: dict[str, Any] | None = None
     controller: dict[str, Any] | None = None
+    run: dict[str, str] | None = None  # the log's `topics.META_RUN` record (seed, time step)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -77,6 +77,7 @@ def inputs_from_log(log: Log, robot: Robot | None, topic_map: topics.TopicMap) -
         true_contacts=contacts,
         scenario=_json_record(log, topics.META_SCENARIO),
         controller=_json_record(log, topics.META_CONTROLLER),
+        run=log.metadata.get(topics.META_RUN),
     )
 
 

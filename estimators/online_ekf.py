@@ -1,0 +1,131 @@
+"""The pose-fusion EKF run online, one control step at a time, for the EKF-in-the-loop runs.
+
+`OnlineEkf` has the `sim.run.PoseSource` shape: the simulator feeds it each encoder and gyro
+sample as it arrives and asks for the pose and twist before every control step. It builds the
+same measurement events as `estimators.ekf.prepare` does from a log (encoder rates at the
+interval midpoints, gyro z) and runs them through the same compiled filter
+(`ekf_compiled.filter_loop`), so the online estimate at a control instant equals, bit for bit,
+the batch filter's state after the last event at or before that instant on the written log.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.logdata import TopicData
+from amr_tool.datasets.robot import Robot
+from amr_tool.errors import UsageError
+from amr_tool.estimators import ekf, ekf_compiled
+from amr_tool.estimators.metrics import wrap_angle
+
+# A measurement far outside any gate: `filter_loop` predicts from its first event's stamp, so
+# each batch starts with a copy of the previous batch's last stamp carrying this value, which
+# the NIS gate rejects (x and P unchanged), and the real events then predict from there.
+_REJECTED = 1e150
+
+
+def _stub(topic: str, msgtype: str, period_ns: int, columns: dict[str, np.ndarray]) -> TopicData:
+    t = np.array([0, period_ns], dtype=np.int64)
+    names = topics.DRIVE_JOINTS if "position" in columns else ()
+    return TopicData(
+        topic=topic, msgtype=msgtype, log_time_ns=t, stamp_ns=t, columns=columns, names=names
+    )
+
+
+class OnlineEkf:
+    """Causal encoder + gyro EKF (`estimators.ekf`), fed sample by sample.
+
+    robot : the description (geometry, encoder resolution, IMU noise, sensor rates).
+    options : EKF tuning; the gate must be finite (gate_probability < 1).
+    """
+
+    name = "ekf"
+
+    def __init__(self, robot: Robot, options: ekf.EkfOptions | None = None) -> None:
+        options = options or ekf.EkfOptions()
+        if options.gate_probability >= 1.0:
+            raise UsageError(
+                "The online EKF needs a finite NIS gate: set gate_probability below 1."
+            )
+        s = robot.sensors
+        enc_period = round(1e9 / s.encoders.rate_hz)
+        imu_period = round(1e9 / s.imu.rate_hz)
+        # The setup `prepare` would build from a log with these sensor rates.
+        prep = ekf.prepare(
+            robot=robot,
+            joint_states=_stub(
+                topics.JOINT_STATES,
+                topics.JOINT_STATE_TYPE,
+                enc_period,
+                {"position": np.zeros((2, 2))},
+            ),
+            imu=_stub(topics.IMU, topics.IMU_TYPE, imu_period, {"angular_velocity.z": np.zeros(2)}),
+            wheel_odom=None,
+            options=options,
+        )
+        self.setup = prep.setup
+        self.gyro_var = float(prep.events.r_var[prep.events.kind == ekf.Sensor.GYRO][0, 0])
+        self._q = 2.0 * np.pi / s.encoders.counts_per_rev
+        self._slip_var = options.encoder_slip_std_radps**2
+        self.x = self.setup.x0.copy()
+        self.P = self.setup.P0.copy()
+        self._last_ns: int | None = None
+        self._prev_enc: tuple[int, np.ndarray] | None = None
+        self._pending: list[tuple[int, int, int, float, float, float, float]] = []
+        self._seq = 0
+        self.events = 0
+
+    def _add(
+        self, t_ns: int, order: int, kind: int, z: tuple[float, float], r: tuple[float, float]
+    ) -> None:
+        self._pending.append((t_ns, order, kind, z[0], z[1], r[0], r[1]))
+
+    def encoders(self, t_s: float, position_rad: np.ndarray) -> None:
+        """A quantised encoder sample (right, left) at t_s: one rate event per interval."""
+        t_ns = round(t_s * 1e9)
+        pos = np.asarray(position_rad, dtype=np.float64)
+        if self._prev_enc is not None:
+            t0, p0 = self._prev_enc
+            dt = (t_ns - t0) * 1e-9
+            d = pos - p0
+            var = (self._q / dt) ** 2 / 6.0 + self._slip_var
+            # prepare() sorts encoders before the gyro at equal stamps (stable, enc first)
+            self._add(
+                t0 + (t_ns - t0) // 2, 0, ekf.Sensor.ENCODERS, (d[0] / dt, d[1] / dt), (var, var)
+            )
+        self._prev_enc = (t_ns, pos)
+
+    def gyro(self, t_s: float, rate_z_radps: float) -> None:
+        """A gyro z reading at t_s."""
+        self._add(round(t_s * 1e9), 1, ekf.Sensor.GYRO, (rate_z_radps, 0.0), (self.gyro_var, 0.0))
+
+    def estimate(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Process every event so far; (x_m, y_m, yaw_rad) and (v_mps, omega_radps)."""
+        if self._pending:
+            ev = sorted(self._pending)
+            self._pending = []
+            rows = np.array([[e[3], e[4], e[5], e[6]] for e in ev])
+            t = np.array([e[0] for e in ev], dtype=np.int64)
+            kind = np.array([e[2] for e in ev], dtype=np.int64)
+            z, r = rows[:, :2], rows[:, 2:]
+            if self._last_ns is not None:
+                t = np.concatenate([[self._last_ns], t])
+                kind = np.concatenate([[ekf.Sensor.GYRO], kind])
+                z = np.vstack([[_REJECTED, 0.0], z])
+                r = np.vstack([[self.gyro_var, 0.0], r])
+            s = self.setup
+            xs, Ps, _, _, _ = ekf_compiled.filter_loop(
+                t, kind, np.ascontiguousarray(z), np.ascontiguousarray(r), self.x, self.P,
+                s.params, s.idx_radius, s.idx_track,
+            )  # fmt: skip
+            self.x, self.P = xs[-1].copy(), Ps[-1].copy()
+            self._last_ns = int(t[-1])
+            self.events += len(ev)
+        x = self.x
+        # wrapped as the batch tables are, so a replay from them sees the same float
+        yaw = float(wrap_angle(x[ekf.State.YAW_RAD : ekf.State.YAW_RAD + 1])[0])
+        return (
+            np.array([x[ekf.State.X_M], x[ekf.State.Y_M], yaw]),
+            np.array([x[ekf.State.V_MPS], x[ekf.State.OMEGA_RADPS]]),
+        )

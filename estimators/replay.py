@@ -1,0 +1,291 @@
+"""The closed-loop controller replayed offline over a log's recorded inputs.
+
+`sim.control.controller_step` runs over what the controller saw at each control instant: the
+reference (rebuilt from the logged scenario, as the simulator built it), the pose and twist
+(the ground-truth odometry samples logged at the control instants, or an EKF's estimate
+sampled causally at them), and the measured mount wrenches. Its torques are compared with the
+logged commands (`/joint_states` effort at the same stamps). For amr-tool's own logs, with the
+logged configuration, they agree bit for bit; any difference is reported with the first time
+it appears. With another configuration (force feedback flipped, other gains) the same replay
+shows what that controller would have commanded on the same inputs (open loop: the inputs do
+not react to the other commands; `amr-tool replay --resimulate` closes the loop).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.robot import WHEELS
+from amr_tool.errors import UsageError
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.sim import control
+from amr_tool.sim.model import ModelParams
+from amr_tool.sim.replay_inputs import reference_sample, reference_table, yaw_from_quat_xyzw
+from amr_tool.sim.scenarios import Scenario
+
+NAME = "replay"
+POSE_SOURCES = ("truth", "ekf")
+MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ReplayInputs:
+    """What the controller saw at each of the n control instants.
+
+    t_ns (n,) log stamps; t_s (n,) seconds from the first control instant (as the loop's
+    clock); pose_xy_yaw (n, 3) odom; twist_v_w (n, 2) of o' in base_link; mount_force_n
+    (n, 6, 3) in `Wheel` order, base_link axes; ref (n, 7) in `REFERENCE_COLUMNS` order;
+    torque_nm (n, 2) the logged commands [right, left].
+    """
+
+    t_ns: np.ndarray
+    t_s: np.ndarray
+    pose_xy_yaw: np.ndarray
+    twist_v_w: np.ndarray
+    mount_force_n: np.ndarray
+    ref: np.ndarray
+    torque_nm: np.ndarray
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Comparison:
+    """Logged vs replayed torques. first_index / first_divergence_t_s: None when equal."""
+
+    reproduced: bool
+    max_abs_diff_nm: float
+    first_index: int | None
+    first_divergence_t_s: float | None
+    n_steps: int
+
+
+def controller_config(
+    logged: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
+) -> control.ControllerConfig:
+    """The logged `ControllerConfig` with `overrides` (same keys, e.g. force_feedback, k1)."""
+    config = control.ControllerConfig.from_dict(dict(logged))
+    if overrides:
+        known = set(config.to_dict())
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise UsageError(
+                f"Controller override '{unknown[0]}' is not a controller setting; known: "
+                f"{', '.join(sorted(known))}."
+            )
+        config = replace(config, **dict(overrides))
+    return config
+
+
+def _at_stamps(what: str, t_ns: np.ndarray, wanted_ns: np.ndarray) -> np.ndarray:
+    """Indices into t_ns (sorted) of the exact stamps wanted_ns; UsageError if one is missing."""
+    idx = np.searchsorted(t_ns, wanted_ns)
+    idx = np.minimum(idx, t_ns.shape[0] - 1)
+    missing = t_ns[idx] != wanted_ns
+    if missing.any():
+        first = int(wanted_ns[np.argmax(missing)])
+        raise UsageError(
+            f"{what} has no sample at control stamp {first} ns ({int(missing.sum())} of "
+            f"{wanted_ns.shape[0]} missing); the replay needs one at every control instant."
+        )
+    return idx
+
+
+def replay_inputs(
+    inputs: AnalysisInputs, *, pose: str = "truth", motion: pd.DataFrame | None = None
+) -> ReplayInputs:
+    """Rebuild the controller's inputs at the control instants (the true-odometry stamps).
+
+    pose : "truth" (the logged ground truth, as the controller saw it) or "ekf": pose and
+        twist from `motion` (columns `MOTION_COLUMNS`), the last row at or before each
+        control instant (what a causal filter would have given; pass the filter's motion for
+        that, the smoother's looks ahead).
+    """
+    if pose not in POSE_SOURCES:
+        raise UsageError(f"pose source {pose!r}: choose one of {', '.join(POSE_SOURCES)}.")
+    odom, js = inputs.true_odom, inputs.joint_states
+    if odom is None or js is None or inputs.scenario is None:
+        raise UsageError(
+            f"The replay needs {topics.TRUE_ODOM}, {topics.JOINT_STATES} and the scenario "
+            "metadata; this log lacks one of them."
+        )
+    t_ns = odom.stamp_ns.astype(np.int64)
+    t0 = int(t_ns[0])  # the loop's t = 0 is its first control instant
+    t_s = (t_ns - t0) * 1e-9
+    if pose == "truth":
+        q = np.column_stack([odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"])
+        pose_xy_yaw = np.column_stack(
+            [
+                odom.column("pose.pose.position.x"),
+                odom.column("pose.pose.position.y"),
+                [yaw_from_quat_xyzw(row) for row in q],
+            ]
+        )
+        twist = np.column_stack(
+            [odom.column("twist.twist.linear.x"), odom.column("twist.twist.angular.z")]
+        )
+    else:
+        if motion is None or len(motion) == 0:
+            raise UsageError("--pose ekf needs the EKF's motion (the log has no encoders?).")
+        m_t = motion["t_ns"].to_numpy(np.int64)
+        pick = np.searchsorted(m_t, t_ns, side="right") - 1
+        pick = np.maximum(pick, 0)  # before the filter's first event: its initial state
+        cols = {c: motion[c].to_numpy(np.float64)[pick] for c in MOTION_COLUMNS[1:]}
+        pose_xy_yaw = np.column_stack([cols["x_m"], cols["y_m"], cols["yaw_rad"]])
+        twist = np.column_stack([cols["v_mps"], cols["omega_radps"]])
+    forces = np.full((t_ns.shape[0], len(WHEELS), 3), np.nan)
+    for i, wheel in enumerate(WHEELS):
+        data = inputs.mount_wrenches.get(wheel)
+        if data is None:
+            continue  # FF then sees NaN there and falls back, as the controller would
+        idx = _at_stamps(data.topic, data.stamp_ns.astype(np.int64), t_ns)
+        forces[:, i] = np.column_stack([data.column(f"wrench.force.{a}")[idx] for a in "xyz"])
+    scenario = Scenario.from_dict(inputs.scenario)
+    run = inputs.run or {}
+    dt = float(run.get("time_step_s", "0.001"))
+    steps = np.round((t_ns - t0) / (dt * 1e9)).astype(np.int64)
+    ref = reference_table(scenario, int(steps[-1]), dt)[steps]
+    idx = _at_stamps(js.topic, js.stamp_ns.astype(np.int64), t_ns)
+    effort = np.column_stack([js.joint("effort", name)[idx] for name in topics.DRIVE_JOINTS])
+    return ReplayInputs(
+        t_ns=t_ns,
+        t_s=t_s,
+        pose_xy_yaw=pose_xy_yaw,
+        twist_v_w=twist,
+        mount_force_n=forces,
+        ref=ref,
+        torque_nm=effort,
+    )
+
+
+def replay(
+    ri: ReplayInputs, config: control.ControllerConfig, params: ModelParams
+) -> tuple[np.ndarray, pd.DataFrame]:
+    """Run the controller over the inputs: torques (n, 2) and its diagnostics per step."""
+    # A Python loop over control steps: the controller is sequential (integral, previous
+    # torque and commanded twist carry over) and is the very thing being replayed, so it runs
+    # as the simulator ran it, one controller_step (~10 us) per instant.
+    state = control.initial_state(config)
+    n = ri.t_s.shape[0]
+    torques = np.empty((n, 2))
+    diags = []
+    t_list = ri.t_s.tolist()
+    pose_l, twist_l, ref_all = ri.pose_xy_yaw.tolist(), ri.twist_v_w.tolist(), ri.ref
+    for i in range(n):
+        tau, state, d = control.controller_step(
+            t_list[i],
+            tuple(pose_l[i]),  # type: ignore[arg-type]
+            tuple(twist_l[i]),  # type: ignore[arg-type]
+            ri.mount_force_n[i],
+            reference_sample(t_list[i], ref_all[i]),
+            state,
+            config,
+            params,
+        )
+        torques[i] = tau
+        diags.append(d)
+    return torques, pd.DataFrame(diags, columns=list(control.DIAGNOSTIC_COLUMNS))
+
+
+def compare(t_s: np.ndarray, logged_nm: np.ndarray, replayed_nm: np.ndarray) -> Comparison:
+    """Exact comparison (bitwise equal, NaN equal to NaN); the first differing instant."""
+    same = (logged_nm == replayed_nm) | (np.isnan(logged_nm) & np.isnan(replayed_nm))
+    row_same = same.all(axis=1)
+    diff = np.abs(logged_nm - replayed_nm)
+    max_diff = float(np.nanmax(diff)) if diff.size else 0.0
+    if row_same.all():
+        return Comparison(
+            reproduced=True,
+            max_abs_diff_nm=max_diff,
+            first_index=None,
+            first_divergence_t_s=None,
+            n_steps=int(t_s.shape[0]),
+        )
+    first = int(np.argmin(row_same))
+    return Comparison(
+        reproduced=False,
+        max_abs_diff_nm=max_diff,
+        first_index=first,
+        first_divergence_t_s=float(t_s[first]),
+        n_steps=int(t_s.shape[0]),
+    )
+
+
+def run(
+    inputs: AnalysisInputs,
+    *,
+    motion: pd.DataFrame | None = None,
+    pose: str = "truth",
+    overrides: Mapping[str, Any] | None = None,
+) -> EstimatorResult:
+    """The replay estimator: metrics reproduced, max_abs_diff_nm, first_divergence_t_s,
+    n_steps (and the configuration used); table `torques` (t_ns, logged and replayed
+    torques, their difference, and the replay's diagnostics).
+
+    motion is used only with pose="ekf". Skipped when the log holds no controller
+    configuration (open-loop runs and other robots' logs).
+    """
+    logged = inputs.controller
+    if logged is None or logged.get("kind") == "open_loop":
+        return EstimatorResult(
+            name=NAME,
+            skipped=f"needs the controller configuration (metadata {topics.META_CONTROLLER}); "
+            "the log has none (not a closed-loop amr-tool run)",
+        )
+    if inputs.robot is None:
+        return EstimatorResult(name=NAME, skipped="needs the robot description")
+    if inputs.true_odom is None or inputs.joint_states is None or inputs.scenario is None:
+        return EstimatorResult(
+            name=NAME,
+            skipped=f"needs {topics.TRUE_ODOM}, {topics.JOINT_STATES} and the scenario metadata",
+        )
+    config = controller_config(logged, overrides)
+    ri = replay_inputs(inputs, pose=pose, motion=motion)
+    torques, diags = replay(ri, config, ModelParams.from_robot(inputs.robot))
+    cmp = compare(ri.t_s, ri.torque_nm, torques)
+    logged_source = (inputs.run or {}).get("pose_source", "truth")
+    table = pd.DataFrame(
+        {
+            "t_ns": ri.t_ns,
+            "t_s": ri.t_s,
+            "logged_tau1_nm": ri.torque_nm[:, 0],
+            "logged_tau2_nm": ri.torque_nm[:, 1],
+            "replayed_tau1_nm": torques[:, 0],
+            "replayed_tau2_nm": torques[:, 1],
+            "diff_tau1_nm": torques[:, 0] - ri.torque_nm[:, 0],
+            "diff_tau2_nm": torques[:, 1] - ri.torque_nm[:, 1],
+        }
+    )
+    table = pd.concat([table, diags], axis=1)
+    warnings: list[str] = []
+    if logged_source != pose:
+        warnings.append(
+            f"the log's controller saw the {logged_source} pose; replayed with the {pose} pose"
+        )
+    n_nan = int(np.isnan(ri.mount_force_n).any(axis=(1, 2)).sum())
+    if n_nan:
+        warnings.append(f"{n_nan} control instants without every mount wrench (NaN forces)")
+    metrics: dict[str, Any] = {
+        "reproduced": cmp.reproduced,
+        "max_abs_diff_nm": cmp.max_abs_diff_nm,
+        "first_divergence_t_s": cmp.first_divergence_t_s,
+        "n_steps": cmp.n_steps,
+        "pose": pose,
+        "logged_pose_source": logged_source,
+        "overrides": dict(overrides or {}),
+        "config": config.to_dict(),
+    }
+    if cmp.first_index is not None:
+        i = cmp.first_index
+        metrics["first_divergence"] = {
+            "t_ns": int(ri.t_ns[i]),
+            "logged_nm": ri.torque_nm[i].tolist(),
+            "replayed_nm": torques[i].tolist(),
+        }
+    return EstimatorResult(
+        name=NAME, tables={"torques": table}, metrics=metrics, warnings=tuple(warnings)
+    )
