@@ -12,7 +12,7 @@ import click
 
 from amr_tool.errors import UsageError
 
-ESTIMATORS = ("ekf", "com", "dissipative", "caster")
+ESTIMATORS = ("ekf", "com", "dissipative", "caster", "replay")
 
 
 def _progress(message: str) -> None:
@@ -43,6 +43,15 @@ def _scalars(metrics: dict[str, Any], limit: int = 4) -> str:
     return ", ".join(parts)
 
 
+def _replay_summary(metrics: dict[str, Any]) -> str:
+    if metrics["reproduced"]:
+        return f"reproduced the logged torques exactly over {metrics['n_steps']} steps"
+    return (
+        f"diverged first at t={metrics['first_divergence_t_s']:.3f} s "
+        f"(max |diff| {metrics['max_abs_diff_nm']:.3g} N m over {metrics['n_steps']} steps)"
+    )
+
+
 def _ekf_summary(metrics: dict[str, Any]) -> str:
     traj = metrics.get("trajectory")
     rejected = sum(metrics.get("rejected_by_gate", {}).values())
@@ -63,7 +72,7 @@ def _ekf_summary(metrics: dict[str, Any]) -> str:
 def _run_estimators(
     inputs: Any, only: tuple[str, ...], ekf_options: Any, compiled: bool
 ) -> tuple[dict[str, Any], dict[str, float], Any]:
-    """Run ekf (motion for the others), then com, dissipative, caster; results by name."""
+    """Run ekf (motion for the others), then com, dissipative, caster, replay; results by name."""
     from amr_tool.estimators import ekf
 
     results: dict[str, Any] = {}
@@ -158,9 +167,11 @@ def analyze(
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
 
     Estimators run in this order: ekf (pose fusion; its smoothed motion feeds the others, so it
-    runs even when --only leaves it out), com, dissipative, caster. One whose topics the log
-    lacks is skipped with a line naming the topic. Written: metrics.json (metrics, resolved
-    configuration, tool version, warnings), one Parquet and one CSV per table
+    runs even when --only leaves it out), com, dissipative, caster, replay (the controller
+    over the logged inputs against the logged torques, when the log holds its configuration).
+    One whose topics the log lacks is skipped with a line naming the topic. Written:
+    metrics.json (metrics, resolved configuration, tool version, warnings), one Parquet and
+    one CSV per table
     (<estimator>_<table>), and trajectories in TUM format
     (timestamp x y z qx qy qz qw) for evo.
 
@@ -273,7 +284,11 @@ def analyze(
     for name, result in results.items():
         status = "skipped" if result.skipped else "ok"
         summary = result.skipped or (
-            _ekf_summary(result.metrics) if name == "ekf" else _scalars(result.metrics)
+            _ekf_summary(result.metrics)
+            if name == "ekf"
+            else _replay_summary(result.metrics)
+            if name == "replay"
+            else _scalars(result.metrics)
         )
         click.echo(f"{name:<12} {status:<8} {timing.get(name, 0.0):>7.2f}  {summary}")
     for name, lines in warnings.items():

@@ -64,6 +64,12 @@ class Comparison:
     n_steps: int
 
 
+def is_controller_config(record: Mapping[str, Any]) -> bool:
+    """Whether a controller metadata record is a `ControllerConfig` (not open loop or other)."""
+    known = {f for f in control.ControllerConfig().to_dict()}
+    return bool(record) and set(record) <= known
+
+
 def controller_config(
     logged: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
 ) -> control.ControllerConfig:
@@ -230,7 +236,7 @@ def run(
     configuration (open-loop runs and other robots' logs).
     """
     logged = inputs.controller
-    if logged is None or logged.get("kind") == "open_loop":
+    if logged is None or not is_controller_config(logged):
         return EstimatorResult(
             name=NAME,
             skipped=f"needs the controller configuration (metadata {topics.META_CONTROLLER}); "
