@@ -32,6 +32,7 @@ One timeline, `time`: a duration, `t_ns - t0_ns`, exact to the nanosecond.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 import sys
@@ -269,7 +270,24 @@ def write_recording(
 
 
 def rerun_executable() -> str | None:
-    """The `rerun` viewer binary shipped with rerun-sdk (beside this Python first), or None."""
+    """The rerun viewer binary shipped with rerun-sdk (in the `rerun_cli` package), or None.
+
+    The binary itself, not the `rerun` console script: that wrapper runs the binary as a child,
+    so stopping the wrapper would leave the viewer (and its ports) running.
+    """
+    override = os.environ.get("RERUN_CLI_PATH")  # the wrapper's own override
+    if override:
+        return override
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.submodule_search_locations:
+        folder = Path(next(iter(spec.submodule_search_locations)))
+        for candidate in (
+            folder / "Rerun.app" / "Contents" / "MacOS" / "Rerun",
+            folder / "rerun",
+            folder / "rerun.exe",
+        ):
+            if candidate.is_file():
+                return str(candidate)
     beside = shutil.which("rerun", path=str(Path(sys.executable).parent))
     return beside or shutil.which("rerun")
 

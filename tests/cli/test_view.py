@@ -12,6 +12,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -247,6 +248,7 @@ class _DevTools:
             [*args, "--remote-debugging-pipe"],
             pass_fds=(3, 4),
             preexec_fn=wire,
+            start_new_session=True,  # its own process group: close() ends every child
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -277,10 +279,18 @@ class _DevTools:
                 return reply["result"]  # type: ignore[no-any-return]
 
     def close(self) -> None:
-        self.proc.kill()
-        self.proc.wait(timeout=10)
+        _kill_group(self.proc)
         os.close(self._to)
         os.close(self._from)
+
+
+def _kill_group(proc: subprocess.Popen[bytes]) -> None:
+    """End a process started with start_new_session=True and everything it started."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait(timeout=10)
 
 
 def _free_port() -> int:
@@ -316,6 +326,7 @@ def test_web_viewer_loads_the_recording_in_headless_chromium(tmp_path: Path) -> 
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env={**os.environ, "BROWSER": "true"},  # no browser of its own
+        start_new_session=True,
     )
     assert CHROMIUM is not None
     browser = _DevTools(
@@ -327,6 +338,8 @@ def test_web_viewer_loads_the_recording_in_headless_chromium(tmp_path: Path) -> 
             "--enable-unsafe-swiftshader",
             "--disable-background-networking",
             "--disable-component-update",
+            "--disable-crash-reporter",
+            "--disable-breakpad",
             "--no-first-run",
             f"--user-data-dir={tempfile.mkdtemp(dir=tmp_path)}",
             "about:blank",
@@ -358,5 +371,4 @@ def test_web_viewer_loads_the_recording_in_headless_chromium(tmp_path: Path) -> 
         assert pixels > 400, f"no plot drawn after 120 s ({pixels} plot-coloured pixels)"
     finally:
         browser.close()
-        viewer.kill()
-        viewer.wait(timeout=10)
+        _kill_group(viewer)
