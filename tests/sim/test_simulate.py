@@ -230,6 +230,7 @@ def circle_log(tmp_path_factory):
     return summary, read_log(out)
 
 
+@pytest.mark.slow
 def test_closed_loop_tracks_the_default_circle(circle_log):
     summary, log = circle_log
     odom, ref = log.topics[tp.TRUE_ODOM], log.topics[tp.REFERENCE]
@@ -250,6 +251,7 @@ def test_closed_loop_tracks_the_default_circle(circle_log):
     assert yaw[-1] - yaw[0] == pytest.approx(5.0, abs=0.3)
 
 
+@pytest.mark.slow
 def test_logged_inputs_replay_the_controller_bit_for_bit(circle_log):
     from amr_tool.sim import control
     from amr_tool.sim.model import ModelParams

@@ -144,6 +144,7 @@ def straight_after_runs():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["caster_straight_after_s0", "caster_straight_after_s344"])
 def test_casters_settle_at_the_exact_no_slip_angle_in_steady_turning(straight_after_runs, name):
     rec = straight_after_runs[name]
@@ -163,6 +164,7 @@ def test_casters_settle_at_the_exact_no_slip_angle_in_steady_turning(straight_af
     assert np.all(err_deg < 3.0), err_deg
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["caster_straight_after_s0", "caster_straight_after_s344"])
 def test_straight_driving_returns_casters_to_neutral(straight_after_runs, name):
     rec = straight_after_runs[name]
