@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "analyze": ("amr_tool.cli.analyze", "analyze", "Run the estimators over a log."),
     "view": ("amr_tool.cli.view", "view", "Open a log or recording in the rerun viewer."),
     "check": ("amr_tool.cli.check", "check", "Check logs against expectation files (CI gates)."),
+    "batch": ("amr_tool.cli.batch", "batch", "Analyze many logs or run sweeps on Dask."),
 }
 
 

@@ -1,0 +1,100 @@
+"""Batch analysis on dask.distributed: speed-up with 1 and 2 workers, scheduling overhead.
+
+Run: .venv/bin/python benchmarks/bench_batch.py [--logs 8] [--duration 30]
+
+Writes N synthetic logs (datasets/synthetic.py), then in one run measures
+- serial: `analyze_log` on each log in this process (after one warm-up analysis),
+- batch with 1 and with 2 local worker processes: cluster start-up, and the time from the
+  first submit to the last result (each worker's first task includes its imports and numba
+  cache loads, as a real batch's does),
+- the scheduling overhead per task: 400 near-empty tasks on the 2-worker cluster, and the
+  resume path (every log already complete) per log.
+Ratios are reported against the serial time of the same logs, measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+from amr_tool.cli.batch_lib import Cluster, ClusterSpec, analyze_task, output_names
+from amr_tool.cli.pipeline import AnalyzeOptions, analyze_log
+from amr_tool.datasets.robot import thesis_robot
+from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
+
+OPTIONS = AnalyzeOptions(only="ekf,com,dissipative,caster")
+
+
+def _noop(i: int) -> dict[str, int]:
+    return {"i": i}
+
+
+def _batch(logs: list[Path], out: Path, workers: int, resume: bool) -> dict[str, float]:
+    t0 = time.perf_counter()
+    with Cluster(ClusterSpec(workers=workers)) as cluster:
+        started = time.perf_counter()
+        calls = [
+            (str(log), str(out / name), OPTIONS, None, resume)
+            for log, name in zip(logs, output_names(logs), strict=True)
+        ]
+        rows = list(cluster.map_unordered(analyze_task, calls))
+        run_s = time.perf_counter() - started
+        assert all(r["status"] in ("ok", "skipped_complete") for r in rows), rows
+        noop_s = None
+        if workers == 2 and not resume:
+            t1 = time.perf_counter()
+            list(cluster.map_unordered(_noop, [(i,) for i in range(400)]))
+            noop_s = (time.perf_counter() - t1) / 400
+    return {
+        "startup_s": started - t0,
+        "run_s": run_s,
+        "total_s": time.perf_counter() - t0,
+        **({"noop_per_task_s": noop_s} if noop_s is not None else {}),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--logs", type=int, default=8)
+    parser.add_argument("--duration", type=float, default=30.0)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        root = Path(tmp)
+        logs = []
+        for i in range(args.logs):
+            path = root / "logs" / f"log{i:02d}.mcap"
+            path.parent.mkdir(exist_ok=True)
+            cfg = SyntheticConfig(duration_s=args.duration, seed=i, profile="figure_eight")
+            write_synthetic_log(path, thesis_robot(), cfg)
+            logs.append(path)
+        analyze_log(logs[0], root / "warmup", OPTIONS)
+        t0 = time.perf_counter()
+        for log in logs:
+            analyze_log(log, root / "serial" / log.stem, OPTIONS)
+        serial_s = time.perf_counter() - t0
+        one = _batch(logs, root / "w1", 1, resume=False)
+        two = _batch(logs, root / "w2", 2, resume=False)
+        resumed = _batch(logs, root / "w2", 2, resume=True)
+        report = {
+            "logs": args.logs,
+            "log_duration_s": args.duration,
+            "serial_s": serial_s,
+            "serial_per_log_s": serial_s / args.logs,
+            "workers_1": one,
+            "workers_2": two,
+            "speedup_1_worker_vs_serial": serial_s / one["run_s"],
+            "speedup_2_workers_vs_serial": serial_s / two["run_s"],
+            "speedup_2_vs_1_workers": one["run_s"] / two["run_s"],
+            "speedup_2_workers_incl_startup": serial_s / two["total_s"],
+            "scheduling_overhead_per_task_s": two["noop_per_task_s"],
+            "scheduling_overhead_vs_analysis": two["noop_per_task_s"] / (serial_s / args.logs),
+            "resume_per_complete_log_s": resumed["run_s"] / args.logs,
+        }
+        print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,183 @@
+"""`amr-tool batch analyze|simulate`: fleets of logs and parameter sweeps on dask.distributed.
+
+The click layer only: parsing, progress and the closing summary. The work is in
+`cli.batch_lib` (see docs/SCALING.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from amr_tool.cli.pipeline import AnalyzeOptions
+
+_cluster_options = [
+    click.option(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="Use this dask scheduler [default: a local cluster sized to the machine].",
+    ),
+    click.option(
+        "--workers",
+        type=click.IntRange(min=1),
+        default=None,
+        help="Worker processes of the local cluster [default: one per CPU].",
+    ),
+    click.option(
+        "--no-resume",
+        is_flag=True,
+        help="Redo every log, even those whose outputs are complete.",
+    ),
+]
+
+
+def _with_cluster_options(fn: Any) -> Any:
+    for option in reversed(_cluster_options):
+        fn = option(fn)
+    return fn
+
+
+def _echo_row(row: dict[str, Any]) -> None:
+    name = row.get("run_id") or row.get("log")
+    status = row.get("status")
+    text = f"batch: {name}: {status} ({row.get('wall_s', 0.0):.1f} s)"
+    if row.get("error"):
+        text += f": {row['error']}"
+    click.echo(text, err=True)
+
+
+def _closing(table: Any, path: Path) -> None:
+    counts = table["status"].value_counts().to_dict()
+    parts = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
+    click.echo(f"{len(table)} rows ({parts}); wrote {path}")
+
+
+@click.group("batch")
+def batch() -> None:
+    """Analyze many logs, or run parameter sweeps, in parallel on dask.distributed.
+
+    Needs the batch extra (pip install amr-tool[batch]). The scheduler and the workers must
+    see the logs and the output directory at the same paths (shared storage).
+    """
+
+
+@batch.command("analyze")
+@click.argument("logs", metavar="DIR_OR_GLOB")
+@click.option(
+    "-o",
+    "--output",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("batch_out"),
+    show_default=True,
+    help="Output directory: one analysis directory per log and fleet.parquet.",
+)
+@click.option(
+    "--expect",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Expectation file for every log [default: X.expect.toml beside X.mcap, if any].",
+)
+@click.option(
+    "--robot",
+    "robot_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Robot description TOML for every log (as `analyze --robot`).",
+)
+@click.option(
+    "--topics",
+    "topics_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Topic map TOML for every log (as `analyze --topics`).",
+)
+@click.option("--only", default=None, help="Estimators to run (as `analyze --only`).")
+@click.option(
+    "--ekf-option", "ekf_option", multiple=True, metavar="KEY=VALUE", help="As `analyze`."
+)
+@_with_cluster_options
+def batch_analyze(
+    logs: str,
+    out: Path,
+    expect: Path | None,
+    robot_file: Path | None,
+    topics_file: Path | None,
+    only: str | None,
+    ekf_option: tuple[str, ...],
+    scheduler: str | None,
+    workers: int | None,
+    no_resume: bool,
+) -> None:
+    """Analyze every log of DIR_OR_GLOB (a directory, searched recursively, or a quoted glob).
+
+    Each log gets OUT/<name>/ with exactly what `amr-tool analyze` writes, plus batch.json
+    (the input's size, mtime and SHA-256 and its fleet row). OUT/fleet.parquet has one row per
+    log: duration, distance, tracking and estimation errors, centre of mass, payload,
+    rolling-resistance coefficients, check results, status and error. A log that fails is
+    reported and the batch goes on. Logs whose outputs are complete are skipped.
+    """
+    from amr_tool.cli.batch_lib import FLEET_NAME, ClusterSpec, discover_logs, run_analyze_batch
+
+    found = discover_logs(logs)
+    click.echo(f"batch: {len(found)} logs", err=True)
+    options = AnalyzeOptions(
+        robot_file=robot_file, topics_file=topics_file, only=only, ekf_options=ekf_option
+    )
+    table = run_analyze_batch(
+        found,
+        out,
+        options,
+        ClusterSpec(scheduler=scheduler, workers=workers),
+        expect=expect,
+        resume=not no_resume,
+        on_row=_echo_row,
+    )
+    _closing(table, out / FLEET_NAME)
+
+
+@batch.command("simulate")
+@click.option(
+    "--sweep",
+    "sweep_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    required=True,
+    help="Sweep TOML: [sweep] scenario/duration/mode and [axes] (docs/SCALING.md).",
+)
+@click.option(
+    "-o",
+    "--output",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("sweep_out"),
+    show_default=True,
+    help="Output directory: runs/ (logs and analyses), sweep.parquet, sweep_tracking.png.",
+)
+@_with_cluster_options
+def batch_simulate(
+    sweep_file: Path, out: Path, scheduler: str | None, workers: int | None, no_resume: bool
+) -> None:
+    """Simulate every run of a sweep (grid or random sample) and analyze each log.
+
+    Axes: seed, controller (ff/noff), payload.mass_kg, payload.x_m, payload.y_m,
+    controller.<gain> (e.g. controller.k4), robot.<table>.<key> (e.g.
+    robot.caster_contact.rolling_resistance). OUT/sweep.parquet holds one row per run (its axis
+    values as sweep.<axis> columns, then the fleet columns); OUT/sweep_tracking.png plots the
+    tracking RMSE against the payload offset for FF and no-FF.
+    """
+    from amr_tool.cli.batch_lib import SWEEP_TABLE, ClusterSpec, parse_sweep, run_sweep
+
+    sweep = parse_sweep(sweep_file.read_text(encoding="utf-8"), str(sweep_file))
+    click.echo(f"batch: {len(sweep.runs)} runs of {sweep.scenario}", err=True)
+    table = run_sweep(
+        sweep,
+        out,
+        AnalyzeOptions(),
+        ClusterSpec(scheduler=scheduler, workers=workers),
+        resume=not no_resume,
+        on_row=_echo_row,
+    )
+    _closing(table, out / SWEEP_TABLE)
