@@ -279,3 +279,22 @@ def test_logged_inputs_replay_the_controller_bit_for_bit(circle_log):
         replayed.append(torques)
     np.testing.assert_array_equal(np.array(replayed), inputs.torque_nm)
     assert np.abs(inputs.torque_nm).max() > 0.1
+
+
+@pytest.mark.slow
+def test_imu_sees_the_centripetal_acceleration_of_the_circle(circle_log):
+    _, log = circle_log
+    imu = log.topics[tp.IMU]
+    t = (imu.stamp_ns - EPOCH_NS) * 1e-9
+    steady = t > 6.0  # well after the 2 s run-in and its ramp
+    acc = np.column_stack([imu.column(f"linear_acceleration.{a}")[steady] for a in "xyz"])
+    gyro_z = imu.column("angular_velocity.z")[steady]
+    # Rigid body on a circle, v = 0.5 m/s, w = 0.5 rad/s: o' accelerates v w to the left; the
+    # IMU point at x = 0.1 m adds -w^2 x forward. Plus +g on z.
+    v, w = 0.5, 0.5
+    x_imu = thesis_robot().sensors.imu.position_m[0]
+    expected = np.array([-(w**2) * x_imu, v * w, GRAVITY_MPS2])
+    # Allowance: 3 sigma of the accelerometer's initial bias (0.02 m/s^2 per axis). Measured
+    # with seed 2: (-0.044, 0.238, 9.819).
+    np.testing.assert_allclose(acc.mean(axis=0), expected, atol=0.06)
+    assert gyro_z.mean() == pytest.approx(w, abs=0.03)
