@@ -88,6 +88,7 @@ class SimRecord:
     wall_s: float
     pose_source: str = "truth"
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    interrupted: bool = False
 
     @property
     def yaw_rad(self) -> np.ndarray:
@@ -212,102 +213,110 @@ def run_world(
         out["imu_v"].append(prev_imu_v)
         k = 0
         next_progress = 0.0
-        while k <= n_steps:
-            due = {name: k % n == 0 for name, n in dec.items()}
-            # Time as the log will hold it (integer ns), so a replay sees the same float.
-            t = round(k * dt * 1e9) * 1e-9
-            if any(due.values()):
-                base = world.base_state()
-                joints = world.joints()
-            if due["force"]:
-                mw = world.mount_wrenches()
-                i = k // dec["force"]
-                measured_force = mw.force_n + force_noise[i]
-                # The description specifies force noise only; mount torques are logged true.
-                measured_torque = mw.torque_nm
-                out["mount_true"].append(mw.force_n)
-            if pose_source is not None and imu_noise is not None:
-                # The estimator sees this instant's samples before the controller runs.
+        interrupted = False
+        try:
+            while k <= n_steps:
+                due = {name: k % n == 0 for name, n in dec.items()}
+                # Time as the log will hold it (integer ns), so a replay sees the same float.
+                t = round(k * dt * 1e9) * 1e-9
+                if any(due.values()):
+                    base = world.base_state()
+                    joints = world.joints()
+                if due["force"]:
+                    mw = world.mount_wrenches()
+                    i = k // dec["force"]
+                    measured_force = mw.force_n + force_noise[i]
+                    # The description specifies force noise only; mount torques are logged true.
+                    measured_torque = mw.torque_nm
+                    out["mount_true"].append(mw.force_n)
+                if pose_source is not None and imu_noise is not None:
+                    # The estimator sees this instant's samples before the controller runs.
+                    if due["enc"]:
+                        q = np.floor(joints.drive_position_rad / rad_per_count) * rad_per_count
+                        pose_source.encoders(t, q)
+                    if due["imu"] and k > 0:
+                        noise_z = imu_noise.angular_velocity_radps[k // dec["imu"] - 1, 2]
+                        pose_source.gyro(t, float(base.angular_velocity_radps[2] + noise_z))
+                if due["ctrl"]:
+                    ref = ref_table[k]
+                    if pose_source is not None and not (controller is None or scenario.open_loop):
+                        pose, twist = pose_source.estimate(t)
+                    else:
+                        pose = np.array(
+                            [
+                                base.position_m[0],
+                                base.position_m[1],
+                                yaw_from_quat_xyzw(base.quat_xyzw),
+                            ]
+                        )
+                        twist = np.array(
+                            [base.linear_velocity_mps[0], base.angular_velocity_radps[2]]
+                        )
+                    if controller is None or scenario.open_loop:
+                        v, w = ref[3], ref[4]
+                        target = (
+                            np.array([(v + g.half_track_m * w), (v - g.half_track_m * w)])
+                            / g.drive_wheel_radius_m
+                        )
+                        wheel_target = target
+                        torque = world.applied_drive_torque_nm()
+                    else:
+                        torque = np.asarray(
+                            controller.step(t, pose, twist, measured_force.copy(), ref), dtype=float
+                        )
+                    out["ctrl_t"].append(t)
+                    out["pos"].append(base.position_m)
+                    out["quat"].append(base.quat_xyzw)
+                    out["lin"].append(base.linear_velocity_mps)
+                    out["ang"].append(base.angular_velocity_radps)
+                    out["mf"].append(measured_force.copy())
+                    out["mt"].append(measured_torque.copy())
+                    out["tq"].append(torque.copy())
+                    out["ref"].append(ref)
                 if due["enc"]:
-                    q = np.floor(joints.drive_position_rad / rad_per_count) * rad_per_count
-                    pose_source.encoders(t, q)
+                    out["enc_t"].append(t)
+                    out["enc_pos"].append(joints.drive_position_rad)
+                    out["enc_eff"].append(torque.copy())
                 if due["imu"] and k > 0:
-                    noise_z = imu_noise.angular_velocity_radps[k // dec["imu"] - 1, 2]
-                    pose_source.gyro(t, float(base.angular_velocity_radps[2] + noise_z))
-            if due["ctrl"]:
-                ref = ref_table[k]
-                if pose_source is not None and not (controller is None or scenario.open_loop):
-                    pose, twist = pose_source.estimate(t)
-                else:
-                    pose = np.array(
-                        [
-                            base.position_m[0],
-                            base.position_m[1],
-                            yaw_from_quat_xyzw(base.quat_xyzw),
-                        ]
+                    v_imu = base.linear_velocity_world_mps + cross3(
+                        base.angular_velocity_world_radps, base.map_from_base @ imu_pos
                     )
-                    twist = np.array([base.linear_velocity_mps[0], base.angular_velocity_radps[2]])
+                    out["imu_t"].append(t)
+                    out["imu_v"].append(v_imu)
+                    out["imu_rot"].append(base.map_from_base.T)
+                    out["imu_w"].append(base.angular_velocity_radps)
+                if due["gt"]:
+                    contacts = world.contacts()
+                    out["gt_t"].append(t)
+                    out["gt_pos"].append(base.position_m)
+                    out["gt_quat"].append(base.quat_xyzw)
+                    out["gt_lin"].append(base.linear_velocity_mps)
+                    out["gt_ang"].append(base.angular_velocity_radps)
+                    out["gt_swivel"].append(joints.swivel_rad)
+                    out["gt_swivel_v"].append(joints.swivel_velocity_radps)
+                    out["gt_drive"].append(joints.drive_position_rad)
+                    out["gt_com"].append(world.com_in_base_m())
+                    out["gt_cf"].append(contacts.force_n)
+                    out["gt_cp"].append(contacts.point_m)
+                if k == n_steps:
+                    break
                 if controller is None or scenario.open_loop:
-                    v, w = ref[3], ref[4]
-                    target = (
-                        np.array([(v + g.half_track_m * w), (v - g.half_track_m * w)])
-                        / g.drive_wheel_radius_m
-                    )
-                    wheel_target = target
-                    torque = world.applied_drive_torque_nm()
+                    world.step_velocity(wheel_target, tick)
                 else:
-                    torque = np.asarray(
-                        controller.step(t, pose, twist, measured_force.copy(), ref), dtype=float
-                    )
-                out["ctrl_t"].append(t)
-                out["pos"].append(base.position_m)
-                out["quat"].append(base.quat_xyzw)
-                out["lin"].append(base.linear_velocity_mps)
-                out["ang"].append(base.angular_velocity_radps)
-                out["mf"].append(measured_force.copy())
-                out["mt"].append(measured_torque.copy())
-                out["tq"].append(torque.copy())
-                out["ref"].append(ref)
-            if due["enc"]:
-                out["enc_t"].append(t)
-                out["enc_pos"].append(joints.drive_position_rad)
-                out["enc_eff"].append(torque.copy())
-            if due["imu"] and k > 0:
-                v_imu = base.linear_velocity_world_mps + cross3(
-                    base.angular_velocity_world_radps, base.map_from_base @ imu_pos
-                )
-                out["imu_t"].append(t)
-                out["imu_v"].append(v_imu)
-                out["imu_rot"].append(base.map_from_base.T)
-                out["imu_w"].append(base.angular_velocity_radps)
-            if due["gt"]:
-                contacts = world.contacts()
-                out["gt_t"].append(t)
-                out["gt_pos"].append(base.position_m)
-                out["gt_quat"].append(base.quat_xyzw)
-                out["gt_lin"].append(base.linear_velocity_mps)
-                out["gt_ang"].append(base.angular_velocity_radps)
-                out["gt_swivel"].append(joints.swivel_rad)
-                out["gt_swivel_v"].append(joints.swivel_velocity_radps)
-                out["gt_drive"].append(joints.drive_position_rad)
-                out["gt_com"].append(world.com_in_base_m())
-                out["gt_cf"].append(contacts.force_n)
-                out["gt_cp"].append(contacts.point_m)
-            if k == n_steps:
-                break
-            if controller is None or scenario.open_loop:
-                world.step_velocity(wheel_target, tick)
-            else:
-                world.step(torque, tick)
-            k += tick
-            if progress is not None and t >= next_progress:
-                progress(t, duration_s)
-                next_progress = t + 0.5
+                    world.step(torque, tick)
+                k += tick
+                if progress is not None and t >= next_progress:
+                    progress(t, duration_s)
+                    next_progress = t + 0.5
+        except KeyboardInterrupt:
+            # Stop here and keep what was sampled: `simulate` writes it as a .partial log.
+            interrupted = True
         steps = world.steps
         urdf = world.urdf
-    if progress is not None:
+    if progress is not None and not interrupted:
         progress(duration_s, duration_s)
 
+    _trim_groups(out)
     a = {key: np.array(val) for key, val in out.items()}
     enc = sensors.encoders(a["enc_pos"], dec["enc"] * dt, s.encoders)
     imu_dt = dec["imu"] * dt
@@ -315,11 +324,12 @@ def run_world(
     if imu_noise is None:
         imu = sensors.imu(imu_rng, a["imu_w"], f_true, s.imu)
     else:  # the same sums the estimator saw online
+        n_i = a["imu_w"].shape[0]  # fewer than drawn if the run was interrupted
         imu = sensors.ImuReadout(
-            angular_velocity_radps=a["imu_w"] + imu_noise.angular_velocity_radps,
-            linear_acceleration_mps2=f_true + imu_noise.linear_acceleration_mps2,
-            gyro_bias_radps=imu_noise.gyro_bias_radps,
-            accel_bias_mps2=imu_noise.accel_bias_mps2,
+            angular_velocity_radps=a["imu_w"] + imu_noise.angular_velocity_radps[:n_i],
+            linear_acceleration_mps2=f_true + imu_noise.linear_acceleration_mps2[:n_i],
+            gyro_bias_radps=imu_noise.gyro_bias_radps[:n_i],
+            accel_bias_mps2=imu_noise.accel_bias_mps2[:n_i],
         )
     # imu_link axes are those of base_link (description), so body rates need no rotation.
     return SimRecord(
@@ -360,8 +370,39 @@ def run_world(
         steps=steps,
         wall_s=time.perf_counter() - wall0,
         pose_source="truth" if pose_source is None else pose_source.name,
-        diagnostics=_diagnostic_columns(getattr(controller, "diagnostics", [])),
+        diagnostics=_diagnostic_columns(getattr(controller, "diagnostics", [])[: len(a["ctrl_t"])]),
+        interrupted=interrupted,
     )
+
+
+# Lists appended together at one instant; an interrupt may fall between two appends.
+_RECORD_GROUPS = (
+    ("ctrl_t", "pos", "quat", "lin", "ang", "mf", "mt", "tq", "ref"),
+    ("enc_t", "enc_pos", "enc_eff"),
+    ("imu_t", "imu_rot", "imu_w"),
+    (
+        "gt_t",
+        "gt_pos",
+        "gt_quat",
+        "gt_lin",
+        "gt_ang",
+        "gt_swivel",
+        "gt_swivel_v",
+        "gt_drive",
+        "gt_com",
+        "gt_cf",
+        "gt_cp",
+    ),
+)
+
+
+def _trim_groups(out: dict[str, list[Any]]) -> None:
+    """Cut each group of lists to its shortest member (and imu_v to one more than imu_t)."""
+    for group in _RECORD_GROUPS:
+        n = min(len(out[k]) for k in group)
+        for k in group:
+            del out[k][n:]
+    del out["imu_v"][len(out["imu_t"]) + 1 :]
 
 
 _RECORD_LISTS = (
@@ -418,7 +459,8 @@ def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarr
 
 def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = False) -> int:
     """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
-    count. Written in bulk, one topic at a time, after the run."""
+    count. Written in bulk, one topic at a time, after the run. An interrupted record is left
+    as `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
     from amr_tool.datasets import topics as tp
     from amr_tool.datasets.mcap_log import LogWriter, run_metadata
 
@@ -525,6 +567,8 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
                 frame_id=tp.BASE_FRAME,
             )
         count += t_g.shape[0] * 8
+        if r.interrupted:
+            log.abandon()
     return count
 
 
@@ -559,6 +603,8 @@ def simulate(
     )
     wall0 = time.perf_counter()
     messages = write_log(record, out_path, overwrite=overwrite)
+    if record.interrupted:
+        raise KeyboardInterrupt(f"simulation interrupted; partial log in {out_path}.partial")
     wall = record.wall_s + time.perf_counter() - wall0
     xy = record.gt_position_m[:, :2]
     return SimSummary(

@@ -298,3 +298,30 @@ def test_imu_sees_the_centripetal_acceleration_of_the_circle(circle_log):
     # with seed 2: (-0.044, 0.238, 9.819).
     np.testing.assert_allclose(acc.mean(axis=0), expected, atol=0.06)
     assert gyro_z.mean() == pytest.approx(w, abs=0.03)
+
+
+def test_an_interrupted_run_leaves_a_readable_partial_log(tmp_path):
+    out = tmp_path / "cut.mcap"
+
+    def stop_at_half_a_second(t_s: float, total_s: float) -> None:
+        if t_s >= 0.5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate(
+            scenario("caster_turn_s0"),
+            thesis_robot(),
+            None,
+            duration_s=3.0,
+            seed=1,
+            out_path=out,
+            progress=stop_at_half_a_second,
+        )
+    assert not out.exists()
+    log = read_log(str(out) + ".partial")
+    odom = log.topics[tp.TRUE_ODOM]
+    assert 0.5 <= (odom.stamp_ns[-1] - EPOCH_NS) * 1e-9 < 0.6
+    imu_end_s = (log.topics[tp.IMU].stamp_ns[-1] - EPOCH_NS) * 1e-9
+    assert 0.5 <= imu_end_s < 0.6
+    for topic in tp.MOUNT_WRENCHES:
+        assert len(log.topics[topic]) == len(odom)
