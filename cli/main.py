@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "simulate": ("amr_tool.cli.simulate", "simulate", "Simulate the robot and write an MCAP log."),
     "analyze": ("amr_tool.cli.analyze", "analyze", "Run the estimators over a log."),
     "view": ("amr_tool.cli.view", "view", "Open a log or recording in the rerun viewer."),
+    "replay": ("amr_tool.cli.replay", "replay", "Replay the controller over a log's inputs."),
+    "experiment": ("amr_tool.cli.experiment", "experiment", "Run the thesis's experiments."),
     "check": ("amr_tool.cli.check", "check", "Check logs against expectation files (CI gates)."),
     "batch": ("amr_tool.cli.batch", "batch", "Analyze many logs or run sweeps on Dask."),
 }

@@ -1,0 +1,125 @@
+"""`amr-tool experiment thesis|casters`: the thesis's experiments, each writing report.md,
+PNG figures, tables and rerun recordings into its output directory."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from amr_tool.errors import UsageError
+
+
+def _progress(message: str) -> None:
+    click.echo(f"experiment: {message}", err=True)
+
+
+@click.group("experiment")
+def experiment() -> None:
+    """Reproduce the thesis's experiments (section 5.2 tracking, section 3.3.3 casters)."""
+
+
+@experiment.command("thesis")
+@click.option(
+    "-o",
+    "--output",
+    "output_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("experiment_thesis"),
+    show_default=True,
+    help="Output directory.",
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=float,
+    default=None,
+    help="Seconds per run [default: the whole thesis_circle scenario, 17.7 s].",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
+@click.option(
+    "--pose",
+    "poses",
+    type=click.Choice(["truth", "ekf"]),
+    multiple=True,
+    default=("truth", "ekf"),
+    show_default=True,
+    help="Pose in the loop (repeatable): the simulator's true pose (as the thesis) and/or an "
+    "online encoder + gyro EKF (the real-world case).",
+)
+def thesis(output_dir: Path, duration_s: float | None, seed: int, poses: tuple[str, ...]) -> None:
+    """Section 5.2: unloaded/loaded (20 kg at 400 mm ahead, 200 mm left) x FF/no-FF.
+
+    Prints the tracking errors (RMSE and max of x, y, yaw in the world frame) and the growth
+    from unloaded to loaded beside the thesis's (+60 % / +48 % without FF, +12.8 % / +7 % with
+    FF), and writes report.md, thesis_errors/thesis_growth tables, PNG figures, thesis.rrd
+    and metrics.json.
+    """
+    from amr_tool.cli import experiment_lib as lib
+    from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.sim import experiments as ex
+    from amr_tool.sim.scenarios import thesis_circle
+
+    if duration_s is not None and not duration_s > 0:
+        raise UsageError(f"--duration must be positive seconds (got {duration_s}).")
+    sources: dict[str, ex.PoseSourceFactory | None] = {}
+    for pose in dict.fromkeys(poses):
+        if pose == "truth":
+            sources["truth"] = None
+        else:
+            from amr_tool.estimators.online_ekf import OnlineEkf
+
+            sources["ekf"] = OnlineEkf
+    scen = thesis_circle()
+    duration = duration_s if duration_s is not None else scen.duration_s
+    started = time.perf_counter()
+    with OutputDirectory(output_dir) as directory:
+        runs = ex.thesis_runs(
+            duration_s=duration, seed=seed, pose_sources=sources, progress=_progress
+        )
+        metrics = lib.write_thesis_report(
+            directory, runs, duration_s=duration, seed=seed, scenario_text=scen.description
+        )
+        metrics["wall_s"] = time.perf_counter() - started
+        directory.write_json("metrics.json", metrics)
+    shown, growth = lib.thesis_tables(runs)
+    click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    click.echo("")
+    click.echo(growth.to_string(index=False, float_format=lambda v: f"{v:+.1f}"))
+    click.echo(f"wrote {output_dir}")
+
+
+@experiment.command("casters")
+@click.option(
+    "-o",
+    "--output",
+    "output_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("experiment_casters"),
+    show_default=True,
+    help="Output directory.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
+def casters(output_dir: Path, seed: int) -> None:
+    """Section 3.3.3: the four caster scenarios, thesis model and exact model vs simulation.
+
+    Writes report.md, the caster_scenarios table, casters.png, one .rrd per scenario and
+    metrics.json.
+    """
+    from amr_tool.cli import experiment_lib as lib
+    from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.sim import experiments as ex
+
+    started = time.perf_counter()
+    with OutputDirectory(output_dir) as directory:
+        runs = ex.caster_runs(seed=seed, progress=_progress)
+        metrics = lib.write_caster_report(directory, runs)
+        metrics["wall_s"] = time.perf_counter() - started
+        directory.write_json("metrics.json", metrics)
+    import pandas as pd
+
+    click.echo(
+        pd.DataFrame(metrics["summary"]).to_string(index=False, float_format=lambda v: f"{v:.2f}")
+    )
+    click.echo(f"wrote {output_dir}")
