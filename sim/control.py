@@ -23,7 +23,11 @@ exact and square; the CoM enters through I, h and Q_D (docs/MODEL.md).
 Force feedback (FF): the CoM from the six vertical mount loads (static moment balance,
 including the motors' reaction torque) and the dissipative wrench from the horizontal mount
 forces (casters: all of it, moments about o' as eq. 4.12 does about the CoM; drive wheels:
-F_D = tau / r - F_h, eq. 4.15 corrected, with the previous step's torque). No-FF: CoM at o',
+F_D = tau / r - F_h, eq. 4.15 corrected, with the previous step's torque, less the wheel's own
+inertial force, which the model already holds), low-pass filtered with time constant
+`dissipative_filter_s`: unfiltered, the estimate closes a one-step loop through the last
+torque and the compliant contacts, and with a 20 kg off-centre payload the pybullet robot went
+unstable (0.42 m RMSE on the default circle; 1.3 mm with the filter). No-FF: CoM at o',
 Q_D = 0. Non-finite sensor readings fall back to the params' CoM and Q_D = 0 for that step.
 Torques are clipped to the motor limit.
 
@@ -61,6 +65,8 @@ class ControllerConfig:
     the integral of e while a torque is saturated (not in the thesis; it keeps the k4
     integral from winding up against the limit). com_min_weight_n: below this total vertical
     load the FF CoM estimate is not trusted and the model's CoM is used.
+    dissipative_filter_s: time constant (s) of the first-order low-pass on the FF dissipative
+    wrench (0: none).
     """
 
     k1: float = 0.008
@@ -75,6 +81,7 @@ class ControllerConfig:
     max_torque_nm: float | None = None
     anti_windup: bool = True
     com_min_weight_n: float = 50.0
+    dissipative_filter_s: float = 0.2
     fuzzy_sets: FuzzySets = field(default_factory=FuzzySets)
     _k5_table: FuzzyTable | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -91,6 +98,8 @@ class ControllerConfig:
             raise UsageError(f"controller config: k5 must be 'fuzzy' or >= 0 ({self.k5!r})")
         if self.max_torque_nm is not None and not self.max_torque_nm > 0:
             raise UsageError("controller config: max_torque_nm must be positive or None")
+        if not (self.dissipative_filter_s >= 0 and math.isfinite(self.dissipative_filter_s)):
+            raise UsageError("controller config: dissipative_filter_s must be zero or positive")
         if not self.com_min_weight_n >= 0:
             raise UsageError("controller config: com_min_weight_n must be zero or positive")
 
@@ -143,6 +152,10 @@ class ControllerState(NamedTuple):
     tau1_nm: float = 0.0
     tau2_nm: float = 0.0
     saturated: bool = False
+    v_mps: float = math.nan
+    omega_radps: float = math.nan
+    fx_n: float = 0.0
+    nz_nm: float = 0.0
 
 
 class ControllerDiagnostics(NamedTuple):
@@ -236,6 +249,10 @@ def controller_step(
         dt = nominal_dt
         a_v, a_w = ref.v_dot_mps2, ref.omega_dot_radps2
 
+    dt_meas = t_s - state.t_s if math.isfinite(state.v_mps) else 0.0
+    if not dt_meas < 10.0 * nominal_dt:
+        dt_meas = 0.0
+
     # sliding surface, eq. 5.5
     e_v, e_w = v_cmd - v, w_cmd - w
     if config.anti_windup and state.saturated:
@@ -279,13 +296,29 @@ def controller_step(
             f_j = forces[j]
             fx += f_j[0]
             nz += mounts[j][0] * f_j[1] - mounts[j][1] * f_j[0]
-        # eq. 4.15 corrected: F_D = tau / r - F_h resists along x at the wheel
-        for j, tau_prev in ((_RIGHT, tau1_prev), (_LEFT, tau2_prev)):
-            f_d = tau_prev / r - forces[j][0]
+        # eq. 4.15 corrected: F_D = tau / r - F_h resists along x at the wheel. tau / r - F_h
+        # also holds the wheel's own inertial force (m_w + I_s / r^2) a_wheel, which the model
+        # already carries: subtract it, with a_wheel from the measured twist's backward
+        # difference, or the estimate feeds the commanded acceleration back on itself.
+        if dt_meas > 0.0:
+            a_lin = (v - state.v_mps) / dt_meas
+            a_ang = (w - state.omega_radps) / dt_meas
+        else:
+            a_lin = a_ang = 0.0
+        m_wheel = params.wheel_mass_kg + params.wheel_spin_inertia_kgm2 / (r * r)
+        for j, tau_prev, sgn in ((_RIGHT, tau1_prev, 1.0), (_LEFT, tau2_prev, -1.0)):
+            a_wheel = a_lin + sgn * 0.5 * d * a_ang
+            f_d = tau_prev / r - forces[j][0] - m_wheel * a_wheel
             fx -= f_d
             nz += mounts[j][1] * f_d
         if not math.isfinite(fx + nz):  # a sensor dropout (NaN): no dissipative estimate
             fx = nz = 0.0
+        # dissipation varies slowly; a first-order low-pass keeps sensor noise and contact
+        # transients out of the torque loop (0 disables it)
+        if config.dissipative_filter_s > 0.0 and math.isfinite(state.t_s):
+            alpha = dt / (config.dissipative_filter_s + dt)
+            fx = state.fx_n + alpha * (fx - state.fx_n)
+            nz = state.nz_nm + alpha * (nz - state.nz_nm)
     else:
         b, a = 0.0, 0.0
 
@@ -313,7 +346,9 @@ def controller_step(
     out2 = min(max(tau2, -limit), limit)
     saturated = out1 != tau1 or out2 != tau2
 
-    new_state = ControllerState(t_s, i_v, i_w, v_cmd, w_cmd, out1, out2, saturated)
+    new_state = ControllerState(
+        t_s, i_v, i_w, v_cmd, w_cmd, out1, out2, saturated, v, w, fx, nz
+    )  # fmt: skip
     diagnostics = ControllerDiagnostics(
         e_x, e_y, e_yaw, v_cmd, w_cmd, e_v, e_w, s_v, s_w, k5, b, a,
         0.5 * r * fx + r / d * nz, 0.5 * r * fx - r / d * nz, tau1, tau2,
