@@ -139,8 +139,11 @@ def replay_inputs(
             raise UsageError("--pose ekf needs the EKF's motion (the log has no encoders?).")
         m_t = motion["t_ns"].to_numpy(np.int64)
         pick = np.searchsorted(m_t, t_ns, side="right") - 1
-        pick = np.maximum(pick, 0)  # before the filter's first event: its initial state
-        cols = {c: motion[c].to_numpy(np.float64)[pick] for c in MOTION_COLUMNS[1:]}
+        # before the filter's first event: its initial state, zero (odom starts at o')
+        cols = {
+            c: np.where(pick >= 0, motion[c].to_numpy(np.float64)[np.maximum(pick, 0)], 0.0)
+            for c in MOTION_COLUMNS[1:]
+        }
         pose_xy_yaw = np.column_stack([cols["x_m"], cols["y_m"], cols["yaw_rad"]])
         twist = np.column_stack([cols["v_mps"], cols["omega_radps"]])
     forces = np.full((t_ns.shape[0], len(WHEELS), 3), np.nan)
