@@ -20,10 +20,15 @@ $(TEST_STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $@ $(STAMP)
 
+# The main job end to end: simulate the thesis robot with 20 kg off-centre on the tray, look
+# at the log, analyse it, and leave a rerun recording to open.
 demo: $(STAMP)
 	@mkdir -p $(OUT)
-	$(BIN)/amr-tool demo-log -o $(OUT)/writer_demo.mcap
-	$(BIN)/amr-tool info $(OUT)/writer_demo.mcap
+	$(BIN)/amr-tool simulate --scenario circle --duration 20 --payload-kg 20 --payload-at 0.4,0.2 \
+		--seed 1 --overwrite -o $(OUT)/circle_payload.mcap
+	$(BIN)/amr-tool info $(OUT)/circle_payload.mcap
+	$(BIN)/amr-tool analyze $(OUT)/circle_payload.mcap -o $(OUT)/analysis --rrd $(OUT)/circle_payload.rrd
+	@echo "Open the recording: $(BIN)/amr-tool view $(OUT)/circle_payload.rrd  (add --web for a browser)"
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check .

@@ -98,6 +98,29 @@ def _run_estimators(
     return results, timing, ekf_result
 
 
+def _write_recording(
+    rrd_file: Path, log: Path, inputs: Any, results: dict[str, Any], ekf_result: Any
+) -> None:
+    """The log and the estimators' results as a rerun recording (written atomically)."""
+    from amr_tool.cli.rerun_export import recording_inputs_from_results
+    from amr_tool.datasets.rerun_recording import write_recording
+    from amr_tool.datasets.robot import thesis_robot
+    from amr_tool.estimators.ekf import motion_frame
+
+    if rrd_file.resolve() == log.resolve():
+        raise UsageError(f"--rrd {rrd_file} is the input log; choose another file name.")
+    _progress(f"writing {rrd_file} ...")
+    motion = motion_frame(ekf_result.tables["smoother"]) if ekf_result.skipped is None else None
+    # Without a robot description the scene is drawn with the thesis robot's geometry.
+    robot = None if inputs.robot is not None else thesis_robot()
+    summary = write_recording(
+        rrd_file, recording_inputs_from_results(inputs, results, motion, robot=robot)
+    )
+    for entity, n in summary.dropped.items():
+        click.echo(f"warning (rrd): {entity}: {n} non-finite samples left out", err=True)
+    click.echo(f"wrote {rrd_file}; open it with: amr-tool view {rrd_file}  (--web for a browser)")
+
+
 @click.command(name="analyze")
 @click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option(
@@ -149,6 +172,13 @@ def _run_estimators(
     "see amr_tool.estimators.ekf.EkfOptions for the keys.",
 )
 @click.option(
+    "--rrd",
+    "rrd_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write a rerun recording of the log and the results (open: amr-tool view FILE).",
+)
+@click.option(
     "--reference-ekf",
     is_flag=True,
     help="Run the filterpy reference EKF instead of the compiled one (slow; for checking).",
@@ -163,6 +193,7 @@ def analyze(
     half_track_m: float | None,
     ekf_option: tuple[str, ...],
     reference_ekf: bool,
+    rrd_file: Path | None,
 ) -> None:
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
 
@@ -276,6 +307,9 @@ def analyze(
             "timing_s": {**timing, "total": time.perf_counter() - started},
         }
         directory.write_json("metrics.json", report)
+
+    if rrd_file is not None:
+        _write_recording(rrd_file, log, inputs, {"ekf": ekf_result, **results}, ekf_result)
 
     for name, result in results.items():
         if result.skipped is not None:
