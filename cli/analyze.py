@@ -52,6 +52,21 @@ def _replay_summary(metrics: dict[str, Any]) -> str:
     )
 
 
+def _com_summary(metrics: dict[str, Any]) -> str:
+    com, std = metrics.get("com_m"), metrics.get("com_std_m")
+    if not com or not std:
+        return _scalars(metrics)
+    text = (
+        f"CoM x {com[0] * 1e3:.1f} ± {std[0] * 1e3:.1f} mm, y {com[1] * 1e3:.1f} ± "
+        f"{std[1] * 1e3:.1f} mm ({metrics.get('from', '?')} windows), "
+        f"payload {metrics.get('payload_mass_kg', float('nan')):.1f} kg"
+    )
+    error = metrics.get(str(metrics.get("from")), {}).get("com_error_xy_m")
+    if error is not None:
+        text += f", error vs truth {error * 1e3:.1f} mm"
+    return text
+
+
 def _ekf_summary(metrics: dict[str, Any]) -> str:
     traj = metrics.get("trajectory")
     rejected = sum(metrics.get("rejected_by_gate", {}).values())
@@ -322,6 +337,8 @@ def analyze(
             if name == "ekf"
             else _replay_summary(result.metrics)
             if name == "replay"
+            else _com_summary(result.metrics)
+            if name == "com"
             else _scalars(result.metrics)
         )
         click.echo(f"{name:<12} {status:<8} {timing.get(name, 0.0):>7.2f}  {summary}")
