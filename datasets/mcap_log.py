@@ -18,6 +18,7 @@ import gc
 import io
 import mmap
 import os
+import stat
 import struct
 import zlib
 from array import array
@@ -300,8 +301,8 @@ def _decode_rows(layout: _Layout, rows: np.ndarray) -> tuple[np.ndarray, dict[st
             continue
         off, block = next((o, b) for o, b in blocks if o <= c.offset < o + 8 * b.shape[1])
         j = (c.offset - off) // 8
-        values = block[:, j : j + c.width].astype(np.float64)  # a contiguous copy
-        columns[c.name] = values if c.is_array else values[:, 0]
+        # Views into the run's block: `_assemble` makes them contiguous in its one copy.
+        columns[c.name] = block[:, j : j + c.width] if c.is_array else block[:, j]
     return sec * _NS + nsec, columns
 
 
@@ -976,11 +977,20 @@ def _open_map(path: Path) -> tuple[Any, mmap.mmap]:
             where, "it is a directory, not an MCAP file", "Pass the .mcap file." + hint
         )
     try:
-        f = open(path, "rb")
+        # O_NONBLOCK: opening a FIFO for reading would otherwise wait for a writer forever.
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as exc:
         raise LogReadError(
             where, f"it cannot be opened ({exc.strerror})", "Check its permissions."
         ) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise LogReadError(
+            where,
+            "it is not a regular file (a pipe, socket or device)",
+            "Save the log to a file first and pass that file.",
+        )
+    f = os.fdopen(fd, "rb")
     size = os.fstat(f.fileno()).st_size
     if size == 0:
         f.close()
@@ -1336,15 +1346,19 @@ def _walk_chunks(chunks: list[tuple[bytes, int]], state: _FileState) -> _Batch |
 
 
 @dataclass(slots=True)
-class _Group:
-    """Payloads of one channel with one payload length, stacked as (N, length) uint8."""
+class _Pending:
+    """Payloads left for the generic decoder: (N, length) uint8 blocks and their times."""
 
     rows: list[np.ndarray] = field(default_factory=list)
     times: list[np.ndarray] = field(default_factory=list)
 
 
 class _Gatherer:
-    """Collects the selected messages' payload bytes, grouped by (channel, length)."""
+    """Decodes the selected messages batch by batch, grouped by (channel, payload length).
+
+    amr-tool's types are decoded vectorised straight from the batch buffer; other types and
+    payloads the fast path cannot read are kept for `_decode_generic` at the end.
+    """
 
     def __init__(
         self,
@@ -1357,7 +1371,8 @@ class _Gatherer:
         self.wanted = wanted
         self.start_ns = start_ns
         self.end_ns = end_ns
-        self.groups: dict[tuple[int, int], _Group] = defaultdict(_Group)
+        self.parts: dict[str, list[_Decoded]] = defaultdict(list)
+        self.pending: dict[int, _Pending] = defaultdict(_Pending)
         self._selected: dict[int, bool] = {}
 
     def selected(self, cid: int, channels: dict[int, _ChannelInfo]) -> bool:
@@ -1405,18 +1420,29 @@ class _Gatherer:
             starts = off[idx]
             if len(idx) > 1 and np.all(np.diff(starts) == starts[1] - starts[0]):
                 stride = int(starts[1] - starts[0])
-                rows = (
+                rows = (  # a view: decoding copies out what it needs
                     np.lib.stride_tricks.as_strided(
-                        buf[int(starts[0]) :], shape=(len(idx), length), strides=(stride, 1)
-                    ).copy()
+                        buf[int(starts[0]) :],
+                        shape=(len(idx), length),
+                        strides=(stride, 1),
+                        writeable=False,
+                    )
                     if stride >= length
                     else buf[starts[:, None] + np.arange(length)]
                 )
             else:
                 rows = buf[starts[:, None] + np.arange(length)]
-            group = self.groups[(k >> 32, length)]
-            group.rows.append(rows)
-            group.times.append(t[idx])
+            cid, times = k >> 32, t[idx]
+            info = state.channels[cid]
+            todo = None
+            if info.msgtype in _SPECS:
+                parts, todo = _decode_fast(info.msgtype, rows, times)
+                self.parts[info.topic].extend(parts)
+                if len(todo) == 0:
+                    continue
+            left = self.pending[cid]
+            left.rows.append(rows[todo] if todo is not None else np.array(rows))
+            left.times.append(times[todo] if todo is not None else times)
 
 
 @dataclass(slots=True)
@@ -1570,8 +1596,9 @@ def _assemble(topic: str, msgtype: str, parts: list[_Decoded], state: _FileState
             f"topic {topic}: {dropped} messages have other fields or array lengths than the "
             "first (e.g. a changed joint list); skipped"
         )
-    if len(same) == 1:  # the usual case: no copy
-        log_t, stamp, columns = first.log_time_ns, first.stamp_ns, first.columns
+    if len(same) == 1:
+        log_t, stamp = first.log_time_ns, first.stamp_ns
+        columns = {k: np.ascontiguousarray(v) for k, v in first.columns.items()}
     else:
         log_t = np.concatenate([p.log_time_ns for p in same])
         stamp = np.concatenate([p.stamp_ns for p in same])
@@ -1635,22 +1662,14 @@ def read_log(
     _walk(path, state, gather)
     _check_usable(state)
 
-    by_topic: dict[str, list[_Decoded]] = defaultdict(list)
+    by_topic = gather.parts
     with _gc_paused():
-        for key in sorted(gather.groups):
-            cid = key[0]
-            group = gather.groups.pop(key)  # free each group's payload bytes once decoded
+        for cid in sorted(gather.pending):
+            left = gather.pending.pop(cid)
             info = state.channels[cid]
-            rows = np.concatenate(group.rows) if len(group.rows) > 1 else group.rows[0]
-            times = np.concatenate(group.times) if len(group.times) > 1 else group.times[0]
-            del group
-            todo = np.arange(len(rows))
-            if info.msgtype in _SPECS:
-                parts, todo = _decode_fast(info.msgtype, rows, times)
-                by_topic[info.topic].extend(parts)
-            if len(todo):
-                payloads = [rows[i].tobytes() for i in todo.tolist()]
-                by_topic[info.topic].extend(_decode_generic(info, payloads, times[todo], state))
+            payloads = [row.tobytes() for rows in left.rows for row in rows]
+            times = np.concatenate(left.times)
+            by_topic[info.topic].extend(_decode_generic(info, payloads, times, state))
     _finish_warnings(state)
     msgtypes = {c.topic: c.msgtype for c in state.channels.values()}
     selected = {
@@ -1658,7 +1677,7 @@ def read_log(
         for c in state.channels.values()
         if c.usable and (wanted is None or c.topic in wanted)
     }
-    data = {t: _assemble(t, msgtypes[t], by_topic.get(t, []), state) for t in sorted(selected)}
+    data = {t: _assemble(t, msgtypes[t], by_topic.pop(t, []), state) for t in sorted(selected)}
     return Log(
         path=str(path),
         topics=data,
