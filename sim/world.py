@@ -131,19 +131,38 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def _rot_y(angle: np.ndarray) -> np.ndarray:
-    """Stack of rotations about y, shape (n, 3, 3)."""
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros((angle.shape[0], 3, 3))
-    out[:, 0, 0], out[:, 0, 2], out[:, 1, 1], out[:, 2, 0], out[:, 2, 2] = c, s, 1, -s, c
-    return out
+def _quat_xyzw_to_matrices(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) in xyzw order."""
+    x, y, z, w = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
 
 
-def _rot_z(angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros((angle.shape[0], 3, 3))
-    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1
-    return out
+def _point_forces(points: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[type-arg]
+    """Contact points of `getContactPoints` -> position on the floor (n, 3), total force of
+    the floor on the robot (n, 3), normal force (n,); map axes."""
+    # Each point: position on the floor (6), normal on B towards the robot (7), normal
+    # force (9), two friction forces (10, 12) along their directions (11, 13).
+    data = np.array([(*pt[6], *pt[7], pt[9], pt[10], *pt[11], pt[12], *pt[13]) for pt in points])
+    p, normal, fn = data[:, 0:3], data[:, 3:6], data[:, 6]
+    f = fn[:, None] * normal + data[:, 7:8] * data[:, 8:11] + data[:, 11:12] * data[:, 12:15]
+    return p, f, fn
+
+
+class _AssemblyMotion(NamedTuple):
+    """Wheel-assembly links at one instant, map axes: CoM (L, 3), linear momentum (L, 3),
+    angular momentum about the CoM (L, 3); mount points (6, 3)."""
+
+    com_m: np.ndarray
+    momentum_nsec: np.ndarray
+    spin_nms: np.ndarray
+    mount_m: np.ndarray
 
 
 def _quiet_client() -> bullet_client.BulletClient:
@@ -212,10 +231,22 @@ class World:
         )
         # pybullet's base frame is the base link's inertial frame: base_link = com - R @ offset.
         self._base_inertial_offset_m = np.array(c.getDynamicsInfo(self._body, -1)[3])
+        # pybullet's default linearDamping/angularDamping of 0.04 is a drag on every link that
+        # acts outside the mounts and contacts (about 2 N at 0.5 m/s): a robot has no such drag.
+        for j in [-1, *range(c.getNumJoints(self._body))]:
+            c.changeDynamics(self._body, j, linearDamping=0.0, angularDamping=0.0)
         self._set_contacts()
         self._set_joint_friction()
-        for j in self._mount_joints:
-            c.enableJointForceTorqueSensor(self._body, j, True)
+        self._assemblies = self._mount_assemblies()
+        self._assembly_links = [link for links in self._assemblies for link in links]
+        self._assembly_row = np.repeat(
+            np.arange(len(self._assemblies)), [len(links) for links in self._assemblies]
+        )
+        self._assembly_mass = self._masses[1:][self._assembly_links]
+        self._assembly_inertia = np.array(
+            [c.getDynamicsInfo(self._body, j)[2] for j in self._assembly_links]
+        )
+        self._before_last_step: _AssemblyMotion | None = None
         self._set_start()
 
     # --- construction ----------------------------------------------------------------------
@@ -289,6 +320,23 @@ class World:
                 self._body, j, pybullet.VELOCITY_CONTROL, targetVelocity=0.0, force=friction
             )
 
+    def _mount_assemblies(self) -> list[list[int]]:
+        """Links carried by each mount joint (the joint's child and its descendants), `Wheel`
+        order: a drive wheel, or a caster's fork and wheel."""
+        c = self._client
+        parent = {j: c.getJointInfo(self._body, j)[16] for j in range(c.getNumJoints(self._body))}
+        out = []
+        for mount in self._mount_joints:
+            links = []
+            for j in parent:
+                k = j
+                while k != -1 and k != mount:
+                    k = parent[k]
+                if k == mount:
+                    links.append(j)
+            out.append(sorted(links))
+        return out
+
     def _set_start(self) -> None:
         c = self._client
         for j, psi in zip(self._swivel_joints, self.config.start_swivel_rad, strict=True):
@@ -300,10 +348,12 @@ class World:
         """Apply drive torques [right, left] (N m) for `n` steps; torque mode lasts one step."""
         c = self._client
         forces = [float(torques_nm[0]), float(torques_nm[1])]
-        for _ in range(n):
+        for i in range(n):
             c.setJointMotorControlArray(
                 self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
             )
+            if i == n - 1:
+                self._before_last_step = self._assembly_motion()
             c.stepSimulation()
         self.steps += n
         self.t_s = self.steps * self.time_step_s
@@ -320,7 +370,9 @@ class World:
             targetVelocities=[float(target_radps[0]), float(target_radps[1])],
             forces=[limit, limit],
         )
-        for _ in range(n):
+        for i in range(n):
+            if i == n - 1:
+                self._before_last_step = self._assembly_motion()
             c.stepSimulation()
         self.steps += n
         self.t_s = self.steps * self.time_step_s
@@ -347,6 +399,7 @@ class World:
         """`n` bare `stepSimulation` calls (benchmark reference; applies no torque)."""
         for _ in range(n):
             self._client.stepSimulation()
+        self._before_last_step = None
         self.steps += n
         self.t_s = self.steps * self.time_step_s
 
@@ -388,21 +441,68 @@ class World:
             swivel_velocity_radps=np.array([s[1] for s in swivel]),
         )
 
-    def mount_wrenches(self) -> MountWrenches:
-        """Joint force/torque sensors of the six mount joints, rotated into base_link axes.
-
-        pybullet reports each reaction in the joint frame, which turns with the child link
-        (wheel spin about y, swivel about z), and as the force on the child: negate for the
-        force the wheel assembly applies to the chassis.
-        """
+    def _assembly_motion(self) -> _AssemblyMotion:
+        """Positions and momenta of the wheel-assembly links and the mount points, now."""
         c = self._client
-        states = c.getJointStates(self._body, self._mount_joints)
-        raw = np.array([s[2] for s in states])  # (6, 6): Fx Fy Fz Mx My Mz, joint frame
-        angle = np.array([s[0] for s in states])
-        rot = np.concatenate([_rot_y(angle[:2]), _rot_z(angle[2:])])
-        force = -np.einsum("nij,nj->ni", rot, raw[:, :3])
-        torque = -np.einsum("nij,nj->ni", rot, raw[:, 3:])
-        return MountWrenches(force_n=force, torque_nm=torque)
+        states = c.getLinkStates(self._body, self._assembly_links, computeLinkVelocity=1)
+        com = np.array([s[0] for s in states])
+        quat = np.array([s[1] for s in states])
+        v = np.array([s[6] for s in states])
+        w = np.array([s[7] for s in states])
+        rot = _quat_xyzw_to_matrices(quat)
+        # H = R I R^T w about each link's CoM (inertia diagonal in the link's inertial frame)
+        local_w = np.einsum("nji,nj->ni", rot, w)
+        h = np.einsum("nij,nj->ni", rot, self._assembly_inertia * local_w)
+        base = self.base_state()
+        mounts = base.position_m + self._mount_pos_m @ base.map_from_base.T
+        return _AssemblyMotion(
+            com_m=com, momentum_nsec=self._assembly_mass[:, None] * v, spin_nms=h, mount_m=mounts
+        )
+
+    def mount_wrenches(self) -> MountWrenches:
+        """What each wheel assembly applies to the chassis at its mount point, base_link axes.
+
+        Newton-Euler of each assembly (drive wheel; caster fork + wheel) over the last physics
+        step: the floor's contact forces and the assemblies' weight, less the rate of change
+        of their momentum and angular momentum (finite differences over that step, which is
+        what the engine integrated; exact to the solver's precision). pybullet's own joint
+        force/torque sensors are not used: their second ("constraint") articulated-body pass
+        adds every link's velocity-product terms (m w x v, Coriolis) and damping a second
+        time, so a spinning wheel's reading is off by about 0.87 m w x v (straight at 2 m/s
+        the six vertical mount loads summed to 27.7 of 60 kg; docs/SIMULATOR.md). Before the
+        first step the assemblies are taken as unaccelerated.
+        """
+        now = self._assembly_motion()
+        before = self._before_last_step or now
+        dt = self.time_step_s
+        gravity = np.array([0.0, 0.0, -GRAVITY_MPS2])
+        contact_f, contact_moment = self._contact_force_and_moment()
+        # Forces and moments at the start of the step, when the engine evaluated them.
+        weight = self._assembly_mass[:, None] * gravity
+        inertial = (now.momentum_nsec - before.momentum_nsec) / dt
+        arm = before.com_m - before.mount_m[self._assembly_row]
+        inertial_moment = (now.spin_nms - before.spin_nms) / dt + np.cross(arm, inertial)
+        force = contact_f.copy()
+        np.add.at(force, self._assembly_row, weight - inertial)
+        torque = contact_moment - np.cross(before.mount_m, contact_f)
+        np.add.at(torque, self._assembly_row, np.cross(arm, weight) - inertial_moment)
+        rot = self.base_state().map_from_base
+        return MountWrenches(force_n=force @ rot, torque_nm=torque @ rot)
+
+    def _contact_force_and_moment(self) -> tuple[np.ndarray, np.ndarray]:
+        """Floor-on-wheel force (6, 3) and its moment about the world origin (6, 3), in map
+        axes, from every contact point of the last step."""
+        points = self._client.getContactPoints(bodyA=self._body, bodyB=self._plane)
+        force = np.zeros((6, 3))
+        moment = np.zeros((6, 3))
+        rows = [self._wheel_row.get(pt[3]) for pt in points]
+        keep = [i for i, row in enumerate(rows) if row is not None]
+        if keep:
+            idx = np.array([rows[i] for i in keep])
+            p, f, _ = _point_forces([points[i] for i in keep])
+            np.add.at(force, idx, f)
+            np.add.at(moment, idx, np.cross(p, f))
+        return force, moment
 
     def contacts(self) -> Contacts:
         """Floor-on-wheel forces from `getContactPoints`, summed per wheel, in base_link axes."""
@@ -415,28 +515,7 @@ class World:
         keep = [i for i, row in enumerate(rows) if row is not None]
         if keep:
             idx = np.array([rows[i] for i in keep])
-            # Each point: position on the floor (6), normal on B towards the robot (7), normal
-            # force (9), two friction forces (10, 12) along their directions (11, 13).
-            data = np.array(
-                [
-                    (
-                        *points[i][6],
-                        *points[i][7],
-                        points[i][9],
-                        points[i][10],
-                        *points[i][11],
-                        points[i][12],
-                        *points[i][13],
-                    )
-                    for i in keep
-                ]
-            )
-            p, normal, fn = data[:, 0:3], data[:, 3:6], data[:, 6]
-            f = (
-                fn[:, None] * normal
-                + data[:, 7:8] * data[:, 8:11]
-                + data[:, 11:12] * data[:, 12:15]
-            )
+            p, f, fn = _point_forces([points[i] for i in keep])
             np.add.at(force_world, idx, f)
             np.add.at(normal_sum, idx, fn)
             np.add.at(point_sum, idx, fn[:, None] * p)
