@@ -28,6 +28,7 @@ def _figure() -> Any:
 
 def _png(directory: OutputDirectory, name: str, fig: Any) -> str:
     buf = io.BytesIO()
+    fig.tight_layout()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     _figure().close(fig)
     directory.write_bytes(name, buf.getvalue())
@@ -77,6 +78,7 @@ def thesis_tables(runs: Sequence[ex.ThesisRun]) -> tuple[pd.DataFrame, pd.DataFr
             "max_x_mm": err["max_x_m"] * 1e3,
             "max_y_mm": err["max_y_m"] * 1e3,
             "max_yaw_mrad": err["max_yaw_rad"] * 1e3,
+            "stable": err["stable"],
         }
     )
     return shown, ex.growth_table(runs)
@@ -153,7 +155,8 @@ def write_thesis_report(
         f"Scenario: {scenario_text}; {duration_s:.1f} s per run, seed {seed}, Table 5.2 gains.",
         "Load: 20 kg at (0.4, 0.2) m in base_link (400 mm ahead of o', 200 mm to the left).",
         "Tracking error: reference minus the true pose of o' at each control instant, in the "
-        "world frame (x, y) and wrapped yaw; RMSE and max |e| over the whole run.",
+        "world frame (x, y) and wrapped yaw; RMSE and max |e| over the whole run. "
+        f"stable: the position error stayed below {ex.STABLE_MAX_POSITION_M} m.",
         "",
         "## Tracking errors",
         "",

@@ -5,7 +5,9 @@ scenarios of section 3.3.3.
 Tracking error (used throughout): at every control instant, the reference pose minus the pose
 of o' in the world frame, e_x = x_r - x, e_y = y_r - y, e_yaw = wrap(yaw_r - yaw); reported as
 the RMSE and the maximum absolute value over the whole run (t >= 0). The thesis does not state
-its definition; world-frame x and y match its figures' axes.
+its definition; world-frame x and y match its figures' axes. A run counts as `stable` while its
+position error stays below `STABLE_MAX_POSITION_M` (a diverged run's RMSE says nothing about
+the controller's accuracy, so growth figures are flagged when either run diverged).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 
 # Growth of the tracking error from unloaded to loaded, percent (section 5.2).
 THESIS_GROWTH_PCT = {"noff": {"x": 60.0, "y": 48.0}, "ff": {"x": 12.8, "y": 7.0}}
 CONTROLLERS = ("ff", "noff")
+STABLE_MAX_POSITION_M = 0.25
 LOADS = ("unloaded", "loaded")
 
 PoseSourceFactory = Callable[[Robot], PoseSource | None]
@@ -47,7 +50,12 @@ class TrackingErrors:
     max_y_m: float
     max_yaw_rad: float
     rmse_position_m: float
+    max_position_m: float
     n: int
+
+    @property
+    def stable(self) -> bool:
+        return self.max_position_m < STABLE_MAX_POSITION_M
 
     def to_dict(self) -> dict[str, float | int]:
         return {f: getattr(self, f) for f in self.__dataclass_fields__}
@@ -67,6 +75,7 @@ def tracking_errors(pose_xy_yaw: np.ndarray, ref_xy_yaw: np.ndarray) -> Tracking
         max_y_m=float(mx[1]),
         max_yaw_rad=float(mx[2]),
         rmse_position_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
+        max_position_m=float(np.max(np.hypot(e[:, 0], e[:, 1]))),
         n=int(e.shape[0]),
     )
 
@@ -222,8 +231,8 @@ def thesis_runs(
 def errors_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
     """One row per run: pose, load, controller and the `TrackingErrors` fields."""
     return pd.DataFrame(
-        [{"pose": r.pose, "load": r.load, "controller": r.controller, **r.errors.to_dict()}
-         for r in runs]
+        [{"pose": r.pose, "load": r.load, "controller": r.controller, **r.errors.to_dict(),
+          "stable": r.errors.stable} for r in runs]
     )  # fmt: skip
 
 
@@ -246,6 +255,7 @@ def growth_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
                     "growth_yaw_pct": 100.0 * (lo.rmse_yaw_rad / u.rmse_yaw_rad - 1.0),
                     "thesis_growth_x_pct": THESIS_GROWTH_PCT[ctrl]["x"],
                     "thesis_growth_y_pct": THESIS_GROWTH_PCT[ctrl]["y"],
+                    "both_stable": u.stable and lo.stable,
                 }
             )
     return pd.DataFrame(rows)

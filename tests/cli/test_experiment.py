@@ -50,6 +50,7 @@ def test_tracking_errors_against_a_hand_computed_case():
     assert e.max_y_m == pytest.approx(0.2)
     assert e.rmse_yaw_rad == pytest.approx(0.3 / np.sqrt(2))  # wrapped, not 2 pi - 0.3
     assert e.rmse_position_m == pytest.approx(np.sqrt(0.05 / 2))
+    assert e.max_position_m == pytest.approx(np.sqrt(0.05)) and e.stable
 
 
 @pytest.mark.sim
