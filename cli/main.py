@@ -75,6 +75,20 @@ def cli() -> None:
     """
 
 
+def _click_exit_code(exc: click.ClickException) -> ExitCode:
+    """click's own errors on the shared codes: an input file click checked (`exists=True`)
+    that is missing or of the wrong kind is unusable input (4), as when the tool finds it;
+    everything else click rejects is a usage error (2; click's default 1 means "check failed"
+    here)."""
+    param_type = getattr(getattr(exc, "param", None), "type", None)
+    if isinstance(exc, click.BadParameter) and isinstance(param_type, click.Path):
+        if param_type.exists:
+            return ExitCode.BAD_INPUT
+    if isinstance(exc, click.FileError):
+        return ExitCode.BAD_INPUT
+    return ExitCode.USAGE
+
+
 def main(argv: list[str] | None = None) -> Any:
     """Console entry point: runs the group and maps AmrToolError to its exit code."""
     try:
@@ -87,7 +101,7 @@ def main(argv: list[str] | None = None) -> Any:
         sys.exit(130)
     except click.ClickException as exc:
         exc.show()
-        sys.exit(ExitCode.USAGE if isinstance(exc, click.UsageError) else exc.exit_code)
+        sys.exit(_click_exit_code(exc))
     except KeyboardInterrupt:
         click.echo("amr-tool: interrupted", err=True)
         sys.exit(130)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shlex
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from amr_tool.errors import AmrToolError, UsageError
+from amr_tool.errors import AmrToolError, DamagedLogError, LogReadError, UsageError
 
 if TYPE_CHECKING:
     from amr_tool.datasets.rerun_recording import RecordingSummary
@@ -77,13 +78,18 @@ def view(
         rrd = output if output is not None else path.with_suffix(".rrd")
         if rrd.resolve() == path.resolve():
             raise UsageError(f"--output {rrd} would overwrite the log; choose another path.")
-        summary = _recording_from_log(path, rrd, robot_path)
+        summary, damaged = _recording_from_log(path, rrd, robot_path)
         click.echo(
             f"wrote {rrd}: {len(summary.entities)} entities, {summary.values_logged} values "
             f"in {summary.export_s:.2f} s"
         )
         for entity, rows in summary.dropped.items():
             click.echo(f"warning: {entity}: {rows} non-finite samples left out", err=True)
+        if damaged:
+            raise DamagedLogError(
+                f"Log {path} is damaged (warnings above); {rrd} shows only its readable part. "
+                "Re-record it, or use the recording as it is."
+            )
     else:
         if output is not None or robot_path is not None:
             raise UsageError("--output and --robot apply to a log, not to an .rrd recording.")
@@ -112,15 +118,29 @@ def view(
 
 
 def _kind(path: Path) -> str:
-    with path.open("rb") as f:
+    # O_NONBLOCK and a regular-file check: reading a FIFO would wait for a writer forever.
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise LogReadError(
+            str(path), f"it cannot be opened ({exc.strerror})", "Check it."
+        ) from None
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise LogReadError(
+                str(path),
+                "it is not a regular file (a pipe, socket or device)",
+                "Save it to a file first and pass that file.",
+            )
         head = f.read(8)
     if head.startswith(RRD_MAGIC):
         return "rrd"
     if head.startswith(MCAP_MAGIC):
         return "mcap"
-    raise UsageError(
-        f"{path} is neither a rerun recording (.rrd) nor an MCAP log: its first bytes are "
-        f"{head!r}. Pass an .rrd written by `amr-tool analyze --rrd` or an .mcap log."
+    raise LogReadError(
+        str(path),
+        f"it is neither a rerun recording (.rrd) nor an MCAP log (its first bytes are {head!r})",
+        "Pass an .rrd written by `amr-tool analyze --rrd` or an .mcap log.",
     )
 
 
@@ -128,7 +148,10 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def _recording_from_log(log_path: Path, rrd: Path, robot_path: Path | None) -> RecordingSummary:
+def _recording_from_log(
+    log_path: Path, rrd: Path, robot_path: Path | None
+) -> tuple[RecordingSummary, bool]:
+    """The recording of the log, written to `rrd`, and whether the log was damaged."""
     from amr_tool.cli.rerun_export import recording_inputs_from_log
     from amr_tool.datasets import topics
     from amr_tool.datasets.mcap_log import read_log
@@ -145,4 +168,4 @@ def _recording_from_log(log_path: Path, rrd: Path, robot_path: Path | None) -> R
     if inputs.robot is None:
         click.echo(f"{log_path} carries no robot description: showing thesis_amr", err=True)
         fallback = thesis_robot()
-    return write_recording(rrd, recording_inputs_from_log(inputs, robot=fallback))
+    return write_recording(rrd, recording_inputs_from_log(inputs, robot=fallback)), log.damaged

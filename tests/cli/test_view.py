@@ -199,9 +199,10 @@ def test_bad_arguments_are_usage_errors(
 ) -> None:
     text = tmp_path / "notes.txt"
     text.write_text("hello")
-    assert _exit_code(["view", str(text), "--no-open"]) == ExitCode.USAGE
+    # Unusable input is exit 4 for every command (README.md), options are 2.
+    assert _exit_code(["view", str(text), "--no-open"]) == ExitCode.BAD_INPUT
     assert "neither a rerun recording" in capsys.readouterr().err
-    assert _exit_code(["view", str(tmp_path / "missing.rrd")]) == ExitCode.USAGE
+    assert _exit_code(["view", str(tmp_path / "missing.rrd")]) == ExitCode.BAD_INPUT
     assert _exit_code(["view", str(log_path), "--no-open", "--web-port", "9000"]) == ExitCode.USAGE
     assert _exit_code(["view", str(log_path), "--no-open", "-o", str(log_path)]) == ExitCode.USAGE
     assert "overwrite the log" in capsys.readouterr().err
