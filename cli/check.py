@@ -67,14 +67,21 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def check_log(log: Path, expectations: Expectations, work_dir: Path) -> LogOutcome:
     """Check one log; a log that cannot be read or analyzed becomes an error outcome."""
-    from amr_tool.cli.pipeline import analyze_log, log_run_summary, topic_rates_hz
+    from amr_tool.cli.pipeline import analyze_log, log_run_summary
+    from amr_tool.datasets.mcap_log import scan_log
 
     started = time.perf_counter()
     try:
-        rates = topic_rates_hz(log)
+        scan = scan_log(log)
+        # A gate must not pass on the readable part of a damaged log: it cannot be checked.
+        if scan.damaged:
+            raise _Damaged(log, "; ".join(scan.warnings))
+        rates = {t.topic: t.rate_hz for t in scan.topics}
         context: dict[str, object] = {}
         if needs_analysis(expectations):
             outcome = analyze_log(log, work_dir)
+            if outcome.damaged:
+                raise _Damaged(log, outcome.damage or "")
             context = check_context(outcome.report, log_run_summary(log))
     except AmrToolError as exc:
         return LogOutcome(log=str(log), error=exc.message, time_s=time.perf_counter() - started)
@@ -125,7 +132,8 @@ def check(target: Path, expect: Path | None, junit: Path | None, github: bool) -
         expected_hz = 200
         tolerance_rel = 0.02
 
-    Exit 0 when every check passes, 1 when one fails, 4 when a log cannot be checked.
+    Exit 0 when every check passes, 1 when one fails, 4 when a log cannot be checked
+    (unreadable, or damaged: a gate does not pass on part of a log).
     """
     pairs = _pairs(target, expect)
     parsed: dict[Path, Expectations] = {}
@@ -149,6 +157,14 @@ def check(target: Path, expect: Path | None, junit: Path | None, github: bool) -
         raise _LogsNotChecked(len(errors), len(results))
     if any(not r.passed for r in results):
         sys.exit(int(ExitCode.CHECK_FAILED))
+
+
+class _Damaged(AmrToolError):
+    def __init__(self, log: Path, damage: str) -> None:
+        super().__init__(
+            f"Log {log} is damaged ({damage}); its checks would judge only the readable part. "
+            "Re-record or repair the log."
+        )
 
 
 class _LogsNotChecked(AmrToolError):
