@@ -81,7 +81,8 @@ def _click_exit_code(exc: click.ClickException) -> ExitCode:
     everything else click rejects is a usage error (2; click's default 1 means "check failed"
     here)."""
     param_type = getattr(getattr(exc, "param", None), "type", None)
-    if isinstance(exc, click.BadParameter) and isinstance(param_type, click.Path):
+    missing = isinstance(exc, click.MissingParameter)
+    if isinstance(exc, click.BadParameter) and isinstance(param_type, click.Path) and not missing:
         if param_type.exists:
             return ExitCode.BAD_INPUT
     if isinstance(exc, click.FileError):

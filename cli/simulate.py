@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -103,8 +104,8 @@ def simulate(
     robot = _with_payload(robot, payload_kg, payload_at)
     if duration_s is None:
         duration_s = scenario.duration_s
-    if not duration_s > 0:
-        raise UsageError(f"--duration must be positive seconds (got {duration_s}).")
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise UsageError(f"--duration must be positive, finite seconds (got {duration_s}).")
     controller_config = None if scenario.open_loop else _controller_config(controller_kind)
 
     started = time.perf_counter()

@@ -22,7 +22,8 @@ filterpy implementation (the tested reference); `run_compiled` is the numba path
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import Any
 
@@ -106,6 +107,18 @@ class EkfOptions:
     left_joint: str | None = None
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            numbers = value if isinstance(value, tuple) else (value,)
+            floats = [v for v in numbers if isinstance(v, float)]
+            if not all(math.isfinite(v) and v >= 0.0 for v in floats):
+                raise UsageError(
+                    f"EKF {f.name} must be a finite number, zero or positive (got {value})."
+                )
+        for name in ("wheel_radius_m", "half_track_m"):
+            value = getattr(self, name)
+            if value is not None and not value > 0.0:
+                raise UsageError(f"EKF {name} must be positive metres (got {value}).")
         if not 0.0 < self.gate_probability <= 1.0:
             raise UsageError(
                 f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "
