@@ -3,10 +3,11 @@
 Run: .venv/bin/python benchmarks/bench_batch.py [--logs 8] [--duration 30]
 
 Writes N synthetic logs (datasets/synthetic.py), then in one run measures
-- serial: `analyze_log` on each log in this process (after one warm-up analysis),
-- batch with 1 and with 2 local worker processes: cluster start-up, and the time from the
-  first submit to the last result (each worker's first task includes its imports and numba
-  cache loads, as a real batch's does),
+- serial: the batch's own per-log task (`analyze_task`: analysis, run summary, metadata,
+  input fingerprint) on each log in this process, after one warm-up analysis,
+- batch with 1 and with 2 local worker processes: cluster start-up, the warm-up of every
+  worker (one analysis each: imports, numba cache loads, first calls; a real batch pays it
+  once per worker), and the time from the first submit to the last result, warm,
 - the scheduling overhead per task: 400 near-empty tasks on the 2-worker cluster, and the
   resume path (every log already complete) per log.
 Ratios are reported against the serial time of the same logs, measured in the same run.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -32,9 +34,19 @@ def _noop(i: int) -> dict[str, int]:
     return {"i": i}
 
 
+def _warm(log: str, out: str) -> float:
+    """One analysis in a worker: its imports, numba cache loads and first calls."""
+    t0 = time.perf_counter()
+    analyze_log(log, f"{out}/{os.getpid()}", OPTIONS)
+    return time.perf_counter() - t0
+
+
 def _batch(logs: list[Path], out: Path, workers: int, resume: bool) -> dict[str, float]:
     t0 = time.perf_counter()
     with Cluster(ClusterSpec(workers=workers)) as cluster:
+        t_warm = time.perf_counter()
+        warm = cluster.client.run(_warm, str(logs[0]), str(out.parent / f"warm{workers}"))
+        warm_s = time.perf_counter() - t_warm
         started = time.perf_counter()
         calls = [
             (str(log), str(out / name), OPTIONS, None, resume)
@@ -42,6 +54,7 @@ def _batch(logs: list[Path], out: Path, workers: int, resume: bool) -> dict[str,
         ]
         rows = list(cluster.map_unordered(analyze_task, calls))
         run_s = time.perf_counter() - started
+        cpu_s = sum(r["cpu_s"] for r in rows)
         assert all(r["status"] in ("ok", "skipped_complete") for r in rows), rows
         noop_s = None
         if workers == 2 and not resume:
@@ -49,8 +62,12 @@ def _batch(logs: list[Path], out: Path, workers: int, resume: bool) -> dict[str,
             list(cluster.map_unordered(_noop, [(i,) for i in range(400)]))
             noop_s = (time.perf_counter() - t1) / 400
     return {
-        "startup_s": started - t0,
+        "startup_s": t_warm - t0,
+        "worker_warmup_s": warm_s,
+        "worker_first_analysis_s": max(warm.values()),
         "run_s": run_s,
+        "task_cpu_s": cpu_s,
+        "cores_used": cpu_s / run_s,
         "total_s": time.perf_counter() - t0,
         **({"noop_per_task_s": noop_s} if noop_s is not None else {}),
     }
@@ -71,10 +88,14 @@ def main() -> None:
             write_synthetic_log(path, thesis_robot(), cfg)
             logs.append(path)
         analyze_log(logs[0], root / "warmup", OPTIONS)
-        t0 = time.perf_counter()
+        # Serial: the very task a worker runs (analysis, run summary, metadata, fingerprint).
+        load_before = os.getloadavg()
+        t0, c0 = time.perf_counter(), time.process_time()
         for log in logs:
-            analyze_log(log, root / "serial" / log.stem, OPTIONS)
+            row = analyze_task(str(log), str(root / "serial" / log.stem), OPTIONS, None, False)
+            assert row["status"] == "ok", row
         serial_s = time.perf_counter() - t0
+        serial_cpu_s = time.process_time() - c0
         one = _batch(logs, root / "w1", 1, resume=False)
         two = _batch(logs, root / "w2", 2, resume=False)
         resumed = _batch(logs, root / "w2", 2, resume=True)
@@ -83,12 +104,15 @@ def main() -> None:
             "log_duration_s": args.duration,
             "serial_s": serial_s,
             "serial_per_log_s": serial_s / args.logs,
+            "serial_cpu_s": serial_cpu_s,
+            "load_average_1min_before_after": [load_before[0], os.getloadavg()[0]],
+            "cpu_count": os.cpu_count(),
             "workers_1": one,
             "workers_2": two,
             "speedup_1_worker_vs_serial": serial_s / one["run_s"],
             "speedup_2_workers_vs_serial": serial_s / two["run_s"],
             "speedup_2_vs_1_workers": one["run_s"] / two["run_s"],
-            "speedup_2_workers_incl_startup": serial_s / two["total_s"],
+            "speedup_2_workers_incl_startup_and_warmup": serial_s / two["total_s"],
             "scheduling_overhead_per_task_s": two["noop_per_task_s"],
             "scheduling_overhead_vs_analysis": two["noop_per_task_s"] / (serial_s / args.logs),
             "resume_per_complete_log_s": resumed["run_s"] / args.logs,

@@ -225,14 +225,14 @@ def analyze_task(
         parse_expectations,
     )
 
-    started = time.perf_counter()
+    started, cpu0 = time.perf_counter(), time.process_time()
     log_p, out_p = Path(log), Path(out_dir)
     base: dict[str, Any] = {"log": log, "output_dir": out_dir, "worker_pid": os.getpid()}
     try:
         if resume:
             row = completed_row(log_p, out_p)
             if row is not None:
-                return {**row, **base, "status": "skipped_complete", "wall_s": 0.0}
+                return {**row, **base, "status": "skipped_complete", "wall_s": 0.0, "cpu_s": 0.0}
         fp = fingerprint(log_p)
         outcome = analyze_log(log_p, out_p, options)
         run = log_run_summary(log_p, options)
@@ -252,7 +252,8 @@ def analyze_task(
     except Exception as exc:  # a bug in one log's analysis must not stop the fleet
         last = traceback.format_exception_only(type(exc), exc)[-1].strip()
         row = {"status": "error", "error": f"internal error (a bug; please report): {last}"}
-    return {**row, **base, "wall_s": time.perf_counter() - started}
+    timing = {"wall_s": time.perf_counter() - started, "cpu_s": time.process_time() - cpu0}
+    return {**row, **base, **timing}
 
 
 # --- the cluster --------------------------------------------------------------------------
@@ -286,14 +287,22 @@ class Cluster:
                     "`dask scheduler` and workers with `dask worker ADDRESS` (docs/SCALING.md)."
                 ) from None
         else:
+            import dask
+
             n = self.spec.workers or os.cpu_count() or 1
-            self._cluster = distributed.LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=40,  # logging.ERROR
-            )
+            # dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap
+            # threshold: every large array is then mmap'ed and unmapped again. Measured on a
+            # 5-minute log: 10-20x the page faults and 10-15 % more CPU per analysis.
+            with dask.config.set(
+                {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+            ):
+                self._cluster = distributed.LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":0",  # a free port: never clash with a running cluster
+                    silence_logs=40,  # logging.ERROR
+                )
             self.client = distributed.Client(self._cluster)
         return self
 

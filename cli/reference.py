@@ -188,6 +188,7 @@ def decoded_differences(old_path: Path, new_path: Path) -> list[str]:
             lines.append(f"  topic {topic}: stamps differ")
         if (a.frame_id, a.child_frame_id, a.names) != (b.frame_id, b.child_frame_id, b.names):
             lines.append(f"  topic {topic}: frame ids or joint names differ")
+        changed = []
         for col in sorted(set(a.columns) | set(b.columns)):
             if col not in a.columns or col not in b.columns:
                 lines.append(f"  topic {topic}: field {col} only in one log")
@@ -197,10 +198,12 @@ def decoded_differences(old_path: Path, new_path: Path) -> list[str]:
                 lines.append(f"  topic {topic}: field {col} shape {x.shape} -> {y.shape}")
             elif not np.array_equal(x, y, equal_nan=True):
                 diff = np.abs(x - y)
-                lines.append(
-                    f"  topic {topic}: field {col}: {np.count_nonzero(diff > 0)} values differ, "
-                    f"max |diff| {np.nanmax(diff):.3g}"
-                )
+                changed.append(f"{col} ({np.count_nonzero(diff > 0)}, max {np.nanmax(diff):.3g})")
+        if changed:
+            lines.append(
+                f"  topic {topic}: {len(changed)} fields differ (values, max |diff|): "
+                + ", ".join(changed)
+            )
     return lines
 
 
