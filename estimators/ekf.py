@@ -1,7 +1,12 @@
 """EKF pose fusion for a differential-drive robot: wheel encoders (or an odometry twist) + IMU gyro.
 
 The state (`State`, names become DataFrame columns) is the planar pose in `odom`, the forward
-speed and yaw rate in base_link, the gyro bias, and optionally a wheel-radius and a track scale.
+speed and yaw rate in base_link, the gyro bias and, with encoders, a wheel-radius (travel) scale
+and a track scale (defaults; docs/ESTIMATORS.md has the simulator measurements behind them).
+Encoders + gyro observe the track/radius ratio but not the radius scale itself, so by default
+that scale is "unobserved": it multiplies the distance travelled and only its prior and random
+walk enter, which makes the pose covariance grow with the distance driven as the unknown
+rolling radius does.
 Prediction is a unicycle with constant speed and yaw rate over each interval (process noise on
 their rates of change); measurements are processed in stamp order:
 
@@ -74,7 +79,17 @@ class EkfOptions:
     """EKF tuning. None means: from the robot description (or a documented default).
 
     wheel_radius_m, half_track_m : nominal geometry (override the robot's).
-    estimate_radius_scale, estimate_track_scale : add the scale states (6 -> 7 or 8 states).
+    radius_scale : the wheel-radius (travel) scale k (encoder mode only). "unobserved"
+        (default): encoders + gyro cannot observe k (only the ratio track/radius), so the state
+        v is the speed the encoders give at the nominal radius, the distance travelled is
+        k v dt, and k keeps its prior and random walk: its uncertainty grows the pose
+        covariance with the distance driven, and no measurement moves it. "estimate": k in the
+        encoder model (v the true speed), observable only with an independent speed source;
+        with encoders + gyro its estimate drifts along the unobservable direction. "off".
+    estimate_radius_scale : True is the older spelling of radius_scale="estimate".
+    estimate_track_scale : the track-scale state (observable from encoders + gyro in turns).
+    scale_initial_std, scale_psd_1ps : prior std and random-walk PSD of the track scale.
+    radius_scale_initial_std, radius_scale_psd_1ps : the same for the radius scale.
     accel_psd_m2ps3, yaw_accel_psd_rad2ps3 : white-noise PSD of dv/dt and domega/dt.
     gyro_std_radps : per-sample gyro noise; None: noise density * sqrt(sample rate).
     gyro_bias_psd_rad2ps3 : bias random walk; None: from the robot (squared density).
@@ -88,14 +103,17 @@ class EkfOptions:
 
     wheel_radius_m: float | None = None
     half_track_m: float | None = None
+    radius_scale: str = "unobserved"
     estimate_radius_scale: bool = False
-    estimate_track_scale: bool = False
+    estimate_track_scale: bool = True
     accel_psd_m2ps3: float = 0.5
     yaw_accel_psd_rad2ps3: float = 1.0
     gyro_std_radps: float | None = None
     gyro_bias_psd_rad2ps3: float | None = None
     scale_psd_1ps: float = 1e-10
-    encoder_slip_std_radps: float = 0.02
+    radius_scale_initial_std: float = 0.03
+    radius_scale_psd_1ps: float = 1e-5
+    encoder_slip_std_radps: float = 0.05
     odom_twist_std: tuple[float, float] = (0.01, 0.02)
     initial_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
     initial_rate_std: tuple[float, float] = (1.0, 1.0)
@@ -123,6 +141,10 @@ class EkfOptions:
             raise UsageError(
                 f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "
                 "use 1.0 to switch the NIS gate off."
+            )
+        if self.radius_scale not in ("off", "unobserved", "estimate"):
+            raise UsageError(
+                f"EKF radius_scale must be off, unobserved or estimate (got {self.radius_scale!r})."
             )
         if self.use_odom_twist not in ("auto", "never", "always"):
             raise UsageError(
@@ -188,7 +210,9 @@ class FilterSetup:
     """Everything both filter implementations need, as plain arrays and numbers.
 
     params : float64 [wheel_radius_m, half_track_m, accel_psd, yaw_accel_psd, bias_psd,
-        scale_psd, gate_1dof, gate_2dof]; idx_radius, idx_track : state indices or -1.
+        track_scale_psd, gate_1dof, gate_2dof, radius_unobserved (1.0: the radius scale
+        scales the travel, not the encoder model), radius_scale_psd];
+    idx_radius, idx_track : state indices or -1.
     """
 
     x0: np.ndarray
@@ -200,6 +224,11 @@ class FilterSetup:
     @property
     def n(self) -> int:
         return int(self.x0.shape[0])
+
+    @property
+    def travel_scale_idx(self) -> int:
+        """The radius-scale index in "unobserved" mode (it scales the travel), else -1."""
+        return self.idx_radius if self.idx_radius >= 0 and self.params[8] > 0.0 else -1
 
     @property
     def states(self) -> list[State]:
@@ -242,30 +271,40 @@ class SmootherRun:
 # --- model: the one definition both implementations follow ------------------------------------
 
 
-def predict_state(x: np.ndarray, dt_s: float) -> np.ndarray:
-    """Unicycle, constant v and omega over dt, midpoint heading (second order); shape (n,)."""
+def predict_state(x: np.ndarray, dt_s: float, travel_scale_idx: int = -1) -> np.ndarray:
+    """Unicycle, constant v and omega over dt, midpoint heading (second order); shape (n,).
+
+    travel_scale_idx : index of the radius scale k when it is "unobserved" (`FilterSetup.
+        travel_scale_idx`): the state v is then the nominal-radius encoder speed and the
+        distance travelled is k v dt. -1: v is the speed itself.
+    """
     out = x.copy()
     heading = x[State.YAW_RAD] + 0.5 * x[State.OMEGA_RADPS] * dt_s
-    out[State.X_M] = x[State.X_M] + x[State.V_MPS] * dt_s * np.cos(heading)
-    out[State.Y_M] = x[State.Y_M] + x[State.V_MPS] * dt_s * np.sin(heading)
+    v = x[State.V_MPS] * (x[travel_scale_idx] if travel_scale_idx >= 0 else 1.0)
+    out[State.X_M] = x[State.X_M] + v * dt_s * np.cos(heading)
+    out[State.Y_M] = x[State.Y_M] + v * dt_s * np.sin(heading)
     out[State.YAW_RAD] = x[State.YAW_RAD] + x[State.OMEGA_RADPS] * dt_s
     return out
 
 
-def predict_jacobian(x: np.ndarray, dt_s: float) -> np.ndarray:
+def predict_jacobian(x: np.ndarray, dt_s: float, travel_scale_idx: int = -1) -> np.ndarray:
     """d predict_state / d x, shape (n, n)."""
     n = x.shape[0]
     F = np.eye(n)
     heading = x[State.YAW_RAD] + 0.5 * x[State.OMEGA_RADPS] * dt_s
     c, s = np.cos(heading), np.sin(heading)
-    v = x[State.V_MPS]
+    k = x[travel_scale_idx] if travel_scale_idx >= 0 else 1.0
+    v = k * x[State.V_MPS]
     F[State.X_M, State.YAW_RAD] = -v * dt_s * s
-    F[State.X_M, State.V_MPS] = dt_s * c
+    F[State.X_M, State.V_MPS] = k * dt_s * c
     F[State.X_M, State.OMEGA_RADPS] = -v * dt_s * s * 0.5 * dt_s
     F[State.Y_M, State.YAW_RAD] = v * dt_s * c
-    F[State.Y_M, State.V_MPS] = dt_s * s
+    F[State.Y_M, State.V_MPS] = k * dt_s * s
     F[State.Y_M, State.OMEGA_RADPS] = v * dt_s * c * 0.5 * dt_s
     F[State.YAW_RAD, State.OMEGA_RADPS] = dt_s
+    if travel_scale_idx >= 0:
+        F[State.X_M, travel_scale_idx] = x[State.V_MPS] * dt_s * c
+        F[State.Y_M, travel_scale_idx] = x[State.V_MPS] * dt_s * s
     return F
 
 
@@ -276,9 +315,10 @@ def process_noise(setup: FilterSetup, dt_s: float) -> np.ndarray:
     Q[State.V_MPS, State.V_MPS] = p[2] * dt_s
     Q[State.OMEGA_RADPS, State.OMEGA_RADPS] = p[3] * dt_s
     Q[State.GYRO_BIAS_RADPS, State.GYRO_BIAS_RADPS] = p[4] * dt_s
-    for idx in (setup.idx_radius, setup.idx_track):
-        if idx >= 0:
-            Q[idx, idx] = p[5] * dt_s
+    if setup.idx_radius >= 0:
+        Q[setup.idx_radius, setup.idx_radius] = p[9] * dt_s
+    if setup.idx_track >= 0:
+        Q[setup.idx_track, setup.idx_track] = p[5] * dt_s
     return Q
 
 
@@ -296,7 +336,9 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
         H[1, State.OMEGA_RADPS] = 1.0
         return np.array([x[State.V_MPS], x[State.OMEGA_RADPS]]), H
     r0, c0 = setup.params[0], setup.params[1]
-    kr = x[setup.idx_radius] if setup.idx_radius >= 0 else 1.0
+    # Unobserved radius scale: the encoders measure the nominal-radius speed v (the state).
+    observed = setup.idx_radius >= 0 and setup.travel_scale_idx < 0
+    kr = x[setup.idx_radius] if observed else 1.0
     kt = x[setup.idx_track] if setup.idx_track >= 0 else 1.0
     r, c = r0 * kr, c0 * kt
     v, w = x[State.V_MPS], x[State.OMEGA_RADPS]
@@ -307,7 +349,7 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
     H[1, State.V_MPS] = 1.0 / r
     H[0, State.OMEGA_RADPS] = c / r
     H[1, State.OMEGA_RADPS] = -c / r
-    if setup.idx_radius >= 0:
+    if observed:
         H[0, setup.idx_radius] = -h[0] / kr
         H[1, setup.idx_radius] = -h[1] / kr
     if setup.idx_track >= 0:
@@ -440,13 +482,17 @@ def prepare(
         bias0 = robot.sensors.imu.gyro_bias_initial_std_radps if robot else 5e-3
     n = 6
     idx_r = idx_t = -1
-    if options.estimate_radius_scale and use_enc:
+    radius_mode = "estimate" if options.estimate_radius_scale else options.radius_scale
+    if radius_mode != "off" and use_enc:
         idx_r, n = n, n + 1
     if options.estimate_track_scale and use_enc:
         idx_t, n = n, n + 1
     x0 = np.zeros(n)
     std0 = [*options.initial_pose_std, *options.initial_rate_std, max(bias0, 1e-9)]
-    std0 += [options.scale_initial_std] * (n - 6)
+    if idx_r >= 0:
+        std0.append(options.radius_scale_initial_std)
+    if idx_t >= 0:
+        std0.append(options.scale_initial_std)
     for idx in (idx_r, idx_t):
         if idx >= 0:
             x0[idx] = 1.0
@@ -463,6 +509,8 @@ def prepare(
             options.scale_psd_1ps,
             gate[0],
             gate[1],
+            1.0 if radius_mode == "unobserved" else 0.0,
+            options.radius_scale_psd_1ps,
         ]
     )
     setup = FilterSetup(
@@ -476,6 +524,7 @@ def prepare(
         "gyro_std_radps": gyro_std,
         "gyro_bias_psd_rad2ps3": bias_psd,
         "gate_probability": options.gate_probability,
+        "radius_scale": radius_mode if idx_r >= 0 else "off",
         "states": [s.name.lower() for s in setup.states],
     }
     return PreparedInputs(
@@ -499,8 +548,10 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
     ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
     dt_holder = [0.0]
 
+    ik = setup.travel_scale_idx
+
     def predict_x(u: Any = 0) -> None:
-        ekf.x = predict_state(ekf.x[:, 0], dt_holder[0])[:, None]
+        ekf.x = predict_state(ekf.x[:, 0], dt_holder[0], ik)[:, None]
 
     ekf.predict_x = predict_x
     ekf.x = setup.x0.copy()[:, None]
@@ -516,7 +567,7 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         t_prev = events.t_ns[k]
         dts[k] = dt
         if dt > 0.0:
-            ekf.F = predict_jacobian(ekf.x[:, 0], dt)
+            ekf.F = predict_jacobian(ekf.x[:, 0], dt, ik)
             ekf.Q = process_noise(setup, dt)
             dt_holder[0] = dt
             ekf.predict()
@@ -554,8 +605,8 @@ def rts_smooth_reference(run: FilterRun, setup: FilterSetup) -> SmootherRun:
     Ps = run.P.copy()
     for k in range(N - 2, -1, -1):
         dt = run.dt_s[k + 1]
-        F = predict_jacobian(run.x[k], dt)
-        x_prior = predict_state(run.x[k], dt)
+        F = predict_jacobian(run.x[k], dt, setup.travel_scale_idx)
+        x_prior = predict_state(run.x[k], dt, setup.travel_scale_idx)
         P_prior = F @ run.P[k] @ F.T + process_noise(setup, dt)
         C = run.P[k] @ F.T @ np.linalg.inv(P_prior)
         xs[k] = run.x[k] + C @ (xs[k + 1] - x_prior)
@@ -589,6 +640,24 @@ def rts_smooth(run: FilterRun, setup: FilterSetup) -> SmootherRun:
         run.x, run.P, run.dt_s, setup.params.astype(np.float64), setup.idx_radius, setup.idx_track
     )
     return SmootherRun(t_ns=run.t_ns, x=x, P=P)
+
+
+def in_metres(x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> tuple[np.ndarray, np.ndarray]:
+    """States (N, n) and covariances (N, n, n) with V_MPS the speed over ground, k v.
+
+    Only changes anything with an unobserved radius scale k (`FilterSetup.travel_scale_idx`),
+    whose state v is the nominal-radius encoder speed: first order, var(k v) adds v^2 var(k).
+    """
+    ik = setup.travel_scale_idx
+    if ik < 0:
+        return x, P
+    v, k = x[:, State.V_MPS], x[:, ik]
+    xo = x.copy()
+    xo[:, State.V_MPS] = k * v
+    J = np.broadcast_to(np.eye(setup.n), P.shape).copy()
+    J[:, State.V_MPS, State.V_MPS] = k
+    J[:, State.V_MPS, ik] = v
+    return xo, np.einsum("nij,njk,nlk->nil", J, P, J)
 
 
 # --- consistency against ground truth ----------------------------------------------------------
@@ -713,11 +782,14 @@ def run(
     )
     frun = (run_compiled if compiled else run_reference)(prep.events, prep.setup)
     srun = (rts_smooth if compiled else rts_smooth_reference)(frun, prep.setup)
-    filt = to_frame(frun.t_ns, frun.x, frun.P, prep.setup)
+    # Tables, NEES and the motion handed on carry the speed over ground.
+    fx, fP = in_metres(frun.x, frun.P, prep.setup)
+    sx, sP = in_metres(srun.x, srun.P, prep.setup)
+    filt = to_frame(frun.t_ns, fx, fP, prep.setup)
     filt["kind"] = frun.kind
     filt["nis"] = frun.nis
     filt["accepted"] = frun.accepted
-    smooth = to_frame(srun.t_ns, srun.x, srun.P, prep.setup)
+    smooth = to_frame(srun.t_ns, sx, sP, prep.setup)
     if prep.increments is not None:
         p = prep.setup.params
         dr = dead_reckoning(prep.increments, float(p[0]), float(p[1]))
@@ -747,9 +819,7 @@ def run(
         "events": len(prep.events),
         "rejected_by_gate": rejected,
         "nis": nis_stats,
-        "final_state": {
-            s.name.lower(): float(frun.x[-1, i]) for i, s in enumerate(prep.setup.states)
-        },
+        "final_state": {s.name.lower(): float(fx[-1, i]) for i, s in enumerate(prep.setup.states)},
     }
     if inputs.true_odom is not None:
         truth = truth_on(frun.t_ns, inputs.true_odom)
@@ -758,8 +828,8 @@ def run(
             comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
         m["nees"] = {
             "components": [c.name.lower() for c in comps],
-            "filter": chi_square_stat(nees(frun.x, frun.P, truth, comps), len(comps)).to_dict(),
-            "smoother": chi_square_stat(nees(srun.x, srun.P, truth, comps), len(comps)).to_dict(),
+            "filter": chi_square_stat(nees(fx, fP, truth, comps), len(comps)).to_dict(),
+            "smoother": chi_square_stat(nees(sx, sP, truth, comps), len(comps)).to_dict(),
         }
         m["trajectory"] = metrics.compare_trajectories(
             {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr},

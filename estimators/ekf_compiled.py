@@ -16,7 +16,8 @@ ENCODERS, GYRO, ODOM_TWIST = 0, 1, 2
 
 
 @njit(cache=True)
-def _jacobian(x: np.ndarray, dt: float, F: np.ndarray) -> None:
+def _jacobian(x: np.ndarray, dt: float, F: np.ndarray, ik: int) -> None:
+    """ik: the radius-scale index when it scales the travel (unobserved mode), else -1."""
     n = x.shape[0]
     for i in range(n):
         for j in range(n):
@@ -24,23 +25,28 @@ def _jacobian(x: np.ndarray, dt: float, F: np.ndarray) -> None:
         F[i, i] = 1.0
     heading = x[YAW] + 0.5 * x[W] * dt
     c, s = np.cos(heading), np.sin(heading)
-    v = x[V]
+    k = x[ik] if ik >= 0 else 1.0
+    v = k * x[V]
     F[X, YAW] = -v * dt * s
-    F[X, V] = dt * c
+    F[X, V] = k * dt * c
     F[X, W] = -v * dt * s * 0.5 * dt
     F[Y, YAW] = v * dt * c
-    F[Y, V] = dt * s
+    F[Y, V] = k * dt * s
     F[Y, W] = v * dt * c * 0.5 * dt
     F[YAW, W] = dt
+    if ik >= 0:
+        F[X, ik] = x[V] * dt * c
+        F[Y, ik] = x[V] * dt * s
 
 
 @njit(cache=True)
-def _predict_state(x: np.ndarray, dt: float, out: np.ndarray) -> None:
+def _predict_state(x: np.ndarray, dt: float, out: np.ndarray, ik: int) -> None:
     for i in range(x.shape[0]):
         out[i] = x[i]
     heading = x[YAW] + 0.5 * x[W] * dt
-    out[X] = x[X] + x[V] * dt * np.cos(heading)
-    out[Y] = x[Y] + x[V] * dt * np.sin(heading)
+    v = x[V] * (x[ik] if ik >= 0 else 1.0)
+    out[X] = x[X] + v * dt * np.cos(heading)
+    out[Y] = x[Y] + v * dt * np.sin(heading)
     out[YAW] = x[YAW] + x[W] * dt
 
 
@@ -67,7 +73,7 @@ def _fpft_q(
     out[W, W] += params[3] * dt
     out[B, B] += params[4] * dt
     if ir >= 0:
-        out[ir, ir] += params[5] * dt
+        out[ir, ir] += params[9] * dt
     if it >= 0:
         out[it, it] += params[5] * dt
 
@@ -93,7 +99,8 @@ def _measure(
         H[0, V] = 1.0
         H[1, W] = 1.0
         return 2
-    kr = x[ir] if ir >= 0 else 1.0
+    unobserved = ir >= 0 and params[8] > 0.0
+    kr = x[ir] if ir >= 0 and not unobserved else 1.0
     kt = x[it] if it >= 0 else 1.0
     r = params[0] * kr
     c = params[1] * kt
@@ -104,7 +111,7 @@ def _measure(
     H[1, V] = 1.0 / r
     H[0, W] = c / r
     H[1, W] = -c / r
-    if ir >= 0:
+    if ir >= 0 and not unobserved:
         H[0, ir] = -h[0] / kr
         H[1, ir] = -h[1] / kr
     if it >= 0:
@@ -191,14 +198,15 @@ def filter_loop(
     y = np.zeros(2)
     IKH = np.empty((n, n))
     T = np.empty((n, n))
+    ik = ir if ir >= 0 and params[8] > 0.0 else -1
     t_prev = t_ns[0] if N > 0 else 0
     for k in range(N):
         dt = (t_ns[k] - t_prev) * 1e-9
         t_prev = t_ns[k]
         dts[k] = dt
         if dt > 0.0:
-            _jacobian(x, dt, F)
-            _predict_state(x, dt, xn)
+            _jacobian(x, dt, F, ik)
+            _predict_state(x, dt, xn, ik)
             x[:] = xn
             _fpft_q(F, P, params, dt, ir, it, Pn)
             P[:, :] = Pn
@@ -281,10 +289,11 @@ def smoother_loop(
     CD = np.empty((n, n))
     Pinv = np.empty((n, n))
     scratch = np.empty((n, n))
+    ik = ir if ir >= 0 and params[8] > 0.0 else -1
     for k in range(N - 2, -1, -1):
         dt = dt_s[k + 1]
-        _jacobian(x[k], dt, F)
-        _predict_state(x[k], dt, xp)
+        _jacobian(x[k], dt, F, ik)
+        _predict_state(x[k], dt, xp, ik)
         _fpft_q(F, P[k], params, dt, ir, it, Pp)
         _inv(Pp, scratch, Pinv)
         for i in range(n):

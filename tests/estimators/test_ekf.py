@@ -31,8 +31,11 @@ def _fine_encoders(run: SyntheticRun) -> SyntheticRun:
 
 
 def _matched_options(run: SyntheticRun, **kw: object) -> EkfOptions:
-    """Options that model the synthetic run exactly (its noise levels and process PSDs)."""
+    """Options that model the synthetic run exactly (its noise levels and process PSDs, and
+    its geometry: the synthetic wheels roll at the nominal radius and track, so no scales)."""
     base: dict[str, object] = {
+        "radius_scale": "off",
+        "estimate_track_scale": False,
         "accel_psd_m2ps3": run.accel_psd,
         "yaw_accel_psd_rad2ps3": run.yaw_accel_psd,
         "gyro_std_radps": run.gyro_std_radps,
@@ -72,6 +75,7 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
     run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu))
     for options, odom in (
         (_matched_options(run, estimate_radius_scale=True, estimate_track_scale=True), None),
+        (_matched_options(run, radius_scale="unobserved", estimate_track_scale=True), None),
         (_matched_options(run, use_odom_twist="always"), _twist_topic(run)),
     ):
         i = run.inputs
