@@ -118,12 +118,23 @@ def simulate(
         item_show_func=lambda s: s,
     ) as bar:
         done = [0]
+        # Off a terminal the bar draws nothing until the end: print a line per simulated
+        # second instead, so a log of the run shows how far it got (the log on disk holds
+        # every completed second).
+        plain = not sys.stderr.isatty()
+        next_line_s = [0.0]
 
         def progress(t_s: float, total_s: float) -> None:
             ms = min(round(t_s * 1000), total_ms)
             wall = time.perf_counter() - started
             rtf = t_s / wall if wall > 0 else 0.0
-            bar.update(ms - done[0], f"{t_s:6.1f}/{total_s:.1f} s sim, {rtf:4.1f}x real time")
+            text = f"{t_s:6.1f}/{total_s:.1f} s sim, {rtf:4.1f}x real time"
+            if plain:
+                if t_s >= next_line_s[0]:
+                    click.echo(f"simulating: {text}", err=True)
+                    next_line_s[0] = t_s + 1.0
+            else:
+                bar.update(ms - done[0], text)
             done[0] = ms
 
         summary = run_simulation(

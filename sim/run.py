@@ -21,7 +21,7 @@ import numpy as np
 
 from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
 from amr_tool.sim import sensors
-from amr_tool.sim.replay_inputs import (  # noqa: F401  (re-exported: sim.run API)
+from amr_tool.sim.replay_inputs import (  # re-exported: sim.run API
     REFERENCE_COLUMNS,
     reference_sample,
     reference_table,
@@ -154,6 +154,8 @@ def run_world(
     progress: Progress | None = None,
     control_rate_hz: float = 100.0,
     pose_source: PoseSource | None = None,
+    block_sink: Callable[[SimRecord], None] | None = None,
+    block_s: float = 1.0,
 ) -> SimRecord:
     """Step the world for duration_s and sample every sensor; see `SimRecord`.
 
@@ -165,6 +167,10 @@ def run_world(
     pose_source : None (the controller sees the true pose and twist, as in the thesis) or an
         online estimator fed with the encoder and gyro samples (`PoseSource`). Then the IMU
         noise is drawn up front so the estimator sees exactly the values the log holds.
+    block_sink : called with a `SimRecord` of each completed `block_s` of samples (times in
+        [i block_s, (i + 1) block_s)) as the run goes, and with the rest at the end (also
+        when interrupted); `simulate` writes each to the log at once. The returned record is
+        the concatenation of the blocks, so it holds exactly what the sink was given.
     """
     wall0 = time.perf_counter()
     if world_config is None:
@@ -195,9 +201,18 @@ def run_world(
     ref_table = reference_table(scenario, n_steps, dt)
     imu_noise = None
     rad_per_count = s.encoders.rad_per_count
+    n_imu = n_steps // dec["imu"]
     if pose_source is not None:
-        zeros = np.zeros((n_steps // dec["imu"], 3))
+        zeros = np.zeros((n_imu, 3))
         imu_noise = sensors.imu(imu_rng, zeros, zeros, s.imu)
+        # the readings are the true values plus this noise (the sums the estimator saw)
+        block_noise = sensors.ImuNoise(
+            imu_noise.angular_velocity_radps, imu_noise.linear_acceleration_mps2, zeros, zeros
+        )
+    else:
+        # Drawn up front in the order one call over the whole run draws it, so the readings
+        # of a run cut into blocks are bit for bit those of the whole run.
+        block_noise = sensors.imu_noise(imu_rng, n_imu, s.imu)
 
     out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
     torque = np.zeros(2)
@@ -205,6 +220,22 @@ def run_world(
     measured_force = np.zeros((6, 3))
     measured_torque = np.zeros((6, 3))
     with World(robot, world_config) as world:
+        blocks = _Blocks(
+            robot=robot,
+            scenario=scenario,
+            controller=controller.to_dict() if controller is not None else {"kind": "open_loop"},
+            seed=seed,
+            urdf=world.urdf,
+            time_step_s=dt,
+            pose_source="truth" if pose_source is None else pose_source.name,
+            enc_dt_s=dec["enc"] * dt,
+            imu_dt_s=dec["imu"] * dt,
+            imu_noise=block_noise,
+            diagnostics=getattr(controller, "diagnostics", []),
+            sink=block_sink,
+            wall0=wall0,
+        )
+        next_block_s = block_s
         world.settle(SETTLE_S)
         base = world.base_state()
         prev_imu_v = base.linear_velocity_world_mps + cross3(
@@ -219,6 +250,10 @@ def run_world(
                 due = {name: k % n == 0 for name, n in dec.items()}
                 # Time as the log will hold it (integer ns), so a replay sees the same float.
                 t = round(k * dt * 1e9) * 1e-9
+                if t >= next_block_s - 1e-12:
+                    # every sample so far is earlier than t: hand the finished block over
+                    blocks.cut(out, world.steps)
+                    next_block_s += block_s
                 if any(due.values()):
                     base = world.base_state()
                     joints = world.joints()
@@ -312,67 +347,180 @@ def run_world(
             # Stop here and keep what was sampled: `simulate` writes it as a .partial log.
             interrupted = True
         steps = world.steps
-        urdf = world.urdf
     if progress is not None and not interrupted:
         progress(duration_s, duration_s)
 
     _trim_groups(out)
-    a = {key: np.array(val) for key, val in out.items()}
-    enc = sensors.encoders(a["enc_pos"], dec["enc"] * dt, s.encoders)
-    imu_dt = dec["imu"] * dt
-    f_true = sensors.specific_force_mps2(a["imu_v"], a["imu_rot"], imu_dt)
-    if imu_noise is None:
-        imu = sensors.imu(imu_rng, a["imu_w"], f_true, s.imu)
-    else:  # the same sums the estimator saw online
-        n_i = a["imu_w"].shape[0]  # fewer than drawn if the run was interrupted
-        imu = sensors.ImuReadout(
-            angular_velocity_radps=a["imu_w"] + imu_noise.angular_velocity_radps[:n_i],
-            linear_acceleration_mps2=f_true + imu_noise.linear_acceleration_mps2[:n_i],
-            gyro_bias_radps=imu_noise.gyro_bias_radps[:n_i],
-            accel_bias_mps2=imu_noise.accel_bias_mps2[:n_i],
+    blocks.cut(out, steps, interrupted=interrupted)
+    return blocks.record(steps=steps, interrupted=interrupted)
+
+
+# Trailing shape of one sample of each record list.
+_TAIL: dict[str, tuple[int, ...]] = {
+    "ctrl_t": (),
+    "pos": (3,),
+    "quat": (4,),
+    "lin": (3,),
+    "ang": (3,),
+    "mf": (6, 3),
+    "mt": (6, 3),
+    "tq": (2,),
+    "ref": (len(REFERENCE_COLUMNS),),
+    "enc_t": (),
+    "enc_pos": (2,),
+    "enc_eff": (2,),
+    "imu_t": (),
+    "imu_v": (3,),
+    "imu_rot": (3, 3),
+    "imu_w": (3,),
+    "gt_t": (),
+    "gt_pos": (3,),
+    "gt_quat": (4,),
+    "gt_lin": (3,),
+    "gt_ang": (3,),
+    "gt_swivel": (4,),
+    "gt_swivel_v": (4,),
+    "gt_drive": (2,),
+    "gt_com": (3,),
+    "gt_cf": (6, 3),
+    "gt_cp": (6, 3),
+    "mount_true": (6, 3),
+}
+
+
+def _stack(rows: list[Any], key: str) -> np.ndarray:
+    return np.array(rows, dtype=np.float64).reshape(-1, *_TAIL[key])
+
+
+class _Blocks:
+    """Turns the loop's sample lists into `SimRecord` blocks as the run goes.
+
+    Each `cut` takes the samples appended since the last one and applies the sensor models
+    with what they carry across a block boundary (the last encoder angle for the velocity,
+    the last IMU-point velocity for the acceleration, the IMU noise row), so the blocks
+    concatenate to what one pass over the whole run computes, bit for bit.
+    """
+
+    def __init__(
+        self,
+        *,
+        robot: Robot,
+        scenario: Scenario,
+        controller: dict[str, Any],
+        seed: int,
+        urdf: str,
+        time_step_s: float,
+        pose_source: str,
+        enc_dt_s: float,
+        imu_dt_s: float,
+        imu_noise: sensors.ImuNoise,
+        diagnostics: list[Any],
+        sink: Callable[[SimRecord], None] | None,
+        wall0: float,
+    ) -> None:
+        self._fixed: dict[str, Any] = {
+            "robot": robot,
+            "scenario": scenario,
+            "controller": controller,
+            "seed": seed,
+            "urdf": urdf,
+            "time_step_s": time_step_s,
+            "pose_source": pose_source,
+        }
+        self._enc_dt_s = enc_dt_s
+        self._imu_dt_s = imu_dt_s
+        self._noise = imu_noise
+        self._diagnostics = diagnostics
+        self._sink = sink
+        self._wall0 = wall0
+        self._start = dict.fromkeys(_RECORD_LISTS, 0)
+        self._enc_prev: np.ndarray | None = None
+        self._blocks: list[SimRecord] = []
+
+    def cut(self, out: dict[str, list[Any]], steps: int, *, interrupted: bool = False) -> None:
+        lo = self._start
+        a = {k: _stack(out[k][lo[k] :], k) for k in _RECORD_LISTS if k != "imu_v"}
+        n_i0, n_i1 = lo["imu_t"], len(out["imu_t"])
+        imu_v = _stack(out["imu_v"][n_i0 : n_i1 + 1], "imu_v")
+        n_c0, n_c1 = lo["ctrl_t"], len(out["ctrl_t"])
+        self._start = {k: len(out[k]) for k in _RECORD_LISTS}
+        self._start["imu_v"] = n_i1
+
+        s = self._fixed["robot"].sensors
+        enc_true = a["enc_pos"]
+        if self._enc_prev is not None:
+            enc = sensors.encoders(
+                np.vstack([self._enc_prev, enc_true]), self._enc_dt_s, s.encoders
+            )
+            enc_pos, enc_vel = enc.position_rad[1:], enc.velocity_radps[1:]
+        else:
+            enc = sensors.encoders(enc_true, self._enc_dt_s, s.encoders)
+            enc_pos, enc_vel = enc.position_rad, enc.velocity_radps
+        if enc_true.shape[0]:
+            self._enc_prev = enc_true[-1:]
+        if imu_v.shape[0] > 1:
+            f_true = sensors.specific_force_mps2(imu_v, a["imu_rot"], self._imu_dt_s)
+        else:
+            f_true = np.zeros((0, 3))
+        noise = sensors.ImuNoise(*(part[n_i0:n_i1] for part in self._noise))
+        imu = sensors.imu_with_noise(a["imu_w"], f_true, noise)
+        # imu_link axes are those of base_link (description), so body rates need no rotation.
+        block = SimRecord(
+            **self._fixed,
+            ctrl_t_s=a["ctrl_t"],
+            base_position_m=a["pos"],
+            base_quat_xyzw=a["quat"],
+            base_linear_velocity_mps=a["lin"],
+            base_angular_velocity_radps=a["ang"],
+            mount_force_n=a["mf"],
+            mount_torque_nm=a["mt"],
+            torque_nm=a["tq"],
+            ref=a["ref"],
+            enc_t_s=a["enc_t"],
+            enc_position_rad=enc_pos,
+            enc_velocity_radps=enc_vel,
+            enc_effort_nm=a["enc_eff"],
+            imu_t_s=a["imu_t"],
+            imu_gyro_radps=imu.angular_velocity_radps,
+            imu_accel_mps2=imu.linear_acceleration_mps2,
+            gt_t_s=a["gt_t"],
+            gt_position_m=a["gt_pos"],
+            gt_quat_xyzw=a["gt_quat"],
+            gt_linear_velocity_mps=a["gt_lin"],
+            gt_angular_velocity_radps=a["gt_ang"],
+            gt_swivel_rad=a["gt_swivel"],
+            gt_swivel_velocity_radps=a["gt_swivel_v"],
+            gt_drive_position_rad=a["gt_drive"],
+            gt_com_m=a["gt_com"],
+            gt_contact_force_n=a["gt_cf"],
+            gt_contact_point_m=a["gt_cp"],
+            mount_force_true_n=a["mount_true"],
+            steps=steps,
+            wall_s=time.perf_counter() - self._wall0,
+            diagnostics=_diagnostic_columns(self._diagnostics[n_c0:n_c1]),
+            interrupted=interrupted,
         )
-    # imu_link axes are those of base_link (description), so body rates need no rotation.
-    return SimRecord(
-        robot=robot,
-        scenario=scenario,
-        controller=controller.to_dict() if controller is not None else {"kind": "open_loop"},
-        seed=seed,
-        urdf=urdf,
-        time_step_s=dt,
-        ctrl_t_s=a["ctrl_t"],
-        base_position_m=a["pos"],
-        base_quat_xyzw=a["quat"],
-        base_linear_velocity_mps=a["lin"],
-        base_angular_velocity_radps=a["ang"],
-        mount_force_n=a["mf"],
-        mount_torque_nm=a["mt"],
-        torque_nm=a["tq"],
-        ref=a["ref"],
-        enc_t_s=a["enc_t"],
-        enc_position_rad=enc.position_rad,
-        enc_velocity_radps=enc.velocity_radps,
-        enc_effort_nm=a["enc_eff"],
-        imu_t_s=a["imu_t"],
-        imu_gyro_radps=imu.angular_velocity_radps,
-        imu_accel_mps2=imu.linear_acceleration_mps2,
-        gt_t_s=a["gt_t"],
-        gt_position_m=a["gt_pos"],
-        gt_quat_xyzw=a["gt_quat"],
-        gt_linear_velocity_mps=a["gt_lin"],
-        gt_angular_velocity_radps=a["gt_ang"],
-        gt_swivel_rad=a["gt_swivel"],
-        gt_swivel_velocity_radps=a["gt_swivel_v"],
-        gt_drive_position_rad=a["gt_drive"],
-        gt_com_m=a["gt_com"],
-        gt_contact_force_n=a["gt_cf"],
-        gt_contact_point_m=a["gt_cp"],
-        mount_force_true_n=a["mount_true"],
-        steps=steps,
-        wall_s=time.perf_counter() - wall0,
-        pose_source="truth" if pose_source is None else pose_source.name,
-        diagnostics=_diagnostic_columns(getattr(controller, "diagnostics", [])[: len(a["ctrl_t"])]),
-        interrupted=interrupted,
-    )
+        self._blocks.append(block)
+        if self._sink is not None:
+            self._sink(block)
+
+    def record(self, *, steps: int, interrupted: bool) -> SimRecord:
+        """All blocks as one record."""
+        arrays: dict[str, Any] = {}
+        for f in dataclasses.fields(SimRecord):
+            first = getattr(self._blocks[0], f.name)
+            if isinstance(first, np.ndarray):
+                arrays[f.name] = np.concatenate([getattr(b, f.name) for b in self._blocks])
+        names = [b.diagnostics for b in self._blocks if b.diagnostics]
+        diagnostics = {k: np.concatenate([d[k] for d in names]) for k in names[0]} if names else {}
+        return SimRecord(
+            **self._fixed,
+            **arrays,
+            steps=steps,
+            wall_s=time.perf_counter() - self._wall0,
+            diagnostics=diagnostics,
+            interrupted=interrupted,
+        )
 
 
 # Lists appended together at one instant; an interrupt may fall between two appends.
@@ -459,26 +607,42 @@ def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarr
 
 def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = False) -> int:
     """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
-    count. Written in bulk, one topic at a time, after the run. An interrupted record is left
-    as `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
-    from amr_tool.datasets import topics as tp
-    from amr_tool.datasets.mcap_log import LogWriter, run_metadata
+    count. Written in bulk, one topic at a time. An interrupted record is left as
+    `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
+    from amr_tool.datasets.mcap_log import LogWriter
 
-    r = record
-    count = 0
     with LogWriter(out_path, overwrite=overwrite) as log:
-        run_meta = run_metadata(seed=r.seed, created_by="amr-tool simulate")
-        run_meta["time_step_s"] = repr(r.time_step_s)
-        run_meta["pose_source"] = r.pose_source
-        log.add_metadata(tp.META_RUN, run_meta)
-        log.add_metadata(tp.META_ROBOT, {"toml": r.robot.source})
-        log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
-        log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
-        log.add_attachment(
-            tp.URDF_ATTACHMENT, r.urdf.encode(), "application/xml", log_time_ns=EPOCH_NS
-        )
+        _write_header(log, record)
+        count = _write_block(log, record)
+        if record.interrupted:
+            log.abandon()
+    return count
 
-        t_c = _ns(r.ctrl_t_s)
+
+def _write_header(log: Any, r: SimRecord) -> None:
+    """Metadata and the URDF attachment: everything but the messages."""
+    from amr_tool.datasets import topics as tp
+    from amr_tool.datasets.mcap_log import run_metadata
+
+    run_meta = run_metadata(seed=r.seed, created_by="amr-tool simulate")
+    run_meta["time_step_s"] = repr(r.time_step_s)
+    run_meta["pose_source"] = r.pose_source
+    log.add_metadata(tp.META_RUN, run_meta)
+    log.add_metadata(tp.META_ROBOT, {"toml": r.robot.source})
+    log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
+    log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
+    log.add_attachment(tp.URDF_ATTACHMENT, r.urdf.encode(), "application/xml", log_time_ns=EPOCH_NS)
+
+
+def _write_block(log: Any, r: SimRecord) -> int:
+    """Every topic of a record (the whole run or one block of it), vectorised per topic;
+    returns the message count."""
+    from amr_tool.datasets import topics as tp
+
+    count = 0
+    t_c = _ns(r.ctrl_t_s)
+    n_c = t_c.shape[0]
+    if n_c:
         # What the controller saw: true pose and twist ...
         log.write_columns(
             tp.TRUE_ODOM,
@@ -503,7 +667,6 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
                 frame_id=tp.mount_frame(wheel),
             )
         # ... and the reference.
-        n_c = t_c.shape[0]
         ref_pos = np.column_stack([r.ref[:, 0], r.ref[:, 1], np.zeros(n_c)])
         ref_lin = np.column_stack([r.ref[:, 3], np.zeros((n_c, 2))])
         ref_ang = np.column_stack([np.zeros((n_c, 2)), r.ref[:, 4]])
@@ -516,60 +679,59 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
             child_frame_id=tp.BASE_FRAME,
         )
         count += n_c * 8
-        # Encoders, with effort = the commanded torque (pybullet reports 0 in torque mode).
-        log.write_columns(
-            tp.JOINT_STATES,
-            tp.JOINT_STATE_TYPE,
-            _ns(r.enc_t_s),
-            {
-                "position": r.enc_position_rad,
-                "velocity": r.enc_velocity_radps,
-                "effort": r.enc_effort_nm,
-            },
-            names=tp.DRIVE_JOINTS,
-        )
-        imu_cols = {f"angular_velocity.{a}": r.imu_gyro_radps[:, i] for i, a in enumerate("xyz")}
-        imu_cols.update(
-            {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
-        )
-        n_i = r.imu_t_s.shape[0]
-        imu_cols["angular_velocity_covariance"] = np.zeros((n_i, 9))
-        imu_cols["linear_acceleration_covariance"] = np.zeros((n_i, 9))
-        log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
-        count += r.enc_t_s.shape[0] + r.imu_t_s.shape[0]
+    # Encoders, with effort = the commanded torque (pybullet reports 0 in torque mode).
+    log.write_columns(
+        tp.JOINT_STATES,
+        tp.JOINT_STATE_TYPE,
+        _ns(r.enc_t_s),
+        {
+            "position": r.enc_position_rad,
+            "velocity": r.enc_velocity_radps,
+            "effort": r.enc_effort_nm,
+        },
+        names=tp.DRIVE_JOINTS,
+    )
+    imu_cols = {f"angular_velocity.{a}": r.imu_gyro_radps[:, i] for i, a in enumerate("xyz")}
+    imu_cols.update(
+        {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
+    )
+    n_i = r.imu_t_s.shape[0]
+    imu_cols["angular_velocity_covariance"] = np.zeros((n_i, 9))
+    imu_cols["linear_acceleration_covariance"] = np.zeros((n_i, 9))
+    log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
+    count += r.enc_t_s.shape[0] + n_i
 
-        t_g = _ns(r.gt_t_s)
+    t_g = _ns(r.gt_t_s)
+    if t_g.shape[0] == 0:
+        return count
+    log.write_columns(
+        tp.TRUE_CASTERS,
+        tp.JOINT_STATE_TYPE,
+        t_g,
+        {"position": r.gt_swivel_rad, "velocity": r.gt_swivel_velocity_radps},
+        names=tp.SWIVEL_JOINTS,
+    )
+    log.write_columns(
+        tp.TRUE_COM,
+        tp.POINT_TYPE,
+        t_g,
+        {f"point.{a}": r.gt_com_m[:, i] for i, a in enumerate("xyz")},
+        frame_id=tp.BASE_FRAME,
+    )
+    mounts = mount_positions_m(r.robot)
+    for i, wheel in enumerate(WHEELS):
+        force = r.gt_contact_force_n[:, i]
+        # Torque: moment of the contact force about the wheel's mount point (0 when the
+        # wheel is off the floor and the point is undefined).
+        arm = np.nan_to_num(r.gt_contact_point_m[:, i] - mounts[i])
         log.write_columns(
-            tp.TRUE_CASTERS,
-            tp.JOINT_STATE_TYPE,
+            tp.contact_wrench_topic(wheel),
+            tp.WRENCH_TYPE,
             t_g,
-            {"position": r.gt_swivel_rad, "velocity": r.gt_swivel_velocity_radps},
-            names=tp.SWIVEL_JOINTS,
-        )
-        log.write_columns(
-            tp.TRUE_COM,
-            tp.POINT_TYPE,
-            t_g,
-            {f"point.{a}": r.gt_com_m[:, i] for i, a in enumerate("xyz")},
+            _wrench_columns(force, np.cross(arm, force)),
             frame_id=tp.BASE_FRAME,
         )
-        mounts = mount_positions_m(r.robot)
-        for i, wheel in enumerate(WHEELS):
-            force = r.gt_contact_force_n[:, i]
-            # Torque: moment of the contact force about the wheel's mount point (0 when the
-            # wheel is off the floor and the point is undefined).
-            arm = np.nan_to_num(r.gt_contact_point_m[:, i] - mounts[i])
-            log.write_columns(
-                tp.contact_wrench_topic(wheel),
-                tp.WRENCH_TYPE,
-                t_g,
-                _wrench_columns(force, np.cross(arm, force)),
-                frame_id=tp.BASE_FRAME,
-            )
-        count += t_g.shape[0] * 8
-        if r.interrupted:
-            log.abandon()
-    return count
+    return count + t_g.shape[0] * 8
 
 
 def simulate(
@@ -584,28 +746,59 @@ def simulate(
     overwrite: bool = False,
     pose_source: PoseSource | None = None,
 ) -> SimSummary:
-    """Simulate `scenario` and write the MCAP log to out_path.
+    """Simulate `scenario` and stream the MCAP log to out_path as the run goes.
+
+    Each completed second of samples is written (one chunk per topic) and flushed to
+    `out_path + ".partial"` at once, so a run killed outright leaves a log readable up to
+    its last full second; the clean end renames it to out_path. An interrupted run (Ctrl-C)
+    keeps the `.partial` file and re-raises KeyboardInterrupt.
 
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
     pose_source : see `run_world` (None: the controller sees the true pose).
     """
+    from amr_tool.datasets.mcap_log import LogWriter
+    from amr_tool.sim.urdf import robot_urdf
+
     controller = None
     if controller_config is not None and not scenario.open_loop:
         controller = ClosedLoop(controller_config, robot)
-    record = run_world(
-        scenario,
-        robot,
-        controller,
-        duration_s=duration_s,
+    world_config = WorldConfig(start_xy_yaw=scenario.start_pose_xy_yaw)
+    header = SimRecord(
+        robot=robot,
+        scenario=scenario,
+        controller=controller.to_dict() if controller is not None else {"kind": "open_loop"},
         seed=seed,
-        progress=progress,
-        pose_source=pose_source,
+        urdf=robot_urdf(robot),
+        time_step_s=world_config.time_step_s,
+        pose_source="truth" if pose_source is None else pose_source.name,
+        **{name: np.zeros(0) for name in _ARRAY_FIELDS},
+        steps=0,
+        wall_s=0.0,
     )
-    wall0 = time.perf_counter()
-    messages = write_log(record, out_path, overwrite=overwrite)
+    messages = 0
+    with LogWriter(out_path, overwrite=overwrite) as log:
+        _write_header(log, header)
+
+        def sink(block: SimRecord) -> None:
+            nonlocal messages
+            messages += _write_block(log, block)
+
+        record = run_world(
+            scenario,
+            robot,
+            controller,
+            duration_s=duration_s,
+            seed=seed,
+            world_config=world_config,
+            progress=progress,
+            pose_source=pose_source,
+            block_sink=sink,
+        )
+        if record.interrupted:
+            log.abandon()
     if record.interrupted:
         raise KeyboardInterrupt(f"simulation interrupted; partial log in {out_path}.partial")
-    wall = record.wall_s + time.perf_counter() - wall0
+    wall = record.wall_s
     xy = record.gt_position_m[:, :2]
     return SimSummary(
         out_path=str(out_path),
@@ -618,6 +811,13 @@ def simulate(
         tracking_rmse_m=record.tracking_rmse_m,
         distance_m=float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
     )
+
+
+_ARRAY_FIELDS = tuple(
+    f.name
+    for f in dataclasses.fields(SimRecord)
+    if f.type in ("np.ndarray",) or str(f.type) == "np.ndarray"
+)
 
 
 class ClosedLoop:

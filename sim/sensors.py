@@ -77,6 +77,44 @@ def specific_force_mps2(
     return np.einsum("nij,nj->ni", base_from_map, accel_world)
 
 
+class ImuNoise(NamedTuple):
+    """Additive IMU noise drawn up front, (n, 3) each: biases and white noise."""
+
+    gyro_bias_radps: np.ndarray
+    accel_bias_mps2: np.ndarray
+    gyro_white_radps: np.ndarray
+    accel_white_mps2: np.ndarray
+
+
+def imu_noise(rng: np.random.Generator, n: int, spec: Imu) -> ImuNoise:
+    """The noise of n IMU samples at `spec.rate_hz`, drawn in the order `imu` draws it."""
+    dt = 1.0 / spec.rate_hz
+    gyro_bias = bias_random_walk(
+        rng, n, dt, spec.gyro_bias_initial_std_radps, spec.gyro_bias_random_walk_radps2_per_sqrthz
+    )
+    accel_bias = bias_random_walk(
+        rng, n, dt, spec.accel_bias_initial_std_mps2, spec.accel_bias_random_walk_mps3_per_sqrthz
+    )
+    gyro_white = white_noise(rng, n, dt, spec.gyro_noise_density_radps_per_sqrthz)
+    accel_white = white_noise(rng, n, dt, spec.accel_noise_density_mps2_per_sqrthz)
+    return ImuNoise(gyro_bias, accel_bias, gyro_white, accel_white)
+
+
+def imu_with_noise(
+    angular_velocity_radps: np.ndarray, specific_force_true_mps2: np.ndarray, noise: ImuNoise
+) -> ImuReadout:
+    """True signals (n, 3) plus rows of pre-drawn noise (n, 3): the same sums as `imu`, so a
+    run processed in blocks reads bit for bit what one call over the whole run reads."""
+    gyro = angular_velocity_radps + noise.gyro_bias_radps + noise.gyro_white_radps
+    accel = specific_force_true_mps2 + noise.accel_bias_mps2 + noise.accel_white_mps2
+    return ImuReadout(
+        angular_velocity_radps=gyro,
+        linear_acceleration_mps2=accel,
+        gyro_bias_radps=noise.gyro_bias_radps,
+        accel_bias_mps2=noise.accel_bias_mps2,
+    )
+
+
 def imu(
     rng: np.random.Generator,
     angular_velocity_radps: np.ndarray,
@@ -87,30 +125,8 @@ def imu(
 
     angular_velocity_radps, specific_force_true_mps2 : (n, 3) true values in imu_link axes.
     """
-    n = angular_velocity_radps.shape[0]
-    dt = 1.0 / spec.rate_hz
-    gyro_bias = bias_random_walk(
-        rng, n, dt, spec.gyro_bias_initial_std_radps, spec.gyro_bias_random_walk_radps2_per_sqrthz
-    )
-    accel_bias = bias_random_walk(
-        rng, n, dt, spec.accel_bias_initial_std_mps2, spec.accel_bias_random_walk_mps3_per_sqrthz
-    )
-    gyro = (
-        angular_velocity_radps
-        + gyro_bias
-        + white_noise(rng, n, dt, spec.gyro_noise_density_radps_per_sqrthz)
-    )
-    accel = (
-        specific_force_true_mps2
-        + accel_bias
-        + white_noise(rng, n, dt, spec.accel_noise_density_mps2_per_sqrthz)
-    )
-    return ImuReadout(
-        angular_velocity_radps=gyro,
-        linear_acceleration_mps2=accel,
-        gyro_bias_radps=gyro_bias,
-        accel_bias_mps2=accel_bias,
-    )
+    noise = imu_noise(rng, angular_velocity_radps.shape[0], spec)
+    return imu_with_noise(angular_velocity_radps, specific_force_true_mps2, noise)
 
 
 def force_noise_n(

@@ -10,16 +10,16 @@ vectors in base_link axes unless the name says `world`.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import pybullet
-from pybullet_utils import bullet_client
 
 from amr_tool.datasets.robot import (
     CASTERS,
@@ -31,6 +31,31 @@ from amr_tool.datasets.robot import (
 )
 from amr_tool.datasets.topics import BASE_FRAME, caster_wheel_joint, drive_joint, swivel_joint
 from amr_tool.sim.urdf import caster_wheel_link, drive_link, robot_urdf
+
+
+@contextlib.contextmanager
+def _c_output_to_devnull() -> Iterator[None]:
+    """Point file descriptors 1 and 2 at /dev/null: pybullet's C code prints banners
+    ("pybullet build time" on stderr at import, "argv[0]=" on stdout at connect) that are
+    not the command's output."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            yield
+            ctypes.CDLL(None).fflush(None)
+    finally:
+        for fd, copy in zip((1, 2), saved, strict=True):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+with _c_output_to_devnull():
+    import pybullet
+    from pybullet_utils import bullet_client
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -166,20 +191,9 @@ class _AssemblyMotion(NamedTuple):
 
 
 def _quiet_client() -> bullet_client.BulletClient:
-    """A DIRECT client; pybullet's C banner ("argv[0]=", "build time") would land on stdout,
-    which belongs to the command's output, so it goes to /dev/null."""
-    libc = ctypes.CDLL(None)
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
-            libc.fflush(None)
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-    return client
+    """A DIRECT client, its C banner sent to /dev/null."""
+    with _c_output_to_devnull():
+        return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
 
 
 class World:

@@ -22,9 +22,11 @@ def _rmse_m(filter_s: float) -> float:
     return record.tracking_rmse_m
 
 
-def test_filtered_dissipative_feedback_tracks_a_loaded_circle() -> None:
-    # Unfiltered, tau/r - F_h closes a one-step loop through the last torque and the
-    # compliant contacts: measured 0.42 m RMSE over 14 s, torques banging at the limits.
-    # With the 0.2 s low-pass it tracked to 1.3 mm over 14 s.
+def test_dissipative_feedback_tracks_a_loaded_circle() -> None:
+    # With pybullet's joint F/T sensors as the mount readouts, the unfiltered loop went
+    # unstable (0.42 m RMSE over 14 s, torques banging at the limits) and the 0.2 s low-pass
+    # was needed. Those readouts carried a spurious -0.87 m w x v per spinning wheel (see
+    # World.mount_wrenches); with Newton-Euler readouts both track (0.4 mm unfiltered over
+    # 9 s, measured), so the filter is a noise filter, not what keeps the loop stable.
     assert _rmse_m(0.2) < 0.005
-    assert _rmse_m(0.0) > 0.05
+    assert _rmse_m(0.0) < 0.005
