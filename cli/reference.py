@@ -275,7 +275,12 @@ def expect_toml(name: str, expected: dict[str, Any], run: ReferenceRun) -> str:
             floor=0.005,
             note=f"{est} ATE (SE(2)-aligned) at most 1.5x today's",
         )
-    metric("ekf.nees.smoother.mean", rel=0.5, note="smoother NEES mean within 50 % of today's")
+    metric(
+        "ekf.nees.smoother.mean",
+        max_factor=1.5,
+        floor=10.0,
+        note="smoother NEES mean at most 1.5x today's (not more overconfident)",
+    )
     for i, axis in enumerate("xy"):
         metric(f"com.com_m[{i}]", tol=0.01, note=f"centre of mass {axis} within 1 cm")
     metric("com.total_mass_kg", tol=2.0, note="total mass within 2 kg")
@@ -299,15 +304,14 @@ def expect_toml(name: str, expected: dict[str, Any], run: ReferenceRun) -> str:
     )
     replay = expected.get("estimators", {}).get("replay")
     if isinstance(replay, dict):
-        for key, value in sorted(_flatten(replay).items()):
-            if key.endswith("_nm") and "max" in key and isinstance(value, float):
-                metric(
-                    f"replay.{key}",
-                    max_factor=10.0,
-                    floor=1e-9,
-                    note="the replay reproduces the logged commands",
-                )
-    metric("warning_count", equals=True, note="no new warnings")
+        metric("replay.reproduced", equals=True, note="the replay reproduces the logged commands")
+        metric(
+            "replay.max_abs_diff_nm",
+            max_factor=10.0,
+            floor=1e-9,
+            note="replayed torques within 10x today's largest difference (N m)",
+        )
+    metric("warning_count", max_factor=1.0, note="no more warnings than today")
     s = thesis_robot().sensors
     for topic, hz in (
         (topics.JOINT_STATES, s.encoders.rate_hz),

@@ -184,3 +184,34 @@ def test_sweep_end_to_end(tmp_path: Path) -> None:
     assert table["duration_s"].tolist() == pytest.approx([1.0, 1.0])
     png = (out / "sweep_tracking.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_scheduler_address_uses_that_cluster(fleet: Path, tmp_path: Path) -> None:
+    """--scheduler runs the same tasks on an existing cluster (here a LocalCluster of one
+    process, reached by its address only), through the click command."""
+    distributed = import_distributed()
+    out = tmp_path / "remote"
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:
+        with distributed.Client(cluster) as client:
+            worker_pids = set(client.run(os.getpid).values())
+        main(
+            [
+                "batch",
+                "analyze",
+                str(fleet / "*.mcap"),
+                "-o",
+                str(out),
+                "--scheduler",
+                cluster.scheduler_address,
+                "--only",
+                "ekf,com,dissipative,caster",
+            ]
+        )
+    table = pd.read_parquet(out / FLEET_NAME)
+    assert list(table["status"]) == ["ok"] * 3
+    assert set(table["worker_pid"]) == worker_pids
+    report = json.loads((out / "log0" / "metrics.json").read_text())
+    assert report["configuration"]["only"] == ["ekf", "com", "dissipative", "caster"]
