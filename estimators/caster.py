@@ -428,6 +428,18 @@ def rmse_rad(predicted_rad: np.ndarray, measured_rad: np.ndarray, axis: int = 0)
         return np.asarray(np.sqrt(np.nanmean(d**2, axis=axis)))
 
 
+def _segment_rmse_rad(
+    predicted_rad: np.ndarray, measured_rad: np.ndarray, seg: Segments
+) -> np.ndarray:
+    """`rmse_rad` over each segment's rows [start, stop), shape (n_segments, k), NaNs ignored."""
+    d2 = wrap_rad(np.asarray(predicted_rad) - np.asarray(measured_rad)) ** 2
+    finite = np.isfinite(d2)
+    sums = np.add.reduceat(np.where(finite, d2, 0.0), seg.start, axis=0)
+    counts = np.add.reduceat(finite.astype(np.int64), seg.start, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(np.sqrt(sums / counts))
+
+
 def time_to_fraction_s(
     t_s: np.ndarray, psi_rad: np.ndarray, fraction: float = 0.9, final_rad: float | None = None
 ) -> float:
@@ -721,22 +733,21 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
     }
 
     seg = segment_motion(motion["v_mps"].to_numpy(float), motion["omega_radps"].to_numpy(float))
-    rows = []
-    for i, (a, b, kind) in enumerate(zip(seg.start, seg.stop, seg.kind, strict=True)):
-        for j, wheel in enumerate(CASTERS):
-            row: dict[str, object] = {
-                "segment": i,
-                "kind": str(kind),
-                "t_start_ns": int(t_ns[a]),
-                "t_end_ns": int(t_ns[b - 1]),
-                "icr_m": float(seg.icr_m[i]),
-                "caster": wheel.label,
-            }
-            if measured is not None:
-                row["rmse_thesis_rad"] = float(rmse_rad(thesis[a:b, j], measured[a:b, j]))
-                row["rmse_exact_rad"] = float(rmse_rad(exact[a:b, j], measured[a:b, j]))
-            rows.append(row)
-    tables["segments"] = pd.DataFrame(rows)
+    # One row per segment and caster (segment-major), built from columns: an hour's log has
+    # thousands of segments.
+    n_seg, n_c = len(seg), len(CASTERS)
+    seg_table: dict[str, object] = {
+        "segment": np.repeat(np.arange(n_seg), n_c),
+        "kind": [str(k) for k in seg.kind for _ in range(n_c)],
+        "t_start_ns": np.repeat(t_ns[seg.start], n_c),
+        "t_end_ns": np.repeat(t_ns[seg.stop - 1], n_c),
+        "icr_m": np.repeat(seg.icr_m, n_c),
+        "caster": [w.label for w in CASTERS] * n_seg,
+    }
+    if measured is not None:
+        seg_table["rmse_thesis_rad"] = _segment_rmse_rad(thesis, measured, seg).ravel()
+        seg_table["rmse_exact_rad"] = _segment_rmse_rad(exact, measured, seg).ravel()
+    tables["segments"] = pd.DataFrame(seg_table)
     metrics["segments"] = len(seg)
     if measured is not None:
         metrics["rmse_thesis_rad"] = {
