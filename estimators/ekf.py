@@ -96,6 +96,10 @@ class EkfOptions:
     encoder_slip_std_radps : wheel-rate noise added to the quantisation noise.
     odom_twist_std : (m/s, rad/s) noise of an odometry twist measurement.
     gate_probability : chi-square probability of the NIS gate (per measurement).
+    gyro_gate_probability : the gyro's gate (None: gate_probability). Looser by default (6.1
+        sigma): when the drive wheels slip in a turn the encoders drag omega off before their
+        own gate trips, and a 3.9-sigma gyro gate then rejected the one sensor that was right
+        (43 good gyro samples on a loaded no-FF circle; docs/ESTIMATORS.md).
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
@@ -120,6 +124,7 @@ class EkfOptions:
     gyro_bias_initial_std_radps: float | None = None
     scale_initial_std: float = 0.05
     gate_probability: float = 0.9999
+    gyro_gate_probability: float | None = 1.0 - 1e-9
     use_odom_twist: str = "auto"
     right_joint: str | None = None
     left_joint: str | None = None
@@ -141,6 +146,11 @@ class EkfOptions:
             raise UsageError(
                 f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "
                 "use 1.0 to switch the NIS gate off."
+            )
+        if self.gyro_gate_probability is not None and not 0.0 < self.gyro_gate_probability <= 1.0:
+            raise UsageError(
+                f"EKF gyro_gate_probability must be in (0, 1] or none (got "
+                f"{self.gyro_gate_probability}); 1.0 switches the gyro's gate off."
             )
         if self.radius_scale not in ("off", "unobserved", "estimate"):
             raise UsageError(
@@ -499,6 +509,9 @@ def prepare(
     gate = [np.inf, np.inf]
     if options.gate_probability < 1.0:
         gate = [float(chi2_ppf(options.gate_probability, d)) for d in (1, 2)]
+    p_gyro = options.gyro_gate_probability
+    if p_gyro is not None:  # the 1-dof gate is the gyro's (the only 1-dof measurement)
+        gate[0] = float(chi2_ppf(p_gyro, 1)) if p_gyro < 1.0 else np.inf
     params = np.array(
         [
             radius if radius is not None else 1.0,
@@ -524,6 +537,7 @@ def prepare(
         "gyro_std_radps": gyro_std,
         "gyro_bias_psd_rad2ps3": bias_psd,
         "gate_probability": options.gate_probability,
+        "gyro_gate_probability": options.gyro_gate_probability,
         "radius_scale": radius_mode if idx_r >= 0 else "off",
         "states": [s.name.lower() for s in setup.states],
     }
@@ -654,10 +668,14 @@ def in_metres(x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> tuple[np.ndar
     v, k = x[:, State.V_MPS], x[:, ik]
     xo = x.copy()
     xo[:, State.V_MPS] = k * v
-    J = np.broadcast_to(np.eye(setup.n), P.shape).copy()
-    J[:, State.V_MPS, State.V_MPS] = k
-    J[:, State.V_MPS, ik] = v
-    return xo, np.einsum("nij,njk,nlk->nil", J, P, J)
+    # J P J^T with J the identity but row V = (.., k at V, .., v at ik, ..): only row and
+    # column V change (a general 3-operand einsum took 7 s per hour of log).
+    iv = int(State.V_MPS)
+    k3, v3 = k[:, None], v[:, None]
+    Po = P.copy()
+    Po[:, iv, :] = k3 * P[:, iv, :] + v3 * P[:, ik, :]
+    Po[:, :, iv] = k3 * Po[:, :, iv] + v3 * Po[:, :, ik]
+    return xo, Po
 
 
 # --- consistency against ground truth ----------------------------------------------------------
