@@ -13,6 +13,19 @@ import click
 from amr_tool.errors import UsageError
 
 ESTIMATORS = ("ekf", "com", "dissipative", "caster", "replay")
+# Tables with one row per log sample are Parquet only: as CSV they were 1.1 GB and 15 s of an
+# hour-long analyze (docs/PERFORMANCE.md). Summary tables (windows, segments, coefficients)
+# are written as CSV too.
+SAMPLE_TABLES = frozenset(
+    {
+        "ekf_filter",
+        "ekf_smoother",
+        "ekf_dead_reckoning",
+        "dissipative_samples",
+        "caster_angles",
+        "replay_torques",
+    }
+)
 
 
 def _progress(message: str) -> None:
@@ -216,10 +229,10 @@ def analyze(
     runs even when --only leaves it out), com, dissipative, caster, replay (the controller
     over the logged inputs against the logged torques, when the log holds its configuration).
     One whose topics the log lacks is skipped with a line naming the topic. Written:
-    metrics.json (metrics, resolved configuration, tool version, warnings), one Parquet and
-    one CSV per table
-    (<estimator>_<table>), and trajectories in TUM format
-    (timestamp x y z qx qy qz qw) for evo.
+    metrics.json (metrics, resolved configuration, tool version, warnings), one Parquet per
+    table (<estimator>_<table>) plus a CSV of each summary table (per-sample tables such as
+    ekf_filter, ekf_smoother, dissipative_samples and caster_angles are Parquet only: an hour's
+    CSV is gigabytes), and trajectories in TUM format (timestamp x y z qx qy qz qw) for evo.
 
     The topic map (--topics) is a TOML file with one table:
 
@@ -276,7 +289,8 @@ def analyze(
         t0 = time.perf_counter()
         for name, result in results.items():
             for table_name, df in result.tables.items():
-                directory.write_table(f"{name}_{table_name}", df)
+                stem = f"{name}_{table_name}"
+                directory.write_table(stem, df, csv=stem not in SAMPLE_TABLES)
         if ekf_result.skipped is None and "ekf" in results:
             from amr_tool.estimators.ekf import motion_frame
 

@@ -117,8 +117,11 @@ class OutputDirectory:
         text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default, allow_nan=True)
         return self.write_bytes(name, (text + "\n").encode("utf-8"))
 
-    def write_table(self, stem: str, df: pd.DataFrame) -> tuple[Path, Path]:
-        """Write `stem`.parquet and `stem`.csv (pyarrow's writers: pandas' CSV is ~20x slower)."""
+    def write_table(
+        self, stem: str, df: pd.DataFrame, *, csv: bool = True
+    ) -> tuple[Path, Path | None]:
+        """Write `stem`.parquet and, if `csv`, `stem`.csv (pyarrow's writers: pandas' CSV is
+        ~20x slower). Returns the paths (None for a CSV not written)."""
         import pyarrow as pa
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
@@ -127,10 +130,11 @@ class OutputDirectory:
         buf = pa.BufferOutputStream()
         pq.write_table(table, buf)
         parquet = self.write_bytes(f"{stem}.parquet", buf.getvalue().to_pybytes())
+        if not csv:
+            return parquet, None
         buf = pa.BufferOutputStream()
         pacsv.write_csv(table, buf)
-        csv = self.write_bytes(f"{stem}.csv", buf.getvalue().to_pybytes())
-        return parquet, csv
+        return parquet, self.write_bytes(f"{stem}.csv", buf.getvalue().to_pybytes())
 
     def write_tum(
         self, name: str, t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray

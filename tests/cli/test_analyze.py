@@ -40,8 +40,11 @@ def analysis(log_path: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
 
 def test_writes_metrics_tables_and_trajectories(analysis: tuple[Path, str]) -> None:
     out, _ = analysis
-    for name in ("metrics.json", "ekf_filter.parquet", "ekf_filter.csv", "ekf_smoother.parquet"):
+    for name in ("metrics.json", "ekf_filter.parquet", "ekf_smoother.parquet"):
         assert (out / name).is_file(), name
+    # Per-sample tables are Parquet only; summary tables have a CSV beside.
+    assert not (out / "ekf_filter.csv").exists()
+    assert (out / "caster_segments.csv").is_file()
     for name in ("ekf_filter.tum", "ekf_smoother.tum", "dead_reckoning.tum", "ground_truth.tum"):
         assert (out / name).is_file(), name
     assert not list(out.glob(".*"))  # no lock or temporary files left behind
@@ -56,10 +59,11 @@ def test_writes_metrics_tables_and_trajectories(analysis: tuple[Path, str]) -> N
     assert set(ekf["nis"]) == {"encoders", "gyro"}
     assert "warnings" in report and "skipped" in report
     # The CSV and the Parquet hold the same table.
-    pq = pd.read_parquet(out / "ekf_smoother.parquet")
-    csv = pd.read_csv(out / "ekf_smoother.csv")
-    np.testing.assert_allclose(csv["x_m"], pq["x_m"], rtol=1e-12)
-    assert pq["t_ns"].dtype == np.int64
+    pq = pd.read_parquet(out / "caster_segments.parquet")
+    csv = pd.read_csv(out / "caster_segments.csv")
+    np.testing.assert_allclose(csv["icr_m"], pq["icr_m"], rtol=1e-12)
+    assert pq["t_start_ns"].dtype == np.int64
+    assert pd.read_parquet(out / "ekf_smoother.parquet")["t_ns"].dtype == np.int64
 
 
 def test_tum_files_read_by_evo(analysis: tuple[Path, str]) -> None:
