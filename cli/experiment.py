@@ -48,7 +48,15 @@ def experiment() -> None:
     help="Pose in the loop (repeatable): the simulator's true pose (as the thesis) and/or an "
     "online encoder + gyro EKF (the real-world case).",
 )
-def thesis(output_dir: Path, duration_s: float | None, seed: int, poses: tuple[str, ...]) -> None:
+@click.option(
+    "--gains",
+    default=None,
+    metavar="K=V,...",
+    help="Controller settings other than Table 5.2's for all runs, e.g. k5=0 (no switching).",
+)
+def thesis(
+    output_dir: Path, duration_s: float | None, seed: int, poses: tuple[str, ...], gains: str | None
+) -> None:
     """Section 5.2: unloaded/loaded (20 kg at 400 mm ahead, 200 mm left) x FF/no-FF.
 
     Prints the tracking errors (RMSE and max of x, y, yaw in the world frame) and the growth
@@ -57,9 +65,14 @@ def thesis(output_dir: Path, duration_s: float | None, seed: int, poses: tuple[s
     and metrics.json.
     """
     from amr_tool.cli import experiment_lib as lib
+    from amr_tool.cli.replay import parse_gains
     from amr_tool.datasets.outputs import OutputDirectory
     from amr_tool.sim import experiments as ex
     from amr_tool.sim.scenarios import thesis_circle
+
+    overrides = parse_gains(gains)
+    if "force_feedback" in overrides:
+        raise UsageError("--gains force_feedback: the experiment runs both FF and no-FF.")
 
     if duration_s is not None and not duration_s > 0:
         raise UsageError(f"--duration must be positive seconds (got {duration_s}).")
@@ -76,11 +89,17 @@ def thesis(output_dir: Path, duration_s: float | None, seed: int, poses: tuple[s
     started = time.perf_counter()
     with OutputDirectory(output_dir) as directory:
         runs = ex.thesis_runs(
-            duration_s=duration, seed=seed, pose_sources=sources, progress=_progress
+            duration_s=duration,
+            seed=seed,
+            pose_sources=sources,
+            progress=_progress,
+            overrides=overrides,
         )
+        text = scen.description + (f"; controller overrides {overrides}" if overrides else "")
         metrics = lib.write_thesis_report(
-            directory, runs, duration_s=duration, seed=seed, scenario_text=scen.description
+            directory, runs, duration_s=duration, seed=seed, scenario_text=text
         )
+        metrics["overrides"] = overrides
         metrics["wall_s"] = time.perf_counter() - started
         directory.write_json("metrics.json", metrics)
     shown, growth = lib.thesis_tables(runs)

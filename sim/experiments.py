@@ -190,12 +190,14 @@ def thesis_runs(
     pose_sources: Mapping[str, PoseSourceFactory | None] | None = None,
     scenario: Scenario | None = None,
     progress: Callable[[str], None] | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> list[ThesisRun]:
     """The four runs (unloaded/loaded x FF/no-FF) for each pose source.
 
     pose_sources : name -> factory of an online estimator for a robot (None: the true pose).
         Default {"truth": None}.
     scenario : default `scenarios.thesis_circle()` (5 m at 2 m/s; see its notes).
+    overrides : `ControllerConfig` settings other than Table 5.2's (e.g. {"k5": 0.0}).
     """
     from amr_tool.sim.run import ClosedLoop
 
@@ -207,7 +209,9 @@ def thesis_runs(
             for ctrl in CONTROLLERS:
                 if progress is not None:
                     progress(f"{load} {ctrl} ({pose} pose), {duration:.1f} s")
-                config = ControllerConfig(force_feedback=ctrl == "ff")
+                config = ControllerConfig(
+                    **{**dict(overrides or {}), "force_feedback": ctrl == "ff"}
+                )
                 record = run_world(
                     scen,
                     robot,

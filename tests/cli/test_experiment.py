@@ -70,3 +70,9 @@ def test_caster_report_from_a_short_turn_matches_the_exact_model(tmp_path):
     assert summary["rmse_thesis_deg"] > 2 * summary["rmse_exact_deg"]
     for name in ("report.md", "casters.png", "casters_1a_turn_s0.rrd", "caster_scenarios.csv"):
         assert (tmp_path / "casters" / name).stat().st_size > 0
+
+
+def test_thesis_gains_cannot_pin_force_feedback():
+    with pytest.raises(SystemExit) as exc:
+        main(["experiment", "thesis", "--gains", "force_feedback=1", "-o", "unused"])
+    assert exc.value.code == 2
