@@ -273,6 +273,9 @@ def analyze(
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")
 
     with OutputDirectory(out, protect=[log]) as directory:
+        # metrics.json is written last and marks the outputs complete: drop an earlier run's,
+        # so a run killed midway leaves no complete-looking mix of old and new files.
+        directory.discard("metrics.json")
         _progress(f"reading {log} ...")
         t0 = time.perf_counter()
         wanted = [topic_map.actual(t) for t in canonical_topics()]

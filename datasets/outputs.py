@@ -98,6 +98,11 @@ class OutputDirectory:
                 raise UsageError(f"Output {target} is an input of this run; choose another -o DIR.")
         return target
 
+    def discard(self, name: str) -> None:
+        """Remove DIR/name if an earlier run left it (e.g. the file that marks outputs complete,
+        which must not vouch for this run's files until this run writes it)."""
+        self._target(name).unlink(missing_ok=True)
+
     def write_bytes(self, name: str, data: bytes) -> Path:
         """Write `data` to DIR/name atomically (temporary file + fsync + os.replace)."""
         target = self._target(name)

@@ -259,6 +259,7 @@ def run_world(
                     joints = world.joints()
                 if due["force"]:
                     mw = world.mount_wrenches()
+                    world.start_mount_window()  # the next reading: the mean until then
                     i = k // dec["force"]
                     measured_force = mw.force_n + force_noise[i]
                     # The description specifies force noise only; mount torques are logged true.
@@ -297,7 +298,15 @@ def run_world(
                         torque = world.applied_drive_torque_nm()
                     else:
                         torque = np.asarray(
-                            controller.step(t, pose, twist, measured_force.copy(), ref), dtype=float
+                            controller.step(
+                                t,
+                                pose,
+                                twist,
+                                measured_force.copy(),
+                                ref,
+                                mount_torque_nm=measured_torque.copy(),
+                            ),
+                            dtype=float,
                         )
                     out["ctrl_t"].append(t)
                     out["pos"].append(base.position_m)
@@ -847,7 +856,11 @@ class ClosedLoop:
         twist_v_w: np.ndarray,
         mount_force_n: np.ndarray,
         ref_row: np.ndarray,
+        mount_torque_nm: np.ndarray | None = None,
     ) -> np.ndarray:
+        """One step; the mount torques reach the controller only if its config asks for
+        them (`ControllerConfig.com_from_mount_torques`)."""
+        use_torques = getattr(self.config, "com_from_mount_torques", False)
         torques, self.state, diag = self._control.controller_step(
             t_s,
             (float(pose_xy_yaw[0]), float(pose_xy_yaw[1]), float(pose_xy_yaw[2])),
@@ -857,6 +870,7 @@ class ClosedLoop:
             self.state,
             self.config,
             self.params,
+            mount_torques_nm=mount_torque_nm if use_torques else None,
         )
         self.diagnostics.append(diag)
         return np.asarray(torques, dtype=np.float64)
@@ -868,6 +882,9 @@ class ControllerInputs:
 
     t_s (n,), pose_xy_yaw (n, 3), twist_v_w (n, 2), mount_force_n (n, 6, 3) in `Wheel` order,
     ref (n, 7) in `REFERENCE_COLUMNS` order, torque_nm (n, 2) the logged commands.
+    mount_torque_nm (n, 6, 3): the logged mount torques when the logged controller config
+    has `com_from_mount_torques` (pass them as `controller_step(..., mount_torques_nm=)`),
+    else None.
     """
 
     t_s: np.ndarray
@@ -876,6 +893,7 @@ class ControllerInputs:
     mount_force_n: np.ndarray
     ref: np.ndarray
     torque_nm: np.ndarray
+    mount_torque_nm: np.ndarray | None = None
 
 
 def controller_inputs(log: Any) -> ControllerInputs:
@@ -912,6 +930,16 @@ def controller_inputs(log: Any) -> ControllerInputs:
     table = reference_table(scen, int(steps[-1]), dt)
     js = log.topics[tp.JOINT_STATES]
     pick = np.searchsorted(js.stamp_ns, odom.stamp_ns)
+    config = json.loads(log.metadata[tp.META_CONTROLLER]["json"])
+    torques = None
+    if config.get("com_from_mount_torques", False):
+        torques = np.stack(
+            [
+                np.column_stack([log.topics[t].column(f"wrench.torque.{a}") for a in "xyz"])
+                for t in tp.MOUNT_WRENCHES
+            ],
+            axis=1,
+        )
     return ControllerInputs(
         t_s=t_s,
         pose_xy_yaw=pose,
@@ -919,4 +947,5 @@ def controller_inputs(log: Any) -> ControllerInputs:
         mount_force_n=forces,
         ref=table[steps],
         torque_nm=js.column("effort")[pick],
+        mount_torque_nm=torques,
     )

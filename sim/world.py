@@ -190,6 +190,17 @@ class _AssemblyMotion(NamedTuple):
     mount_m: np.ndarray
 
 
+@dataclass(slots=True)
+class _MountWindow:
+    """Sums over the physics steps of one mount-readout averaging window (map axes): the
+    contact forces (6, 3) and their moments about the mount points (6, 3)."""
+
+    start: _AssemblyMotion
+    force_sum: np.ndarray
+    moment_sum: np.ndarray
+    steps: int = 0
+
+
 def _quiet_client() -> bullet_client.BulletClient:
     """A DIRECT client, its C banner sent to /dev/null."""
     with _c_output_to_devnull():
@@ -261,6 +272,7 @@ class World:
             [c.getDynamicsInfo(self._body, j)[2] for j in self._assembly_links]
         )
         self._before_last_step: _AssemblyMotion | None = None
+        self._window: _MountWindow | None = None
         self._set_start()
 
     # --- construction ----------------------------------------------------------------------
@@ -366,11 +378,25 @@ class World:
             c.setJointMotorControlArray(
                 self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
             )
-            if i == n - 1:
-                self._before_last_step = self._assembly_motion()
-            c.stepSimulation()
+            self._physics_step(last=i == n - 1)
         self.steps += n
         self.t_s = self.steps * self.time_step_s
+
+    def _physics_step(self, *, last: bool) -> None:
+        """One stepSimulation, keeping what the mount readouts need: the assemblies' motion
+        before the last step of a `step` call, and the open averaging window's sums."""
+        if last:
+            self._before_last_step = self._assembly_motion()
+        window = self._window
+        if window is None:
+            self._client.stepSimulation()
+            return
+        mounts = self._mount_points_world()  # where the engine evaluates this step's contacts
+        self._client.stepSimulation()
+        force, moment = self._contact_force_and_moment()
+        window.force_sum += force
+        window.moment_sum += moment - np.cross(mounts, force)
+        window.steps += 1
 
     def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
         """Drive the wheels [right, left] with pybullet's implicit velocity servo, torque limited
@@ -385,9 +411,7 @@ class World:
             forces=[limit, limit],
         )
         for i in range(n):
-            if i == n - 1:
-                self._before_last_step = self._assembly_motion()
-            c.stepSimulation()
+            self._physics_step(last=i == n - 1)
         self.steps += n
         self.t_s = self.steps * self.time_step_s
 
@@ -414,6 +438,7 @@ class World:
         for _ in range(n):
             self._client.stepSimulation()
         self._before_last_step = None
+        self._window = None
         self.steps += n
         self.t_s = self.steps * self.time_step_s
 
@@ -467,19 +492,36 @@ class World:
         # H = R I R^T w about each link's CoM (inertia diagonal in the link's inertial frame)
         local_w = np.einsum("nji,nj->ni", rot, w)
         h = np.einsum("nij,nj->ni", rot, self._assembly_inertia * local_w)
-        base = self.base_state()
-        mounts = base.position_m + self._mount_pos_m @ base.map_from_base.T
         return _AssemblyMotion(
-            com_m=com, momentum_nsec=self._assembly_mass[:, None] * v, spin_nms=h, mount_m=mounts
+            com_m=com,
+            momentum_nsec=self._assembly_mass[:, None] * v,
+            spin_nms=h,
+            mount_m=self._mount_points_world(),
+        )
+
+    def _mount_points_world(self) -> np.ndarray:
+        """Mount points (6, 3) in map, now."""
+        base = self.base_state()
+        return base.position_m + self._mount_pos_m @ base.map_from_base.T
+
+    def start_mount_window(self) -> None:
+        """Average the next `mount_wrenches` over the physics steps from now on (a force
+        sensor's anti-aliasing: the solver's contact forces vary by about 10 % from one 1 ms
+        step to the next, which 100 Hz point samples would alias into the readings)."""
+        self._window = _MountWindow(
+            start=self._assembly_motion(),
+            force_sum=np.zeros((6, 3)),
+            moment_sum=np.zeros((6, 3)),
         )
 
     def mount_wrenches(self) -> MountWrenches:
         """What each wheel assembly applies to the chassis at its mount point, base_link axes.
 
-        Newton-Euler of each assembly (drive wheel; caster fork + wheel) over the last physics
-        step: the floor's contact forces and the assemblies' weight, less the rate of change
-        of their momentum and angular momentum (finite differences over that step, which is
-        what the engine integrated; exact to the solver's precision). pybullet's own joint
+        Newton-Euler of each assembly (drive wheel; caster fork + wheel): the floor's contact
+        forces and the assemblies' weight, less the rate of change of their momentum and
+        angular momentum, by finite differences of what the engine integrated (exact to the
+        solver's precision). Over the last physics step, or, after `start_mount_window`, the
+        mean over every step since (which closes the window). pybullet's own joint
         force/torque sensors are not used: their second ("constraint") articulated-body pass
         adds every link's velocity-product terms (m w x v, Coriolis) and damping a second
         time, so a spinning wheel's reading is off by about 0.87 m w x v (straight at 2 m/s
@@ -487,18 +529,30 @@ class World:
         first step the assemblies are taken as unaccelerated.
         """
         now = self._assembly_motion()
-        before = self._before_last_step or now
-        dt = self.time_step_s
+        window, self._window = self._window, None
+        if window is not None and window.steps > 0:
+            before = window.start
+            duration = window.steps * self.time_step_s
+            contact_f = window.force_sum / window.steps
+            contact_torque = window.moment_sum / window.steps
+            # the arms change little over a window (a caster's swivel): their mean
+            arm = 0.5 * (before.com_m - before.mount_m[self._assembly_row]) + 0.5 * (
+                now.com_m - now.mount_m[self._assembly_row]
+            )
+        else:
+            before = self._before_last_step or now
+            duration = self.time_step_s
+            contact_f, moment = self._contact_force_and_moment()
+            # forces and moments at the start of the step, when the engine evaluated them
+            contact_torque = moment - np.cross(before.mount_m, contact_f)
+            arm = before.com_m - before.mount_m[self._assembly_row]
         gravity = np.array([0.0, 0.0, -GRAVITY_MPS2])
-        contact_f, contact_moment = self._contact_force_and_moment()
-        # Forces and moments at the start of the step, when the engine evaluated them.
         weight = self._assembly_mass[:, None] * gravity
-        inertial = (now.momentum_nsec - before.momentum_nsec) / dt
-        arm = before.com_m - before.mount_m[self._assembly_row]
-        inertial_moment = (now.spin_nms - before.spin_nms) / dt + np.cross(arm, inertial)
+        inertial = (now.momentum_nsec - before.momentum_nsec) / duration
+        inertial_moment = (now.spin_nms - before.spin_nms) / duration + np.cross(arm, inertial)
         force = contact_f.copy()
         np.add.at(force, self._assembly_row, weight - inertial)
-        torque = contact_moment - np.cross(before.mount_m, contact_f)
+        torque = contact_torque.copy()
         np.add.at(torque, self._assembly_row, np.cross(arm, weight) - inertial_moment)
         rot = self.base_state().map_from_base
         return MountWrenches(force_n=force @ rot, torque_nm=torque @ rot)

@@ -211,16 +211,6 @@ def sim_inputs(tmp_path_factory: pytest.TempPathFactory) -> AnalysisInputs:
 
 @pytest.mark.sim
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "pybullet's readouts do not balance: at a steady 0.5 m/s the six mount F_x sum to "
-        "+3.0 N on a chassis that does not accelerate. About 2 N of it is pybullet's default "
-        "link damping (linearDamping/angularDamping 0.04, not zeroed in sim/world.py), a drag "
-        "outside the mounts; with it zeroed the contacts balance but the mounts still sum to "
-        "+1.1 N and their F_z to 58 of 60 kg. Remove this mark when the readouts balance."
-    ),
-)
 def test_simulator_dissipation_balances_the_motor_effort(sim_inputs: AnalysisInputs) -> None:
     """Steady straight rolling: the chassis does not accelerate, so the motors' push sum(tau)/r
     is spent on the six wheels' losses, sum F_D. That ties both sign conventions (drive and
