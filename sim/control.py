@@ -26,8 +26,8 @@ forces (casters: all of it, moments about o' as eq. 4.12 does about the CoM; dri
 F_D = tau / r - F_h, eq. 4.15 corrected, with the previous step's torque, less the wheel's own
 inertial force, which the model already holds), low-pass filtered with time constant
 `dissipative_filter_s`: unfiltered, the estimate closes a one-step loop through the last
-torque and the compliant contacts, and with a 20 kg off-centre payload the pybullet robot went
-unstable (0.42 m RMSE on the default circle; 1.3 mm with the filter). No-FF: CoM at o',
+torque and the compliant contacts (with pybullet's joint-sensor readouts, since replaced,
+a 20 kg off-centre payload made the robot unstable without it). No-FF: CoM at o',
 Q_D = 0. Non-finite sensor readings fall back to the params' CoM and Q_D = 0 for that step.
 Torques are clipped to the motor limit.
 
@@ -67,6 +67,10 @@ class ControllerConfig:
     load the FF CoM estimate is not trusted and the model's CoM is used.
     dissipative_filter_s: time constant (s) of the first-order low-pass on the FF dissipative
     wrench (0: none).
+    com_from_mount_torques: the loop hands `controller_step` the measured mount torques too,
+    and the FF CoM balance uses them (a caster's load acts `caster_trail_m` behind its pivot,
+    which the forces alone cannot see). Logged with the config, so a replay knows to pass
+    them; False (and logs from before the key) is the forces-only balance.
     """
 
     k1: float = 0.008
@@ -82,6 +86,7 @@ class ControllerConfig:
     anti_windup: bool = True
     com_min_weight_n: float = 50.0
     dissipative_filter_s: float = 0.2
+    com_from_mount_torques: bool = False
     fuzzy_sets: FuzzySets = field(default_factory=FuzzySets)
     _k5_table: FuzzyTable | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -205,6 +210,8 @@ def controller_step(
     state: ControllerState,
     config: ControllerConfig,
     params: ModelParams,
+    *,
+    mount_torques_nm: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ControllerState, ControllerDiagnostics]:
     """One control step.
 
@@ -218,6 +225,10 @@ def controller_step(
         force feedback; may be None without it.
     ref : the reference at t_s.
     state, config, params : controller state, configuration and model parameters.
+    mount_torques_nm : None, or (6, 3) the torques each wheel assembly applies to the chassis
+        about its mount point (base_link axes, `Wheel` order): with force feedback the CoM
+        then comes from the full moment balance (the drive mounts' torque holds the motors'
+        reaction, so the previous torques are not added). None: forces only.
 
     Returns
     -------
@@ -281,13 +292,29 @@ def controller_step(
         )
         mounts = params.mount_xy_m
         weight = 0.0
-        moment_x = tau1_prev + tau2_prev  # motors' reaction on the chassis, -tau about +y
         moment_y = 0.0
-        for j in range(6):
-            fz = forces[j][2]
-            weight += fz
-            moment_x += mounts[j][0] * fz
-            moment_y += mounts[j][1] * fz
+        if mount_torques_nm is None:
+            moment_x = tau1_prev + tau2_prev  # motors' reaction on the chassis, -tau about +y
+            for j in range(6):
+                fz = forces[j][2]
+                weight += fz
+                moment_x += mounts[j][0] * fz
+                moment_y += mounts[j][1] * fz
+        else:
+            # The carried weight W at (b, a) balances sum(p_j x F_j + T_j) about o' (mounts
+            # at z = 0): b W = sum(x F_z - T_y), a W = sum(y F_z + T_x). A trailing caster's
+            # T_y = e F_z moves its load to the contact point, e behind the pivot.
+            torques = (
+                mount_torques_nm.tolist()
+                if isinstance(mount_torques_nm, np.ndarray)
+                else mount_torques_nm
+            )
+            moment_x = 0.0
+            for j in range(6):
+                fz = forces[j][2]
+                weight += fz
+                moment_x += mounts[j][0] * fz - torques[j][1]
+                moment_y += mounts[j][1] * fz + torques[j][0]
         if weight > config.com_min_weight_n:
             b, a = moment_x / weight, moment_y / weight
         else:
