@@ -27,6 +27,16 @@ SAMPLE_TABLES = frozenset(
     }
 )
 
+# Covariance arrays no estimator reads: left out by the reader (an hour's Odometry and Imu
+# covariances are 0.7 GB of memory).
+UNREAD_FIELDS = (
+    "pose.covariance",
+    "twist.covariance",
+    "orientation_covariance",
+    "angular_velocity_covariance",
+    "linear_acceleration_covariance",
+)
+
 
 def _progress(message: str) -> None:
     click.echo(f"analyze: {message}", err=True)
@@ -279,7 +289,7 @@ def analyze(
         _progress(f"reading {log} ...")
         t0 = time.perf_counter()
         wanted = [topic_map.actual(t) for t in canonical_topics()]
-        data = read_log(log, wanted)
+        data = read_log(log, wanted, skip_fields=UNREAD_FIELDS)
         read_s = time.perf_counter() - t0
         inputs = inputs_from_log(data, robot, topic_map)
         _progress(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")

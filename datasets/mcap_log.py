@@ -284,17 +284,31 @@ def _probe(msgtype: str, payload: bytes) -> _Layout | None:
     return layout if layout.size <= n < layout.size + 8 else None
 
 
-def _decode_rows(layout: _Layout, rows: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Stamps (int64 ns) and float64 columns of (N, >= size) payload rows of one layout."""
+def _decode_rows(
+    layout: _Layout, rows: np.ndarray, skip: frozenset[str] = frozenset()
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Stamps (int64 ns) and float64 columns of (N, >= size) payload rows of one layout.
+
+    skip : column names left out (not copied: an Odometry's two covariances are 72 of its 85
+        floats).
+    """
     n = len(rows)
     stamp = np.ascontiguousarray(rows[:, 4:12])
     sec = stamp[:, :4].copy().view("<i4")[:, 0].astype(np.int64)
     nsec = stamp[:, 4:].copy().view("<u4")[:, 0].astype(np.int64)
+    columns: dict[str, np.ndarray] = {}
+    if skip:
+        for c in layout.columns:
+            if c.name in skip:
+                continue
+            block = np.ascontiguousarray(rows[:, c.offset : c.offset + 8 * c.width])
+            values = block.view("<f8").reshape(n, c.width)
+            columns[c.name] = values if c.is_array else values[:, 0]
+        return sec * _NS + nsec, columns
     blocks = [
         (off, np.ascontiguousarray(rows[:, off : off + 8 * count]).view("<f8").reshape(n, count))
         for off, count in layout.runs
     ]
-    columns: dict[str, np.ndarray] = {}
     for c in layout.columns:
         if c.width == 0:
             columns[c.name] = np.zeros((n, 0))
@@ -1366,9 +1380,11 @@ class _Gatherer:
         wanted: set[str] | None,
         start_ns: int | None,
         end_ns: int | None,
+        skip: frozenset[str] = frozenset(),
     ) -> None:
         self.state = state
         self.wanted = wanted
+        self.skip = skip
         self.start_ns = start_ns
         self.end_ns = end_ns
         self.parts: dict[str, list[_Decoded]] = defaultdict(list)
@@ -1436,7 +1452,7 @@ class _Gatherer:
             info = state.channels[cid]
             todo = None
             if info.msgtype in _SPECS:
-                parts, todo = _decode_fast(info.msgtype, rows, times)
+                parts, todo = _decode_fast(info.msgtype, rows, times, self.skip)
                 self.parts[info.topic].extend(parts)
                 if len(todo) == 0:
                     continue
@@ -1462,7 +1478,7 @@ _MAX_LAYOUTS = 32  # distinct layouts tried per group before falling back to per
 
 
 def _decode_fast(
-    msgtype: str, rows: np.ndarray, times: np.ndarray
+    msgtype: str, rows: np.ndarray, times: np.ndarray, skip: frozenset[str] = frozenset()
 ) -> tuple[list[_Decoded], np.ndarray]:
     """Vectorised decode; returns decoded parts and the indices of rows left undecoded."""
     parts: list[_Decoded] = []
@@ -1479,7 +1495,7 @@ def _decode_fast(
         match = (sub[:, layout.const_idx] == expected).all(axis=1)
         all_match = bool(match.all())
         idx = todo if all_match else todo[match]
-        stamp, columns = _decode_rows(layout, sub if all_match else sub[match])
+        stamp, columns = _decode_rows(layout, sub if all_match else sub[match], skip)
         parts.append(
             _Decoded(
                 log_time_ns=times[idx],
@@ -1581,9 +1597,21 @@ def _decode_generic(
     ]
 
 
-def _assemble(topic: str, msgtype: str, parts: list[_Decoded], state: _FileState) -> TopicData:
-    """Concatenate decoded parts of one topic in log-time order; mismatched shapes are dropped."""
+def _assemble(
+    topic: str,
+    msgtype: str,
+    parts: list[_Decoded],
+    state: _FileState,
+    skip: frozenset[str] = frozenset(),
+) -> TopicData:
+    """Concatenate decoded parts of one topic in log-time order; mismatched shapes are dropped.
+
+    Columns named in `skip` are left out (the generic decoder's parts still carry them).
+    """
     parts = [p for p in parts if len(p.log_time_ns)]
+    if skip:
+        for p in parts:
+            p.columns = {k: v for k, v in p.columns.items() if k not in skip}
     if not parts:
         empty = np.zeros(0, dtype=np.int64)
         return TopicData(topic=topic, msgtype=msgtype, log_time_ns=empty, stamp_ns=empty)
@@ -1647,18 +1675,22 @@ def read_log(
     *,
     start_ns: int | None = None,
     end_ns: int | None = None,
+    skip_fields: Iterable[str] = (),
 ) -> Log:
     """Read a ROS 2 MCAP log into columns.
 
     topics : the topics to decode (None: all); topics the file lacks are simply absent.
     start_ns, end_ns : keep messages with start_ns <= log time < end_ns.
+    skip_fields : field paths to leave out of every topic's columns (e.g. covariance arrays
+        the caller never reads: they are most of an Odometry's memory).
     Damage (no footer, bad chunks, undecodable messages) is in `Log.warnings`, with
     `Log.damaged` set; a file that is not a usable MCAP raises `LogReadError`.
     """
     path = Path(path)
     state = _FileState(path=str(path))
     wanted = None if topics is None else set(topics)
-    gather = _Gatherer(state, wanted, start_ns, end_ns)
+    skip = frozenset(skip_fields)
+    gather = _Gatherer(state, wanted, start_ns, end_ns, skip)
     _walk(path, state, gather)
     _check_usable(state)
 
@@ -1677,7 +1709,9 @@ def read_log(
         for c in state.channels.values()
         if c.usable and (wanted is None or c.topic in wanted)
     }
-    data = {t: _assemble(t, msgtypes[t], by_topic.pop(t, []), state) for t in sorted(selected)}
+    data = {
+        t: _assemble(t, msgtypes[t], by_topic.pop(t, []), state, skip) for t in sorted(selected)
+    }
     return Log(
         path=str(path),
         topics=data,

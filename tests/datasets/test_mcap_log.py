@@ -255,6 +255,19 @@ def test_fast_decoder_equals_mcap_ros2_decoder(tmp_path: Path) -> None:
         _assert_equal_decoded(td, reference[topic], td.msgtype)
 
 
+def test_skip_fields_leaves_them_out_and_decodes_the_rest_like_mcap_ros2(tmp_path: Path) -> None:
+    path = tmp_path / "all.mcap"
+    _write_every_type(path, np.random.default_rng(5))
+    skip = ("pose.covariance", "twist.covariance", "angular_velocity_covariance", "point.y")
+    log = read_log(path, skip_fields=skip)
+    full = read_log(path)
+    reference = _decoded(path)
+    for topic, td in log.topics.items():
+        assert not set(skip) & set(td.columns)
+        assert set(td.columns) == set(full.topics[topic].columns) - set(skip)
+        _assert_equal_decoded(td, reference[topic], td.msgtype)
+
+
 def test_fast_decoder_on_many_messages_with_mixed_layouts(tmp_path: Path) -> None:
     """One topic whose frame_id changes length: every layout is found, order kept."""
     path = tmp_path / "mixed.mcap"
