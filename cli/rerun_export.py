@@ -246,8 +246,7 @@ def _add_ekf(
     trajectories: dict[str, pd.DataFrame],
     series: dict[str, pd.DataFrame],
 ) -> None:
-    from scipy.stats import chi2
-
+    from amr_tool.estimators.consistency import chi2_ppf
     from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor
 
     names = {"filter": "ekf", "smoother": "smoother", "dead_reckoning": "dead_reckoning"}
@@ -272,8 +271,8 @@ def _add_ekf(
                 {
                     "t_ns": rows["t_ns"].to_numpy(np.int64),
                     "nis": rows["nis"].to_numpy(float),
-                    "nis_lower": np.full(len(rows), chi2.ppf(lo_p, dof)),
-                    "nis_upper": np.full(len(rows), chi2.ppf(hi_p, dof)),
+                    "nis_lower": np.full(len(rows), chi2_ppf(lo_p, dof)),
+                    "nis_upper": np.full(len(rows), chi2_ppf(hi_p, dof)),
                 }
             )
     if "nees" in filt.columns:
@@ -282,8 +281,8 @@ def _add_ekf(
             {
                 "t_ns": filt["t_ns"].to_numpy(np.int64),
                 "nees": filt["nees"].to_numpy(float),
-                "nees_lower": np.full(len(filt), chi2.ppf(lo_p, dof)),
-                "nees_upper": np.full(len(filt), chi2.ppf(hi_p, dof)),
+                "nees_lower": np.full(len(filt), chi2_ppf(lo_p, dof)),
+                "nees_upper": np.full(len(filt), chi2_ppf(hi_p, dof)),
             }
         )
 

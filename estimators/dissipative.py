@@ -162,7 +162,8 @@ def speed_fit(
 
 def coefficient_interval(values: np.ndarray, confidence: float) -> tuple[float, float, float]:
     """(mean, low, high): Student-t interval of the mean of per-window values."""
-    from scipy import stats
+    # scipy.stats.t.ppf's own routine, without importing scipy.stats (1 to 4 s).
+    from scipy.special import stdtrit
 
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
@@ -171,7 +172,7 @@ def coefficient_interval(values: np.ndarray, confidence: float) -> tuple[float, 
     mean = float(v.mean())
     if v.size < 2:
         return mean, float("nan"), float("nan")
-    half = float(stats.t.ppf(0.5 + confidence / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+    half = float(stdtrit(v.size - 1, 0.5 + confidence / 2) * v.std(ddof=1) / np.sqrt(v.size))
     return mean, mean - half, mean + half
 
 
