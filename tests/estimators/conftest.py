@@ -47,12 +47,14 @@ def make_run(
     encoder_std_radps: float = 0.05,
     gyro_std_radps: float = 0.003,
     track_error: float = 1.0,
+    radius_error: float = 1.0,
     truth_every: int = 1,
 ) -> SyntheticRun:
-    """`track_error` scales the true half track (the EKF is told the nominal one)."""
+    """`track_error`, `radius_error` scale the true half track and rolling radius (the EKF is
+    told the nominal ones)."""
     rng = np.random.default_rng(seed)
     robot = thesis_robot()
-    r = robot.geometry.drive_wheel_radius_m
+    r = robot.geometry.drive_wheel_radius_m * radius_error
     c = robot.geometry.half_track_m * track_error
     dt = 1e-3
     n = int(duration_s / dt) + 1

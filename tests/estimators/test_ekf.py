@@ -281,3 +281,86 @@ def test_encoder_mode_on_turtlebot3_beats_wheel_odometry() -> None:
         dead_reckoning = traj["dead_reckoning"]["ate"]["origin"]["rmse_m"]
     assert ate[0.02] < 0.9 * dead_reckoning
     assert ate[1.0] < 0.5 * dead_reckoning, (ate, dead_reckoning)
+
+
+def test_speed_in_metres_is_the_first_order_transform_of_the_state() -> None:
+    """in_metres against J P J^T written out with numpy (v_true = k v)."""
+    rng = np.random.default_rng(3)
+    setup = ekf.prepare(
+        robot=None,
+        joint_states=None,
+        imu=None,
+        wheel_odom=_odom_stub(),
+        options=EkfOptions(use_odom_twist="always"),
+    ).setup
+    n = 8
+    setup = dataclasses.replace(
+        setup,
+        x0=np.zeros(n),
+        P0=np.eye(n),
+        idx_radius=6,
+        idx_track=7,
+        params=np.concatenate([setup.params[:8], [1.0, 1e-5]]),
+    )
+    x = rng.normal(size=(4, n))
+    A = rng.normal(size=(4, n, n))
+    P = A @ A.transpose(0, 2, 1)
+    xo, Po = ekf.in_metres(x, P, setup)
+    for i in range(4):
+        J = np.eye(n)
+        J[State.V_MPS, State.V_MPS] = x[i, 6]
+        J[State.V_MPS, 6] = x[i, State.V_MPS]
+        np.testing.assert_allclose(Po[i], J @ P[i] @ J.T, rtol=1e-12, atol=1e-12)
+        assert xo[i, State.V_MPS] == x[i, 6] * x[i, State.V_MPS]
+
+
+def _odom_stub():
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.logdata import TopicData
+
+    t = np.array([0, 10_000_000], dtype=np.int64)
+    z = np.zeros(2)
+    return TopicData(
+        topic=topics.WHEEL_ODOM,
+        msgtype=topics.ODOM_TYPE,
+        log_time_ns=t,
+        stamp_ns=t,
+        columns={"twist.twist.linear.x": z, "twist.twist.angular.z": z},
+    )
+
+
+def test_unobserved_radius_scale_makes_the_pose_covariance_honest(make_run) -> None:
+    """True rolling radius 2 % larger than the description's: encoders + gyro cannot see it.
+    Without the radius scale the filter claims millimetres and is off by 2 % of the distance;
+    with it unobserved (default) the error is inside the covariance, the scale never moves and
+    no measurement correlates with it."""
+    run = _fine_encoders(make_run(31, 30.0, radius_error=1.02, accel_psd=5e-4))
+    assert run.inputs.true_odom is not None
+    end = {}
+    for mode in ("off", "unobserved"):
+        # The track scale takes the 2 % the wheels' yaw is off (ratio track / radius).
+        options = _matched_options(
+            run, radius_scale=mode, estimate_track_scale=True, radius_scale_initial_std=0.03
+        )
+        prep = _prepare(run, options)
+        f = ekf.run_compiled(prep.events, prep.setup)
+        x, P = ekf.in_metres(f.x, f.P, prep.setup)
+        truth = ekf.truth_on(f.t_ns, run.inputs.true_odom)
+        end[mode] = ekf.nees(x[-1:], P[-1:], truth[-1:], (State.X_M, State.Y_M))[0]
+        if mode == "unobserved":
+            ik = prep.setup.idx_radius
+            assert (f.x[:, ik] == 1.0).all()
+            others = [
+                int(State.V_MPS),
+                int(State.OMEGA_RADPS),
+                int(State.GYRO_BIAS_RADPS),
+                prep.setup.idx_track,
+            ]
+            assert (f.P[:, ik][:, others] == 0.0).all()
+            # the speed over ground is 2 % above the encoders' nominal-radius speed: inside
+            # the reported std (0.03 of v), and the raw state is off by those 2 %
+            v_err = x[:, State.V_MPS] - truth[:, 3]
+            late = f.t_ns > f.t_ns[0] + 5e9
+            assert np.all(np.abs(v_err[late]) < 3.0 * np.sqrt(P[late, State.V_MPS, 3]))
+    assert end["off"] > 100.0, end
+    assert end["unobserved"] < chi2.ppf(0.99, 2), end
