@@ -120,7 +120,12 @@ def test_regeneration_reproduces_decoded_messages(tmp_path: Path) -> None:
     name = min(RUNS, key=lambda n: (RUNS[n].duration_s, n))
     new = tmp_path / f"{name}.mcap"
     simulate_run(RUNS[name], new)
-    assert decoded_differences(log_path(name), new) == []
+    differences = decoded_differences(log_path(name), new)
+    assert differences == [], (
+        "the simulator no longer reproduces the stored reference log; if the change is "
+        "intended, run `make reference`, review its diff and commit the new logs:\n"
+        + "\n".join(differences[:20])
+    )
     # and the comparison is not vacuous: the logs hold data
     log = read_log(new, [topics.IMU])
     assert len(log.topics[topics.IMU]) == round(RUNS[name].duration_s * 200)
