@@ -844,10 +844,13 @@ def run(
         comps: tuple[State, ...] = (State.X_M, State.Y_M, State.YAW_RAD)
         if np.isfinite(truth[:, 3]).any():
             comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
+        nees_f, nees_s = nees(fx, fP, truth, comps), nees(sx, sP, truth, comps)
+        # per step, for the viewer's NEES panel (cli/rerun_export.py reads these columns)
+        filt["nees"], smooth["nees"] = nees_f, nees_s
         m["nees"] = {
             "components": [c.name.lower() for c in comps],
-            "filter": chi_square_stat(nees(fx, fP, truth, comps), len(comps)).to_dict(),
-            "smoother": chi_square_stat(nees(sx, sP, truth, comps), len(comps)).to_dict(),
+            "filter": chi_square_stat(nees_f, len(comps)).to_dict(),
+            "smoother": chi_square_stat(nees_s, len(comps)).to_dict(),
         }
         m["trajectory"] = metrics.compare_trajectories(
             {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr},
