@@ -656,24 +656,27 @@ def rts_smooth(run: FilterRun, setup: FilterSetup) -> SmootherRun:
     return SmootherRun(t_ns=run.t_ns, x=x, P=P)
 
 
-def in_metres(x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> tuple[np.ndarray, np.ndarray]:
+def in_metres(
+    x: np.ndarray, P: np.ndarray, setup: FilterSetup, *, overwrite: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """States (N, n) and covariances (N, n, n) with V_MPS the speed over ground, k v.
 
     Only changes anything with an unobserved radius scale k (`FilterSetup.travel_scale_idx`),
     whose state v is the nominal-radius encoder speed: first order, var(k v) adds v^2 var(k).
+    overwrite : convert x and P in place (an hour's P is 0.4 GB) instead of copies.
     """
     ik = setup.travel_scale_idx
     if ik < 0:
         return x, P
-    v, k = x[:, State.V_MPS], x[:, ik]
-    xo = x.copy()
+    v, k = x[:, State.V_MPS].copy(), x[:, ik].copy()
+    xo = x if overwrite else x.copy()
     xo[:, State.V_MPS] = k * v
     # J P J^T with J the identity but row V = (.., k at V, .., v at ik, ..): only row and
     # column V change (a general 3-operand einsum took 7 s per hour of log).
     iv = int(State.V_MPS)
     k3, v3 = k[:, None], v[:, None]
-    Po = P.copy()
-    Po[:, iv, :] = k3 * P[:, iv, :] + v3 * P[:, ik, :]
+    Po = P if overwrite else P.copy()
+    Po[:, iv, :] = k3 * Po[:, iv, :] + v3 * Po[:, ik, :]
     Po[:, :, iv] = k3 * Po[:, :, iv] + v3 * Po[:, :, ik]
     return xo, Po
 
@@ -800,9 +803,10 @@ def run(
     )
     frun = (run_compiled if compiled else run_reference)(prep.events, prep.setup)
     srun = (rts_smooth if compiled else rts_smooth_reference)(frun, prep.setup)
-    # Tables, NEES and the motion handed on carry the speed over ground.
-    fx, fP = in_metres(frun.x, frun.P, prep.setup)
-    sx, sP = in_metres(srun.x, srun.P, prep.setup)
+    # Tables, NEES and the motion handed on carry the speed over ground (in place: the
+    # runs' own x and P are not used after this).
+    fx, fP = in_metres(frun.x, frun.P, prep.setup, overwrite=True)
+    sx, sP = in_metres(srun.x, srun.P, prep.setup, overwrite=True)
     filt = to_frame(frun.t_ns, fx, fP, prep.setup)
     filt["kind"] = frun.kind
     filt["nis"] = frun.nis
