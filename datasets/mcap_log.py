@@ -14,6 +14,7 @@ Damage is reported in `Log.warnings` and `Log.damaged`; unusable files raise `Lo
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import io
 import mmap
@@ -1544,8 +1545,9 @@ def _decode_generic(
 ) -> list[_Decoded]:
     """Per-message decoding through mcap_ros2; numeric fields become columns by path."""
     try:
-        decoder = generate_dynamic(info.msgtype, info.schema_text)[info.msgtype]
-    except _DECODE_ERRORS as exc:
+        with contextlib.redirect_stderr(io.StringIO()):  # its parser prints each bad line
+            decoder = generate_dynamic(info.msgtype, info.schema_text)[info.msgtype]
+    except Exception as exc:  # the vendored parser raises many kinds on a damaged schema
         state.warnings.append(
             f"topic {info.topic}: schema {info.msgtype} cannot be parsed ({exc}); skipped"
         )
@@ -1754,10 +1756,11 @@ def summarize_times(topic: str, msgtype: str, log_time_ns: np.ndarray) -> TopicS
             max_gap_s=0.0,
             gaps_over_5x_period=0,
         )
-    span = float(t[-1] - t[0]) * 1e-9
+    span = (int(t[-1]) - int(t[0])) * 1e-9  # Python ints: a damaged time cannot overflow
     rate = (n - 1) / span if span > 0 else 0.0
     if n > 1:
-        dt = np.diff(t).astype(np.float64) * 1e-9
+        # Differences of sorted times taken modulo 2**64 are exact and never overflow.
+        dt = np.diff(t.view(np.uint64)).astype(np.float64) * 1e-9
         period = float(np.median(dt))
         max_gap = float(dt.max())
         gaps = int(np.count_nonzero(dt > 5 * period)) if period > 0 else 0
