@@ -603,9 +603,7 @@ def _odom_columns(
         cols[f"twist.twist.angular.{a}"] = angular[:, i]
     for i, a in enumerate("xyzw"):
         cols[f"pose.pose.orientation.{a}"] = quat[:, i]
-    # Explicit zeros: the bulk writer cannot broadcast a scalar default into an array field.
-    cols["pose.covariance"] = cols["twist.covariance"] = np.zeros((position.shape[0], 36))
-    return cols
+    return cols  # covariances: the writer's default, zeros
 
 
 def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarray]:
@@ -705,8 +703,6 @@ def _write_block(log: Any, r: SimRecord) -> int:
         {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
     )
     n_i = r.imu_t_s.shape[0]
-    imu_cols["angular_velocity_covariance"] = np.zeros((n_i, 9))
-    imu_cols["linear_acceleration_covariance"] = np.zeros((n_i, 9))
     log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
     count += r.enc_t_s.shape[0] + n_i
 
