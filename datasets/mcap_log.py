@@ -1637,6 +1637,7 @@ def _assemble(
         order = np.argsort(log_t, kind="stable")
         log_t, stamp = log_t[order], stamp[order]
         columns = {k: v[order] for k, v in columns.items()}
+    log_t, stamp, columns = _drop_duplicates(topic, log_t, stamp, columns, state)
     return TopicData(
         topic=topic,
         msgtype=msgtype,
@@ -1647,6 +1648,36 @@ def _assemble(
         columns=columns,
         names=first.names,
     )
+
+
+def _drop_duplicates(
+    topic: str,
+    log_t: np.ndarray,
+    stamp: np.ndarray,
+    columns: dict[str, np.ndarray],
+    state: _FileState,
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Drop messages equal to the one before (log time, stamp and every value), counted.
+
+    A re-sent or twice-merged message would otherwise count twice in a filter's update.
+    """
+    if len(log_t) < 2:
+        return log_t, stamp, columns
+    same = (log_t[1:] == log_t[:-1]) & (stamp[1:] == stamp[:-1])
+    if not same.any():
+        return log_t, stamp, columns
+    for v in columns.values():
+        equal = v[1:] == v[:-1]
+        same &= equal.reshape(len(equal), -1).all(axis=1)
+    count = int(np.count_nonzero(same))
+    if not count:
+        return log_t, stamp, columns
+    keep = np.r_[True, ~same]
+    state.warnings.append(
+        f"topic {topic}: {count} duplicated messages (the same time and values as the one "
+        "before) dropped"
+    )
+    return log_t[keep], stamp[keep], {k: v[keep] for k, v in columns.items()}
 
 
 def _check_usable(state: _FileState) -> None:
@@ -1662,6 +1693,19 @@ def _check_usable(state: _FileState) -> None:
 
 
 def _finish_warnings(state: _FileState) -> None:
+    version = state.metadata.get(topics.META_RUN, {}).get("log_format_version")
+    if version is not None:
+        if not version.strip().isdigit():
+            state.warnings.append(
+                f"its run metadata gives log_format_version {version!r}, not a whole number; "
+                f"read as version {topics.LOG_FORMAT_VERSION}"
+            )
+        elif int(version) > topics.LOG_FORMAT_VERSION:
+            state.warnings.append(
+                f"it was written in log format version {int(version)}, newer than this "
+                f"amr-tool reads ({topics.LOG_FORMAT_VERSION}): what it does not know is "
+                "skipped; upgrade amr-tool to read all of it"
+            )
     if state.unknown_channel_messages:
         state.damage(
             f"{state.unknown_channel_messages} messages refer to undefined channels; skipped"

@@ -21,10 +21,12 @@ pseudo-inverse of K_c: the commanded and measured twists are those of o', for wh
 exact and square; the CoM enters through I, h and Q_D (docs/MODEL.md).
 
 Force feedback (FF): the CoM from the six vertical mount loads (static moment balance,
-including the motors' reaction torque) and the dissipative wrench from the horizontal mount
-forces (casters: all of it, moments about o' as eq. 4.12 does about the CoM; drive wheels:
-F_D = tau / r - F_h, eq. 4.15 corrected, with the previous step's torque, less the wheel's own
-inertial force, which the model already holds), low-pass filtered with time constant
+including the motors' reaction torque; with `com_from_mount_torques`, the full balance with
+the measured mount torques, which places each caster's load at its contact point) and the
+dissipative wrench from the horizontal mount forces (casters: all of it, moments about o'
+as eq. 4.12 does about the CoM; drive wheels: F_D = tau / r - F_h, eq. 4.15 corrected, with
+the previous step's torque, less the wheel's own inertial force, which the model already
+holds), low-pass filtered with time constant
 `dissipative_filter_s`: unfiltered, the estimate closes a one-step loop through the last
 torque and the compliant contacts (with pybullet's joint-sensor readouts, since replaced,
 a 20 kg off-centre payload made the robot unstable without it). No-FF: CoM at o',

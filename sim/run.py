@@ -776,7 +776,7 @@ def simulate(
         urdf=robot_urdf(robot),
         time_step_s=world_config.time_step_s,
         pose_source="truth" if pose_source is None else pose_source.name,
-        **{name: np.zeros(0) for name in _ARRAY_FIELDS},
+        **_empty_arrays(),
         steps=0,
         wall_s=0.0,
     )
@@ -816,6 +816,10 @@ def simulate(
         tracking_rmse_m=record.tracking_rmse_m,
         distance_m=float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
     )
+
+
+def _empty_arrays() -> dict[str, Any]:
+    return {name: np.zeros(0) for name in _ARRAY_FIELDS}
 
 
 _ARRAY_FIELDS = tuple(
