@@ -6,7 +6,8 @@ never raises for a bad log: the row says what went wrong and the batch goes on.
 
 Resume: a per-log output directory is *complete* when its metrics.json exists and its
 ``batch.json`` (written after metrics.json) records the input's size, mtime and SHA-256, all
-equal to the input's now. Complete logs are skipped; their row is read back from batch.json.
+equal to the input's now, and the same tool version and analyze options. Complete logs are
+skipped; their row is read back from batch.json.
 """
 
 from __future__ import annotations
@@ -105,14 +106,26 @@ def fingerprint(path: Path) -> dict[str, Any]:
     return {"size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest.hexdigest()}
 
 
-def completed_row(log: Path, out_dir: Path) -> dict[str, Any] | None:
-    """The stored row if out_dir holds a complete analysis of this very log, else None."""
+def _run_key(options: AnalyzeOptions) -> dict[str, Any]:
+    """What else must match for stored outputs to count: the tool version and the options."""
+    from amr_tool import __version__
+
+    return {"tool_version": __version__, "analyze_options": options.argv()}
+
+
+def completed_row(
+    log: Path, out_dir: Path, options: AnalyzeOptions | None = None
+) -> dict[str, Any] | None:
+    """The stored row if out_dir holds a complete analysis of this very log (same size, mtime
+    and SHA-256), made by this tool version with the same options; else None."""
     record = out_dir / BATCH_NAME
     if not (out_dir / METRICS_NAME).is_file() or not record.is_file():
         return None
     try:
         stored = json.loads(record.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
+        return None
+    if stored.get("run") != _run_key(options or AnalyzeOptions()):
         return None
     st = log.stat()
     inp = stored.get("input", {})
@@ -230,7 +243,7 @@ def analyze_task(
     base: dict[str, Any] = {"log": log, "output_dir": out_dir, "worker_pid": os.getpid()}
     try:
         if resume:
-            row = completed_row(log_p, out_p)
+            row = completed_row(log_p, out_p, options)
             if row is not None:
                 return {**row, **base, "status": "skipped_complete", "wall_s": 0.0, "cpu_s": 0.0}
         fp = fingerprint(log_p)
@@ -246,7 +259,7 @@ def analyze_task(
         row["status"] = "damaged" if outcome.damaged else "ok"
         if outcome.damaged:
             row["error"] = outcome.damage
-        _write_json_atomic(out_p / BATCH_NAME, {"input": fp, "row": row})
+        _write_json_atomic(out_p / BATCH_NAME, {"input": fp, "run": _run_key(options), "row": row})
     except AmrToolError as exc:
         row = {"status": "error", "error": exc.message}
     except Exception as exc:  # a bug in one log's analysis must not stop the fleet
@@ -515,7 +528,7 @@ def simulate_task(
     base = {"run_id": run.run_id, **values}
     try:
         analysis = Path(out_dir) / f"{run.run_id}_analysis"
-        if not (resume and log.is_file() and completed_row(log, analysis) is not None):
+        if not (resume and log.is_file() and completed_row(log, analysis, options) is not None):
             robot, config, seed = sweep_robot_and_controller(sweep, run.values)
             scen = scenario(sweep.scenario)
             duration = sweep.duration_s if sweep.duration_s is not None else scen.duration_s

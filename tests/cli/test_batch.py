@@ -92,7 +92,9 @@ def test_batch_equals_serial_resumes_and_survives_a_bad_log(fleet: Path, tmp_pat
     assert list(again["status"]) == ["skipped_complete", "ok", "skipped_complete", "error"]
     assert "zz_bad.mcap" in again.loc[3, "error"]
     assert again.loc[0, "smoother_ate_se2_rmse_m"] == ate
-    assert completed_row(logs[1], out / "log1") is not None
+    assert completed_row(logs[1], out / "log1", OPTIONS) is not None
+    # Other analyze options (or another tool version) make the stored outputs incomplete.
+    assert completed_row(logs[1], out / "log1", AnalyzeOptions(only="ekf")) is None
 
 
 def test_completeness_needs_matching_input(fleet: Path, tmp_path: Path) -> None:
