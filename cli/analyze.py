@@ -38,6 +38,22 @@ UNREAD_FIELDS = (
 )
 
 
+def _gap_warnings(data: Any) -> list[str]:
+    """One line per read topic with gaps longer than five median periods (a sensor that
+    stopped, a clock jump): the estimators have no data from it there."""
+    from amr_tool.datasets.mcap_log import summarize_times
+
+    lines = []
+    for name, topic in sorted(data.topics.items()):
+        s = summarize_times(name, topic.msgtype, topic.log_time_ns)
+        if s.gaps_over_5x_period:
+            lines.append(
+                f"topic {name}: {s.gaps_over_5x_period} gap(s) longer than five periods, the "
+                f"longest {s.max_gap_s:.3f} s: no data from it there"
+            )
+    return lines
+
+
 def _progress(message: str) -> None:
     click.echo(f"analyze: {message}", err=True)
 
@@ -131,7 +147,11 @@ def _run_estimators(
         module = importlib.import_module(f"amr_tool.estimators.{name}")
         _progress(f"{name} ...")
         t0 = time.perf_counter()
-        results[name] = module.run(inputs, motion=motion)
+        if name == "dissipative" and "com" in results:
+            # com ignores the motion: its result is the one dissipative would compute
+            results[name] = module.run(inputs, motion=motion, com_result=results["com"])
+        else:
+            results[name] = module.run(inputs, motion=motion)
         timing[name] = time.perf_counter() - t0
     return results, timing, ekf_result
 
@@ -325,8 +345,9 @@ def analyze(
                 )
         timing["write_outputs"] = time.perf_counter() - t0
         warnings = {name: list(r.warnings) for name, r in results.items() if r.warnings}
-        if data.warnings:
-            warnings["log"] = list(data.warnings)
+        log_warnings = [*data.warnings, *_gap_warnings(data)]
+        if log_warnings:
+            warnings["log"] = log_warnings
         report = {
             "tool_version": __version__,
             "log": {"path": str(log), "damaged": data.damaged},

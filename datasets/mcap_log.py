@@ -1637,7 +1637,8 @@ def _assemble(
         order = np.argsort(log_t, kind="stable")
         log_t, stamp = log_t[order], stamp[order]
         columns = {k: v[order] for k, v in columns.items()}
-    log_t, stamp, columns = _drop_duplicates(topic, log_t, stamp, columns, state)
+    if msgtype in _SPECS:  # stamped types: the same header stamp, log time and values
+        log_t, stamp, columns = _drop_duplicates(topic, log_t, stamp, columns, state)
     return TopicData(
         topic=topic,
         msgtype=msgtype,
@@ -1659,7 +1660,9 @@ def _drop_duplicates(
 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Drop messages equal to the one before (log time, stamp and every value), counted.
 
-    A re-sent or twice-merged message would otherwise count twice in a filter's update.
+    A re-sent or twice-merged message would otherwise count twice in a filter's update. Only
+    for header-stamped types: a headerless message (a /cmd_vel Twist) repeated at the same
+    receive time is data as recorded, and rosbags counts it.
     """
     if len(log_t) < 2:
         return log_t, stamp, columns

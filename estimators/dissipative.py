@@ -201,8 +201,16 @@ def _configured(robot: Robot, wheel: Wheel, normal_n: float) -> tuple[float, flo
     return cc.rolling_resistance, cc.rolling_resistance + axle
 
 
-def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
-    """Dissipative forces per wheel, coefficients with t-intervals, eq. 4.12 yaw moment."""
+def run(
+    inputs: AnalysisInputs,
+    *,
+    motion: pd.DataFrame | None = None,
+    com_result: EstimatorResult | None = None,
+) -> EstimatorResult:
+    """Dissipative forces per wheel, coefficients with t-intervals, eq. 4.12 yaw moment.
+
+    com_result : `com.run(inputs)` if the caller already has it (None: run it here).
+    """
     robot = inputs.robot
     if robot is None:
         return EstimatorResult(
@@ -283,7 +291,7 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
     below = np.array([below_mass_kg(robot, wh) for wh in WHEELS])
     normal = force[:, :, 2] + below[None, :] * GRAVITY_MPS2
 
-    com_xy, com_source = _com_xy(inputs, robot)
+    com_xy, com_source = _com_xy(inputs, robot, com_result)
     mounts = mount_positions_m(robot)
     yaw_casters = yaw_moment_nm(force[:, caster_idx], mounts[caster_idx], com_xy)
     yaw_drive = yaw_moment_nm(force[:, drive_idx], mounts[drive_idx], com_xy)
@@ -416,9 +424,12 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
     )
 
 
-def _com_xy(inputs: AnalysisInputs, robot: Robot) -> tuple[np.ndarray, str]:
+def _com_xy(
+    inputs: AnalysisInputs, robot: Robot, estimate: EstimatorResult | None = None
+) -> tuple[np.ndarray, str]:
     """CoM (x, y) for eq. 4.12: the mount-load estimate, else the description's."""
-    estimate = com.run(inputs)
+    if estimate is None:
+        estimate = com.run(inputs)
     if estimate.skipped is None and "com_m" in estimate.metrics:
         return np.asarray(estimate.metrics["com_m"][:2], dtype=float), "mount_loads"
     return np.asarray(com_in_base_m(robot)[:2]), "description"

@@ -131,3 +131,19 @@ def test_output_over_the_input_is_refused(log_path: Path, tmp_path: Path) -> Non
         main(["analyze", str(copy), "-o", str(tmp_path), "--only", "ekf"])
     assert exc.value.code == ExitCode.USAGE
     assert _sha256(copy) == before
+
+
+def test_dissipative_given_the_com_result_equals_computing_it(log_path: Path) -> None:
+    """analyze hands com's result to dissipative; dissipative alone computes the same one."""
+    from amr_tool.cli.analyze import UNREAD_FIELDS
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.estimators import com, dissipative
+    from amr_tool.estimators.inputs import inputs_from_log
+
+    inputs = inputs_from_log(read_log(log_path, skip_fields=UNREAD_FIELDS), None, topics.TopicMap())
+    shared = dissipative.run(inputs, com_result=com.run(inputs))
+    alone = dissipative.run(inputs)
+    assert shared.skipped is None and shared.metrics["com"] == "mount_loads"
+    assert json.dumps(shared.metrics, sort_keys=True) == json.dumps(alone.metrics, sort_keys=True)
+    for name, table in alone.tables.items():
+        pd.testing.assert_frame_equal(shared.tables[name], table)
