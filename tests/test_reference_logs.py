@@ -129,3 +129,18 @@ def test_regeneration_reproduces_decoded_messages(tmp_path: Path) -> None:
     # and the comparison is not vacuous: the logs hold data
     log = read_log(new, [topics.IMU])
     assert len(log.topics[topics.IMU]) == round(RUNS[name].duration_s * 200)
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_expected_centre_of_mass_is_the_closed_form(name: str) -> None:
+    """The stored CoM expectations are physics, not just today's output: within 1 cm (the
+    check's tolerance) of the whole robot's CoM from its description's rigid bodies."""
+    from amr_tool.datasets.robot import com_in_base_m, parse_robot, total_mass_kg
+
+    scan = scan_log(log_path(name))
+    robot = parse_robot(scan.metadata[topics.META_ROBOT]["toml"], name)
+    expected = json.loads((REFERENCE_DIR / f"{name}.expected.json").read_text())["estimators"]
+    truth = com_in_base_m(robot)
+    assert expected["com"]["com_m"][0] == pytest.approx(truth[0], abs=0.01)
+    assert expected["com"]["com_m"][1] == pytest.approx(truth[1], abs=0.01)
+    assert expected["com"]["total_mass_kg"] == pytest.approx(total_mass_kg(robot), abs=2.0)
