@@ -40,8 +40,9 @@ class ReplayInputs:
 
     t_ns (n,) log stamps; t_s (n,) seconds from the first control instant (as the loop's
     clock); pose_xy_yaw (n, 3) odom; twist_v_w (n, 2) of o' in base_link; mount_force_n
-    (n, 6, 3) in `Wheel` order, base_link axes; ref (n, 7) in `REFERENCE_COLUMNS` order;
-    torque_nm (n, 2) the logged commands [right, left].
+    (n, 6, 3) in `Wheel` order, base_link axes; mount_torque_nm (n, 6, 3) likewise (read by
+    the controller only with `com_from_mount_torques`); ref (n, 7) in `REFERENCE_COLUMNS`
+    order; torque_nm (n, 2) the logged commands [right, left].
     """
 
     t_ns: np.ndarray
@@ -49,6 +50,7 @@ class ReplayInputs:
     pose_xy_yaw: np.ndarray
     twist_v_w: np.ndarray
     mount_force_n: np.ndarray
+    mount_torque_nm: np.ndarray
     ref: np.ndarray
     torque_nm: np.ndarray
 
@@ -147,12 +149,17 @@ def replay_inputs(
         pose_xy_yaw = np.column_stack([cols["x_m"], cols["y_m"], cols["yaw_rad"]])
         twist = np.column_stack([cols["v_mps"], cols["omega_radps"]])
     forces = np.full((t_ns.shape[0], len(WHEELS), 3), np.nan)
+    mount_torques = np.full_like(forces, np.nan)
     for i, wheel in enumerate(WHEELS):
         data = inputs.mount_wrenches.get(wheel)
         if data is None:
             continue  # FF then sees NaN there and falls back, as the controller would
         idx = _at_stamps(data.topic, data.stamp_ns.astype(np.int64), t_ns)
         forces[:, i] = np.column_stack([data.column(f"wrench.force.{a}")[idx] for a in "xyz"])
+        if "wrench.torque.x" in data.columns:
+            mount_torques[:, i] = np.column_stack(
+                [data.column(f"wrench.torque.{a}")[idx] for a in "xyz"]
+            )
     scenario = Scenario.from_dict(inputs.scenario)
     run = inputs.run or {}
     dt = float(run.get("time_step_s", "0.001"))
@@ -166,6 +173,7 @@ def replay_inputs(
         pose_xy_yaw=pose_xy_yaw,
         twist_v_w=twist,
         mount_force_n=forces,
+        mount_torque_nm=mount_torques,
         ref=ref,
         torque_nm=effort,
     )
@@ -184,6 +192,8 @@ def replay(
     diags = []
     t_list = ri.t_s.tolist()
     pose_l, twist_l, ref_all = ri.pose_xy_yaw.tolist(), ri.twist_v_w.tolist(), ri.ref
+    # the loop hands the mount torques over only when the configuration reads them
+    use_torques = bool(getattr(config, "com_from_mount_torques", False))
     for i in range(n):
         tau, state, d = control.controller_step(
             t_list[i],
@@ -194,6 +204,7 @@ def replay(
             state,
             config,
             params,
+            mount_torques_nm=ri.mount_torque_nm[i] if use_torques else None,
         )
         torques[i] = tau
         diags.append(d)

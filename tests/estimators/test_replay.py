@@ -117,3 +117,15 @@ def test_ekf_in_the_loop_replays_exactly_from_the_batch_filter(tmp_path):
     truth = replay.run(inputs)
     assert truth.metrics["reproduced"] is False
     assert any("ekf pose" in w for w in truth.warnings)
+
+
+def test_replay_with_mount_torques_in_the_com_balance(tmp_path):
+    # A run whose controller also read the mount torques: the replay must hand them over too.
+    path = tmp_path / "torques.mcap"
+    config = ControllerConfig(com_from_mount_torques=True)
+    simulate(circle(), thesis_robot(), config, duration_s=1.0, seed=7, out_path=path)
+    inputs = _inputs(path)
+    assert replay.run(inputs).metrics["reproduced"] is True
+    # and without them (the forces-only balance) the commands differ
+    m = replay.run(inputs, overrides={"com_from_mount_torques": False}).metrics
+    assert m["reproduced"] is False
