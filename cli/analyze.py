@@ -344,10 +344,10 @@ def analyze(
                     "ground_truth.tum", truth.t_ns, truth.x_m, truth.y_m, truth.yaw_rad
                 )
         timing["write_outputs"] = time.perf_counter() - t0
-        warnings = {name: list(r.warnings) for name, r in results.items() if r.warnings}
+        # The log's own warnings first: what the data lacks explains what the estimators say.
         log_warnings = [*data.warnings, *_gap_warnings(data)]
-        if log_warnings:
-            warnings["log"] = log_warnings
+        warnings = {"log": log_warnings} if log_warnings else {}
+        warnings.update({n: list(r.warnings) for n, r in results.items() if r.warnings})
         report = {
             "tool_version": __version__,
             "log": {"path": str(log), "damaged": data.damaged},

@@ -254,10 +254,10 @@ def _add_ekf(
     for table, name in names.items():
         df = result.tables.get(table)
         if df is not None and len(df) and {"x_m", "y_m", "yaw_rad"} <= set(df.columns):
-            aligned[name] = trajectories[name] = _align_to(df, truth)
+            aligned[name] = trajectories[name] = _align_to(_last_per_stamp(df), truth)
     filt = result.tables.get("filter")
     if truth is not None and aligned:
-        _add_errors(aligned, filt, truth, series)
+        _add_errors(aligned, None if filt is None else _last_per_stamp(filt), truth, series)
     if filt is None or "nis" not in filt.columns:
         return
     lo_p, hi_p = (1 - NIS_PROBABILITY) / 2, (1 + NIS_PROBABILITY) / 2
@@ -285,6 +285,16 @@ def _add_ekf(
                 "nees_upper": np.full(len(filt), chi2_ppf(hi_p, dof)),
             }
         )
+
+
+def _last_per_stamp(df: pd.DataFrame) -> pd.DataFrame:
+    """The last row of each run of equal `t_ns` (the state after every measurement at that
+    stamp; encoder and gyro stamps coincide, so the filter tables have a third more rows than
+    stamps, and a timeline shows one pose per instant)."""
+    t = df["t_ns"].to_numpy()
+    last = np.ones(len(t), dtype=bool)
+    last[:-1] = t[1:] != t[:-1]
+    return df if last.all() else df.loc[last].reset_index(drop=True)
 
 
 def _add_errors(
