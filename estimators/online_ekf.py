@@ -37,17 +37,13 @@ class OnlineEkf:
     """Causal encoder + gyro EKF (`estimators.ekf`), fed sample by sample.
 
     robot : the description (geometry, encoder resolution, IMU noise, sensor rates).
-    options : EKF tuning; the gate must be finite (gate_probability < 1).
+    options : EKF tuning; the gyro's gate must be finite (probability below 1).
     """
 
     name = "ekf"
 
     def __init__(self, robot: Robot, options: ekf.EkfOptions | None = None) -> None:
         options = options or ekf.EkfOptions()
-        if options.gate_probability >= 1.0:
-            raise UsageError(
-                "The online EKF needs a finite NIS gate: set gate_probability below 1."
-            )
         s = robot.sensors
         enc_period = round(1e9 / s.encoders.rate_hz)
         imu_period = round(1e9 / s.imu.rate_hz)
@@ -65,6 +61,11 @@ class OnlineEkf:
             options=options,
         )
         self.setup = prep.setup
+        if not np.isfinite(self.setup.params[6]):  # the 1-dof gate rejects the batch marker
+            raise UsageError(
+                "The online EKF needs a finite gyro NIS gate: set gyro_gate_probability (or "
+                "gate_probability) below 1."
+            )
         self.gyro_var = float(prep.events.r_var[prep.events.kind == ekf.Sensor.GYRO][0, 0])
         self._q = 2.0 * np.pi / s.encoders.counts_per_rev
         self._slip_var = options.encoder_slip_std_radps**2
