@@ -105,7 +105,9 @@ def normalise(text: str, roots: Iterable[Path]) -> str:
     for root in sorted({str(r) for r in roots}, key=len, reverse=True):
         text = text.replace(root, "<tmp>")
     text = re.sub(r"/tmp/[^\s'\"]*?amr-check-[^/\s]+", "<tmp>", text)
-    return re.sub(r"pid \d+", "pid <n>", text)
+    text = re.sub(r"pid \d+", "pid <n>", text)
+    # Lists of what is known change whenever an option, key or scenario is added.
+    return re.sub(r"\b(known(?: here)?:|Known:|choose from)\s.*$", r"\1 …", text)
 
 
 # --- logs ---------------------------------------------------------------------------------------

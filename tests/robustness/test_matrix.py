@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 
 from amr_tool.datasets import topics
@@ -926,3 +927,27 @@ def test_robustness_doc_is_generated_from_the_outcomes() -> None:
     assert make_table.DOC.read_text(encoding="utf-8") == expected, (
         "docs/ROBUSTNESS.md is stale: run .venv/bin/python tests/robustness/make_table.py"
     )
+
+
+def test_duplicates_and_gaps_are_counted_exactly(env: Env, kit: ModuleType) -> None:
+    """Duplicated messages: the reader drops exactly the copies and says how many; a sensor
+    silent for 5 s: analyze names the one gap and its length."""
+    from amr_tool.datasets.mcap_log import read_log
+
+    clean = read_log(env.put("clean.mcap", env.base["demo"]))
+    dup = read_log(env.log("dup.mcap", edit=kit.duplicated))
+    for topic in (topics.IMU, topics.JOINT_STATES):
+        n = len(clean.topics[topic])
+        assert len(dup.topics[topic]) == n
+        assert f"topic {topic}: {n} duplicated messages" in " ".join(dup.warnings)
+        np.testing.assert_array_equal(dup.topics[topic].stamp_ns, clean.topics[topic].stamp_ns)
+    assert not dup.damaged  # nothing of the data was lost
+
+    stops = env.put("stops.mcap", env.base["stops"])
+    outcome = kit.run_cli(["analyze", str(stops), "-o", str(env.tmp / "out"), "--only", "ekf"])
+    assert outcome.code == 0, outcome.stderr
+    report = json.loads((env.tmp / "out" / "metrics.json").read_text())
+    (line,) = [w for w in report["warnings"]["log"] if w.startswith(f"topic {topics.IMU}:")]
+    gap_s = float(re.search(r"longest ([0-9.]+) s", line).group(1))  # type: ignore[union-attr]
+    assert "1 gap(s)" in line and 5.0 <= gap_s <= 5.0 + 1 / 200 + 1e-6, line
+    assert not [w for w in report["warnings"]["log"] if "gap" in w and topics.IMU not in w]
