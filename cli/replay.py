@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from amr_tool.errors import AmrToolError, ExitCode, UsageError
+from amr_tool.errors import AmrToolError, DamagedLogError, ExitCode, LogReadError, UsageError
 
 
 class ReplayMismatch(AmrToolError):
@@ -127,8 +127,12 @@ def replay(
         motion = ekf.motion_frame(result.tables["filter"])  # causal, as online
     t0 = time.perf_counter()
     res = rp.run(inputs, motion=motion, pose=pose, overrides=overrides)
-    if res.skipped is not None:
-        raise UsageError(f"Cannot replay {log}: it {res.skipped.removeprefix('needs ')}.")
+    if res.skipped is not None:  # the log lacks what replay needs: unusable input (4)
+        raise LogReadError(
+            str(log),
+            f"replay {res.skipped}",
+            "Replay reads closed-loop logs written by `amr-tool simulate`.",
+        )
     m = res.metrics
     if output_dir is not None:
         from amr_tool.datasets.outputs import OutputDirectory
@@ -144,6 +148,13 @@ def replay(
             f"{log}: replay reproduces the logged torques bit for bit over {m['n_steps']} "
             f"control steps ({what}, {time.perf_counter() - t0:.2f} s)"
         )
+        if data.damaged:
+            for line in data.warnings:
+                click.echo(f"warning: {line}", err=True)
+            raise DamagedLogError(
+                f"Log {log} is damaged ({len(data.warnings)} problems, listed above); the "
+                "replay covers only its readable part. Re-record it for a complete check."
+            )
         return
     first = m["first_divergence"]
     click.echo(

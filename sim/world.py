@@ -17,7 +17,7 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -192,13 +192,13 @@ class _AssemblyMotion(NamedTuple):
 
 @dataclass(slots=True)
 class _MountWindow:
-    """Sums over the physics steps of one mount-readout averaging window (map axes): the
-    contact forces (6, 3) and their moments about the mount points (6, 3)."""
+    """What one mount-readout averaging window collected, step by step: the base pose before
+    each step (CoM position, quat_xyzw) and the contact points the step reported. Kept raw
+    and processed at the reading, vectorised: per step it costs two pybullet calls."""
 
     start: _AssemblyMotion
-    force_sum: np.ndarray
-    moment_sum: np.ndarray
-    steps: int = 0
+    base_poses: list[tuple[tuple[float, ...], tuple[float, ...]]]
+    points: list[tuple[tuple[Any, ...], ...]]
 
 
 def _quiet_client() -> bullet_client.BulletClient:
@@ -250,6 +250,10 @@ class World:
             links[caster_wheel_link(w)] for w in CASTERS
         ]
         self._wheel_row = {link: row for row, link in enumerate(self._wheel_links)}
+        # the same as an array indexed by link + 1 (-1: not a wheel)
+        self._row_of_link = np.full(c.getNumJoints(self._body) + 1, -1, dtype=np.int64)
+        for link, row in self._wheel_row.items():
+            self._row_of_link[link + 1] = row
         self._mount_pos_m = mount_positions_m(robot)
         self._masses = np.array(
             [c.getDynamicsInfo(self._body, j)[0] for j in [-1, *range(c.getNumJoints(self._body))]]
@@ -273,6 +277,7 @@ class World:
         )
         self._before_last_step: _AssemblyMotion | None = None
         self._window: _MountWindow | None = None
+        self._motion_at_reading: tuple[int, _AssemblyMotion] | None = None
         self._set_start()
 
     # --- construction ----------------------------------------------------------------------
@@ -385,18 +390,18 @@ class World:
     def _physics_step(self, *, last: bool) -> None:
         """One stepSimulation, keeping what the mount readouts need: the assemblies' motion
         before the last step of a `step` call, and the open averaging window's sums."""
-        if last:
-            self._before_last_step = self._assembly_motion()
         window = self._window
         if window is None:
+            if last:
+                self._before_last_step = self._assembly_motion()
             self._client.stepSimulation()
             return
-        mounts = self._mount_points_world()  # where the engine evaluates this step's contacts
-        self._client.stepSimulation()
-        force, moment = self._contact_force_and_moment()
-        window.force_sum += force
-        window.moment_sum += moment - np.cross(mounts, force)
-        window.steps += 1
+        self._before_last_step = None  # the window supersedes it
+        c = self._client
+        # the pose at which the engine evaluates this step's contacts
+        window.base_poses.append(c.getBasePositionAndOrientation(self._body))
+        c.stepSimulation()
+        window.points.append(c.getContactPoints(bodyA=self._body, bodyB=self._plane))
 
     def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
         """Drive the wheels [right, left] with pybullet's implicit velocity servo, torque limited
@@ -445,6 +450,7 @@ class World:
     def settle(self, duration_s: float) -> None:
         """Let the robot sink into its compliant contacts with zero torque; time restarts at 0."""
         self.step(np.zeros(2), round(duration_s / self.time_step_s))
+        self._motion_at_reading = None
         self.steps = 0
         self.t_s = 0.0
 
@@ -508,11 +514,43 @@ class World:
         """Average the next `mount_wrenches` over the physics steps from now on (a force
         sensor's anti-aliasing: the solver's contact forces vary by about 10 % from one 1 ms
         step to the next, which 100 Hz point samples would alias into the readings)."""
-        self._window = _MountWindow(
-            start=self._assembly_motion(),
-            force_sum=np.zeros((6, 3)),
-            moment_sum=np.zeros((6, 3)),
-        )
+        start = self._motion_at_reading
+        if start is None or start[0] != self.steps:
+            start = (self.steps, self._assembly_motion())
+        self._window = _MountWindow(start=start[1], base_poses=[], points=[])
+
+    def _window_contacts(self, window: _MountWindow) -> tuple[np.ndarray, np.ndarray]:
+        """Mean contact force (6, 3) over the window's steps, and the mean of its moment about
+        each step's mount points (6, 3), map axes."""
+        n_steps = len(window.points)
+        force = np.zeros((6, 3))
+        moment = np.zeros((6, 3))
+        counts = [len(points) for points in window.points]
+        if sum(counts):
+            # All of the window's points at once, column by column (about 200 points).
+            raw = np.array([pt for points in window.points for pt in points], dtype=object)
+            rows = self._row_of_link[raw[:, 3].astype(np.int64) + 1]
+            keep = rows >= 0
+            step_idx = np.repeat(np.arange(n_steps), counts)[keep]
+            raw, rows = raw[keep], rows[keep]
+
+            def vectors(col: int) -> np.ndarray:
+                return np.array(raw[:, col].tolist(), dtype=np.float64).reshape(-1, 3)
+
+            def scalars(col: int) -> np.ndarray:
+                return raw[:, col].astype(np.float64)[:, None]
+
+            # position on the floor (6), normal towards the robot (7), normal force (9), two
+            # friction forces (10, 12) along their directions (11, 13)
+            p = vectors(6)
+            f = scalars(9) * vectors(7) + scalars(10) * vectors(11) + scalars(12) * vectors(13)
+            com = np.array([pose[0] for pose in window.base_poses])
+            rot = _quat_xyzw_to_matrices(np.array([pose[1] for pose in window.base_poses]))
+            origin = com - rot @ self._base_inertial_offset_m  # o' of each step, (n, 3)
+            mounts = origin[:, None, :] + np.einsum("kij,mj->kmi", rot, self._mount_pos_m)
+            np.add.at(force, rows, f)
+            np.add.at(moment, rows, np.cross(p - mounts[step_idx, rows], f))
+        return force / n_steps, moment / n_steps
 
     def mount_wrenches(self) -> MountWrenches:
         """What each wheel assembly applies to the chassis at its mount point, base_link axes.
@@ -529,12 +567,12 @@ class World:
         first step the assemblies are taken as unaccelerated.
         """
         now = self._assembly_motion()
+        self._motion_at_reading = (self.steps, now)  # the start of a window opened next
         window, self._window = self._window, None
-        if window is not None and window.steps > 0:
+        if window is not None and window.points:
             before = window.start
-            duration = window.steps * self.time_step_s
-            contact_f = window.force_sum / window.steps
-            contact_torque = window.moment_sum / window.steps
+            duration = len(window.points) * self.time_step_s
+            contact_f, contact_torque = self._window_contacts(window)
             # the arms change little over a window (a caster's swivel): their mean
             arm = 0.5 * (before.com_m - before.mount_m[self._assembly_row]) + 0.5 * (
                 now.com_m - now.mount_m[self._assembly_row]
