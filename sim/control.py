@@ -335,9 +335,16 @@ def controller_step(
         else:
             a_lin = a_ang = 0.0
         m_wheel = params.wheel_mass_kg + params.wheel_spin_inertia_kgm2 / (r * r)
+        g_wheel = params.wheel_mass_kg * params.gravity_mps2  # contact load = mount load + this
         for j, tau_prev, sgn in ((_RIGHT, tau1_prev, 1.0), (_LEFT, tau2_prev, -1.0)):
             a_wheel = a_lin + sgn * 0.5 * d * a_ang
             f_d = tau_prev / r - forces[j][0] - m_wheel * a_wheel
+            # The ground cannot resist a wheel with more than mu N. Past that the wheel slips,
+            # and the excess of tau / r is the wheel spinning up, not dissipation: unbounded,
+            # the estimate asked for still more torque and the robot ran away from a standing
+            # start (stop_and_go: 0.57 m RMSE).
+            grip = params.drive_friction * max(forces[j][2] + g_wheel, 0.0)
+            f_d = min(max(f_d, -grip), grip)
             fx -= f_d
             nz += mounts[j][1] * f_d
         if not math.isfinite(fx + nz):  # a sensor dropout (NaN): no dissipative estimate

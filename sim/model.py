@@ -77,6 +77,7 @@ class ModelParams:
     max_torque_nm: float = float("inf")
     mount_xy_m: tuple[tuple[float, float], ...] = ()
     gravity_mps2: float = GRAVITY_MPS2
+    drive_friction: float = float("inf")  # Coulomb coefficient bounding a drive wheel's F_D
 
     def __post_init__(self) -> None:
         positive = {
@@ -162,6 +163,7 @@ class ModelParams:
             wheel_yaw_inertia_kgm2=m.drive_wheel_inertia_kgm2[2],
             max_torque_nm=robot.motors.max_torque_nm,
             mount_xy_m=tuple((float(p[0]), float(p[1])) for p in mounts),
+            drive_friction=robot.drive_contact.static_friction,
         )
 
 

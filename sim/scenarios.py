@@ -222,6 +222,10 @@ def stop_and_go(speed_mps: float = 1.0, go_s: float = 3.0, stop_s: float = 3.0) 
         name="stop_and_go",
         description=f"{go_s} s at {speed_mps} m/s then {stop_s} s standing, four times",
         segments=segs,
+        # 1.5 s ramps: a peak acceleration of pi v / (2 ramp) = 1.05 m/s^2 at 1 m/s, within the
+        # drive wheels' grip (about 1.6 m/s^2 unloaded). The default 0.5 s asked for 3.1 m/s^2:
+        # the wheels spun at the torque limit.
+        ramp_s=1.5,
         params={"speed_mps": speed_mps, "go_s": go_s, "stop_s": stop_s},
     )
 

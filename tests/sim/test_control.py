@@ -347,3 +347,21 @@ def test_a_sensor_dropout_falls_back_instead_of_propagating_nan():
     )
     assert np.all(np.isfinite(tau))
     assert (d.com_x_m, d.com_y_m, d.q_d1_nm) == (LOADED.com_x_m, LOADED.com_y_m, 0.0)
+
+
+def test_drive_dissipation_estimate_is_bounded_by_grip() -> None:
+    """A wheel in the air (no load) that was driven hard has no dissipative force at all."""
+    params = UNLOADED
+    config = ControllerConfig(force_feedback=True, dissipative_filter_s=0.0)
+    forces = np.zeros((6, 3))
+    forces[2:, 2] = 150.0  # the casters carry the robot; both drive mounts read nothing
+    state = initial_state(config)._replace(t_s=0.0, tau1_nm=40.0, tau2_nm=40.0, v_mps=0.0,
+                                          omega_radps=0.0)  # fmt: skip
+    sample = ref.straight(speed_mps=0.0).at(0.01)
+    _, _, diag = controller_step(0.01, (0.0, 0.0, 0.0), (0.0, 0.0), forces, sample, state,
+                                 config, params)  # fmt: skip
+    # tau / r - F_h alone would read 400 N of "dissipation" per wheel; the ground can hold at
+    # most mu (m_w g) = 0.4 * 29.4 N on an unloaded wheel: q_d <= r * mu * m_w g per wheel.
+    bound = params.wheel_radius_m * params.drive_friction * params.wheel_mass_kg * GRAVITY_MPS2
+    assert abs(diag.q_d1_nm) <= bound + 1e-12
+    assert abs(diag.q_d2_nm) <= bound + 1e-12

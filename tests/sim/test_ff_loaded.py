@@ -30,3 +30,16 @@ def test_dissipative_feedback_tracks_a_loaded_circle() -> None:
     # 9 s, measured), so the filter is a noise filter, not what keeps the loop stable.
     assert _rmse_m(0.2) < 0.005
     assert _rmse_m(0.0) < 0.005
+
+
+def test_force_feedback_starts_from_rest_without_spinning_the_wheels() -> None:
+    # Unbounded, tau/r - F_h read a slipping wheel's spin-up as dissipation and asked for more
+    # torque: 0.74 m RMSE with this payload (0.57 m unloaded). Bounded by mu N: 0.5 mm.
+    robot = thesis_robot().with_payload(
+        Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
+    )
+    config = control.ControllerConfig(force_feedback=True)
+    record = run_world(
+        scenarios.scenario("stop_and_go"), robot, ClosedLoop(config, robot), duration_s=8.0, seed=1
+    )
+    assert record.tracking_rmse_m < 0.005
