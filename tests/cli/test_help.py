@@ -15,8 +15,7 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_every_command_has_help(name: str, capsys: pytest.CaptureFixture[str]) -> None:
-    if cli.get_command(None, name) is None:  # type: ignore[arg-type]
-        pytest.skip(f"{name} is not built yet")
+    assert cli.get_command(None, name) is not None, f"{name} is registered but not importable"  # type: ignore[arg-type]
     main([name, "--help"])
     out = capsys.readouterr().out
     assert f"Usage: amr-tool {name}" in out
