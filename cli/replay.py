@@ -131,7 +131,8 @@ def replay(
         raise LogReadError(
             str(log),
             f"replay {res.skipped}",
-            "Replay reads closed-loop logs written by `amr-tool simulate`.",
+            "Replay reads closed-loop logs written by `amr-tool simulate`."
+            + (f" The log is also damaged: {'; '.join(data.warnings)}." if data.damaged else ""),
         )
     m = res.metrics
     if output_dir is not None:
@@ -163,6 +164,14 @@ def replay(
         f"{first['replayed_nm']} N m; max |diff| {m['max_abs_diff_nm']:.6g} N m over "
         f"{m['n_steps']} steps"
     )
+    if data.damaged:  # a lost chunk alone breaks the controller's state: not a mismatch
+        for line in data.warnings:
+            click.echo(f"warning: {line}", err=True)
+        raise DamagedLogError(
+            f"Log {log} is damaged ({len(data.warnings)} problems, listed above); the replay of "
+            "its readable part differs from the logged torques, which the lost data can "
+            "explain. Re-record it for a complete check."
+        )
     raise ReplayMismatch(
         f"The replay of {log} does not reproduce its torques (first difference at "
         f"t = {m['first_divergence_t_s']:.3f} s). If the log was written by this amr-tool "
