@@ -40,6 +40,12 @@ class Env:
     tmp: Path
     kit: ModuleType
     base: dict[str, bytes]
+    demo_key: str = "demo"
+
+    @property
+    def demo(self) -> bytes:
+        """The log the byte-level cases damage (a simulated one for replay)."""
+        return self.base[self.demo_key]
 
     def put(self, name: str, data: bytes) -> Path:
         path = self.tmp / "in" / name
@@ -75,7 +81,7 @@ def _fifo(env: Env) -> Path:
 def _unreadable(env: Env) -> Path:
     if os.geteuid() == 0:
         pytest.skip("runs as root, which ignores permission bits (the FIFO case covers open)")
-    path = env.put("unreadable.mcap", env.base["demo"])
+    path = env.put("unreadable.mcap", env.demo)
     path.chmod(0)
     return path
 
@@ -127,11 +133,11 @@ LOG_CASES: dict[str, tuple[str, Callable[[Env], Path]]] = {
     ),
     "truncated": (
         "cut off at 60 % of its bytes",
-        lambda env: env.put("cut.mcap", env.kit.truncated(env.base["demo"])),
+        lambda env: env.put("cut.mcap", env.kit.truncated(env.demo)),
     ),
     "crc_field": (
         "a chunk whose stored CRC does not match",
-        lambda env: env.put("crc.mcap", env.kit.flip_crc(env.base["demo"])),
+        lambda env: env.put("crc.mcap", env.kit.flip_crc(env.demo)),
     ),
     "crc_data": (
         "a flipped byte inside an uncompressed chunk",
@@ -139,11 +145,11 @@ LOG_CASES: dict[str, tuple[str, Callable[[Env], Path]]] = {
     ),
     "huge_record": (
         "a record whose length claims 2**62 bytes",
-        lambda env: env.put("huge.mcap", env.kit.huge_record_length(env.base["demo"])),
+        lambda env: env.put("huge.mcap", env.kit.huge_record_length(env.demo)),
     ),
     "huge_uncompressed": (
         "chunks claiming 1 TiB uncompressed",
-        lambda env: env.put("huge_unc.mcap", env.kit.huge_uncompressed_size(env.base["demo"])),
+        lambda env: env.put("huge_unc.mcap", env.kit.huge_uncompressed_size(env.demo)),
     ),
     "huge_inner": (
         "a message inside a chunk claiming 2**62 bytes",
@@ -151,7 +157,7 @@ LOG_CASES: dict[str, tuple[str, Callable[[Env], Path]]] = {
     ),
     "unknown_compression": (
         "chunks compressed with 'lzma'",
-        lambda env: env.put("lzma.mcap", env.kit.unknown_compression(env.base["demo"])),
+        lambda env: env.put("lzma.mcap", env.kit.unknown_compression(env.demo)),
     ),
     "schema_mismatch": (
         "Imu schema, payloads that are not Imu",
@@ -209,6 +215,9 @@ LOG_COMMANDS: dict[str, Callable[[Path, Env], list[str]]] = {
     "view": lambda p, env: ["view", str(p), "--no-open", "-o", str(env.tmp / "out.rrd")],
     "check": lambda p, env: ["check", str(p), "--expect", str(_expect(env))],
 }
+
+
+LOG_COMMAND_ARGV = {**LOG_COMMANDS, "replay": lambda p, env: ["replay", str(p)]}
 
 
 def _expect(env: Env) -> Path:
@@ -793,14 +802,66 @@ LOG_EXPECTED: dict[str, set[int]] = {
 }
 
 
-@pytest.mark.parametrize("case", list(LOG_CASES))
-@pytest.mark.parametrize("command", list(LOG_COMMANDS))
-def test_log_case(command: str, case: str, env: Env, kit: ModuleType) -> None:
+# Cases built by editing a synthetic log: it has no controller, so replay only refuses them.
+SYNTHETIC_EDITS = {
+    "nan_inf",
+    "stamps_backwards",
+    "log_time_backwards",
+    "duplicated",
+    "clock_jump",
+    "ten_times_rate",
+    "sensor_stops",
+    "no_metadata",
+    "bad_robot_metadata",
+    "bad_scenario_metadata",
+    "newer_format",
+    "bad_format_version",
+}
+LOG_PAIRS = [(c, k) for c in LOG_COMMANDS for k in LOG_CASES]
+# crc_data and huge_inner damage an uncompressed synthetic log: no closed-loop equivalent here.
+LOG_PAIRS += [
+    ("replay", k) for k in LOG_CASES if k not in SYNTHETIC_EDITS | {"crc_data", "huge_inner"}
+]
+LOG_PAIRS += [("replay", "no_controller")]
+LOG_CASES["no_controller"] = (
+    "a synthetic log (no controller record)",
+    lambda env: env.put("synthetic.mcap", env.base["demo"]),
+)
+# Replay needs whole topics: when the damage took all of one, the log is unusable for it (4).
+LOG_EXPECTED_REPLAY = {
+    "no_controller": {4},
+    "huge_record": {3, 4},
+    "huge_uncompressed": {3, 4},
+    "unknown_compression": {3, 4},
+}
+
+
+@pytest.fixture(scope="session")
+def sim_log(tmp_path_factory: pytest.TempPathFactory, kit: ModuleType) -> bytes:
+    """A short closed-loop simulated log (two chunks), for replay."""
+    path = tmp_path_factory.mktemp("sim") / "sim.mcap"
+    argv = ["simulate", "--scenario", "straight", "--duration", "1.2", "-o", str(path)]
+    outcome = kit.run_cli(argv)
+    assert outcome.code == 0, outcome.stderr
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(("command", "case"), LOG_PAIRS, ids=[f"{c}-{k}" for c, k in LOG_PAIRS])
+def test_log_case(
+    command: str, case: str, env: Env, kit: ModuleType, request: pytest.FixtureRequest
+) -> None:
+    if command == "replay":
+        env = Env(
+            tmp=env.tmp,
+            kit=kit,
+            base={**env.base, "sim": request.getfixturevalue("sim_log")},
+            demo_key="sim",
+        )
     path = LOG_CASES[case][1](env)
     before = _sha(path)
-    outcome = kit.run_cli(LOG_COMMANDS[command](path, env))
+    outcome = kit.run_cli(LOG_COMMAND_ARGV[command](path, env))
     assert _sha(path) == before  # the input is never modified
-    allowed = LOG_EXPECTED[case]
+    allowed = LOG_EXPECTED_REPLAY.get(case) or LOG_EXPECTED[case]
     if command == "info" and case == "schema_mismatch":
         allowed = {0}  # info decodes no payload, by design: it cannot see this
     if command == "check":
@@ -823,7 +884,7 @@ def test_robot_case(command: str, case: str, env: Env, kit: ModuleType) -> None:
     robot = env.tmp / "robot.toml"
     if text is not None:
         robot.write_text(text, encoding="utf-8")
-    log = env.put("demo.mcap", env.base["demo"])
+    log = env.put("demo.mcap", env.demo)
     before = _sha(log)
     outcome = kit.run_cli(ROBOT_COMMANDS[command](robot, log, env))
     assert _sha(log) == before
@@ -852,7 +913,7 @@ OPTION_EXPECTED.update(
 
 @pytest.mark.parametrize("case", list(OPTION_CASES))
 def test_option_case(case: str, env: Env, kit: ModuleType) -> None:
-    log = env.put("demo.mcap", env.base["demo"])
+    log = env.put("demo.mcap", env.demo)
     before = _sha(log)
     outcome = kit.run_cli(OPTION_CASES[case][1](log, env))
     assert _sha(log) == before
@@ -907,11 +968,11 @@ def test_every_documented_exit_code_is_produced() -> None:
 def test_outcomes_cover_every_case() -> None:
     """The recorded table has exactly the cases defined here (no stale rows)."""
     keys = set(_load_outcomes())
-    expected = {f"{c} × {k}" for c in LOG_COMMANDS for k in LOG_CASES}
+    expected = {f"{c} × {k}" for c, k in LOG_PAIRS}
     expected |= {f"{c} × {k}" for c in ROBOT_COMMANDS for k in ROBOT_CASES}
     expected |= set(OPTION_CASES)
     if os.geteuid() == 0:
-        expected -= {f"{c} × unreadable" for c in LOG_COMMANDS}
+        expected -= {f"{c} × unreadable" for c, k in LOG_PAIRS if k == "unreadable"}
     assert keys == expected, (sorted(expected - keys)[:5], sorted(keys - expected)[:5])
 
 
@@ -934,7 +995,7 @@ def test_duplicates_and_gaps_are_counted_exactly(env: Env, kit: ModuleType) -> N
     silent for 5 s: analyze names the one gap and its length."""
     from amr_tool.datasets.mcap_log import read_log
 
-    clean = read_log(env.put("clean.mcap", env.base["demo"]))
+    clean = read_log(env.put("clean.mcap", env.demo))
     dup = read_log(env.log("dup.mcap", edit=kit.duplicated))
     for topic in (topics.IMU, topics.JOINT_STATES):
         n = len(clean.topics[topic])
