@@ -6,12 +6,14 @@ The click layer only: parsing, progress and the closing summary. The work is in
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
 import click
 
 from amr_tool.cli.pipeline import AnalyzeOptions
+from amr_tool.errors import AmrToolError, ExitCode
 
 _cluster_options = [
     click.option(
@@ -50,9 +52,29 @@ def _echo_row(row: dict[str, Any]) -> None:
 
 
 def _closing(table: Any, path: Path) -> None:
+    """Summarise the table; exit as `analyze`/`check` would for the worst row (README.md):
+    4 if a log could not be analyzed, else 3 if one was damaged, else 1 if a check failed."""
     counts = table["status"].value_counts().to_dict()
     parts = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
     click.echo(f"{len(table)} rows ({parts}); wrote {path}")
+    if counts.get("error"):
+        raise _RowsFailed(ExitCode.BAD_INPUT, counts["error"], len(table), "could not be done")
+    if counts.get("damaged"):
+        raise _RowsFailed(ExitCode.DAMAGED_INPUT, counts["damaged"], len(table), "were damaged")
+    failed = table["checks_failed"].fillna(0).sum() if "checks_failed" in table else 0
+    if failed:
+        click.echo(f"{int(failed)} check(s) failed (column checks_failed)", err=True)
+        sys.exit(int(ExitCode.CHECK_FAILED))
+
+
+class _RowsFailed(AmrToolError):
+    def __init__(self, code: ExitCode, n: int, total: int, what: str) -> None:
+        self.exit_code = code
+        super().__init__(
+            f"{n} of {total} row(s) {what} (status and error columns of the table, and the lines "
+            "above); the other rows' results are written. Fix or replace those inputs and run "
+            "again: rows already complete are skipped."
+        )
 
 
 @click.group("batch")
@@ -118,7 +140,8 @@ def batch_analyze(
     (the input's size, mtime and SHA-256 and its fleet row). OUT/fleet.parquet has one row per
     log: duration, distance, tracking and estimation errors, centre of mass, payload,
     rolling-resistance coefficients, check results, status and error. A log that fails is
-    reported and the batch goes on. Logs whose outputs are complete are skipped.
+    reported and the batch goes on. Logs whose outputs are complete are skipped. Exit 4 if a
+    log could not be analyzed, else 3 if one was damaged, else 1 if a check failed, else 0.
     """
     from amr_tool.cli.batch_lib import FLEET_NAME, ClusterSpec, discover_logs, run_analyze_batch
 
