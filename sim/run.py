@@ -295,7 +295,7 @@ def run_world(
                             / g.drive_wheel_radius_m
                         )
                         wheel_target = target
-                        torque = world.applied_drive_torque_nm()
+                        torque = world.mean_servo_torque_nm()
                     else:
                         torque = np.asarray(
                             controller.step(

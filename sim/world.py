@@ -277,6 +277,8 @@ class World:
         )
         self._before_last_step: _AssemblyMotion | None = None
         self._window: _MountWindow | None = None
+        self._servo_torque_sum = [0.0, 0.0]
+        self._servo_steps = 0
         self._motion_at_reading: tuple[int, _AssemblyMotion] | None = None
         self._set_start()
 
@@ -417,8 +419,24 @@ class World:
         )
         for i in range(n):
             self._physics_step(last=i == n - 1)
+            states = c.getJointStates(self._body, self._drive_joints)
+            self._servo_torque_sum[0] += states[0][3]
+            self._servo_torque_sum[1] += states[1][3]
+            self._servo_steps += 1
         self.steps += n
         self.t_s = self.steps * self.time_step_s
+
+    def mean_servo_torque_nm(self) -> np.ndarray:
+        """Mean torque the velocity servo applied [right, left] over the `step_velocity` steps
+        since the last call (the mount readouts' averaging, so that effort and mount torques
+        describe the same interval; the servo's torque varies from step to step); then
+        restarts. Before any such step: the last step's value."""
+        if self._servo_steps == 0:
+            return self.applied_drive_torque_nm()
+        mean = np.array(self._servo_torque_sum) / self._servo_steps
+        self._servo_torque_sum = [0.0, 0.0]
+        self._servo_steps = 0
+        return mean
 
     def release_drives(self) -> None:
         """Back from `step_velocity` to torque control: the drive axles get their bearing

@@ -240,7 +240,7 @@ def test_closed_loop_tracks_the_default_circle(circle_log):
     )
     rmse = float(np.sqrt(np.mean(err**2)))
     assert rmse == pytest.approx(summary.tracking_rmse_m)
-    # Measured (docs/SIMULATOR.md): RMSE 1.0 mm over the whole 27 s circle.
+    # Measured (docs/SIMULATOR.md): RMSE 1.6 mm over the whole 27 s circle (seed 0).
     assert rmse < 0.005
     assert err.max() < 0.02
     # It went round: 10 s on a 1 m circle at 0.5 m/s turns the heading by 5 rad.
