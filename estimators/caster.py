@@ -188,7 +188,7 @@ def _psi_rate(psi: float, v: float, w: float, px: float, py: float, e: float) ->
     return (-(v - w * py) * np.sin(psi) + w * px * np.cos(psi)) / e - w
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _integrate_rk4(
     t_s: np.ndarray,
     v: np.ndarray,
@@ -199,22 +199,23 @@ def _integrate_rk4(
     max_step: float,
 ) -> np.ndarray:
     n, m = t_s.shape[0], pivots.shape[0]
-    out = np.empty((n, m))
+    out = np.empty((m, n))  # caster-major: each thread writes its own row
     reach = 0.0
     for j in range(m):
         reach = max(reach, np.hypot(pivots[j, 0], pivots[j, 1]))
-    for j in range(m):
-        out[0, j] = psi0[j]
-    for k in range(n - 1):
-        dt = t_s[k + 1] - t_s[k]
-        v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
-        # Bound on |d psi_dot / d psi| over the interval: substep so that it times h stays small.
-        lip = (max(abs(v0), abs(v1)) + max(abs(w0), abs(w1)) * (reach + e)) / e
-        nsub = max(1, int(np.ceil(lip * dt / max_step)))
-        h = dt / nsub
-        for j in range(m):
-            px, py = pivots[j, 0], pivots[j, 1]
-            y = out[k, j]
+    # The casters are independent: one thread each (the same operations, so the same bits).
+    for j in numba.prange(m):
+        out[j, 0] = psi0[j]
+        px, py = pivots[j, 0], pivots[j, 1]
+        y = psi0[j]
+        for k in range(n - 1):
+            dt = t_s[k + 1] - t_s[k]
+            v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
+            # Bound on |d psi_dot / d psi| over the interval: substep so that it times h
+            # stays small.
+            lip = (max(abs(v0), abs(v1)) + max(abs(w0), abs(w1)) * (reach + e)) / e
+            nsub = max(1, int(np.ceil(lip * dt / max_step)))
+            h = dt / nsub
             for s in range(nsub):
                 a0 = s / nsub
                 am = (s + 0.5) / nsub
@@ -227,8 +228,8 @@ def _integrate_rk4(
                 k3 = _psi_rate(y + 0.5 * h * k2, vm, wm, px, py, e)
                 k4 = _psi_rate(y + h * k3, vb, wb, px, py, e)
                 y += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            out[k + 1, j] = y
-    return out
+            out[j, k + 1] = y
+    return np.ascontiguousarray(out.T)
 
 
 def integrate_exact(
