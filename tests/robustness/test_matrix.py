@@ -885,9 +885,9 @@ def test_robot_case(command: str, case: str, env: Env, kit: ModuleType) -> None:
     if text is not None:
         robot.write_text(text, encoding="utf-8")
     log = env.put("demo.mcap", env.demo)
-    before = _sha(log)
+    before = (_sha(log), _sha(robot))
     outcome = kit.run_cli(ROBOT_COMMANDS[command](robot, log, env))
-    assert _sha(log) == before
+    assert (_sha(log), _sha(robot)) == before  # neither input is modified
     assert outcome.code in ROBOT_EXPECTED[case], (command, case, outcome.stderr)
     assert "robot" in outcome.error.lower() or str(robot.name) in outcome.error
     _settle(f"{command} × {case}", kit, outcome, env, "robot")
@@ -970,7 +970,7 @@ def test_outcomes_cover_every_case() -> None:
     keys = set(_load_outcomes())
     expected = {f"{c} × {k}" for c, k in LOG_PAIRS}
     expected |= {f"{c} × {k}" for c in ROBOT_COMMANDS for k in ROBOT_CASES}
-    expected |= set(OPTION_CASES)
+    expected |= set(OPTION_CASES) | {"batch analyze × a directory of bad logs"}
     if os.geteuid() == 0:
         expected -= {f"{c} × unreadable" for c, k in LOG_PAIRS if k == "unreadable"}
     assert keys == expected, (sorted(expected - keys)[:5], sorted(keys - expected)[:5])
@@ -1012,3 +1012,37 @@ def test_duplicates_and_gaps_are_counted_exactly(env: Env, kit: ModuleType) -> N
     gap_s = float(re.search(r"longest ([0-9.]+) s", line).group(1))  # type: ignore[union-attr]
     assert "1 gap(s)" in line and 5.0 <= gap_s <= 5.0 + 1 / 200 + 1e-6, line
     assert not [w for w in report["warnings"]["log"] if "gap" in w and topics.IMU not in w]
+
+
+BATCH_CASES = ("empty", "not_mcap", "foreign_mcap", "truncated", "crc_field", "nan_inf")
+
+
+@pytest.mark.slow
+def test_batch_analyze_reports_every_bad_log(env: Env, kit: ModuleType) -> None:
+    """One batch over a directory of bad logs and a good one: every row has its status, the
+    batch exits 4 (some could not be analyzed), and no input changes."""
+    import pandas as pd
+
+    good = env.put("good.mcap", env.demo)
+    for case in BATCH_CASES:
+        built = LOG_CASES[case][1](env)
+        built.rename(env.tmp / "in" / f"{case}.mcap")
+    before = {p.name: _sha(p) for p in (env.tmp / "in").iterdir()}
+    out = env.tmp / "batch"
+    outcome = kit.run_cli(
+        ["batch", "analyze", str(env.tmp / "in"), "-o", str(out), "--workers", "1"]
+    )
+    assert {p.name: _sha(p) for p in (env.tmp / "in").iterdir()} == before
+    table = pd.read_parquet(out / "fleet.parquet")
+    status = {Path(p).stem: s for p, s in zip(table["log"], table["status"], strict=True)}
+    assert status == {
+        good.stem: "ok",
+        "empty": "error",
+        "not_mcap": "error",
+        "foreign_mcap": "error",
+        "truncated": "damaged",
+        "crc_field": "damaged",
+        "nan_inf": "ok",
+    }
+    assert outcome.code == 4, outcome.stderr
+    _settle("batch analyze × a directory of bad logs", kit, outcome, env, "log")
