@@ -48,6 +48,8 @@ def seed_logs(directory: Path) -> dict[str, bytes]:
     kit = _kit()
     seeds: dict[str, bytes] = {}
     seeds["zstd"] = kit.write_tiny_log(directory / "zstd.mcap").read_bytes()
+    # Every topic analyze reads, with the robot record (38 kB): the campaign's widest seed.
+    seeds["full"] = kit.write_log(directory / "full.mcap").read_bytes()
     plain = kit.write_tiny_log(directory / "plain.mcap", compression="none").read_bytes()
     seeds["plain_nocrc"] = _zero_chunk_crcs(plain)
 
