@@ -10,6 +10,7 @@ the motion (a robot at rest steps about 3x faster than one driving). Target rati
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -52,28 +53,41 @@ def main() -> None:
         duration_s=args.duration,
         seed=0,
     )
-    sim_walls, bare_walls = [], []
+    sim_walls, bare_walls, sim_cpus, bare_cpus = [], [], [], []
     # Alternate and keep the best of each: other processes on a 2-core machine add noise.
+    # CPU time (this process; pybullet steps in this thread) is that noise's complement: a
+    # busy machine stretches the wall time of both runs unevenly.
     for _ in range(args.repeat):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "bench.mcap"
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             summary = simulate(scen, robot, config, duration_s=args.duration, seed=0, out_path=out)
             sim_walls.append(time.perf_counter() - t0)
+            sim_cpus.append(time.process_time() - c0)
             size_mb = out.stat().st_size / 1e6
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         bare_steps = _bare(scen, robot, record, config is None)
         bare_walls.append(time.perf_counter() - t0)
-    sim_wall, bare_wall = min(sim_walls), min(bare_walls)
+        bare_cpus.append(time.process_time() - c0)
     sim_steps = summary.steps + round(SETTLE_S / 1e-3)
-    sim_rate, bare_rate = sim_steps / sim_wall, bare_steps / bare_wall
+    sim_rate, bare_rate = sim_steps / min(sim_walls), bare_steps / min(bare_walls)
+    sim_cpu_rate, bare_cpu_rate = sim_steps / min(sim_cpus), bare_steps / min(bare_cpus)
     print(
         f"scenario {scen.name}, {args.duration:.0f} s at 1 ms, log {size_mb:.1f} MB, "
-        f"{summary.messages} messages"
+        f"{summary.messages} messages, load average {os.getloadavg()[0]:.1f}"
     )
-    print(f"simulate (world, sensors, controller, log): {sim_rate:8.0f} steps/s")
-    print(f"bare stepSimulation, same world and commands: {bare_rate:8.0f} steps/s")
-    print(f"ratio {sim_rate / bare_rate:.2f} (target >= 0.8)")
+    print(
+        f"simulate (world, sensors, controller, log): {sim_rate:8.0f} steps/s wall, "
+        f"{sim_cpu_rate:8.0f} per CPU s"
+    )
+    print(
+        f"bare stepSimulation, same world and commands: {bare_rate:8.0f} steps/s wall, "
+        f"{bare_cpu_rate:8.0f} per CPU s"
+    )
+    print(
+        f"ratio {sim_rate / bare_rate:.2f} wall, {sim_cpu_rate / bare_cpu_rate:.2f} CPU "
+        "(target >= 0.8)"
+    )
 
 
 def _bare(scen, robot, record, open_loop: bool) -> int:  # type: ignore[no-untyped-def]
