@@ -180,6 +180,34 @@ def turn_transition_thesis_rad(
     return np.asarray(np.where(reached, psi_f, _unfolded_asin(arg)))
 
 
+def _turn_transitions_rad(
+    yaw_turned_rad: np.ndarray,
+    v_mps: float,
+    omega_radps: float,
+    pivots_m: np.ndarray,
+    trail_m: float,
+    psi_init_rad: np.ndarray,
+) -> np.ndarray:
+    """`turn_transition_thesis_rad` for k casters at once: pivots (k, 2), psi_init (k,);
+    returns (N, k). The same operations element by element (a segment's casters in one call:
+    an hour's log has thousands of segments)."""
+    phi = np.asarray(yaw_turned_rad, dtype=float)
+    psi_f = np.asarray(final_angle_thesis_rad(v_mps, omega_radps, pivots_m.T), dtype=float)
+    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
+    dx, dy = pivots_m[:, 0], pivots_m[:, 1] - icr_y
+    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
+    s0 = _unfolded_sin(psi_init_rad)
+    arg = s0 + dist / trail_m * (np.sin(gamma + phi[:, None]) - np.sin(gamma))
+    span = _unfolded_sin(psi_f) - s0
+    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
+    hold = (np.abs(span) < 1e-12) | ~towards
+    with np.errstate(divide="ignore", invalid="ignore"):  # held columns are replaced below
+        reached = np.maximum.accumulate((arg - s0) / span >= 1.0, axis=0)
+    out = np.where(reached, psi_f, _unfolded_asin(arg))
+    out[:, hold] = psi_f[hold]
+    return np.asarray(out)
+
+
 # --- exact ODE ---------------------------------------------------------------------------------
 
 
@@ -404,17 +432,16 @@ def predict_thesis(
     for a, b, kind, v_seg, w_seg in zip(
         seg.start, seg.stop, seg.kind, seg.v_mps, seg.omega_radps, strict=True
     ):
-        for j in range(n_c):
-            if kind is SegmentKind.STOP:
-                out[a:b, j] = psi[j]
-            elif kind is SegmentKind.STRAIGHT:
-                out[a:b, j] = straight_return_rad(
-                    distance[a:b] - distance[a], psi[j], geometry.trail_m
-                )
-            else:
-                out[a:b, j] = turn_transition_thesis_rad(
-                    yaw[a:b] - yaw[a], v_seg, w_seg, geometry.pivots_m[j], geometry.trail_m, psi[j]
-                )
+        if kind is SegmentKind.STOP:
+            out[a:b] = psi
+        elif kind is SegmentKind.STRAIGHT:
+            out[a:b] = straight_return_rad(
+                (distance[a:b] - distance[a])[:, None], psi, geometry.trail_m
+            )
+        else:
+            out[a:b] = _turn_transitions_rad(
+                yaw[a:b] - yaw[a], v_seg, w_seg, geometry.pivots_m, geometry.trail_m, psi
+            )
         psi = out[b - 1].copy()
     return np.asarray(wrap_rad(out))
 
