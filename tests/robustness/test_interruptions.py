@@ -36,8 +36,11 @@ class _Lines:
         assert proc.stderr is not None
         stream = proc.stderr
 
+        self.arrived: dict[str, float] = {}  # line -> monotonic time it was read
+
         def pump() -> None:
             for line in stream:
+                self.arrived[line] = time.monotonic()
                 self.queue.put(line)
             self.queue.put(None)
 
@@ -106,6 +109,7 @@ def test_simulate_killed_keeps_all_but_the_last_chunk_interval(tmp_path: Path) -
         time.sleep(float(rng.uniform(0.0, 2.0)))
         # Stop first, so the last progress line read is the last one written before the kill.
         proc.send_signal(signal.SIGSTOP)
+        stopped_at = time.monotonic()
         tail = "".join(lines.seen) + lines.drain()
         proc.kill()
         proc.wait(timeout=TIMEOUT_S)
@@ -125,7 +129,16 @@ def test_simulate_killed_keeps_all_but_the_last_chunk_interval(tmp_path: Path) -
     t0 = min(int(t.log_time_ns[0]) for t in log.topics.values() if len(t))
     recovered_s = (int(imu.log_time_ns[-1]) - t0) * 1e-9
     lost_s = reached_s - recovered_s
-    print(f"SIGKILL: reached >= {reached_s:.2f} s, recovered {recovered_s:.3f} s")
+    # An estimate of where the simulation really stood: the last line's time plus its real-time
+    # factor times the wall time from that line to the stop (printed for the record only).
+    last = [x for x in lines.seen if re.search(r"simulating:\s+([0-9.]+)/", x)][-1]
+    rtf = float(re.search(r"([0-9.]+)x real time", last).group(1))  # type: ignore[union-attr]
+    estimate_s = reached_s + rtf * (stopped_at - lines.arrived[last])
+    print(
+        f"SIGKILL: reported {reached_s:.2f} s, estimated {estimate_s:.2f} s, recovered "
+        f"{recovered_s:.3f} s: lost {lost_s:.3f} s after the last report, "
+        f"~{estimate_s - recovered_s:.2f} s estimated"
+    )
     assert lost_s <= CHUNK_INTERVAL_S + 0.01, (reached_s, recovered_s)
     # The progress line comes every simulated second and the callback every 0.5 s, so the
     # simulation stood at most 1.5 s past `reached_s`: the loss is below 2.5 s in any case.
