@@ -201,6 +201,10 @@ def figure_eight(radius_m: float = 1.0, speed_mps: float = 0.5) -> Scenario:
         name="figure_eight",
         description=f"figure eight of two {radius_m} m circles at {speed_mps} m/s",
         segments=(_seg(2.0, speed_mps, 0.0), _seg(lap_s, speed_mps, w), _seg(lap_s, speed_mps, -w)),
+        # The reversal from +w to -w in 0.5 s asked for 3.1 rad/s^2 of yaw acceleration: the
+        # loaded robot's wheels spun up to the 100 rad/s limit (38 mm RMSE, FF and no-FF).
+        # 1.5 s ramps: 1.05 rad/s^2 peak, FF 0.7 mm, no-FF 14.8 mm with 20 kg at (0.4, 0.2).
+        ramp_s=1.5,
         params={"radius_m": radius_m, "speed_mps": speed_mps},
     )
 
