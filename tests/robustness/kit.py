@@ -106,6 +106,8 @@ def normalise(text: str, roots: Iterable[Path]) -> str:
         text = text.replace(root, "<tmp>")
     text = re.sub(r"/tmp/[^\s'\"]*?amr-check-[^/\s]+", "<tmp>", text)
     text = re.sub(r"pid \d+", "pid <n>", text)
+    # File offsets move whenever the writer's header or the robot record changes length.
+    text = re.sub(r"\b(byte|only|the last) \d+\b", r"\1 <n>", text)
     # Lists of what is known change whenever an option, key or scenario is added.
     return re.sub(r"\b(known(?: here)?:|Known:|choose from)\s.*$", r"\1 …", text)
 
