@@ -132,6 +132,9 @@ class RecordingInputs:
         series. Columns ending in _lower, _upper, _bound, _lo or _hi are drawn grey (bounds). A
         path nested under another ("ekf/error_x/smoother") joins that panel with its own stamps.
     t0_ns : origin of the `time` timeline; None takes the earliest t_ns of all inputs.
+    scene_rate_hz : rate of everything drawn in the 3D and support views (poses, wheel and caster
+        angles, force arrows, the CoM estimate and its ellipse): the first sample in each
+        1/rate interval of the timeline is kept. None keeps every sample. Plots keep every sample.
     """
 
     robot: Robot
@@ -152,6 +155,7 @@ class RecordingInputs:
     load_arrow_m_per_n: float = 2e-3
     dissipative_arrow_m_per_n: float = 2e-2
     max_strip_points: int = 20_000
+    scene_rate_hz: float | None = 30.0
 
     def __post_init__(self) -> None:
         for name, df in self.trajectories.items():
@@ -178,6 +182,8 @@ class RecordingInputs:
                 raise ValueError(f"series panel {panel!r} must be a path like 'ekf/nees_nis'")
         if not 0.0 < self.com_confidence < 1.0:
             raise ValueError("com_confidence must be in (0, 1)")
+        if self.scene_rate_hz is not None and not self.scene_rate_hz > 0.0:
+            raise ValueError("scene_rate_hz must be positive or None")
 
     @property
     def chosen_pose_source(self) -> str | None:
@@ -441,6 +447,21 @@ class _Logger:
             self.dropped[entity] = self.dropped.get(entity, 0) + dropped
         return ok
 
+    def scene_rows(self, t_ns: np.ndarray, ok: np.ndarray | None = None) -> np.ndarray:
+        """Indices of the rows of `t_ns` (where `ok`) drawn in the 3D views: the first in each
+        1/`scene_rate_hz` interval of the timeline (every row if the rate is None)."""
+        idx = np.arange(len(t_ns)) if ok is None else np.flatnonzero(ok)
+        rate = self.inputs.scene_rate_hz
+        if rate is None or idx.size == 0:
+            return idx
+        period_ns = max(1, round(1e9 / rate))
+        bucket = (np.asarray(t_ns, dtype=np.int64)[idx] - self.t0_ns) // period_ns
+        if np.all(bucket[1:] >= bucket[:-1]):  # sorted stamps: where the interval changes
+            first = np.r_[True, bucket[1:] != bucket[:-1]]
+            return idx[first]
+        _, first_idx = np.unique(bucket, return_index=True)
+        return idx[np.sort(first_idx)]
+
     def static(self, entity: str, *archetypes: rr.AsComponents) -> None:
         # Static data wins over temporal data of the same component in rerun: static styling
         # (colours, origins) is logged with `from_fields`, never the component sent over time.
@@ -559,13 +580,15 @@ class _Logger:
                 f"world/poses/{name}",
                 rr.Arrows3D.from_fields(colors=[color], radii=[0.015]),
             )
+            rows = self.scene_rows(t)
+            t, x, y, yaw = t[rows], x[rows], y[rows], yaw[rows]
             heading = 0.3 * np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
             origins = np.stack([x, y, np.full_like(x, 0.004)], axis=1)
             self.columns(
                 f"world/poses/{name}",
                 t,
                 rr.Arrows3D.columns(origins=origins, vectors=heading),
-                3 * len(df),
+                3 * len(t),
             )
 
     def log_robot(self) -> None:
@@ -574,7 +597,8 @@ class _Logger:
         if source is not None:
             df = i.trajectories[source]
             xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
-            df = df[self.finite("world/robot", np.isfinite(xyz).all(axis=1))]
+            ok = self.finite("world/robot", np.isfinite(xyz).all(axis=1))
+            df = df.iloc[self.scene_rows(df["t_ns"].to_numpy(dtype=np.int64), ok)]
             x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
             translation = np.stack([x, y, np.full_like(x, g.drive_wheel_radius_m)], axis=1)
             self.columns(
@@ -634,12 +658,13 @@ class _Logger:
             column = drive_column(wheel)
             if i.wheel_angles is not None and column in i.wheel_angles:
                 angle = i.wheel_angles[column].to_numpy(dtype=np.float64)
-                ok = self.finite(f"{base}/spin", np.isfinite(angle))
+                t = i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)
+                rows = self.scene_rows(t, self.finite(f"{base}/spin", np.isfinite(angle)))
                 self.columns(
                     f"{base}/spin",
-                    i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)[ok],
-                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[ok], 1)),  # about y
-                    int(ok.sum()),
+                    t[rows],
+                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[rows], 1)),  # about y
+                    rows.size,
                 )
 
     def log_casters(self) -> None:
@@ -674,12 +699,13 @@ class _Logger:
             if source is not None and caster_column(wheel) in i.caster_angles[source]:
                 df = i.caster_angles[source]
                 angle = df[caster_column(wheel)].to_numpy(dtype=np.float64)
-                ok = self.finite(f"{base}/swivel", np.isfinite(angle))
+                t = df["t_ns"].to_numpy(dtype=np.int64)
+                rows = self.scene_rows(t, self.finite(f"{base}/swivel", np.isfinite(angle)))
                 self.columns(
                     f"{base}/swivel",
-                    df["t_ns"].to_numpy(dtype=np.int64)[ok],
-                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[ok], 2)),  # about z
-                    int(ok.sum()),
+                    t[rows],
+                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[rows], 2)),  # about z
+                    rows.size,
                 )
             for k, (name, frame) in enumerate(i.caster_angles.items()):
                 if caster_column(wheel) in frame:
@@ -741,7 +767,10 @@ class _Logger:
         color: tuple[int, int, int],
         radius: float,
     ) -> None:
-        """Arrows (N, k, 3) over time from k static origins; counts the N k forces as values."""
+        """Arrows (N, k, 3) over time from k static origins, at the scene rate; counts the
+        forces sent as values."""
+        rows = self.scene_rows(t_ns)
+        t_ns, vectors = t_ns[rows], vectors[rows]
         n, k = vectors.shape[:2]
         self.static(
             entity, rr.Arrows3D.from_fields(origins=origins, colors=[color], radii=[radius])
@@ -806,9 +835,8 @@ class _Logger:
             return
         with_cov = all(c in est.columns for c in COV_COLUMNS)
         used = [*COM_COLUMNS[1:], *(COV_COLUMNS if with_cov else ())]
-        est = est[
-            self.finite("support/com/estimate", np.isfinite(est[used].to_numpy(float)).all(1))
-        ]
+        ok = self.finite("support/com/estimate", np.isfinite(est[used].to_numpy(float)).all(1))
+        est = est.iloc[self.scene_rows(est["t_ns"].to_numpy(dtype=np.int64), ok)]
         t = est["t_ns"].to_numpy(dtype=np.int64)
         x, y = est["x_m"].to_numpy(dtype=np.float64), est["y_m"].to_numpy(dtype=np.float64)
         for entity, z in (

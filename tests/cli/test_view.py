@@ -143,14 +143,18 @@ def test_a_log_becomes_a_recording_of_its_own_topics(log_path: Path, tmp_path: P
     assert f"wrote {rrd}" in result.output and str(rrd) in result.output.splitlines()[-1]
     values = _scalars(rrd)
     s = _s()
-    yaw = OMEGA_RADPS * s
+    # The 3D views at 30 Hz (VIEWER.md): at 10 ms the first sample of the k-th 1/30 s interval
+    # is ceil(10 k / 3); the plots keep every sample.
+    scene = np.unique(-(-np.arange(N) * 10 // 3))
+    scene = scene[scene < N]
+    yaw = OMEGA_RADPS * s[scene]
     np.testing.assert_allclose(
         values["world/poses/truth:Arrows3D:origins"][:, :2],
         np.c_[RADIUS_M * np.sin(yaw), RADIUS_M * (1 - np.cos(yaw))],
         rtol=2e-7,
         atol=2e-7,  # float32 in the recording
     )
-    np.testing.assert_array_equal(values["world/poses/truth:time"], _t_ns() - T0_NS)
+    np.testing.assert_array_equal(values["world/poses/truth:time"], (_t_ns() - T0_NS)[scene])
     for k, wheel in enumerate(CASTERS):
         got = values[f"plots/casters/{wheel.label}/measured_deg:Scalars:scalars"]
         np.testing.assert_allclose(

@@ -7,6 +7,7 @@ Positions, vectors and quaternions are stored by rerun as float32, scalars as fl
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,13 @@ RATE_HZ = 100.0
 N = 500
 RADIUS_M, OMEGA_RADPS = 2.0, 0.5
 PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
+
+
+def _scene(n: int = N) -> np.ndarray:
+    """Rows the 3D views keep at the default 30 Hz: sample i (at i x 10 ms) opens the k-th
+    1/30 s interval when i = ceil(k x 100 / 30), i.e. ceil(10 k / 3) (VIEWER.md)."""
+    kept = -(-np.arange(n) * 10 // 3)
+    return kept[kept < n]
 
 
 def _s(t_ns: np.ndarray) -> np.ndarray:
@@ -206,12 +214,13 @@ def test_timeline_is_exact_nanoseconds_from_t0(
     summary, entities, _ = recording
     assert summary.t0_ns == T0_NS
     expected = np.arange(N, dtype=np.int64) * 10_000_000
-    for entity in (
-        "world/robot",
-        "plots/casters/front_right_caster/measured_deg",
-        "support/com/ellipse",
-    ):
-        np.testing.assert_array_equal(entities[entity].times(), expected)
+    np.testing.assert_array_equal(
+        entities["plots/casters/front_right_caster/measured_deg"].times(), expected
+    )
+    # The 3D views at 30 Hz: 150 of the 500 samples, still exact to the nanosecond.
+    assert _scene().size == 150
+    for entity in ("world/robot", "support/com/ellipse", "world/robot/loads"):
+        np.testing.assert_array_equal(entities[entity].times(), expected[_scene()])
 
 
 def test_trajectory_and_chassis_pose_match_the_circle(
@@ -220,36 +229,39 @@ def test_trajectory_and_chassis_pose_match_the_circle(
     _, entities, _ = recording
     truth = _circle(_t_ns())
     x, y, yaw = truth["x_m"].to_numpy(), truth["y_m"].to_numpy(), truth["yaw_rad"].to_numpy()
-    origins = entities["world/poses/truth"].values("Arrows3D:origins")
-    np.testing.assert_allclose(origins[:, :2], np.c_[x, y], **F32)
     strip = np.array(
         entities["world/trajectories/truth"].static_components["LineStrips3D:strips"][0][0][0]
     )
-    np.testing.assert_allclose(strip[:, :2], np.c_[x, y], **F32)
+    np.testing.assert_allclose(strip[:, :2], np.c_[x, y], **F32)  # the static strip: every sample
+    x, y, yaw = x[_scene()], y[_scene()], yaw[_scene()]
+    n = _scene().size
+    origins = entities["world/poses/truth"].values("Arrows3D:origins")
+    np.testing.assert_allclose(origins[:, :2], np.c_[x, y], **F32)
     # The chassis: base_link at axle height, rotated by yaw; check with scipy's quaternions.
     translation = entities["world/robot"].values("Transform3D:translation")
-    np.testing.assert_allclose(translation, np.c_[x, y, np.full(N, 0.100)], **F32)
+    np.testing.assert_allclose(translation, np.c_[x, y, np.full(n, 0.100)], **F32)
     quat_xyzw = entities["world/robot"].values("Transform3D:quaternion")
     heading = Rotation.from_quat(quat_xyzw).apply([1.0, 0.0, 0.0])
-    np.testing.assert_allclose(heading, np.c_[np.cos(yaw), np.sin(yaw), np.zeros(N)], atol=1e-6)
+    np.testing.assert_allclose(heading, np.c_[np.cos(yaw), np.sin(yaw), np.zeros(n)], atol=1e-6)
 
 
 def test_wheels_spin_about_the_axle_and_casters_swivel_about_z(
     recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
-    s = _s(_t_ns())
+    s = _s(_t_ns())[_scene()]
+    n = s.size
     spin = Rotation.from_quat(
         entities["world/robot/right_drive/spin"].values("Transform3D:quaternion")
     )
     # Rolling forward turns about +y: the wheel's top point moves forward (+x).
     top = spin.apply([0.0, 0.0, 1.0])
-    np.testing.assert_allclose(top, np.c_[np.sin(3 * s), np.zeros(N), np.cos(3 * s)], atol=1e-6)
+    np.testing.assert_allclose(top, np.c_[np.sin(3 * s), np.zeros(n), np.cos(3 * s)], atol=1e-6)
     swivel = Rotation.from_quat(
         entities["world/robot/rear_left_caster/swivel"].values("Transform3D:quaternion")
     )
-    psi = _straight_caster_rad(_t_ns(), 0.5 + 0.5 * 3, 1.0)
-    np.testing.assert_allclose(swivel.as_rotvec(), np.c_[np.zeros(N), np.zeros(N), psi], atol=1e-6)
+    psi = _straight_caster_rad(_t_ns()[_scene()], 0.5 + 0.5 * 3, 1.0)
+    np.testing.assert_allclose(swivel.as_rotvec(), np.c_[np.zeros(n), np.zeros(n), psi], atol=1e-6)
 
 
 def test_caster_series_in_degrees_predicted_against_measured(
@@ -277,8 +289,9 @@ def test_force_arrows_scale_the_loads_and_start_at_the_contacts(
     # One entity per kind, instance k = the k-th wheel in Wheel order (all six present here).
     load = entities["world/robot/loads"]
     k = WHEELS.index(Wheel.FRONT_LEFT_CASTER)
+    scene = s[_scene()]  # arrows at the scene rate, plots at every sample
     np.testing.assert_allclose(
-        load.values("Arrows3D:vectors")[:, k, 2], 2e-3 * (130.0 + np.sin(s)), **F32
+        load.values("Arrows3D:vectors")[:, k, 2], 2e-3 * (130.0 + np.sin(scene)), **F32
     )
     # A trailing caster's contact: pivot minus the trail along x, on the floor (A.1: a, d, e).
     origin = load.values("Arrows3D:origins", static=True)
@@ -286,7 +299,7 @@ def test_force_arrows_scale_the_loads_and_start_at_the_contacts(
     diss = entities["world/robot/dissipative"].values("Arrows3D:vectors")
     np.testing.assert_allclose(
         diss[:, WHEELS.index(Wheel.LEFT_DRIVE)],
-        2e-2 * np.c_[2 * np.cos(s), 2 * np.cos(s), np.zeros(N)],
+        2e-2 * np.c_[2 * np.cos(scene), 2 * np.cos(scene), np.zeros(scene.size)],
         **F32,
     )
     series = entities["plots/forces/vertical_loads"].values("Scalars:scalars")
@@ -316,9 +329,10 @@ def test_com_ellipse_is_the_95_percent_chi_square_contour(
     _, entities, _ = recording
     k = np.sqrt(chi2.ppf(0.95, df=2))
     half = entities["support/com/ellipse"].values("Ellipsoids3D:half_sizes")
-    np.testing.assert_allclose(half[:, :2], np.tile([k * 0.02, k * 0.01], (N, 1)), rtol=1e-6)
+    n = _scene().size
+    np.testing.assert_allclose(half[:, :2], np.tile([k * 0.02, k * 0.01], (n, 1)), rtol=1e-6)
     centers = entities["support/com/ellipse"].values("Ellipsoids3D:centers")
-    np.testing.assert_allclose(centers[:, 1], 0.05 * _s(_t_ns()), **F32)
+    np.testing.assert_allclose(centers[:, 1], 0.05 * _s(_t_ns())[_scene()], **F32)
     true = entities["support/com/true"].values("Points3D:positions", static=True)
     # Whole-robot CoM by hand from the TOML masses: casters trailing, payload 20 kg at (0.4, 0.2).
     mass_kg = 60 + 2 * 3 + 4 * (0.5 + 0.3) + 20
@@ -407,7 +421,7 @@ def test_export_throughput_on_a_tenth_of_an_hour(tmp_path: Path) -> None:
     CPU time (all threads, rerun encodes in its own) rather than wall time, so that a loaded
     machine does not fail it; about 8 M values per CPU second were measured here.
     """
-    inputs = _inputs(36_000)
+    inputs = dataclasses.replace(_inputs(36_000), scene_rate_hz=None)  # every sample
     cpu = time.process_time()
     summary = rrec.write_recording(tmp_path / "big.rrd", inputs)
     cpu = time.process_time() - cpu
@@ -432,7 +446,26 @@ def test_non_finite_poses_are_left_out_and_counted(tmp_path: Path) -> None:
         "world/robot/rear_right_caster/swivel": 1,
     }
     entities = _read(tmp_path / "nan.rrd")
-    keep = np.setdiff1d(np.arange(50), [3, 10, 11])
+    # The finite rows, then the first in each 1/30 s: 0, 4, 7, then 12 (10 and 11 are NaN), ...
+    keep = np.r_[0, 4, 7, 12, 14, 17, 20, 24, 27, 30, 34, 37, 40, 44, 47]
     np.testing.assert_array_equal(entities["world/robot"].times(), (t - T0_NS)[keep])
     # The series keeps its NaN (a gap in the plot): 50 rows.
     assert len(entities["plots/casters/rear_right_caster/measured_deg"].times()) == 50
+
+
+def test_scene_rate_none_keeps_every_sample_and_other_rates_bucket_the_timeline(
+    tmp_path: Path,
+) -> None:
+    full = dataclasses.replace(_inputs(60), scene_rate_hz=None)
+    rrec.write_recording(tmp_path / "full.rrd", full)
+    entities = _read(tmp_path / "full.rrd")
+    expected = np.arange(60, dtype=np.int64) * 10_000_000
+    for entity in ("world/robot", "world/robot/front_left_caster/swivel", "world/robot/loads"):
+        np.testing.assert_array_equal(entities[entity].times(), expected)
+    # 7 Hz: intervals of 142 857 143 ns; at 10 ms the first sample of each is 0, 15, 29, 43, 58.
+    slow = dataclasses.replace(_inputs(60), scene_rate_hz=7.0)
+    rrec.write_recording(tmp_path / "slow.rrd", slow)
+    times = _read(tmp_path / "slow.rrd")["world/robot"].times()
+    np.testing.assert_array_equal(times, expected[[0, 15, 29, 43, 58]])
+    with pytest.raises(ValueError, match="scene_rate_hz"):
+        dataclasses.replace(_inputs(5), scene_rate_hz=0.0)
