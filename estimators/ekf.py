@@ -646,14 +646,24 @@ def run_compiled(events: Events, setup: FilterSetup) -> FilterRun:
     return FilterRun(t_ns=events.t_ns, kind=events.kind, x=x, P=P, dt_s=dts, nis=nis, accepted=acc)
 
 
-def rts_smooth(run: FilterRun, setup: FilterSetup) -> SmootherRun:
-    """Compiled backward RTS pass; equal to `rts_smooth_reference`."""
+def rts_smooth(run: FilterRun, setup: FilterSetup, *, overwrite: bool = False) -> SmootherRun:
+    """Compiled backward RTS pass; equal to `rts_smooth_reference`.
+
+    overwrite : smooth in place: run.x and run.P become the smoother's (an hour's P is 0.4 GB;
+        take what is needed of the filter's first).
+    """
     from amr_tool.estimators import ekf_compiled
 
-    x, P = ekf_compiled.smoother_loop(
-        run.x, run.P, run.dt_s, setup.params.astype(np.float64), setup.idx_radius, setup.idx_track
-    )
-    return SmootherRun(t_ns=run.t_ns, x=x, P=P)
+    params = setup.params.astype(np.float64)
+    if not overwrite:
+        x, P = ekf_compiled.smoother_loop(
+            run.x, run.P, run.dt_s, params, setup.idx_radius, setup.idx_track
+        )
+        return SmootherRun(t_ns=run.t_ns, x=x, P=P)
+    if not (run.x.flags.c_contiguous and run.P.flags.c_contiguous and run.x.flags.writeable):
+        raise ValueError("rts_smooth(overwrite=True) needs the run's own contiguous x and P")
+    ekf_compiled.smoother_inplace(run.x, run.P, run.dt_s, params, setup.idx_radius, setup.idx_track)
+    return SmootherRun(t_ns=run.t_ns, x=run.x, P=run.P)
 
 
 def in_metres(
@@ -734,22 +744,71 @@ def nees(
     )
 
 
+def nees_in_metres(
+    x: np.ndarray,
+    P: np.ndarray,
+    truth_xyyvw: np.ndarray,
+    components: tuple[State, ...],
+    setup: FilterSetup,
+) -> np.ndarray:
+    """`nees` of `in_metres(x, P, setup)`, reading the raw x and P without converting them."""
+    from amr_tool.estimators import ekf_compiled
+
+    ik = setup.travel_scale_idx
+    cols = {State.X_M: 0, State.Y_M: 1, State.YAW_RAD: 2, State.V_MPS: 3, State.OMEGA_RADPS: 4}
+    err = np.empty((x.shape[0], len(components)))
+    for j, c in enumerate(components):
+        est = x[:, c] * x[:, ik] if (c == State.V_MPS and ik >= 0) else x[:, c]
+        err[:, j] = est - truth_xyyvw[:, cols[c]]
+        if c == State.YAW_RAD:
+            err[:, j] = wrap_angle(err[:, j])
+    return np.asarray(
+        ekf_compiled.nees_metres_loop(
+            err,
+            np.ascontiguousarray(x, dtype=np.float64),
+            np.ascontiguousarray(P, dtype=np.float64),
+            np.asarray([int(c) for c in components], dtype=np.int64),
+            ik,
+        )
+    )
+
+
 # --- tables and the estimator entry point ------------------------------------------------------
 
 
 def to_frame(t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
     """Estimate table: t_ns, one column per state (yaw wrapped), <state>_std per state, and the
-    pose covariances cov_x_m_y_m, cov_x_m_yaw_rad, cov_y_m_yaw_rad."""
-    data: dict[str, np.ndarray] = {"t_ns": t_ns.astype(np.int64)}
-    for i, s in enumerate(setup.states):
-        col = x[:, i]
-        data[s.name.lower()] = wrap_angle(col) if s == State.YAW_RAD else col
-    for i, s in enumerate(setup.states):
-        data[f"{s.name.lower()}_std"] = np.sqrt(np.maximum(P[:, i, i], 0.0))
+    pose covariances cov_x_m_y_m, cov_x_m_yaw_rad, cov_y_m_yaw_rad. x, P as given (no
+    `in_metres`); `metres_frame` converts on the fly."""
+    return _frame(t_ns, x, P, setup, -1)
+
+
+def metres_frame(
+    t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup
+) -> pd.DataFrame:
+    """`to_frame` of `in_metres(x, P, setup)`, without converting or copying x and P."""
+    return _frame(t_ns, x, P, setup, setup.travel_scale_idx)
+
+
+def _frame(
+    t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup, ik: int
+) -> pd.DataFrame:
+    from amr_tool.estimators import ekf_compiled
+
+    names = [s.name.lower() for s in setup.states]
+    pose = ((State.X_M, State.Y_M), (State.X_M, State.YAW_RAD), (State.Y_M, State.YAW_RAD))
     # The pose block's cross terms, for error ellipses (the full P stays in FilterRun).
-    for a, b in ((State.X_M, State.Y_M), (State.X_M, State.YAW_RAD), (State.Y_M, State.YAW_RAD)):
-        data[f"cov_{a.name.lower()}_{b.name.lower()}"] = P[:, a, b]
-    return pd.DataFrame(data)
+    cov_names = [f"cov_{a.name.lower()}_{b.name.lower()}" for a, b in pose]
+    # One (columns, N) block, which pandas keeps as it is (a dict of columns is copied).
+    block = ekf_compiled.metres_summary(
+        np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(P, dtype=np.float64), ik
+    )
+    block[State.YAW_RAD] = wrap_angle(block[State.YAW_RAD])
+    df = pd.DataFrame(
+        block.T, columns=[*names, *(f"{c}_std" for c in names), *cov_names], copy=False
+    )
+    df.insert(0, "t_ns", t_ns.astype(np.int64))
+    return df
 
 
 def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
@@ -801,17 +860,33 @@ def run(
         wheel_odom=inputs.wheel_odom,
         options=options,
     )
-    frun = (run_compiled if compiled else run_reference)(prep.events, prep.setup)
-    srun = (rts_smooth if compiled else rts_smooth_reference)(frun, prep.setup)
-    # Tables, NEES and the motion handed on carry the speed over ground (in place: the
-    # runs' own x and P are not used after this).
-    fx, fP = in_metres(frun.x, frun.P, prep.setup, overwrite=True)
-    sx, sP = in_metres(srun.x, srun.P, prep.setup, overwrite=True)
-    filt = to_frame(frun.t_ns, fx, fP, prep.setup)
+    setup = prep.setup
+    frun = (run_compiled if compiled else run_reference)(prep.events, setup)
+    # Tables, NEES and the motion handed on carry the speed over ground (`in_metres`, applied
+    # on the fly). The filter's table and NEES are taken first: the compiled smoother then
+    # overwrites the filter's x and P (an hour's P is 0.4 GB).
+    filt = metres_frame(frun.t_ns, frun.x, frun.P, setup)
     filt["kind"] = frun.kind
     filt["nis"] = frun.nis
     filt["accepted"] = frun.accepted
-    smooth = to_frame(srun.t_ns, sx, sP, prep.setup)
+    x_end, _ = in_metres(frun.x[-1:], frun.P[-1:], setup)
+    final_state = {s.name.lower(): float(x_end[0, i]) for i, s in enumerate(setup.states)}
+    truth: np.ndarray | None = None
+    comps: tuple[State, ...] = ()
+    nees_f: np.ndarray | None = None
+    if inputs.true_odom is not None:
+        truth = truth_on(frun.t_ns, inputs.true_odom)
+        comps = (State.X_M, State.Y_M, State.YAW_RAD)
+        if np.isfinite(truth[:, 3]).any():
+            comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
+        nees_f = nees_in_metres(frun.x, frun.P, truth, comps, setup)
+        # per step, for the viewer's NEES panel (cli/rerun_export.py reads these columns)
+        filt["nees"] = nees_f
+    if compiled:
+        srun = rts_smooth(frun, setup, overwrite=True)
+    else:
+        srun = rts_smooth_reference(frun, setup)
+    smooth = metres_frame(srun.t_ns, srun.x, srun.P, setup)
     if prep.increments is not None:
         p = prep.setup.params
         dr = dead_reckoning(prep.increments, float(p[0]), float(p[1]))
@@ -841,21 +916,17 @@ def run(
         "events": len(prep.events),
         "rejected_by_gate": rejected,
         "nis": nis_stats,
-        "final_state": {s.name.lower(): float(fx[-1, i]) for i, s in enumerate(prep.setup.states)},
+        "final_state": final_state,
     }
-    if inputs.true_odom is not None:
-        truth = truth_on(frun.t_ns, inputs.true_odom)
-        comps: tuple[State, ...] = (State.X_M, State.Y_M, State.YAW_RAD)
-        if np.isfinite(truth[:, 3]).any():
-            comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
-        nees_f, nees_s = nees(fx, fP, truth, comps), nees(sx, sP, truth, comps)
-        # per step, for the viewer's NEES panel (cli/rerun_export.py reads these columns)
-        filt["nees"], smooth["nees"] = nees_f, nees_s
+    if truth is not None and nees_f is not None:
+        nees_s = nees_in_metres(srun.x, srun.P, truth, comps, setup)
+        smooth["nees"] = nees_s
         m["nees"] = {
             "components": [c.name.lower() for c in comps],
             "filter": chi_square_stat(nees_f, len(comps)).to_dict(),
             "smoother": chi_square_stat(nees_s, len(comps)).to_dict(),
         }
+        assert inputs.true_odom is not None
         m["trajectory"] = metrics.compare_trajectories(
             {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr},
             inputs.true_odom,

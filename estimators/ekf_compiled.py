@@ -277,9 +277,37 @@ def smoother_loop(
     x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Backward RTS pass; linearisations recomputed from the posteriors x (N, n), P (N, n, n)."""
-    N, n = x.shape
     xs = x.copy()
     Ps = P.copy()
+    _smooth_into(x, P, dt_s, params, ir, it, xs, Ps)
+    return xs, Ps
+
+
+@njit(cache=True)
+def smoother_inplace(
+    x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
+) -> None:
+    """`smoother_loop` overwriting x and P with the smoothed ones (no 0.4 GB/hour copy).
+
+    Safe because step k reads the filter's x[k], P[k] and the already smoothed k + 1 only,
+    and writes x[k], P[k] last.
+    """
+    _smooth_into(x, P, dt_s, params, ir, it, x, P)
+
+
+@njit(cache=True)
+def _smooth_into(
+    x: np.ndarray,
+    P: np.ndarray,
+    dt_s: np.ndarray,
+    params: np.ndarray,
+    ir: int,
+    it: int,
+    xs: np.ndarray,
+    Ps: np.ndarray,
+) -> None:
+    """The RTS recursion; xs, Ps hold the filter's values at entry (may be x, P themselves)."""
+    N, n = x.shape
     F = np.empty((n, n))
     xp = np.empty(n)
     Pp = np.empty((n, n))
@@ -328,7 +356,6 @@ def smoother_loop(
                 for l in range(n):
                     a += CD[i, l] * C[j, l]
                 Ps[k, i, j] = P[k, i, j] + a
-    return xs, Ps
 
 
 @njit(cache=True)
@@ -350,6 +377,74 @@ def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
         for i in range(m):
             for j in range(m):
                 sub[i, j] = P[k, idx[i], idx[j]]
+        _inv(sub, M, inv)
+        q = 0.0
+        for i in range(m):
+            for j in range(m):
+                q += err[k, i] * inv[i, j] * err[k, j]
+        out[k] = q
+    return out
+
+
+@njit(cache=True)
+def _p_metres(P: np.ndarray, k: int, a: int, b: int, kv: float, vv: float, ik: int) -> float:
+    """Element (a, b) of J P[k] J^T, J the identity with row V = (k at V, v at ik) (`in_metres`)."""
+    if ik < 0 or (a != V and b != V):
+        return P[k, a, b]
+    if a == V and b == V:
+        return kv * kv * P[k, V, V] + kv * vv * (P[k, V, ik] + P[k, ik, V]) + vv * vv * P[k, ik, ik]
+    o = b if a == V else a
+    return kv * P[k, V, o] + vv * P[k, ik, o]
+
+
+@njit(cache=True)
+def metres_summary(x: np.ndarray, P: np.ndarray, ik: int) -> np.ndarray:
+    """What the estimate table keeps of x (N, n), P (N, n, n), with V the speed over ground.
+
+    Returns one (2 n + 3, N) block: the states (V = k v when ik >= 0, as `ekf.in_metres`),
+    their std, and the pose cross covariances (x, y), (x, yaw), (y, yaw). Reads P only.
+    """
+    N, n = x.shape
+    out = np.empty((2 * n + 3, N))
+    for k in range(N):
+        kv = x[k, ik] if ik >= 0 else 1.0
+        vv = x[k, V]
+        for i in range(n):
+            out[i, k] = x[k, i]
+            d = _p_metres(P, k, i, i, kv, vv, ik)
+            out[n + i, k] = 0.0 if d <= 0.0 else np.sqrt(d)  # NaN stays NaN
+        if ik >= 0:
+            out[V, k] = kv * vv
+        out[2 * n, k] = P[k, X, Y]
+        out[2 * n + 1, k] = P[k, X, YAW]
+        out[2 * n + 2, k] = P[k, Y, YAW]
+    return out
+
+
+@njit(cache=True)
+def nees_metres_loop(
+    err: np.ndarray, x: np.ndarray, P: np.ndarray, idx: np.ndarray, ik: int
+) -> np.ndarray:
+    """`nees_loop` on the covariance of the states in metres (`ekf.in_metres`), read from the
+    raw P (N, n, n) and x (N, n) without converting them; NaN where err has a NaN."""
+    N, m = err.shape
+    out = np.empty(N)
+    sub = np.empty((m, m))
+    M = np.empty((m, m))
+    inv = np.empty((m, m))
+    for k in range(N):
+        bad = False
+        for i in range(m):
+            if not np.isfinite(err[k, i]):
+                bad = True
+        if bad:
+            out[k] = np.nan
+            continue
+        kv = x[k, ik] if ik >= 0 else 1.0
+        vv = x[k, V]
+        for i in range(m):
+            for j in range(m):
+                sub[i, j] = _p_metres(P, k, idx[i], idx[j], kv, vv, ik)
         _inv(sub, M, inv)
         q = 0.0
         for i in range(m):
