@@ -134,7 +134,9 @@ class RecordingInputs:
     t0_ns : origin of the `time` timeline; None takes the earliest t_ns of all inputs.
     scene_rate_hz : rate of everything drawn in the 3D and support views (poses, wheel and caster
         angles, force arrows, the CoM estimate and its ellipse): the first sample in each
-        1/rate interval of the timeline is kept. None keeps every sample. Plots keep every sample.
+        1/rate interval of the timeline is kept. None keeps every sample.
+    plot_rate_hz : the same for every plot (`plots/**`): 100 Hz keeps every sample of a 100 Hz
+        sensor and halves the 200-300 Hz EKF series. None keeps every sample.
     """
 
     robot: Robot
@@ -156,6 +158,7 @@ class RecordingInputs:
     dissipative_arrow_m_per_n: float = 2e-2
     max_strip_points: int = 20_000
     scene_rate_hz: float | None = 30.0
+    plot_rate_hz: float | None = 100.0
 
     def __post_init__(self) -> None:
         for name, df in self.trajectories.items():
@@ -182,8 +185,12 @@ class RecordingInputs:
                 raise ValueError(f"series panel {panel!r} must be a path like 'ekf/nees_nis'")
         if not 0.0 < self.com_confidence < 1.0:
             raise ValueError("com_confidence must be in (0, 1)")
-        if self.scene_rate_hz is not None and not self.scene_rate_hz > 0.0:
-            raise ValueError("scene_rate_hz must be positive or None")
+        for rate, what in (
+            (self.scene_rate_hz, "scene_rate_hz"),
+            (self.plot_rate_hz, "plot_rate_hz"),
+        ):
+            if rate is not None and not rate > 0.0:
+                raise ValueError(f"{what} must be positive or None")
 
     @property
     def chosen_pose_source(self) -> str | None:
@@ -447,11 +454,13 @@ class _Logger:
             self.dropped[entity] = self.dropped.get(entity, 0) + dropped
         return ok
 
-    def scene_rows(self, t_ns: np.ndarray, ok: np.ndarray | None = None) -> np.ndarray:
-        """Indices of the rows of `t_ns` (where `ok`) drawn in the 3D views: the first in each
-        1/`scene_rate_hz` interval of the timeline (every row if the rate is None)."""
+    def scene_rows(
+        self, t_ns: np.ndarray, ok: np.ndarray | None = None, *, plot: bool = False
+    ) -> np.ndarray:
+        """Indices of the rows of `t_ns` (where `ok`) drawn in the 3D views (or, with `plot`,
+        the plots): the first in each 1/rate interval of the timeline (every row if None)."""
         idx = np.arange(len(t_ns)) if ok is None else np.flatnonzero(ok)
-        rate = self.inputs.scene_rate_hz
+        rate = self.inputs.plot_rate_hz if plot else self.inputs.scene_rate_hz
         if rate is None or idx.size == 0:
             return idx
         period_ns = max(1, round(1e9 / rate))
@@ -506,7 +515,8 @@ class _Logger:
         widths: list[float] | None = None,
     ) -> None:
         """k series (N, k) on one entity: one row per stamp shared by all of them."""
-        values = np.asarray(values, dtype=np.float64)
+        rows = self.scene_rows(t_ns, plot=True)
+        t_ns, values = np.asarray(t_ns)[rows], np.asarray(values, dtype=np.float64)[rows]
         lines = rr.SeriesLines(names=names, colors=colors, widths=widths or [1.5] * len(names))
         self.static(entity, lines)
         self.columns(entity, t_ns, rr.Scalars.columns(scalars=values), values.size)

@@ -469,3 +469,16 @@ def test_scene_rate_none_keeps_every_sample_and_other_rates_bucket_the_timeline(
     np.testing.assert_array_equal(times, expected[[0, 15, 29, 43, 58]])
     with pytest.raises(ValueError, match="scene_rate_hz"):
         dataclasses.replace(_inputs(5), scene_rate_hz=0.0)
+
+
+def test_plots_above_100_hz_keep_the_first_sample_of_each_10_ms(tmp_path: Path) -> None:
+    t = T0_NS + np.arange(40, dtype=np.int64) * 5_000_000  # 200 Hz
+    series = pd.DataFrame({"t_ns": t, "nis": np.arange(40.0)})
+    inputs = rrec.RecordingInputs(robot=thesis_robot(), series={"ekf/nis_gyro": series})
+    rrec.write_recording(tmp_path / "p.rrd", inputs)
+    got = _read(tmp_path / "p.rrd")["plots/ekf/nis_gyro"]
+    np.testing.assert_array_equal(got.times(), np.arange(20, dtype=np.int64) * 10_000_000)
+    np.testing.assert_array_equal(got.values("Scalars:scalars"), np.arange(0.0, 40.0, 2.0))
+    full = dataclasses.replace(inputs, plot_rate_hz=None)
+    rrec.write_recording(tmp_path / "f.rrd", full)
+    assert len(_read(tmp_path / "f.rrd")["plots/ekf/nis_gyro"].times()) == 40
