@@ -54,21 +54,38 @@ def _predict_state(x: np.ndarray, dt: float, out: np.ndarray, ik: int) -> None:
 def _fpft_q(
     F: np.ndarray, P: np.ndarray, params: np.ndarray, dt: float, ir: int, it: int, out: np.ndarray
 ) -> None:
-    """out = F P F^T + Q(dt), in the order filterpy evaluates it: (F P) F^T + Q."""
+    """out = F P F^T + Q(dt), as (F P) F^T + Q, over F's non-zeros only (`_jacobian`).
+
+    F is the identity except rows X, Y (columns YAW, V, W and the travel scale) and row YAW
+    (column W): about 150 multiplications instead of 2 n^3 (the products with F's zeros and
+    ones are exact, so only the order of the remaining additions differs from the dense one).
+    """
     n = P.shape[0]
+    ik = -1
+    for c in range(6, n):
+        if F[X, c] != 0.0 or F[Y, c] != 0.0:
+            ik = c
     FP = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += F[i, k] * P[k, j]
-            FP[i, j] = acc
+            FP[i, j] = P[i, j]
+    for j in range(n):
+        for r in (X, Y):
+            a = FP[r, j] + F[r, YAW] * P[YAW, j] + F[r, V] * P[V, j] + F[r, W] * P[W, j]
+            if ik >= 0:
+                a += F[r, ik] * P[ik, j]
+            FP[r, j] = a
+        FP[YAW, j] = P[YAW, j] + F[YAW, W] * P[W, j]
     for i in range(n):
         for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += FP[i, k] * F[j, k]
-            out[i, j] = acc
+            out[i, j] = FP[i, j]
+    for i in range(n):
+        for r in (X, Y):
+            a = FP[i, r] + F[r, YAW] * FP[i, YAW] + F[r, V] * FP[i, V] + F[r, W] * FP[i, W]
+            if ik >= 0:
+                a += F[r, ik] * FP[i, ik]
+            out[i, r] = a
+        out[i, YAW] = FP[i, YAW] + F[YAW, W] * FP[i, W]
     out[V, V] += params[2] * dt
     out[W, W] += params[3] * dt
     out[B, B] += params[4] * dt
@@ -76,6 +93,25 @@ def _fpft_q(
         out[ir, ir] += params[9] * dt
     if it >= 0:
         out[it, it] += params[5] * dt
+
+
+@njit(cache=True)
+def _pft(P: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:
+    """out = P F^T over F's non-zeros (see `_fpft_q`): only columns X, Y, YAW differ from P."""
+    n = P.shape[0]
+    ik = -1
+    for c in range(6, n):
+        if F[X, c] != 0.0 or F[Y, c] != 0.0:
+            ik = c
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = P[i, j]
+        for r in (X, Y):
+            a = P[i, r] + F[r, YAW] * P[i, YAW] + F[r, V] * P[i, V] + F[r, W] * P[i, W]
+            if ik >= 0:
+                a += F[r, ik] * P[i, ik]
+            out[i, r] = a
+        out[i, YAW] = P[i, YAW] + F[YAW, W] * P[i, W]
 
 
 @njit(cache=True)
@@ -196,7 +232,8 @@ def filter_loop(
     SI = np.zeros((2, 2))
     K = np.zeros((n, 2))
     y = np.zeros(2)
-    IKH = np.empty((n, n))
+    HP = np.zeros((2, n))
+    TH = np.zeros((n, 2))
     T = np.empty((n, n))
     ik = ir if ir >= 0 and params[8] > 0.0 else -1
     t_prev = t_ns[0] if N > 0 else 0
@@ -245,28 +282,34 @@ def filter_loop(
                 for j in range(m):
                     a += K[i, j] * y[j]
                 x[i] += a
+            # Joseph form, as filterpy: (I-KH) P (I-KH)^T + K R K^T, through the rank-m
+            # factors: T = P - K (H P), then T - (T H^T) K^T (a third of the dense cost).
+            for l in range(m):
+                for j in range(n):
+                    a = 0.0
+                    for c in range(n):
+                        a += H[l, c] * P[c, j]
+                    HP[l, j] = a
             for i in range(n):
                 for j in range(n):
                     a = 0.0
                     for l in range(m):
-                        a += K[i, l] * H[l, j]
-                    IKH[i, j] = (1.0 if i == j else 0.0) - a
-            # Joseph form, as filterpy: (I-KH) P (I-KH)^T + K R K^T
+                        a += K[i, l] * HP[l, j]
+                    T[i, j] = P[i, j] - a
+            for i in range(n):
+                for l in range(m):
+                    a = 0.0
+                    for c in range(n):
+                        a += T[i, c] * H[l, c]
+                    TH[i, l] = a
             for i in range(n):
                 for j in range(n):
                     a = 0.0
-                    for l in range(n):
-                        a += IKH[i, l] * P[l, j]
-                    T[i, j] = a
-            for i in range(n):
-                for j in range(n):
-                    a = 0.0
-                    for l in range(n):
-                        a += T[i, l] * IKH[j, l]
                     krk = 0.0
                     for l in range(m):
+                        a += TH[i, l] * K[j, l]
                         krk += K[i, l] * r_var[k, l] * K[j, l]
-                    P[i, j] = a + krk
+                    P[i, j] = T[i, j] - a + krk
         xs[k] = x
         Ps[k] = P
     return xs, Ps, dts, nis, acc
@@ -324,12 +367,7 @@ def _smooth_into(
         _predict_state(x[k], dt, xp, ik)
         _fpft_q(F, P[k], params, dt, ir, it, Pp)
         _inv(Pp, scratch, Pinv)
-        for i in range(n):
-            for j in range(n):
-                a = 0.0
-                for l in range(n):
-                    a += P[k, i, l] * F[j, l]
-                PFt[i, j] = a
+        _pft(P[k], F, PFt)
         for i in range(n):
             for j in range(n):
                 a = 0.0
@@ -432,6 +470,7 @@ def nees_metres_loop(
     sub = np.empty((m, m))
     M = np.empty((m, m))
     inv = np.empty((m, m))
+    y = np.empty(m)
     for k in range(N):
         bad = False
         for i in range(m):
@@ -445,10 +484,38 @@ def nees_metres_loop(
         for i in range(m):
             for j in range(m):
                 sub[i, j] = _p_metres(P, k, idx[i], idx[j], kv, vv, ik)
-        _inv(sub, M, inv)
-        q = 0.0
-        for i in range(m):
-            for j in range(m):
-                q += err[k, i] * inv[i, j] * err[k, j]
+        q = _chol_quad(sub, err[k], M, y)
+        if q < 0.0:  # not positive definite in floating point: the general inverse
+            _inv(sub, M, inv)
+            q = 0.0
+            for i in range(m):
+                for j in range(m):
+                    q += err[k, i] * inv[i, j] * err[k, j]
         out[k] = q
     return out
+
+
+@njit(cache=True)
+def _chol_quad(A: np.ndarray, e: np.ndarray, L: np.ndarray, y: np.ndarray) -> float:
+    """e^T A^-1 e by Cholesky (A = L L^T, q = |L^-1 e|^2); -1.0 if a pivot is not positive."""
+    m = A.shape[0]
+    for j in range(m):
+        d = A[j, j]
+        for c in range(j):
+            d -= L[j, c] * L[j, c]
+        if not d > 0.0:
+            return -1.0
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, m):
+            a = A[i, j]
+            for c in range(j):
+                a -= L[i, c] * L[j, c]
+            L[i, j] = a / L[j, j]
+    q = 0.0
+    for i in range(m):
+        a = e[i]
+        for c in range(i):
+            a -= L[i, c] * y[c]
+        y[i] = a / L[i, i]
+        q += y[i] * y[i]
+    return q
