@@ -159,14 +159,29 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _quat_xyzw_to_matrices(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) in xyzw order."""
     x, y, z, w = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
+    m = np.empty((q.shape[0], 3, 3))  # filled in place: nested np.stack costs ~60 us a call
+    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    m[:, 0, 1] = 2 * (x * y - z * w)
+    m[:, 0, 2] = 2 * (x * z + y * w)
+    m[:, 1, 0] = 2 * (x * y + z * w)
+    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    m[:, 1, 2] = 2 * (y * z - x * w)
+    m[:, 2, 0] = 2 * (x * z - y * w)
+    m[:, 2, 1] = 2 * (y * z + x * w)
+    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return m
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (..., 3) arrays: np.cross's formula term for term (so the
+    same bits) without its axis handling (about 50 us a call)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def _point_forces(points: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[type-arg]
@@ -201,10 +216,37 @@ class _MountWindow:
     points: list[tuple[tuple[Any, ...], ...]]
 
 
-def _quiet_client() -> bullet_client.BulletClient:
+class _ReadBaseState(BaseState):
+    """A `BaseState` that computes `map_from_base` once (the world hands one reading to every
+    caller of a physics step, which asks for the matrix about ten times a control period)."""
+
+    @property
+    def map_from_base(self) -> np.ndarray:
+        rot: np.ndarray | None = self.__dict__.get("_rot")
+        if rot is None:
+            rot = quat_xyzw_to_matrix(self.quat_xyzw)
+            rot.setflags(write=False)
+            self.__dict__["_rot"] = rot
+        return rot
+
+
+class _BoundClient:
+    """A `BulletClient` whose functions are looked up once: `BulletClient.__getattr__` builds
+    a new `functools.partial` on every call (about 3 us; ~50 calls a control period)."""
+
+    def __init__(self, client: bullet_client.BulletClient) -> None:
+        self._bullet = client
+
+    def __getattr__(self, name: str) -> Any:
+        attribute = getattr(self._bullet, name)
+        setattr(self, name, attribute)
+        return attribute
+
+
+def _quiet_client() -> _BoundClient:
     """A DIRECT client, its C banner sent to /dev/null."""
     with _c_output_to_devnull():
-        return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        return _BoundClient(bullet_client.BulletClient(connection_mode=pybullet.DIRECT))
 
 
 class World:
@@ -232,6 +274,7 @@ class World:
         self.time_step_s = self.config.time_step_s
         self.t_s = 0.0
         self.steps = 0
+        self._base_cache: BaseState | None = None
 
         joints = {
             c.getJointInfo(self._body, j)[1].decode(): j for j in range(c.getNumJoints(self._body))
@@ -374,6 +417,7 @@ class World:
         c = self._client
         for j, psi in zip(self._swivel_joints, self.config.start_swivel_rad, strict=True):
             c.resetJointState(self._body, j, psi, 0.0)
+        self._base_cache = None
 
     # --- stepping --------------------------------------------------------------------------
 
@@ -395,14 +439,16 @@ class World:
         window = self._window
         if window is None:
             if last:
-                self._before_last_step = self._assembly_motion()
+                self._before_last_step = self._assembly_motion()  # reads the base: cached
             self._client.stepSimulation()
+            self._base_cache = None
             return
         self._before_last_step = None  # the window supersedes it
         c = self._client
         # the pose at which the engine evaluates this step's contacts
         window.base_poses.append(c.getBasePositionAndOrientation(self._body))
         c.stepSimulation()
+        self._base_cache = None
         window.points.append(c.getContactPoints(bodyA=self._body, bodyB=self._plane))
 
     def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
@@ -460,6 +506,7 @@ class World:
         """`n` bare `stepSimulation` calls (benchmark reference; applies no torque)."""
         for _ in range(n):
             self._client.stepSimulation()
+        self._base_cache = None
         self._before_last_step = None
         self._window = None
         self.steps += n
@@ -475,6 +522,13 @@ class World:
     # --- readouts --------------------------------------------------------------------------
 
     def base_state(self) -> BaseState:
+        """The base's pose and velocity now; read once per physics step (a control period
+        asks for it several times), its arrays read-only so the shared copy stays exact."""
+        if self._base_cache is None:
+            self._base_cache = self._read_base_state()
+        return self._base_cache
+
+    def _read_base_state(self) -> BaseState:
         c = self._client
         com, quat = c.getBasePositionAndOrientation(self._body)
         v_com, w = c.getBaseVelocity(self._body)
@@ -484,13 +538,16 @@ class World:
         offset_world = rot @ self._base_inertial_offset_m
         position = np.array(com) - offset_world
         v_world = np.array(v_com) - cross3(w_world, offset_world)
-        return BaseState(
-            position_m=position,
-            quat_xyzw=quat_xyzw,
-            linear_velocity_mps=rot.T @ v_world,
-            angular_velocity_radps=rot.T @ w_world,
-            linear_velocity_world_mps=v_world,
-            angular_velocity_world_radps=w_world,
+        arrays = (position, quat_xyzw, rot.T @ v_world, rot.T @ w_world, v_world, w_world)
+        for a in arrays:
+            a.setflags(write=False)
+        return _ReadBaseState(
+            position_m=arrays[0],
+            quat_xyzw=arrays[1],
+            linear_velocity_mps=arrays[2],
+            angular_velocity_radps=arrays[3],
+            linear_velocity_world_mps=arrays[4],
+            angular_velocity_world_radps=arrays[5],
         )
 
     def joints(self) -> JointReadout:
@@ -545,29 +602,32 @@ class World:
         moment = np.zeros((6, 3))
         counts = [len(points) for points in window.points]
         if sum(counts):
-            # All of the window's points at once, column by column (about 200 points).
-            raw = np.array([pt for points in window.points for pt in points], dtype=object)
-            rows = self._row_of_link[raw[:, 3].astype(np.int64) + 1]
+            # All of the window's points at once (about 100-200): link (3), position on the
+            # floor (6), normal towards the robot (7), normal force (9), two friction forces
+            # (10, 12) along their directions (11, 13), one float row each.
+            data = np.array(
+                [
+                    (pt[3], *pt[6], *pt[7], pt[9], pt[10], *pt[11], pt[12], *pt[13])
+                    for points in window.points
+                    for pt in points
+                ]
+            )
+            rows = self._row_of_link[data[:, 0].astype(np.int64) + 1]
             keep = rows >= 0
             step_idx = np.repeat(np.arange(n_steps), counts)[keep]
-            raw, rows = raw[keep], rows[keep]
-
-            def vectors(col: int) -> np.ndarray:
-                return np.array(raw[:, col].tolist(), dtype=np.float64).reshape(-1, 3)
-
-            def scalars(col: int) -> np.ndarray:
-                return raw[:, col].astype(np.float64)[:, None]
-
-            # position on the floor (6), normal towards the robot (7), normal force (9), two
-            # friction forces (10, 12) along their directions (11, 13)
-            p = vectors(6)
-            f = scalars(9) * vectors(7) + scalars(10) * vectors(11) + scalars(12) * vectors(13)
+            data, rows = data[keep], rows[keep]
+            p = data[:, 1:4]
+            f = (
+                data[:, 7:8] * data[:, 4:7]
+                + data[:, 8:9] * data[:, 9:12]
+                + data[:, 12:13] * data[:, 13:16]
+            )
             com = np.array([pose[0] for pose in window.base_poses])
             rot = _quat_xyzw_to_matrices(np.array([pose[1] for pose in window.base_poses]))
             origin = com - rot @ self._base_inertial_offset_m  # o' of each step, (n, 3)
             mounts = origin[:, None, :] + np.einsum("kij,mj->kmi", rot, self._mount_pos_m)
             np.add.at(force, rows, f)
-            np.add.at(moment, rows, np.cross(p - mounts[step_idx, rows], f))
+            np.add.at(moment, rows, _cross(p - mounts[step_idx, rows], f))
         return force / n_steps, moment / n_steps
 
     def mount_wrenches(self) -> MountWrenches:
@@ -600,16 +660,16 @@ class World:
             duration = self.time_step_s
             contact_f, moment = self._contact_force_and_moment()
             # forces and moments at the start of the step, when the engine evaluated them
-            contact_torque = moment - np.cross(before.mount_m, contact_f)
+            contact_torque = moment - _cross(before.mount_m, contact_f)
             arm = before.com_m - before.mount_m[self._assembly_row]
         gravity = np.array([0.0, 0.0, -GRAVITY_MPS2])
         weight = self._assembly_mass[:, None] * gravity
         inertial = (now.momentum_nsec - before.momentum_nsec) / duration
-        inertial_moment = (now.spin_nms - before.spin_nms) / duration + np.cross(arm, inertial)
+        inertial_moment = (now.spin_nms - before.spin_nms) / duration + _cross(arm, inertial)
         force = contact_f.copy()
         np.add.at(force, self._assembly_row, weight - inertial)
         torque = contact_torque.copy()
-        np.add.at(torque, self._assembly_row, np.cross(arm, weight) - inertial_moment)
+        np.add.at(torque, self._assembly_row, _cross(arm, weight) - inertial_moment)
         rot = self.base_state().map_from_base
         return MountWrenches(force_n=force @ rot, torque_nm=torque @ rot)
 
@@ -625,7 +685,7 @@ class World:
             idx = np.array([rows[i] for i in keep])
             p, f, _ = _point_forces([points[i] for i in keep])
             np.add.at(force, idx, f)
-            np.add.at(moment, idx, np.cross(p, f))
+            np.add.at(moment, idx, _cross(p, f))
         return force, moment
 
     def contacts(self) -> Contacts:
