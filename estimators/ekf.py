@@ -773,6 +773,103 @@ def nees_in_metres(
     )
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LeanRuns:
+    """`run_lean`'s output: the filter's and smoother's tables as (2 n + 3, N) blocks
+    (`ekf_compiled.metres_summary`, speed over ground), per-event NEES (None without truth),
+    the filter's dt_s, nis, accepted (N,) and its final state in metres (n,)."""
+
+    filter_block: np.ndarray
+    smoother_block: np.ndarray
+    nees_filter: np.ndarray | None
+    nees_smoother: np.ndarray | None
+    dt_s: np.ndarray
+    nis: np.ndarray
+    accepted: np.ndarray
+    final_x: np.ndarray
+
+
+def run_lean(
+    events: Events,
+    setup: FilterSetup,
+    truth_xyyvw: np.ndarray | None = None,
+    components: tuple[State, ...] = (),
+    *,
+    block: int = 8192,
+) -> LeanRuns:
+    """`run_compiled` + `rts_smooth` + `metres_frame`/`nees_in_metres` without keeping P.
+
+    The filter runs in blocks of `block` events, keeping only each block's starting x, P; the
+    backward pass re-runs the filter over each block from that checkpoint (the same code on
+    the same inputs: bit for bit the same posteriors) and smooths it in place. Memory is
+    O(block) for the covariances instead of N n^2 (0.55 GB per hour at n = 8), for one more
+    filter pass of CPU.
+    """
+    from amr_tool.estimators import ekf_compiled
+
+    N, n = len(events), setup.n
+    ik = setup.travel_scale_idx
+    t = events.t_ns.astype(np.int64)
+    kind = events.kind.astype(np.int64)
+    z = np.ascontiguousarray(events.z, dtype=np.float64)
+    r = np.ascontiguousarray(events.r_var, dtype=np.float64)
+    params = setup.params.astype(np.float64)
+    ir, it = setup.idx_radius, setup.idx_track
+    starts = np.arange(0, N, block)
+    ck_x, ck_P = np.empty((len(starts), n)), np.empty((len(starts), n, n))
+    xb, Pb = np.empty((block + 1, n)), np.empty((block + 1, n, n))
+    dts, nis, acc = np.zeros(N), np.zeros(N), np.ones(N, dtype=bool)
+    fblock, sblock = np.empty((2 * n + 3, N)), np.empty((2 * n + 3, N))
+    with_truth = truth_xyyvw is not None and len(components) > 0
+    nees_f = np.empty(N) if with_truth else None
+    nees_s = np.empty(N) if with_truth else None
+    x, P = setup.x0.astype(np.float64).copy(), setup.P0.astype(np.float64).copy()
+
+    def segment(bi: int) -> tuple[int, int]:
+        k0 = int(starts[bi])
+        k1 = min(k0 + block, N)
+        ekf_compiled.filter_range(
+            t, kind, z, r, k0, k1, x, P, params, ir, it, xb, Pb, dts, nis, acc
+        )
+        return k0, k1
+
+    def summarise(k0: int, k1: int, out: np.ndarray, nees_out: np.ndarray | None) -> None:
+        m = k1 - k0
+        out[:, k0:k1] = ekf_compiled.metres_summary(xb[:m], Pb[:m], ik)
+        if nees_out is not None and truth_xyyvw is not None:
+            nees_out[k0:k1] = nees_in_metres(xb[:m], Pb[:m], truth_xyyvw[k0:k1], components, setup)
+
+    for bi in range(len(starts)):
+        ck_x[bi], ck_P[bi] = x, P
+        k0, k1 = segment(bi)
+        summarise(k0, k1, fblock, nees_f)
+    final_x, _ = in_metres(x[None, :].copy(), P[None, :, :].copy(), setup)
+    next_x, next_P = np.empty(n), np.empty((n, n))
+    for bi in range(len(starts) - 1, -1, -1):
+        x[:], P[:] = ck_x[bi], ck_P[bi]
+        k0, k1 = segment(bi)
+        m = k1 - k0
+        if k1 < N:  # the next block's first smoothed state closes this block's recursion
+            xb[m], Pb[m] = next_x, next_P
+            ekf_compiled.smoother_inplace(
+                xb[: m + 1], Pb[: m + 1], dts[k0 : k1 + 1], params, ir, it
+            )
+        else:
+            ekf_compiled.smoother_inplace(xb[:m], Pb[:m], dts[k0:k1], params, ir, it)
+        next_x[:], next_P[:] = xb[0], Pb[0]
+        summarise(k0, k1, sblock, nees_s)
+    return LeanRuns(
+        filter_block=fblock,
+        smoother_block=sblock,
+        nees_filter=nees_f,
+        nees_smoother=nees_s,
+        dt_s=dts,
+        nis=nis,
+        accepted=acc,
+        final_x=final_x[0],
+    )
+
+
 # --- tables and the estimator entry point ------------------------------------------------------
 
 
@@ -795,14 +892,19 @@ def _frame(
 ) -> pd.DataFrame:
     from amr_tool.estimators import ekf_compiled
 
+    block = ekf_compiled.metres_summary(
+        np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(P, dtype=np.float64), ik
+    )
+    return _block_frame(t_ns, block, setup)
+
+
+def _block_frame(t_ns: np.ndarray, block: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
+    """The estimate table from `ekf_compiled.metres_summary`'s (2 n + 3, N) block (kept)."""
     names = [s.name.lower() for s in setup.states]
     pose = ((State.X_M, State.Y_M), (State.X_M, State.YAW_RAD), (State.Y_M, State.YAW_RAD))
     # The pose block's cross terms, for error ellipses (the full P stays in FilterRun).
     cov_names = [f"cov_{a.name.lower()}_{b.name.lower()}" for a, b in pose]
     # One (columns, N) block, which pandas keeps as it is (a dict of columns is copied).
-    block = ekf_compiled.metres_summary(
-        np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(P, dtype=np.float64), ik
-    )
     block[State.YAW_RAD] = wrap_angle(block[State.YAW_RAD])
     df = pd.DataFrame(
         block.T, columns=[*names, *(f"{c}_std" for c in names), *cov_names], copy=False
@@ -861,32 +963,44 @@ def run(
         options=options,
     )
     setup = prep.setup
-    frun = (run_compiled if compiled else run_reference)(prep.events, setup)
-    # Tables, NEES and the motion handed on carry the speed over ground (`in_metres`, applied
-    # on the fly). The filter's table and NEES are taken first: the compiled smoother then
-    # overwrites the filter's x and P (an hour's P is 0.4 GB).
-    filt = metres_frame(frun.t_ns, frun.x, frun.P, setup)
-    filt["kind"] = frun.kind
-    filt["nis"] = frun.nis
-    filt["accepted"] = frun.accepted
-    x_end, _ = in_metres(frun.x[-1:], frun.P[-1:], setup)
-    final_state = {s.name.lower(): float(x_end[0, i]) for i, s in enumerate(setup.states)}
+    ev = prep.events
     truth: np.ndarray | None = None
     comps: tuple[State, ...] = ()
-    nees_f: np.ndarray | None = None
     if inputs.true_odom is not None:
-        truth = truth_on(frun.t_ns, inputs.true_odom)
+        truth = truth_on(ev.t_ns, inputs.true_odom)
         comps = (State.X_M, State.Y_M, State.YAW_RAD)
         if np.isfinite(truth[:, 3]).any():
             comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
-        nees_f = nees_in_metres(frun.x, frun.P, truth, comps, setup)
-        # per step, for the viewer's NEES panel (cli/rerun_export.py reads these columns)
-        filt["nees"] = nees_f
-    if compiled:
-        srun = rts_smooth(frun, setup, overwrite=True)
+    # Tables, NEES and the motion handed on carry the speed over ground (`in_metres`, applied
+    # on the fly).
+    nees_f: np.ndarray | None = None
+    nees_s: np.ndarray | None = None
+    if compiled:  # blocked: no per-event covariance history (run_lean)
+        lean = run_lean(ev, setup, truth, comps)
+        filt = _block_frame(ev.t_ns, lean.filter_block, setup)
+        smooth = _block_frame(ev.t_ns, lean.smoother_block, setup)
+        nis_all, accepted, x_end = lean.nis, lean.accepted, lean.final_x
+        nees_f, nees_s = lean.nees_filter, lean.nees_smoother
+        del lean
     else:
+        frun = run_reference(ev, setup)
         srun = rts_smooth_reference(frun, setup)
-    smooth = metres_frame(srun.t_ns, srun.x, srun.P, setup)
+        filt = metres_frame(frun.t_ns, frun.x, frun.P, setup)
+        smooth = metres_frame(srun.t_ns, srun.x, srun.P, setup)
+        nis_all, accepted = frun.nis, frun.accepted
+        x_end = in_metres(frun.x[-1:], frun.P[-1:], setup)[0][0]
+        if truth is not None:
+            nees_f = nees_in_metres(frun.x, frun.P, truth, comps, setup)
+            nees_s = nees_in_metres(srun.x, srun.P, truth, comps, setup)
+        del frun, srun
+    kinds = ev.kind
+    filt["kind"] = kinds
+    filt["nis"] = nis_all
+    filt["accepted"] = accepted
+    final_state = {s.name.lower(): float(x_end[i]) for i, s in enumerate(setup.states)}
+    if nees_f is not None and nees_s is not None:
+        # per step, for the viewer's NEES panel (cli/rerun_export.py reads these columns)
+        filt["nees"], smooth["nees"] = nees_f, nees_s
     if prep.increments is not None:
         p = prep.setup.params
         dr = dead_reckoning(prep.increments, float(p[0]), float(p[1]))
@@ -896,9 +1010,9 @@ def run(
     warnings: list[str] = []
     rejected: dict[str, int] = {}
     for sensor in Sensor:
-        sel = frun.kind == sensor
+        sel = kinds == sensor
         if sel.any():
-            rejected[sensor.name.lower()] = int((~frun.accepted[sel]).sum())
+            rejected[sensor.name.lower()] = int((~accepted[sel]).sum())
             if rejected[sensor.name.lower()]:
                 warnings.append(
                     f"{rejected[sensor.name.lower()]} {sensor.name.lower()} measurements "
@@ -907,9 +1021,9 @@ def run(
     warnings += [f"{n} {what} dropped" for what, n in prep.dropped.items() if n]
     nis_stats = {
         Sensor(k).name.lower(): chi_square_stat(
-            frun.nis[frun.kind == k], MEASUREMENT_DOF[Sensor(k)]
+            nis_all[kinds == k], MEASUREMENT_DOF[Sensor(k)]
         ).to_dict()
-        for k in np.unique(frun.kind)
+        for k in np.unique(kinds)
     }
     m: dict[str, Any] = {
         "config": prep.resolved,
@@ -918,9 +1032,7 @@ def run(
         "nis": nis_stats,
         "final_state": final_state,
     }
-    if truth is not None and nees_f is not None:
-        nees_s = nees_in_metres(srun.x, srun.P, truth, comps, setup)
-        smooth["nees"] = nees_s
+    if truth is not None and nees_f is not None and nees_s is not None:
         m["nees"] = {
             "components": [c.name.lower() for c in comps],
             "filter": chi_square_stat(nees_f, len(comps)).to_dict(),

@@ -220,9 +220,36 @@ def filter_loop(
     dts = np.zeros(N)
     nis = np.zeros(N)
     acc = np.ones(N, dtype=np.bool_)
-    x = x0.copy()
+    filter_range(
+        t_ns, kind, z, r_var, 0, N, x0.copy(), P0.copy(), params, ir, it, xs, Ps, dts, nis, acc
+    )
+    return xs, Ps, dts, nis, acc
+
+
+@njit(cache=True)
+def filter_range(
+    t_ns: np.ndarray,
+    kind: np.ndarray,
+    z: np.ndarray,
+    r_var: np.ndarray,
+    k0: int,
+    k1: int,
+    x: np.ndarray,
+    P: np.ndarray,
+    params: np.ndarray,
+    ir: int,
+    it: int,
+    xs: np.ndarray,
+    Ps: np.ndarray,
+    dts: np.ndarray,
+    nis: np.ndarray,
+    acc: np.ndarray,
+) -> None:
+    """The filter over events k0..k1-1 from the posterior x, P after event k0 - 1 (the prior at
+    event 0 when k0 = 0); x, P end as the posterior after k1 - 1. xs, Ps (>= k1 - k0 rows) get the
+    posteriors from row 0; dts, nis, acc (N,) are indexed by event."""
+    n = x.shape[0]
     xn = np.empty(n)
-    P = P0.copy()
     Pn = np.empty((n, n))
     F = np.empty((n, n))
     h = np.zeros(2)
@@ -236,8 +263,8 @@ def filter_loop(
     TH = np.zeros((n, 2))
     T = np.empty((n, n))
     ik = ir if ir >= 0 and params[8] > 0.0 else -1
-    t_prev = t_ns[0] if N > 0 else 0
-    for k in range(N):
+    t_prev = t_ns[k0 - 1] if k0 > 0 else t_ns[0]
+    for k in range(k0, k1):
         dt = (t_ns[k] - t_prev) * 1e-9
         t_prev = t_ns[k]
         dts[k] = dt
@@ -310,9 +337,8 @@ def filter_loop(
                         a += TH[i, l] * K[j, l]
                         krk += K[i, l] * r_var[k, l] * K[j, l]
                     P[i, j] = T[i, j] - a + krk
-        xs[k] = x
-        Ps[k] = P
-    return xs, Ps, dts, nis, acc
+        xs[k - k0] = x
+        Ps[k - k0] = P
 
 
 @njit(cache=True)

@@ -102,3 +102,31 @@ def test_run_tables_are_the_runs_in_metres(make_run: Any, compiled: bool) -> Non
         assert np.isfinite(table["nees"]).mean() > 0.9
     final = result.metrics["final_state"]
     assert final["v_mps"] == pytest.approx(f.x[-1, State.V_MPS] * f.x[-1, ik], abs=1e-9)
+
+
+def test_blocked_run_equals_the_whole_run(make_run: Any) -> None:
+    """run_lean (checkpointed blocks, re-run filter, in-place smoothing per block) against the
+    whole-log filter + smoother it replaces; 257-event blocks, so block edges and a short
+    last block occur. Not bit for bit: filter_loop's inlined copy of filter_range is
+    optimised differently by LLVM (last-ulp differences, ~1e-16 absolute on P)."""
+    run, prep = _prepared(make_run, 10.0)
+    setup = prep.setup
+    f = ekf.run_compiled(prep.events, setup)
+    truth = ekf.truth_on(f.t_ns, run.inputs.true_odom)
+    comps = (State.X_M, State.Y_M, State.YAW_RAD)
+    want_f = ekf.metres_frame(f.t_ns, f.x, f.P, setup)
+    want_nees_f = ekf.nees_in_metres(f.x, f.P, truth, comps, setup)
+    s = ekf.rts_smooth(f, setup)
+    want_s = ekf.metres_frame(s.t_ns, s.x, s.P, setup)
+    want_nees_s = ekf.nees_in_metres(s.x, s.P, truth, comps, setup)
+    assert len(prep.events) % 257 != 0 and len(prep.events) > 10 * 257
+    lean = ekf.run_lean(prep.events, setup, truth, comps, block=257)
+    cols = [c for c in want_f.columns if c != "t_ns"]
+    tight = {"rtol": 0, "atol": 1e-12}
+    np.testing.assert_allclose(lean.filter_block.T, want_f[cols].to_numpy(), **tight)
+    np.testing.assert_allclose(lean.smoother_block.T, want_s[cols].to_numpy(), **tight)
+    np.testing.assert_allclose(lean.nees_filter, want_nees_f, rtol=1e-9)
+    np.testing.assert_allclose(lean.nees_smoother, want_nees_s, rtol=1e-9)
+    np.testing.assert_allclose(lean.nis, f.nis, rtol=1e-9)
+    np.testing.assert_array_equal(lean.accepted, f.accepted)
+    np.testing.assert_array_equal(lean.dt_s, f.dt_s)
