@@ -17,6 +17,7 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -605,13 +606,16 @@ class World:
             # All of the window's points at once (about 100-200): link (3), position on the
             # floor (6), normal towards the robot (7), normal force (9), two friction forces
             # (10, 12) along their directions (11, 13), one float row each.
-            data = np.array(
-                [
+            n_points = sum(counts)
+            data = np.fromiter(  # ~40 us less than np.array of the row tuples
+                chain.from_iterable(
                     (pt[3], *pt[6], *pt[7], pt[9], pt[10], *pt[11], pt[12], *pt[13])
                     for points in window.points
                     for pt in points
-                ]
-            )
+                ),
+                dtype=np.float64,
+                count=16 * n_points,
+            ).reshape(n_points, 16)
             rows = self._row_of_link[data[:, 0].astype(np.int64) + 1]
             keep = rows >= 0
             step_idx = np.repeat(np.arange(n_steps), counts)[keep]
