@@ -81,6 +81,10 @@ def missing_mounts(inputs: AnalysisInputs) -> str | None:
 
 def interp_columns(t_ns: np.ndarray, src_t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Linear interpolation of (M, k) columns onto t_ns, NaN outside the source span."""
+    if np.array_equal(t_ns, src_t_ns):
+        # the same stamps (a simulated log's six mount topics): interpolation at the knots
+        # returns the values themselves, so skip it (an hour: 36 np.interp calls of 360 k)
+        return np.array(values, dtype=float, copy=True).reshape(len(src_t_ns), -1)
     x = (np.asarray(t_ns) - src_t_ns[0]).astype(float)
     xs = (src_t_ns - src_t_ns[0]).astype(float)
     cols = [
