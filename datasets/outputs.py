@@ -8,9 +8,11 @@ that are the run's inputs are never written over.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -21,6 +23,7 @@ import pandas as pd
 from amr_tool.errors import OutputBusyError, UsageError
 
 LOCK_NAME = ".amr-tool.lock"
+_TUM_SPLIT_ROWS = 50_000  # below this one thread formats the TUM text
 
 
 def _pid_alive(pid: int) -> bool:
@@ -169,11 +172,24 @@ class OutputDirectory:
             for c in (x_m, y_m, zeros, zeros, zeros, np.sin(half), np.cos(half))
         ]
         table = pa.table(columns, names=["timestamp", "x", "y", "z", "qx", "qy", "qz", "qw"])
-        buf = pa.BufferOutputStream()
         options = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
-        pacsv.write_csv(table, buf, write_options=options)
-        text = b"# timestamp x y z qx qy qz qw\n" + buf.getvalue().to_pybytes()
-        return self.write_bytes(name, text)
+
+        def text(rows: pa.Table) -> bytes:
+            buf = pa.BufferOutputStream()
+            pacsv.write_csv(rows, buf, write_options=options)
+            return bytes(buf.getvalue())
+
+        # Formatting floats is the cost (an hour's 200 Hz trajectory: ~1 s CPU) and pyarrow's
+        # writer releases the GIL: row slices on every core, joined in order (the same bytes).
+        n_parts = min(os.cpu_count() or 1, 4) if table.num_rows >= _TUM_SPLIT_ROWS else 1
+        bounds = np.linspace(0, table.num_rows, n_parts + 1).astype(int)
+        slices = [table.slice(a, b - a) for a, b in itertools.pairwise(bounds)]
+        if n_parts > 1:
+            with ThreadPoolExecutor(n_parts) as pool:
+                parts = list(pool.map(text, slices))
+        else:
+            parts = [text(slices[0])]
+        return self.write_bytes(name, b"".join([b"# timestamp x y z qx qy qz qw\n", *parts]))
 
 
 def _json_default(obj: Any) -> Any:

@@ -66,3 +66,27 @@ def test_tum_text_round_trips_the_pose(tmp_path) -> None:
     assert [r[0] for r in rows] == ["0.000000000", "1.500000000", "1000000000.000000007"]
     q = np.array([[float(v) for v in r[4:]] for r in rows])
     np.testing.assert_allclose(2 * np.arctan2(q[:, 2], q[:, 3]), yaw, atol=1e-8)
+
+
+def test_long_tum_text_is_written_in_row_order_and_parses_back(tmp_path) -> None:
+    """Above the size that formats row slices on several threads: every line in order,
+    values as numpy's own parser reads them."""
+    n = 120_001
+    rng = np.random.default_rng(3)
+    t_ns = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 5_000_000
+    x, y = rng.normal(size=(2, n)) * 50
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    with OutputDirectory(tmp_path) as out:
+        out.write_tum("long.tum", t_ns, x, y, yaw)
+    lines = (tmp_path / "long.tum").read_text().splitlines()
+    assert lines[0] == "# timestamp x y z qx qy qz qw" and len(lines) == n + 1
+    stamps = [line.split(" ", 1)[0] for line in lines[1:]]
+    assert stamps[0] == "1700000000.000000000" and stamps[-1] == "1700000600.000000000"
+    sec, nsec = np.array([s.split(".") for s in stamps], dtype=np.int64).T
+    np.testing.assert_array_equal(sec * 1_000_000_000 + nsec, t_ns)
+    data = np.loadtxt(tmp_path / "long.tum", comments="#")
+    np.testing.assert_array_equal(data[:, 1], x)  # shortest round-trip text: exact
+    np.testing.assert_array_equal(data[:, 2], y)
+    np.testing.assert_array_equal(data[:, 3:6], 0.0)
+    np.testing.assert_array_equal(data[:, 6], np.sin(0.5 * yaw))
+    np.testing.assert_array_equal(data[:, 7], np.cos(0.5 * yaw))
