@@ -835,7 +835,7 @@ def run_lean(
 
     def summarise(k0: int, k1: int, out: np.ndarray, nees_out: np.ndarray | None) -> None:
         m = k1 - k0
-        out[:, k0:k1] = ekf_compiled.metres_summary(xb[:m], Pb[:m], ik)
+        ekf_compiled.metres_summary_into(xb[:m], Pb[:m], ik, out[:, k0:k1])
         if nees_out is not None and truth_xyyvw is not None:
             nees_out[k0:k1] = nees_in_metres(xb[:m], Pb[:m], truth_xyyvw[k0:k1], components, setup)
 

@@ -470,6 +470,14 @@ def metres_summary(x: np.ndarray, P: np.ndarray, ik: int) -> np.ndarray:
     """
     N, n = x.shape
     out = np.empty((2 * n + 3, N))
+    metres_summary_into(x, P, ik, out)
+    return out
+
+
+@njit(cache=True)
+def metres_summary_into(x: np.ndarray, P: np.ndarray, ik: int, out: np.ndarray) -> None:
+    """`metres_summary` written into out (2 n + 3, >= N), e.g. a column slice of a larger block."""
+    N, n = x.shape
     for k in range(N):
         kv = x[k, ik] if ik >= 0 else 1.0
         vv = x[k, V]
@@ -482,7 +490,6 @@ def metres_summary(x: np.ndarray, P: np.ndarray, ik: int) -> np.ndarray:
         out[2 * n, k] = P[k, X, Y]
         out[2 * n + 1, k] = P[k, X, YAW]
         out[2 * n + 2, k] = P[k, Y, YAW]
-    return out
 
 
 @njit(cache=True)
