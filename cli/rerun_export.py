@@ -254,10 +254,16 @@ def _add_ekf(
     for table, name in names.items():
         df = result.tables.get(table)
         if df is not None and len(df) and {"x_m", "y_m", "yaw_rad"} <= set(df.columns):
-            aligned[name] = trajectories[name] = _align_to(_last_per_stamp(df), truth)
+            # only the pose columns through the row selection (the tables have ~20 more)
+            pose = df[["t_ns", "x_m", "y_m", "yaw_rad"]]
+            aligned[name] = trajectories[name] = _align_to(_last_per_stamp(pose), truth)
     filt = result.tables.get("filter")
     if truth is not None and aligned:
-        _add_errors(aligned, None if filt is None else _last_per_stamp(filt), truth, series)
+        band = None
+        if filt is not None:
+            used = [c for c in ("x_m_std", "y_m_std", "yaw_rad_std") if c in filt.columns]
+            band = _last_per_stamp(filt[["t_ns", *used]])
+        _add_errors(aligned, band, truth, series)
     if filt is None or "nis" not in filt.columns:
         return
     lo_p, hi_p = (1 - NIS_PROBABILITY) / 2, (1 + NIS_PROBABILITY) / 2

@@ -39,11 +39,16 @@ def test_analyze_writes_a_recording_beside_its_tables(tmp_path: Path) -> None:
             ]
         )
     )
-    # one smoothed pose per stamp, the same poses analyze wrote for evo
+    # one smoothed pose per stamp, the same poses analyze wrote for evo, drawn at the
+    # documented 30 Hz scene rate (VIEWER.md): the first stamp in each 1/30 s interval
     tum = np.loadtxt(out / "ekf_smoother.tum")
     assert tum.shape[1] == 8
-    assert stamps.size == tum.shape[0]
-    np.testing.assert_allclose(stamps * 1e-9, tum[:, 0] - tum[0, 0], atol=1e-6)
+    lines = (out / "ekf_smoother.tum").read_text().splitlines()[1:]
+    sec, nsec = np.array([r.split(" ", 1)[0].split(".") for r in lines], dtype=np.int64).T
+    rel_ns = (sec - sec[0]) * 1_000_000_000 + (nsec - nsec[0])
+    first = np.r_[True, np.diff(rel_ns // round(1e9 / 30)) != 0]
+    assert rel_ns[-1] == 10_000_000_000 and first.sum() == 301  # 10 s at 30 Hz, both ends
+    np.testing.assert_array_equal(stamps, rel_ns[first])
 
 
 def test_rrd_over_the_input_log_is_refused(tmp_path: Path) -> None:
