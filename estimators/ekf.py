@@ -22,7 +22,9 @@ tilt terms) adds no information the encoders lack while biasing v if its model i
 Every measurement is gated on its NIS (chi-square, `EkfOptions.gate_probability`) and rejected
 ones are counted. The filter stores its posteriors; `rts_smooth` runs the backward
 Rauch-Tung-Striebel pass over the linearisations recomputed from them. `run_reference` is the
-filterpy implementation (the tested reference); `run_compiled` is the numba path analyze uses.
+filterpy implementation (the tested reference); `run_compiled` is the numba path. `run` (analyze)
+uses `run_lean`: the same compiled filter and smoother in checkpointed blocks, so no per-event
+covariance history is kept (an hour of P is 0.55 GB).
 """
 
 from __future__ import annotations
