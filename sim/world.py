@@ -299,6 +299,7 @@ class World:
         for link, row in self._wheel_row.items():
             self._row_of_link[link + 1] = row
         self._mount_pos_m = mount_positions_m(robot)
+        self._all_links = list(range(c.getNumJoints(self._body)))
         self._masses = np.array(
             [c.getDynamicsInfo(self._body, j)[0] for j in [-1, *range(c.getNumJoints(self._body))]]
         )
@@ -718,11 +719,12 @@ class World:
     def com_in_base_m(self) -> np.ndarray:
         """True centre of mass of the whole robot (every link) in base_link, shape (3,)."""
         c = self._client
-        n = c.getNumJoints(self._body)
-        com_world = [np.array(c.getBasePositionAndOrientation(self._body)[0])]
-        for s in c.getLinkStates(self._body, list(range(n))):
-            com_world.append(np.array(s[0]))  # link CoM (inertial frame) in world
-        com = self._masses @ np.stack(com_world) / self._masses.sum()
+        base_com = c.getBasePositionAndOrientation(self._body)[0]
+        # link CoMs (inertial frames) in world, one (n + 1, 3) array
+        com_world = np.array(
+            [base_com, *(s[0] for s in c.getLinkStates(self._body, self._all_links))]
+        )
+        com = self._masses @ com_world / self._masses.sum()
         base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
 
