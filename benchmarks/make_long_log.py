@@ -23,16 +23,14 @@ estimator is skipped (its metadata says "no controller"). The log is written thr
 from __future__ import annotations
 
 import argparse
-import json
+import itertools
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numba
 import numpy as np
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import LogWriter, run_metadata
 from amr_tool.datasets.robot import (
     CASTERS,
     GRAVITY_MPS2,
@@ -49,6 +47,7 @@ from amr_tool.datasets.synthetic import (
     sample_times_s,
     static_mount_loads_n,
     synthetic_topics,
+    write_synthetic_log,
 )
 
 
@@ -171,31 +170,18 @@ def write_long_log(
     path: Path, robot: Robot, config: SyntheticConfig, *, overwrite: bool = True
 ) -> dict[str, int]:
     """Write the long log; message counts per topic."""
-    counts: dict[str, int] = {}
-    with LogWriter(path, overwrite=overwrite) as writer:
-        writer.add_metadata(
-            topics.META_RUN, run_metadata(seed=config.seed, created_by="benchmarks/make_long_log")
-        )
-        writer.add_metadata(topics.META_ROBOT, {"toml": robot.source})
-        scenario = {"kind": "synthetic", **asdict(config)}
-        writer.add_metadata(topics.META_SCENARIO, {"json": json.dumps(scenario, sort_keys=True)})
-        controller = {"kind": "none", "note": "kinematic profile, no controller"}
-        writer.add_metadata(
-            topics.META_CONTROLLER, {"json": json.dumps(controller, sort_keys=True)}
-        )
-        for tc in [*synthetic_topics(robot, config), *extra_topics(robot, config)]:
-            tc = _as_simulated(tc)
-            writer.write_columns(
-                tc.topic,
-                tc.msgtype,
-                tc.t_ns,
-                tc.columns,
-                frame_id=tc.frame_id,
-                child_frame_id=tc.child_frame_id,
-                names=tc.names,
-            )
-            counts[tc.topic] = len(tc.t_ns)
-    return counts
+    stream = (
+        _as_simulated(tc)
+        for tc in itertools.chain(synthetic_topics(robot, config), extra_topics(robot, config))
+    )
+    return write_synthetic_log(
+        path,
+        robot,
+        config,
+        overwrite=overwrite,
+        created_by="benchmarks/make_long_log",
+        topic_stream=stream,
+    )
 
 
 def main() -> None:

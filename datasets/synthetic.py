@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -407,8 +407,13 @@ def write_synthetic_log(
     *,
     overwrite: bool = False,
     created_by: str = "amr_tool.datasets.synthetic",
+    topic_stream: Iterable[TopicColumns] | None = None,
 ) -> dict[str, int]:
-    """Write the synthetic log of `robot` under `config`; returns message counts per topic."""
+    """Write the synthetic log of `robot` under `config`; returns message counts per topic.
+
+    topic_stream : the topics to write (default: `synthetic_topics(robot, config)`); a caller
+        that adds topics (benchmarks/make_long_log.py) passes its own stream.
+    """
     counts: dict[str, int] = {}
     with LogWriter(path, overwrite=overwrite) as writer:
         writer.add_metadata(topics.META_RUN, run_metadata(seed=config.seed, created_by=created_by))
@@ -419,7 +424,8 @@ def write_synthetic_log(
         writer.add_metadata(
             topics.META_CONTROLLER, {"json": json.dumps(controller, sort_keys=True)}
         )
-        for tc in synthetic_topics(robot, config):
+        stream = synthetic_topics(robot, config) if topic_stream is None else topic_stream
+        for tc in stream:
             writer.write_columns(
                 tc.topic,
                 tc.msgtype,
