@@ -123,57 +123,135 @@ def _ekf_summary(metrics: dict[str, Any]) -> str:
     return text
 
 
+class _BackgroundWriter:
+    """Output files written on one background thread while the main thread goes on.
+
+    Writing is mostly pyarrow, zstd-free compression, formatting and fsync, which release the
+    GIL, so on two cores the writing of an hour's tables (~5 s) overlaps the later estimators
+    and the rerun export instead of adding to them (docs/PERFORMANCE.md). One thread: the
+    files are written in the order they were submitted. `drain` waits and re-raises the
+    first failure.
+    """
+
+    def __init__(self) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="amr-tool-writer")
+        self._futures: list[Any] = []
+
+    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> None:
+        self._futures.append(self._pool.submit(fn, *args, **kwargs))
+
+    def drain(self) -> None:
+        try:
+            for future in self._futures:
+                future.result()
+        finally:
+            self._futures.clear()
+
+    def close(self) -> None:
+        """Wait for what is queued (also after a failure elsewhere: no half-written state)."""
+        self._pool.shutdown(wait=True, cancel_futures=False)
+
+
+def _submit_tables(writer: _BackgroundWriter, directory: Any, result: Any) -> None:
+    for table_name, df in result.tables.items():
+        stem = f"{result.name}_{table_name}"
+        writer.submit(directory.write_table, stem, df, csv=stem not in SAMPLE_TABLES)
+
+
+def _submit_trajectories(
+    writer: _BackgroundWriter, directory: Any, inputs: Any, ekf_result: Any, motion: Any
+) -> None:
+    """TUM files of the filter, smoother (= motion), dead reckoning and the ground truth."""
+    from amr_tool.estimators.ekf import motion_frame
+
+    frames = {
+        "ekf_filter.tum": motion_frame(ekf_result.tables["filter"]),  # one pose per stamp
+        "ekf_smoother.tum": motion,
+        "dead_reckoning.tum": ekf_result.tables["dead_reckoning"],
+    }
+    for name, df in frames.items():
+        writer.submit(directory.write_tum, name, df["t_ns"], df["x_m"], df["y_m"], df["yaw_rad"])
+    if inputs.true_odom is not None:
+        from amr_tool.estimators.metrics import Planar
+
+        truth = Planar.from_odometry(inputs.true_odom)
+        writer.submit(
+            directory.write_tum, "ground_truth.tum", truth.t_ns, truth.x_m, truth.y_m, truth.yaw_rad
+        )
+
+
+def _timed(fn: Any, /, *args: Any, **kwargs: Any) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    return fn(*args, **kwargs), time.perf_counter() - t0
+
+
 def _run_estimators(
-    inputs: Any, only: tuple[str, ...], ekf_options: Any, compiled: bool
+    inputs: Any,
+    only: tuple[str, ...],
+    ekf_options: Any,
+    compiled: bool,
+    on_result: Any = None,
 ) -> tuple[dict[str, Any], dict[str, float], Any]:
-    """Run ekf (motion for the others), then com, dissipative, caster, replay; results by name."""
+    """Every selected estimator; (results by name in ESTIMATORS order, seconds each, the
+    motion the others got).
+
+    The EKF (motion for dissipative and caster; it runs even when --only leaves it out) runs
+    on a worker thread: its compiled loops release the GIL, so com and replay, which do not
+    take the motion, run beside it on the main thread. `on_result(result, motion)` is called
+    on the main thread as each result is ready, the EKF's too; it returns the result to keep
+    (analyze keeps them without their tables once those are queued for writing).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     from amr_tool.estimators import ekf
 
     results: dict[str, Any] = {}
     timing: dict[str, float] = {}
     motion = None
-    t0 = time.perf_counter()
-    _progress("ekf: filter, smoother, dead reckoning ...")
-    ekf_result = ekf.run(inputs, options=ekf_options, compiled=compiled)
-    timing["ekf"] = time.perf_counter() - t0
+
+    def keep(result: Any) -> Any:
+        return on_result(result, motion) if on_result is not None else result
+
+    def run_one(name: str) -> None:
+        module = importlib.import_module(f"amr_tool.estimators.{name}")
+        _progress(f"{name} ...")
+        if name == "dissipative" and "com" in results:
+            # com ignores the motion: its result is the one dissipative would compute
+            result, timing[name] = _timed(
+                module.run, inputs, motion=motion, com_result=results["com"]
+            )
+        else:
+            result, timing[name] = _timed(module.run, inputs, motion=motion)
+        results[name] = keep(result)
+
+    _progress("ekf: filter, smoother, dead reckoning (on a worker thread) ...")
+    with ThreadPoolExecutor(1, thread_name_prefix="amr-tool-ekf") as pool:
+        ekf_future = pool.submit(_timed, ekf.run, inputs, options=ekf_options, compiled=compiled)
+        for name in ("com", "replay"):  # neither takes the motion
+            if name in only:
+                run_one(name)
+        ekf_result, timing["ekf"] = ekf_future.result()
     if ekf_result.skipped is None:
         motion = ekf.motion_frame(ekf_result.tables["smoother"])
         _progress(f"ekf: {ekf_result.metrics['events']} measurements in {timing['ekf']:.2f} s")
+    ekf_result = keep(ekf_result)
     if "ekf" in only:
         results["ekf"] = ekf_result
-    for name in only:
-        if name == "ekf":
-            continue
-        module = importlib.import_module(f"amr_tool.estimators.{name}")
-        _progress(f"{name} ...")
-        t0 = time.perf_counter()
-        if name == "dissipative" and "com" in results:
-            # com ignores the motion: its result is the one dissipative would compute
-            results[name] = module.run(inputs, motion=motion, com_result=results["com"])
-        else:
-            results[name] = module.run(inputs, motion=motion)
-        timing[name] = time.perf_counter() - t0
-    return results, timing, ekf_result
+    for name in ("dissipative", "caster"):
+        if name in only:
+            run_one(name)
+    ordered = {name: results[name] for name in ESTIMATORS if name in results}
+    return ordered, timing, motion
 
 
-def _write_recording(
-    rrd_file: Path, log: Path, inputs: Any, results: dict[str, Any], ekf_result: Any
-) -> None:
+def _write_recording(rrd_file: Path, recording: Any) -> None:
     """The log and the estimators' results as a rerun recording (written atomically)."""
-    from amr_tool.cli.rerun_export import recording_inputs_from_results
     from amr_tool.datasets.rerun_recording import write_recording
-    from amr_tool.datasets.robot import thesis_robot
-    from amr_tool.estimators.ekf import motion_frame
 
-    if rrd_file.resolve() == log.resolve():
-        raise UsageError(f"--rrd {rrd_file} is the input log; choose another file name.")
     _progress(f"writing {rrd_file} ...")
-    motion = motion_frame(ekf_result.tables["smoother"]) if ekf_result.skipped is None else None
-    # Without a robot description the scene is drawn with the thesis robot's geometry.
-    robot = None if inputs.robot is not None else thesis_robot()
-    summary = write_recording(
-        rrd_file, recording_inputs_from_results(inputs, results, motion, robot=robot)
-    )
+    summary = write_recording(rrd_file, recording)
     for entity, n in summary.dropped.items():
         click.echo(f"warning (rrd): {entity}: {n} non-finite samples left out", err=True)
     click.echo(f"wrote {rrd_file}; open it with: amr-tool view {rrd_file}  (--web for a browser)")
@@ -302,6 +380,8 @@ def analyze(
     )
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")
 
+    if rrd_file is not None and rrd_file.resolve() == log.resolve():
+        raise UsageError(f"--rrd {rrd_file} is the input log; choose another file name.")
     with OutputDirectory(out, protect=[log]) as directory:
         # metrics.json is written last and marks the outputs complete: drop an earlier run's,
         # so a run killed midway leaves no complete-looking mix of old and new files.
@@ -313,50 +393,65 @@ def analyze(
         read_s = time.perf_counter() - t0
         inputs = inputs_from_log(data, robot, topic_map)
         _progress(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
-        results, timing, ekf_result = _run_estimators(
-            inputs, selected, ekf_options, compiled=not reference_ekf
-        )
-        timing["read_log"] = read_s
+        builder = None
+        if rrd_file is not None:
+            from amr_tool.cli.rerun_export import RecordingBuilder
+            from amr_tool.datasets.robot import thesis_robot
 
-        _progress(f"writing {out} ...")
-        t0 = time.perf_counter()
-        for name, result in results.items():
-            for table_name, df in result.tables.items():
-                stem = f"{name}_{table_name}"
-                directory.write_table(stem, df, csv=stem not in SAMPLE_TABLES)
-        if ekf_result.skipped is None and "ekf" in results:
-            from amr_tool.estimators.ekf import motion_frame
+            # Without a robot description the scene is drawn with the thesis robot's geometry.
+            builder = RecordingBuilder(
+                inputs, robot=None if inputs.robot is not None else thesis_robot()
+            )
+        writer = _BackgroundWriter()
+        try:
 
-            for table_name, stem in (
-                ("filter", "ekf_filter"),
-                ("smoother", "ekf_smoother"),
-                ("dead_reckoning", "dead_reckoning"),
-            ):
-                df = ekf_result.tables[table_name]
-                if table_name != "dead_reckoning":
-                    df = motion_frame(df)  # one pose per stamp
-                directory.write_tum(f"{stem}.tum", df["t_ns"], df["x_m"], df["y_m"], df["yaw_rad"])
-            if inputs.true_odom is not None:
-                from amr_tool.estimators.metrics import Planar
+            def on_result(result: Any, motion: Any) -> Any:
+                """Queue the result's files, hand it to the recording, keep it without tables."""
+                if result.name in selected:
+                    _submit_tables(writer, directory, result)
+                    if result.name == "ekf" and result.skipped is None:
+                        _submit_trajectories(writer, directory, inputs, result, motion)
+                if builder is not None:
+                    builder.add(result)
+                return dataclasses.replace(result, tables={})
 
-                truth = Planar.from_odometry(inputs.true_odom)
-                directory.write_tum(
-                    "ground_truth.tum", truth.t_ns, truth.x_m, truth.y_m, truth.yaw_rad
-                )
-        timing["write_outputs"] = time.perf_counter() - t0
+            results, timing, motion = _run_estimators(
+                inputs, selected, ekf_options, compiled=not reference_ekf, on_result=on_result
+            )
+            timing["read_log"] = read_s
+            # What the report needs from the log; then the log goes (an hour is ~0.5 GB) before
+            # the recording is written.
+            log_warnings = [*data.warnings, *_gap_warnings(data)]
+            damaged, log_message = data.damaged, "; ".join(data.warnings)
+            robot_name = inputs.robot.name if inputs.robot is not None else None
+            robot_from_log = inputs.robot is not None
+            data = inputs = None
+            if builder is not None and rrd_file is not None:
+                t0 = time.perf_counter()
+                recording, builder = builder.build(motion), None
+                motion = None
+                _write_recording(rrd_file, recording)
+                del recording
+                timing["rerun_export"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            _progress(f"writing {out} ...")
+            writer.drain()
+            # what the output writing added after the last estimator and the export
+            timing["write_outputs_wait"] = time.perf_counter() - t0
+        finally:
+            writer.close()
         # The log's own warnings first: what the data lacks explains what the estimators say.
-        log_warnings = [*data.warnings, *_gap_warnings(data)]
         warnings = {"log": log_warnings} if log_warnings else {}
         warnings.update({n: list(r.warnings) for n, r in results.items() if r.warnings})
         report = {
             "tool_version": __version__,
-            "log": {"path": str(log), "damaged": data.damaged},
+            "log": {"path": str(log), "damaged": damaged},
             "configuration": {
-                "robot": inputs.robot.name if inputs.robot is not None else None,
+                "robot": robot_name,
                 "robot_from": (
                     str(robot_file)
                     if robot_file is not None
-                    else ("log metadata" if inputs.robot is not None else None)
+                    else ("log metadata" if robot_from_log else None)
                 ),
                 "topic_map": dict(topic_map.renames),
                 "only": list(selected),
@@ -370,9 +465,6 @@ def analyze(
             "timing_s": {**timing, "total": time.perf_counter() - started},
         }
         directory.write_json("metrics.json", report)
-
-    if rrd_file is not None:
-        _write_recording(rrd_file, log, inputs, {"ekf": ekf_result, **results}, ekf_result)
 
     for name, result in results.items():
         if result.skipped is not None:
@@ -394,8 +486,8 @@ def analyze(
         for line in lines:
             click.echo(f"warning ({name}): {line}", err=True)
     click.echo(f"wrote {out}")
-    if data.damaged:
+    if damaged:
         raise DamagedLogError(
-            f"Log {log} is damaged ({'; '.join(data.warnings)}); the results in {out} cover the "
+            f"Log {log} is damaged ({log_message}); the results in {out} cover the "
             "readable part only. Re-record or repair the log for complete results."
         )

@@ -44,7 +44,6 @@ from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 
 NIS_PROBABILITY = 0.95  # two-sided band of the NIS / NEES panels
 SIGMA_BAND = 3.0  # the filter's +-k sigma band around its error
-_KNOWN = {"ekf", "caster", "com", "dissipative"}
 
 
 def recording_inputs_from_log(
@@ -68,88 +67,146 @@ def recording_inputs_from_results(
         shown as trajectory "motion" when no EKF trajectory is there.
     robot : used when `inputs.robot` is None; one of the two is required.
     """
-    chosen = inputs.robot if inputs.robot is not None else robot
-    if chosen is None:
-        raise ValueError("a recording needs a robot description (inputs.robot or robot=)")
-    ran = {name: r for name, r in results.items() if r.skipped is None}
+    builder = RecordingBuilder(inputs, robot=robot)
+    for result in results.values():
+        builder.add(result)
+    return builder.build(motion)
 
-    trajectories: dict[str, pd.DataFrame] = {}
-    truth = _planar_frame(inputs.true_odom) if inputs.true_odom is not None else None
-    if inputs.reference is not None:
-        trajectories["reference"] = _planar_frame(inputs.reference)
-    if truth is not None:
-        trajectories["truth"] = truth
-    if inputs.wheel_odom is not None:
-        trajectories["wheel_odom"] = _planar_frame(inputs.wheel_odom)
-    series: dict[str, pd.DataFrame] = {}
-    if truth is not None and "reference" in trajectories:
-        series["controller/tracking_error"] = tracking_error(trajectories["reference"], truth)
-    if inputs.joint_states is not None and len(inputs.joint_states.columns.get("effort", ())) > 0:
-        series["controller/torques"] = _joint_frame(
-            inputs.joint_states,
-            "effort",
-            {f"{w.label}_torque_nm": topics.drive_joint(w) for w in DRIVE_WHEELS},
+
+class RecordingBuilder:
+    """`recording_inputs_from_results` one result at a time, so a caller can let go of each
+    result's full tables once it is added (analyze does: an hour's EKF tables are 0.4 GB, and
+    the recording keeps only the columns it shows).
+
+    The log's part is taken at construction; the builder keeps no reference to `inputs`.
+    Adding the same estimator twice keeps the later result.
+    """
+
+    def __init__(self, inputs: AnalysisInputs, *, robot: Robot | None = None) -> None:
+        chosen = inputs.robot if inputs.robot is not None else robot
+        if chosen is None:
+            raise ValueError("a recording needs a robot description (inputs.robot or robot=)")
+        self.robot = chosen
+        self.trajectories: dict[str, pd.DataFrame] = {}
+        self.truth = _planar_frame(inputs.true_odom) if inputs.true_odom is not None else None
+        if inputs.reference is not None:
+            self.trajectories["reference"] = _planar_frame(inputs.reference)
+        if self.truth is not None:
+            self.trajectories["truth"] = self.truth
+        if inputs.wheel_odom is not None:
+            self.trajectories["wheel_odom"] = _planar_frame(inputs.wheel_odom)
+        self.log_series: dict[str, pd.DataFrame] = {}
+        if self.truth is not None and "reference" in self.trajectories:
+            self.log_series["controller/tracking_error"] = tracking_error(
+                self.trajectories["reference"], self.truth
+            )
+        js = inputs.joint_states
+        if js is not None and len(js.columns.get("effort", ())) > 0:
+            self.log_series["controller/torques"] = _joint_frame(
+                js, "effort", {f"{w.label}_torque_nm": topics.drive_joint(w) for w in DRIVE_WHEELS}
+            )
+        if inputs.true_contacts:
+            self.log_series["truth/contact_loads"] = _wrench_z(inputs.true_contacts)
+        self.measured_casters = None
+        if inputs.true_casters is not None:
+            self.measured_casters = _joint_frame(
+                inputs.true_casters,
+                "position",
+                {caster_column(w): topics.swivel_joint(w) for w in CASTERS},
+            )
+        self.mount_loads = _wrench_z(inputs.mount_wrenches) if inputs.mount_wrenches else None
+        self.com_true = None
+        if inputs.true_com is not None and len(inputs.true_com) > 0:
+            self.com_true = (
+                float(np.nanmedian(inputs.true_com.column("point.x"))),
+                float(np.nanmedian(inputs.true_com.column("point.y"))),
+            )
+        self.wheel_angles = (
+            _joint_frame(
+                js, "position", {drive_column(w): topics.drive_joint(w) for w in DRIVE_WHEELS}
+            )
+            if js is not None
+            else None
         )
-    if inputs.true_contacts:
-        series["truth/contact_loads"] = _wrench_z(inputs.true_contacts)
+        # per estimator: what it adds (filled by `add`)
+        self.ekf_trajectories: dict[str, pd.DataFrame] = {}
+        self.ekf_series: dict[str, pd.DataFrame] = {}
+        self.model_casters: dict[str, pd.DataFrame] = {}
+        self.other_series: dict[str, dict[str, pd.DataFrame]] = {}
+        self.com_parts: tuple[
+            pd.DataFrame | None, tuple[float, float] | None, tuple[float, float, float] | None
+        ] = (None, None, None)
+        self.com_series: dict[str, pd.DataFrame] = {}
+        self.dissipative: pd.DataFrame | None = None
+        self.normal_loads: pd.DataFrame | None = None
+        self.dissipative_series: dict[str, pd.DataFrame] = {}
 
-    caster_angles: dict[str, pd.DataFrame] = {}
-    if inputs.true_casters is not None:
-        caster_angles["measured"] = _joint_frame(
-            inputs.true_casters,
-            "position",
-            {caster_column(w): topics.swivel_joint(w) for w in CASTERS},
-        )
-
-    if "ekf" in ran:
-        _add_ekf(ran["ekf"], truth, trajectories, series)
-    elif motion is not None and {"x_m", "y_m", "yaw_rad"} <= set(motion.columns):
-        trajectories["motion"] = _align_to(motion[["t_ns", "x_m", "y_m", "yaw_rad"]], truth)
-    if "caster" in ran and "angles" in ran["caster"].tables:
-        _add_caster(ran["caster"].tables["angles"], caster_angles)
-    for name, result in ran.items():
-        if name not in _KNOWN:
+    def add(self, result: EstimatorResult) -> None:
+        """Take what the recording shows from one estimator's result (skipped: nothing)."""
+        if result.skipped is not None:
+            return
+        name = result.name
+        if name == "ekf":
+            self.ekf_trajectories, self.ekf_series = {}, {}
+            _add_ekf(result, self.truth, self.ekf_trajectories, self.ekf_series)
+        elif name == "caster":
+            self.model_casters = {}
+            if "angles" in result.tables:
+                _add_caster(result.tables["angles"], self.model_casters)
+        elif name == "com":
+            self.com_parts = _com(result)
+            self.com_series = {}
+            if "windows" in result.tables:
+                _com_series(result.tables["windows"], self.com_series)
+        elif name == "dissipative":
+            self.dissipative, self.normal_loads, self.dissipative_series = None, None, {}
+            if "samples" in result.tables:
+                self.dissipative, self.normal_loads = _dissipative(
+                    result.tables["samples"], self.dissipative_series
+                )
+        else:
+            series: dict[str, pd.DataFrame] = {}
             for table, df in result.tables.items():
                 frame = _numeric_series(df)
                 if frame is not None:
                     series[f"{name}/{table}"] = frame
+            self.other_series.pop(name, None)
+            self.other_series[name] = series
 
-    com_parts = _com(ran["com"]) if "com" in ran else (None, None, None)
-    loads = _wrench_z(inputs.mount_wrenches) if inputs.mount_wrenches else None
-    dissipative = None
-    if "dissipative" in ran and "samples" in ran["dissipative"].tables:
-        dissipative, normal = _dissipative(ran["dissipative"].tables["samples"], series)
-        loads = normal if normal is not None else loads
-    if "com" in ran and "windows" in ran["com"].tables:
-        _com_series(ran["com"].tables["windows"], series)
-
-    com_true = None
-    if inputs.true_com is not None and len(inputs.true_com) > 0:
-        com_true = (
-            float(np.nanmedian(inputs.true_com.column("point.x"))),
-            float(np.nanmedian(inputs.true_com.column("point.y"))),
-        )
-    return RecordingInputs(
-        robot=chosen,
-        trajectories=trajectories,
-        wheel_angles=(
-            _joint_frame(
-                inputs.joint_states,
-                "position",
-                {drive_column(w): topics.drive_joint(w) for w in DRIVE_WHEELS},
+    def build(self, motion: pd.DataFrame | None = None) -> RecordingInputs:
+        """The recording inputs, in the order `recording_inputs_from_results` always used."""
+        trajectories = dict(self.trajectories)
+        if self.ekf_trajectories:
+            trajectories.update(self.ekf_trajectories)
+        elif motion is not None and {"x_m", "y_m", "yaw_rad"} <= set(motion.columns):
+            trajectories["motion"] = _align_to(
+                motion[["t_ns", "x_m", "y_m", "yaw_rad"]], self.truth
             )
-            if inputs.joint_states is not None
-            else None
-        ),
-        caster_angles=caster_angles,
-        com_estimate=com_parts[0],
-        com_final_m=com_parts[1],
-        com_final_cov_m2=com_parts[2],
-        com_true_m=com_true,
-        wheel_loads_n=loads,
-        dissipative_n=dissipative,
-        series=series,
-    )
+        series = {**self.log_series, **self.ekf_series}
+        for extra in self.other_series.values():
+            series.update(extra)
+        series.update(self.dissipative_series)
+        series.update(self.com_series)
+        caster_angles: dict[str, pd.DataFrame] = {}
+        if self.measured_casters is not None:
+            caster_angles["measured"] = self.measured_casters
+        for model, df in self.model_casters.items():
+            if model != "measured" or "measured" not in caster_angles:
+                caster_angles[model] = df
+        loads = self.normal_loads if self.normal_loads is not None else self.mount_loads
+        return RecordingInputs(
+            robot=self.robot,
+            trajectories=trajectories,
+            wheel_angles=self.wheel_angles,
+            caster_angles=caster_angles,
+            com_estimate=self.com_parts[0],
+            com_final_m=self.com_parts[1],
+            com_final_cov_m2=self.com_parts[2],
+            com_true_m=self.com_true,
+            wheel_loads_n=loads,
+            dissipative_n=self.dissipative,
+            series=series,
+        )
 
 
 # --- pieces -------------------------------------------------------------------------------

@@ -11,11 +11,12 @@ from __future__ import annotations
 import itertools
 import json
 import os
-from collections.abc import Iterable
+import threading
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import pandas as pd
@@ -108,11 +109,16 @@ class OutputDirectory:
 
     def write_bytes(self, name: str, data: bytes) -> Path:
         """Write `data` to DIR/name atomically (temporary file + fsync + os.replace)."""
+        return self.write_with(name, lambda f: f.write(data))
+
+    def write_with(self, name: str, write: Callable[[BinaryIO], object]) -> Path:
+        """DIR/name written atomically by `write(file)`: a temporary file in DIR, fsync,
+        os.replace. Writers that stream (Parquet) need no copy of the whole file in memory."""
         target = self._target(name)
-        tmp = self.path / f".{name}.{os.getpid()}.tmp"
+        tmp = self.path / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"
         try:
             with open(tmp, "wb") as f:
-                f.write(data)
+                write(f)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, target)
@@ -135,18 +141,19 @@ class OutputDirectory:
         import pyarrow.parquet as pq
 
         table = pa.Table.from_pandas(df, preserve_index=False)
-        buf = pa.BufferOutputStream()
         # Dictionary encoding only where values repeat (labels, kinds): on float columns it
         # is wasted work, and LZ4 compresses about as well as snappy at under half the CPU
         # (an hour's ekf_filter: 1.05 -> 0.28 s, 169 MB either way).
         repeated = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
-        pq.write_table(table, buf, use_dictionary=repeated, compression="lz4")
-        parquet = self.write_bytes(f"{stem}.parquet", buf.getvalue().to_pybytes())
+        # Streamed into the file: no in-memory copy of the encoded file (an hour's ekf_filter
+        # is 169 MB, and `to_pybytes` made it twice).
+        parquet = self.write_with(
+            f"{stem}.parquet",
+            lambda f: pq.write_table(table, f, use_dictionary=repeated, compression="lz4"),
+        )
         if not csv:
             return parquet, None
-        buf = pa.BufferOutputStream()
-        pacsv.write_csv(table, buf)
-        return parquet, self.write_bytes(f"{stem}.csv", buf.getvalue().to_pybytes())
+        return parquet, self.write_with(f"{stem}.csv", lambda f: pacsv.write_csv(table, f))
 
     def write_tum(
         self, name: str, t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray
@@ -189,7 +196,13 @@ class OutputDirectory:
                 parts = list(pool.map(text, slices))
         else:
             parts = [text(slices[0])]
-        return self.write_bytes(name, b"".join([b"# timestamp x y z qx qy qz qw\n", *parts]))
+
+        def write(f: BinaryIO) -> None:
+            f.write(b"# timestamp x y z qx qy qz qw\n")
+            for part in parts:
+                f.write(part)
+
+        return self.write_with(name, write)
 
 
 def _json_default(obj: Any) -> Any:
