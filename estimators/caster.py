@@ -180,34 +180,6 @@ def turn_transition_thesis_rad(
     return np.asarray(np.where(reached, psi_f, _unfolded_asin(arg)))
 
 
-def _turn_transitions_rad(
-    yaw_turned_rad: np.ndarray,
-    v_mps: float,
-    omega_radps: float,
-    pivots_m: np.ndarray,
-    trail_m: float,
-    psi_init_rad: np.ndarray,
-) -> np.ndarray:
-    """`turn_transition_thesis_rad` for k casters at once: pivots (k, 2), psi_init (k,);
-    returns (N, k). The same operations element by element (a segment's casters in one call:
-    an hour's log has thousands of segments)."""
-    phi = np.asarray(yaw_turned_rad, dtype=float)
-    psi_f = np.asarray(final_angle_thesis_rad(v_mps, omega_radps, pivots_m.T), dtype=float)
-    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
-    dx, dy = pivots_m[:, 0], pivots_m[:, 1] - icr_y
-    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
-    s0 = _unfolded_sin(psi_init_rad)
-    arg = s0 + dist / trail_m * (np.sin(gamma + phi[:, None]) - np.sin(gamma))
-    span = _unfolded_sin(psi_f) - s0
-    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
-    hold = (np.abs(span) < 1e-12) | ~towards
-    with np.errstate(divide="ignore", invalid="ignore"):  # held columns are replaced below
-        reached = np.maximum.accumulate((arg - s0) / span >= 1.0, axis=0)
-    out = np.where(reached, psi_f, _unfolded_asin(arg))
-    out[:, hold] = psi_f[hold]
-    return np.asarray(out)
-
-
 # --- exact ODE ---------------------------------------------------------------------------------
 
 
@@ -405,6 +377,12 @@ def _cumulative(t_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(inc)])
 
 
+def _segment_rows(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Row indices of the segments [start, start + length), concatenated in order."""
+    first = np.cumsum(lengths) - lengths
+    return np.arange(int(lengths.sum()), dtype=np.int64) + np.repeat(starts - first, lengths)
+
+
 def predict_thesis(
     t_s: np.ndarray,
     v_mps: np.ndarray,
@@ -418,31 +396,110 @@ def predict_thesis(
 
     Per segment: turn -> eq. 3.26 then eq. 3.23 with the segment's mean v and omega; straight ->
     eq. 3.31 from the angle at the segment start; stop -> hold. Each segment starts from the
-    model's own angle at the end of the previous one (the thesis chains its stages this way).
+    model's own angle at the end of the previous one (the thesis chains its stages this way);
+    an empty segment passes the angle on.
+
+    Evaluated as whole-log numpy passes (the angle-independent terms of every segment, then
+    every sample) around a short chain over the segments that carries only each segment's end
+    angle; the operations are those of `straight_return_rad` and `turn_transition_thesis_rad`,
+    element by element, so the angles are the same bits (tests/estimators/test_caster.py).
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(v_mps, dtype=float)
     w = np.asarray(omega_radps, dtype=float)
-    n_c = geometry.pivots_m.shape[0]
+    pivots, trail = geometry.pivots_m, geometry.trail_m
+    n_c = pivots.shape[0]
     seg = segments or segment_motion(v, w)
     psi = np.zeros(n_c) if psi0_rad is None else np.asarray(psi0_rad, dtype=float).copy()
     out = np.empty((t.size, n_c))
+    if t.size == 0 or len(seg) == 0:
+        return np.asarray(wrap_rad(out))
+    start = np.asarray(seg.start, dtype=np.int64)
+    length = np.asarray(seg.stop, dtype=np.int64) - start
+    code = np.array([_KIND_CODES.index(k) for k in seg.kind], dtype=np.int64)
+    code[length <= 0] = -1  # empty: nothing to write, the angle passes on
     distance = _cumulative(t, v)
     yaw = _cumulative(t, w)
-    for a, b, kind, v_seg, w_seg in zip(
-        seg.start, seg.stop, seg.kind, seg.v_mps, seg.omega_radps, strict=True
-    ):
-        if kind is SegmentKind.STOP:
-            out[a:b] = psi
-        elif kind is SegmentKind.STRAIGHT:
-            out[a:b] = straight_return_rad(
-                (distance[a:b] - distance[a])[:, None], psi, geometry.trail_m
-            )
-        else:
-            out[a:b] = _turn_transitions_rad(
-                yaw[a:b] - yaw[a], v_seg, w_seg, geometry.pivots_m, geometry.trail_m, psi
-            )
-        psi = out[b - 1].copy()
+
+    # Straight segments (eq. 3.31): exp(-+k) per sample, independent of the start angle.
+    is_str = code == 1
+    str_rows = _segment_rows(start[is_str], length[is_str])
+    str_len = length[is_str]
+    str_first = np.repeat(start[is_str], str_len)
+    k = np.clip(
+        ((distance[str_rows] - distance[str_first])[:, None]) / (2.0 * trail), -300.0, 300.0
+    )
+    e_minus, e_plus = np.exp(-k), np.exp(k)
+    str_last = np.cumsum(str_len) - 1
+
+    # Turn segments (eq. 3.26 to the eq. 3.23 angle): everything but the start angle's terms.
+    is_turn = code == 2
+    turn_rows = _segment_rows(start[is_turn], length[is_turn])
+    turn_len = length[is_turn]
+    v_t = np.asarray(seg.v_mps, dtype=float)[is_turn][:, None]
+    w_t = np.asarray(seg.omega_radps, dtype=float)[is_turn][:, None]
+    psi_f = np.asarray(final_angle_thesis_rad(v_t, w_t, pivots.T), dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        icr_y = np.where(w_t != 0, v_t / np.where(w_t != 0, w_t, 1.0), np.inf)
+    dx, dy = pivots[:, 0], pivots[:, 1] - icr_y
+    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
+    reach = dist / trail
+    towards_coef = reach * np.cos(gamma) * np.sign(w_t)
+    usin_f = _unfolded_sin(psi_f)
+    turn_seg = np.repeat(np.arange(turn_len.size), turn_len)
+    phi = yaw[turn_rows] - yaw[np.repeat(start[is_turn], turn_len)]
+    shift = reach[turn_seg] * (np.sin(gamma[turn_seg] + phi[:, None]) - np.sin(gamma)[turn_seg])
+    turn_first = np.cumsum(turn_len) - turn_len
+    if turn_len.size:
+        shift_max = np.maximum.reduceat(shift, turn_first, axis=0)
+        shift_min = np.minimum.reduceat(shift, turn_first, axis=0)
+        shift_last = shift[turn_first + turn_len - 1]
+
+    # The chain: each segment's start angle, from the previous segment's end.
+    n_seg = code.size
+    psi_start = np.empty((n_seg, n_c))
+    s0_turn = np.empty((turn_len.size, n_c))
+    i_str = i_turn = 0
+    for i in range(n_seg):
+        psi_start[i] = psi
+        c = code[i]
+        if c == 1:
+            half = 0.5 * psi
+            j = str_last[i_str]
+            psi = 2.0 * np.arctan2(np.sin(half) * e_minus[j], np.cos(half) * e_plus[j])
+            i_str += 1
+        elif c == 2:
+            s0 = _unfolded_sin(psi)
+            span = usin_f[i_turn] - s0
+            hold = (np.abs(span) < 1e-12) | ~(towards_coef[i_turn] * span > 0)
+            # (s0 + x - s0) / span is monotone in x: reached somewhere in the segment iff at
+            # its largest (span > 0) or smallest (span < 0) shift.
+            extreme = np.where(span > 0, shift_max[i_turn], shift_min[i_turn])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                reached = ((s0 + extreme) - s0) / span >= 1.0
+            psi = np.where(hold | reached, psi_f[i_turn], _unfolded_asin(s0 + shift_last[i_turn]))
+            s0_turn[i_turn] = s0
+            i_turn += 1
+
+    # Every sample from its segment's start angle.
+    stop_rows = _segment_rows(start[code == 0], length[code == 0])
+    out[stop_rows] = np.repeat(psi_start[code == 0], length[code == 0], axis=0)
+    half = 0.5 * np.repeat(psi_start[is_str], str_len, axis=0)
+    out[str_rows] = 2.0 * np.arctan2(np.sin(half) * e_minus, np.cos(half) * e_plus)
+    if turn_len.size:
+        s0 = s0_turn[turn_seg]
+        arg = s0 + shift
+        span = (usin_f - s0_turn)[turn_seg]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hit = ((arg - s0) / span >= 1.0).astype(np.int64)
+        hits = np.cumsum(hit, axis=0)
+        before = np.concatenate([np.zeros((1, n_c), np.int64), hits])[turn_first]
+        reached = hits > before[turn_seg]
+        psi_f_rows = psi_f[turn_seg]
+        span_seg = usin_f - s0_turn
+        hold = (np.abs(span_seg) < 1e-12) | ~(towards_coef * span_seg > 0)
+        turn_out = np.where(reached | hold[turn_seg], psi_f_rows, _unfolded_asin(arg))
+        out[turn_rows] = turn_out
     return np.asarray(wrap_rad(out))
 
 

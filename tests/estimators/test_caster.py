@@ -261,3 +261,70 @@ def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() ->
     np.testing.assert_allclose(motion["v_mps"], 5.0 * g.drive_wheel_radius_m)
     np.testing.assert_allclose(motion["omega_radps"], 2.0 * g.drive_wheel_radius_m / g.track_m)
     assert motion["y_m"].iloc[-1] > 0  # drifting left
+
+
+def _thesis_per_segment(
+    t: np.ndarray, v: np.ndarray, w: np.ndarray, psi0: np.ndarray, seg: caster.Segments
+) -> np.ndarray:
+    """The thesis model segment by segment and caster by caster, from the module's per-segment
+    formulas (eqs. 3.31 and 3.26 to 3.23); an empty segment passes the angle on."""
+    distance = caster._cumulative(t, v)
+    yaw = caster._cumulative(t, w)
+    out = np.full((t.size, 4), np.nan)
+    psi = psi0.copy()
+    for a, b, kind, v_seg, w_seg in zip(
+        seg.start, seg.stop, seg.kind, seg.v_mps, seg.omega_radps, strict=True
+    ):
+        if b <= a:
+            continue
+        for j in range(4):
+            if kind is caster.SegmentKind.STOP:
+                out[a:b, j] = psi[j]
+            elif kind is caster.SegmentKind.STRAIGHT:
+                out[a:b, j] = caster.straight_return_rad(distance[a:b] - distance[a], psi[j], E)
+            else:
+                out[a:b, j] = caster.turn_transition_thesis_rad(
+                    yaw[a:b] - yaw[a], v_seg, w_seg, GEOMETRY.pivots_m[j], E, psi[j]
+                )
+        psi = out[b - 1].copy()
+    return caster.wrap_rad(out)
+
+
+# straight forward, reverse, turns left and right about several radii, spins, stops
+_MANOEUVRES = [(0.4, 0.0), (-0.3, 0.0), (0.2, 0.5), (-0.1, -0.4), (0.0, 0.8), (0.0, -0.6)]
+_MANOEUVRES += [(0.5, 0.1), (0.0, 0.0), (0.3, -1.0)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_whole_log_thesis_pass_equals_the_per_segment_formulas(seed: int) -> None:
+    """The vectorised chain in `predict_thesis` gives the same bits as eqs. 3.23/3.26/3.31
+    applied segment by segment, on random segment tables with empty segments and every kind of
+    change (straight, turn, reverse, spin, stop), starting from random angles."""
+    rng = np.random.default_rng(seed)
+    n = 3000
+    t = np.cumsum(rng.uniform(0.004, 0.012, n))
+    plan = rng.integers(0, len(_MANOEUVRES), 40)
+    piece = np.sort(rng.integers(0, n, 39))
+    which = plan[np.searchsorted(piece, np.arange(n), side="right")]
+    v = np.array([_MANOEUVRES[i][0] for i in which]) + rng.normal(0, 0.01, n)
+    w = np.array([_MANOEUVRES[i][1] for i in which]) + rng.normal(0, 0.01, n)
+    psi0 = rng.uniform(-np.pi, np.pi, 4)
+    # the segments of the motion, and a random table: random cuts (some repeated: empty
+    # segments, also first and last), random kinds and means
+    cuts = np.sort(np.concatenate([[0, 0], rng.integers(0, n, 60), [n, n]]))
+    kinds = tuple(list(caster.SegmentKind)[i] for i in rng.integers(0, 3, cuts.size - 1))
+    tables = [
+        caster.segment_motion(v, w),
+        caster.Segments(
+            start=cuts[:-1],
+            stop=cuts[1:],
+            kind=kinds,
+            v_mps=rng.uniform(-0.5, 0.5, cuts.size - 1),
+            omega_radps=rng.choice([0.05, 0.3, -0.7, 1.2], cuts.size - 1),
+        ),
+    ]
+    for seg in tables:
+        assert any(k is caster.SegmentKind.TURN for k in seg.kind)
+        expected = _thesis_per_segment(t, v, w, psi0, seg)
+        got = caster.predict_thesis(t, v, w, GEOMETRY, psi0, segments=seg)
+        np.testing.assert_array_equal(got, expected)
