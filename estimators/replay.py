@@ -9,6 +9,10 @@ logged configuration, they agree bit for bit; any difference is reported with th
 it appears. With another configuration (force feedback flipped, other gains) the same replay
 shows what that controller would have commanded on the same inputs (open loop: the inputs do
 not react to the other commands; `amr-tool replay --resimulate` closes the loop).
+
+The loop runs compiled (`sim.control_compiled`, bit for bit the Python step's arithmetic;
+`compiled=False` runs `controller_step` itself), and the inputs are built over whole arrays:
+an hour at 100 Hz (360 000 steps on a 3.6 M-row physics grid) in well under a second.
 """
 
 from __future__ import annotations
@@ -25,13 +29,19 @@ from amr_tool.datasets.robot import WHEELS
 from amr_tool.errors import UsageError
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 from amr_tool.sim import control
+from amr_tool.sim.control_compiled import (
+    controller_arrays,
+    replay_torques,
+    yaw_from_quat_xyzw_many,
+)
 from amr_tool.sim.model import ModelParams
-from amr_tool.sim.replay_inputs import reference_sample, reference_table, yaw_from_quat_xyzw
+from amr_tool.sim.replay_inputs import reference_sample
 from amr_tool.sim.scenarios import Scenario
 
 NAME = "replay"
 POSE_SOURCES = ("truth", "ekf")
 MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
+_CHUNK = 1 << 16  # physics-grid rows per block of the reference (a few MB of temporaries)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -103,6 +113,129 @@ def _at_stamps(what: str, t_ns: np.ndarray, wanted_ns: np.ndarray) -> np.ndarray
     return idx
 
 
+def _twist_on(scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`Scenario.twist(t)` for sorted t, bit for bit, in O(len(t)) instead of one pass over
+    all of t per segment: each t takes the formula of the last segment started at or before
+    it (the one whose `np.where` wins there), with the same scalar operands."""
+    v = np.zeros_like(t)
+    w = np.zeros_like(t)
+    start = 0.0
+    prev_v = prev_w = 0.0
+    segments = scenario.segments
+    for k, seg in enumerate(segments):
+        ramp = min(scenario.ramp_s, seg.duration_s) if scenario.ramp_s > 0 else 0.0
+        lo = int(np.searchsorted(t, start, side="left"))  # first t >= start
+        end = start + seg.duration_s
+        hi = len(t) if k == len(segments) - 1 else int(np.searchsorted(t, end, side="left"))
+        if hi > lo:
+            ts = t[lo:hi]
+            if ramp > 0:
+                blend = np.clip((ts - start) / ramp, 0.0, 1.0)
+                blend = 0.5 - 0.5 * np.cos(np.pi * blend)
+            else:
+                blend = (ts >= start).astype(np.float64)
+            v[lo:hi] = prev_v + (seg.speed_mps - prev_v) * blend
+            w[lo:hi] = prev_w + (seg.yaw_rate_radps - prev_w) * blend
+        prev_v, prev_w = seg.speed_mps, seg.yaw_rate_radps
+        start = end
+    return v, w
+
+
+def reference_rows(
+    scenario: Scenario, n_steps: int, dt_s: float, steps: np.ndarray, *, chunk: int = _CHUNK
+) -> np.ndarray:
+    """`sim.replay_inputs.reference_table(scenario, n_steps, dt_s)[steps]`, bit for bit.
+
+    The table's pose is a running sum over the whole 1 ms grid (an hour: 3.6 M rows), so it
+    is computed over the grid, but in blocks of `chunk` rows that carry the sums across
+    (`np.cumsum` adds left to right, so a block's sums started from the carry are the whole
+    run's), keeping only the rows at `steps` (0 <= steps <= n_steps): no (n_steps, 7) table
+    and no pass over the grid per scenario segment. The rates are the table's central
+    differences (`np.gradient`'s formulas) at those rows. Returns (len(steps), 7) in
+    `REFERENCE_COLUMNS` order.
+    """
+    steps = np.asarray(steps, dtype=np.int64)
+    out = np.empty((steps.shape[0], 7))
+    if steps.size == 0:
+        return out
+    if steps.min() < 0 or steps.max() > n_steps:
+        raise ValueError(f"reference_rows: steps outside 0 .. {n_steps}")
+    order = np.argsort(steps, kind="stable")
+    sorted_steps = steps[order]
+    x0, y0, yaw0 = scenario.start_pose_xy_yaw
+    n = n_steps + 1
+    # the first term of the yaw sum pairs w[0] with w[-1] (np.roll), times dt[0] = 0 and False
+    w_last = _twist_on(scenario, np.array([n_steps * dt_s]))[1][0]
+    carry_yaw = carry_x = carry_y = None
+    prev_t = prev_v = prev_w = prev_yaw = 0.0
+    for lo in range(0, n, chunk):
+        hi = min(lo + chunk, n)
+        first = lo == 0
+        # one row of halo on each side (the rates' central differences)
+        g_lo, g_hi = max(lo - 1, 0), min(hi + 1, n)
+        t_g = np.arange(g_lo, g_hi) * dt_s
+        v_g, w_g = _twist_on(scenario, t_g)
+        a = lo - g_lo  # index of row lo in the halo arrays
+        t, v, w = t_g[a : a + hi - lo], v_g[a : a + hi - lo], w_g[a : a + hi - lo]
+        # Scenario.reference, term by term (the np.roll / prepend neighbours from the halo)
+        t_prev = np.empty_like(t)
+        t_prev[0] = t[0] if first else prev_t
+        t_prev[1:] = t[:-1]
+        dt = t - t_prev
+        w_prev = np.empty_like(w)
+        w_prev[0] = w_last if first else prev_w
+        w_prev[1:] = w[:-1]
+        mask = np.arange(lo, hi) > 0
+        terms = 0.5 * (w + w_prev) * dt * mask
+        cs = np.cumsum(terms) if carry_yaw is None else np.cumsum(np.r_[carry_yaw, terms])[1:]
+        carry_yaw = cs[-1]
+        yaw = yaw0 + cs
+        yaw_prev = np.empty_like(yaw)
+        yaw_prev[1:] = yaw[:-1]
+        yaw_prev[0] = prev_yaw
+        yaw_mid = 0.5 * (yaw + yaw_prev)
+        v_prev = np.empty_like(v)
+        v_prev[1:] = v[:-1]
+        v_prev[0] = prev_v
+        v_mid = 0.5 * (v + v_prev)
+        if first:
+            yaw_mid[0] = yaw[0]
+            v_mid[0] = v[0]
+        dx = v_mid * np.cos(yaw_mid) * dt
+        dy = v_mid * np.sin(yaw_mid) * dt
+        cx = np.cumsum(dx) if carry_x is None else np.cumsum(np.r_[carry_x, dx])[1:]
+        cy = np.cumsum(dy) if carry_y is None else np.cumsum(np.r_[carry_y, dy])[1:]
+        carry_x, carry_y = cx[-1], cy[-1]
+        prev_t, prev_v, prev_w, prev_yaw = t[-1], v[-1], w[-1], yaw[-1]
+
+        i0, i1 = np.searchsorted(sorted_steps, [lo, hi], side="left")
+        if i1 == i0:
+            continue
+        k = sorted_steps[i0:i1]
+        j = k - lo
+        rows = out[order[i0:i1]]
+        rows[:, 0] = x0 + cx[j]
+        rows[:, 1] = y0 + cy[j]
+        rows[:, 2] = yaw[j]
+        rows[:, 3] = v[j]
+        rows[:, 4] = w[j]
+        if n_steps == 0:
+            rows[:, 5:] = 0.0
+        else:
+            jg = k - g_lo  # np.gradient, edge_order 1: one-sided at the ends
+            inner = (k > 0) & (k < n_steps)
+            for col, f in ((5, v_g), (6, w_g)):
+                rate = np.empty(k.shape[0])
+                rate[inner] = (f[jg[inner] + 1] - f[jg[inner] - 1]) / (2.0 * dt_s)
+                at0 = k == 0
+                rate[at0] = (f[1] - f[0]) / dt_s
+                at_n = k == n_steps
+                rate[at_n] = (f[jg[at_n]] - f[jg[at_n] - 1]) / dt_s
+                rows[:, col] = rate
+        out[order[i0:i1]] = rows
+    return out
+
+
 def replay_inputs(
     inputs: AnalysisInputs, *, pose: str = "truth", motion: pd.DataFrame | None = None
 ) -> ReplayInputs:
@@ -130,7 +263,7 @@ def replay_inputs(
             [
                 odom.column("pose.pose.position.x"),
                 odom.column("pose.pose.position.y"),
-                [yaw_from_quat_xyzw(row) for row in q],
+                yaw_from_quat_xyzw_many(q),
             ]
         )
         twist = np.column_stack(
@@ -164,7 +297,7 @@ def replay_inputs(
     run = inputs.run or {}
     dt = float(run.get("time_step_s", "0.001"))
     steps = np.round((t_ns - t0) / (dt * 1e9)).astype(np.int64)
-    ref = reference_table(scenario, int(steps[-1]), dt)[steps]
+    ref = reference_rows(scenario, int(steps[-1]), dt, steps)
     idx = _at_stamps(js.topic, js.stamp_ns.astype(np.int64), t_ns)
     effort = np.column_stack([js.joint("effort", name)[idx] for name in topics.DRIVE_JOINTS])
     return ReplayInputs(
@@ -180,20 +313,39 @@ def replay_inputs(
 
 
 def replay(
-    ri: ReplayInputs, config: control.ControllerConfig, params: ModelParams
+    ri: ReplayInputs,
+    config: control.ControllerConfig,
+    params: ModelParams,
+    *,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, pd.DataFrame]:
-    """Run the controller over the inputs: torques (n, 2) and its diagnostics per step."""
-    # A Python loop over control steps: the controller is sequential (integral, previous
-    # torque and commanded twist carry over) and is the very thing being replayed, so it runs
-    # as the simulator ran it, one controller_step (~10 us) per instant.
+    """Run the controller over the inputs: torques (n, 2) and its diagnostics per step.
+
+    compiled : the loop of `sim.control_compiled` (the default); False loops the Python
+        `controller_step` itself, one call (~17 us) per instant, as the simulator ran it: the
+        reference the compiled loop equals bit for bit (tests/estimators/test_replay_compiled.py).
+    """
+    # the loop hands the mount torques over only when the configuration reads them
+    use_torques = bool(getattr(config, "com_from_mount_torques", False))
+    columns = list(control.DIAGNOSTIC_COLUMNS)
+    if compiled:
+        torques, diag = replay_torques(
+            ri.t_s,
+            ri.pose_xy_yaw,
+            ri.twist_v_w,
+            ri.mount_force_n,
+            ri.mount_torque_nm if use_torques else None,
+            ri.ref,
+            controller_arrays(config, params),
+        )
+        return torques, pd.DataFrame(diag, columns=columns)
+    # The controller is sequential (integral, previous torque and commanded twist carry over).
     state = control.initial_state(config)
     n = ri.t_s.shape[0]
     torques = np.empty((n, 2))
     diags = []
     t_list = ri.t_s.tolist()
     pose_l, twist_l, ref_all = ri.pose_xy_yaw.tolist(), ri.twist_v_w.tolist(), ri.ref
-    # the loop hands the mount torques over only when the configuration reads them
-    use_torques = bool(getattr(config, "com_from_mount_torques", False))
     for i in range(n):
         tau, state, d = control.controller_step(
             t_list[i],
@@ -208,7 +360,7 @@ def replay(
         )
         torques[i] = tau
         diags.append(d)
-    return torques, pd.DataFrame(diags, columns=list(control.DIAGNOSTIC_COLUMNS))
+    return torques, pd.DataFrame(diags, columns=columns)
 
 
 def compare(t_s: np.ndarray, logged_nm: np.ndarray, replayed_nm: np.ndarray) -> Comparison:
@@ -241,13 +393,14 @@ def run(
     motion: pd.DataFrame | None = None,
     pose: str = "truth",
     overrides: Mapping[str, Any] | None = None,
+    compiled: bool = True,
 ) -> EstimatorResult:
     """The replay estimator: metrics reproduced, max_abs_diff_nm, first_divergence_t_s,
     n_steps (and the configuration used); table `torques` (t_ns, logged and replayed
     torques, their difference, and the replay's diagnostics).
 
-    motion is used only with pose="ekf". Skipped when the log holds no controller
-    configuration (open-loop runs and other robots' logs).
+    motion is used only with pose="ekf". compiled: see `replay`. Skipped when the log holds
+    no controller configuration (open-loop runs and other robots' logs).
     """
     logged = inputs.controller
     if logged is None or not is_controller_config(logged):
@@ -265,7 +418,7 @@ def run(
         )
     config = controller_config(logged, overrides)
     ri = replay_inputs(inputs, pose=pose, motion=motion)
-    torques, diags = replay(ri, config, ModelParams.from_robot(inputs.robot))
+    torques, diags = replay(ri, config, ModelParams.from_robot(inputs.robot), compiled=compiled)
     cmp = compare(ri.t_s, ri.torque_nm, torques)
     logged_source = (inputs.run or {}).get("pose_source", "truth")
     table = pd.DataFrame(
