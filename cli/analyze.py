@@ -27,14 +27,28 @@ SAMPLE_TABLES = frozenset(
     }
 )
 
-# Covariance arrays no estimator reads: left out by the reader (an hour's Odometry and Imu
-# covariances are 0.7 GB of memory).
+# Fields no estimator and no recording panel reads: left out by the reader (an hour's
+# Odometry and Imu covariances are 0.7 GB of memory; the IMU's orientation, the out-of-plane
+# rates and accelerations and the odometry's out-of-plane components another ~75 MB). The
+# robot is planar: yaw comes from the odometry's quaternion, rates about z, accelerations in x-y.
 UNREAD_FIELDS = (
     "pose.covariance",
     "twist.covariance",
     "orientation_covariance",
     "angular_velocity_covariance",
     "linear_acceleration_covariance",
+    "orientation.x",
+    "orientation.y",
+    "orientation.z",
+    "orientation.w",
+    "angular_velocity.x",
+    "angular_velocity.y",
+    "linear_acceleration.z",
+    "pose.pose.position.z",
+    "twist.twist.linear.y",
+    "twist.twist.linear.z",
+    "twist.twist.angular.x",
+    "twist.twist.angular.y",
 )
 
 
@@ -394,24 +408,26 @@ def analyze(
         inputs = inputs_from_log(data, robot, topic_map)
         _progress(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
         builder = None
-        if rrd_file is not None:
-            from amr_tool.cli.rerun_export import RecordingBuilder
-            from amr_tool.datasets.robot import thesis_robot
-
-            # Without a robot description the scene is drawn with the thesis robot's geometry.
-            builder = RecordingBuilder(
-                inputs, robot=None if inputs.robot is not None else thesis_robot()
-            )
         writer = _BackgroundWriter()
         try:
 
             def on_result(result: Any, motion: Any) -> Any:
                 """Queue the result's files, hand it to the recording, keep it without tables."""
+                nonlocal builder
                 if result.name in selected:
                     _submit_tables(writer, directory, result)
                     if result.name == "ekf" and result.skipped is None:
                         _submit_trajectories(writer, directory, inputs, result, motion)
-                if builder is not None:
+                if rrd_file is not None:
+                    if builder is None:
+                        # Made here, not before the EKF starts: the first result comes while
+                        # the EKF still runs on its thread, so the log's part overlaps it.
+                        from amr_tool.cli.rerun_export import RecordingBuilder
+                        from amr_tool.datasets.robot import thesis_robot
+
+                        # Without a robot description: the thesis robot's geometry.
+                        fallback = None if inputs.robot is not None else thesis_robot()
+                        builder = RecordingBuilder(inputs, robot=fallback)
                     builder.add(result)
                 return dataclasses.replace(result, tables={})
 
