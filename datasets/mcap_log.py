@@ -25,6 +25,7 @@ import zlib
 from array import array
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cache
@@ -69,7 +70,6 @@ _MAX_CHUNK_BYTES = 16 * 1024 * 1024  # uncompressed; bounds writer memory at hig
 _MAX_UNCOMPRESSED = 1 << 31  # a chunk claiming more than this is treated as damaged
 _NS = 1_000_000_000
 _BATCH_BYTES = 8 * 1024 * 1024  # decompressed chunk data walked and gathered at once
-_ZSTD_D = zstandard.ZstdDecompressor()
 
 _REC = struct.Struct("<BQ")
 _MSG_HDR = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish_time
@@ -926,6 +926,7 @@ class _FileState:
     bad_chunks: int = 0
     bad_messages: dict[int, int] = field(default_factory=lambda: defaultdict(int))
     unknown_channel_messages: int = 0
+    message_counts: dict[int, int] | None = None  # per channel, from the summary (a hint)
 
     def damage(self, text: str) -> None:
         self.damaged = True
@@ -1041,88 +1042,6 @@ def _gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-def _walk(path: Path, state: _FileState, on_batch: _OnBatch) -> None:
-    """Walk every record of the file at `path`, handing message records to `on_batch`."""
-    f, mm = _open_map(path)
-    try:
-        with _gc_paused():
-            _walk_file(mm, state, on_batch)
-    finally:
-        mm.close()
-        f.close()
-
-
-def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
-    size = len(mm)
-    loose = _RecordCollector()
-    pos = len(MAGIC)
-    pending: list[tuple[bytes, int]] = []
-    pending_bytes = 0
-
-    def flush() -> None:
-        nonlocal pending_bytes
-        if pending:
-            batch = _walk_chunks(pending, state)
-            pending.clear()
-            pending_bytes = 0
-            if batch is not None:
-                on_batch(*batch)
-
-    while True:
-        if pos + 9 > size:
-            if pos < size:
-                state.damage(
-                    f"the file ends inside a record header at byte {pos} ({size - pos} bytes "
-                    "after the last complete record were lost): the writer did not finish"
-                )
-            else:
-                state.damage(
-                    f"the file ends at byte {size} without a footer: the writer did not "
-                    "finish; everything up to the last complete record was read"
-                )
-            break
-        op, length = _REC.unpack_from(mm, pos)
-        body, end = pos + 9, pos + 9 + length
-        if end > size:
-            state.damage(
-                f"the record at byte {pos} (opcode 0x{op:02x}) claims {length} bytes but "
-                f"only {size - body} remain: the file was cut off; the last "
-                f"{size - pos} bytes were lost"
-            )
-            break
-        if op == Opcode.MESSAGE:
-            loose.add_record(mm, body, length)
-        elif op == Opcode.CHUNK:
-            data = _read_chunk(mm, body, end, pos, state)
-            if data is not None:
-                pending.append((data, pos))
-                pending_bytes += len(data)
-                # Chunks are gathered in batches: numpy's per-call cost is paid once per batch.
-                if pending_bytes >= _BATCH_BYTES:
-                    flush()
-        elif op in (Opcode.DATA_END, Opcode.FOOTER):
-            state.complete = True
-            if mm[size - len(MAGIC) :] != MAGIC or size - len(MAGIC) < end:
-                # All data is here; only the index after it is cut off.
-                state.warnings.append(
-                    f"the summary after byte {end} is cut off (no closing magic); all messages "
-                    "were read, but indexed readers may refuse the file"
-                )
-            break
-        else:
-            if op in (Opcode.SCHEMA, Opcode.CHANNEL):
-                flush()  # pending chunks came before this definition
-            _control_record(op, mm, body, end, pos, state)
-        pos = end
-    flush()
-    if loose.ch:
-        view = np.frombuffer(mm, dtype=np.uint8)
-        batch = loose.batch(view)
-        assert batch is not None
-        on_batch(*batch)
-        del batch, view  # the map cannot close while a view exists
-
-
 class _RecordCollector:
     """Message record positions collected one at a time (out-of-chunk messages)."""
 
@@ -1205,72 +1124,343 @@ def _add_channel(cur: _Cursor, state: _FileState) -> None:
     )
 
 
-def _read_chunk(mm: mmap.mmap, body: int, end: int, pos: int, state: _FileState) -> bytes | None:
-    """The verified, decompressed records of the chunk at `pos`, or None (damage noted)."""
-    cur = _Cursor(mm, body, end)
+def _walk(path: Path, state: _FileState, on_batch: _OnBatch) -> None:
+    """Walk every record of the file at `path`, handing message records to `on_batch`."""
+    f, mm = _open_map(path)
     try:
-        cur.u64()
-        cur.u64()
-        uncompressed_size = cur.u64()
-        crc = cur.u32()
-        compression = cur.string()
-        n = cur.u64()
-        start = cur.take(n)
-    except _Malformed:
-        state.bad_chunks += 1
-        state.damage(f"the chunk at byte {pos} has a malformed header; skipped")
-        return None
-    state.chunks += 1
+        with _gc_paused():
+            _walk_file(mm, state, on_batch)
+    finally:
+        mm.close()
+        f.close()
+
+
+# Records the walk acts on; the others (indexes, statistics, summary offsets) are skipped.
+_WALKED_OPS = np.array(
+    [
+        Opcode.HEADER,
+        Opcode.SCHEMA,
+        Opcode.CHANNEL,
+        Opcode.MESSAGE,
+        Opcode.CHUNK,
+        Opcode.METADATA,
+        Opcode.ATTACHMENT,
+    ],
+    dtype=np.uint8,
+)
+_COMPRESSION_NONE, _COMPRESSION_ZSTD, _COMPRESSION_LZ4, _COMPRESSION_OTHER = 0, 1, 2, 3
+_AHEAD = 4  # chunk groups decompressed ahead of the gatherer (bounds memory: ~8 MiB each)
+_WORKERS = 2
+
+
+@dataclass(frozen=True, slots=True)
+class _ChunkHeads:
+    """Header fields of every chunk record of a file (`_chunk_heads`), one entry per chunk."""
+
+    ok: np.ndarray  # bool: the header parses within the record
+    uncompressed_size: np.ndarray  # uint64
+    crc: np.ndarray  # uint32
+    compression: np.ndarray  # int8 `_COMPRESSION_*`
+    data_start: np.ndarray  # int64 file offset of the compressed records
+    data_length: np.ndarray  # int64
+    name_start: np.ndarray  # int64 file offset of the compression name
+    name_length: np.ndarray  # int64
+
+
+@dataclass(frozen=True, slots=True)
+class _Inflated:
+    """One group of chunks decompressed and checked by a worker: their records joined."""
+
+    data: bytes
+    pieces: dict[int, tuple[int, int] | str]  # chunk number -> (offset, length) in data, or damage
+
+
+def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
+    """The file's records in order; chunks are decompressed on worker threads, ahead.
+
+    The top-level records and every chunk header are found by compiled scans; the walk
+    then consumes them in file order, so that warnings, batches and definitions come in the
+    same order as a record-by-record walk.
+    """
+    size = len(mm)
+    kern = _kernels()
+    view = np.frombuffer(mm, dtype=np.uint8)
+    try:
+        starts, ops, lengths, stop = kern.scan_file(view, len(MAGIC))
+        state.message_counts = _summary_counts(mm, view, kern)
+        ends = np.flatnonzero((ops == Opcode.DATA_END) | (ops == Opcode.FOOTER))
+        n_walked = int(ends[0]) if len(ends) else len(ops)
+        sel = np.flatnonzero(np.isin(ops[:n_walked], _WALKED_OPS))
+        ev_start, ev_op, ev_len = starts[sel], ops[sel], lengths[sel]
+        is_chunk = ev_op == Opcode.CHUNK
+        heads = _ChunkHeads(*kern.chunk_heads(view, ev_start[is_chunk], ev_len[is_chunk]))
+    finally:
+        del view  # the map cannot close while a view exists
+    _drop_pages(mm, 0, size)  # the scan touched every page; the workers fault in what they read
+
+    groups, group_of = _chunk_groups(ev_op, heads)
+    ok_list, group_list = heads.ok.tolist(), group_of.tolist()
+    chunk_pos = ev_start[is_chunk].tolist()
+    # One pool per read (no shared state); a log of one batch is decompressed inline.
+    pool = (
+        ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="amr-mcap-read")
+        if len(groups) > 1
+        else None
+    )
+    futures: dict[int, Future[_Inflated]] = {}
+
+    def submit(g: int) -> None:
+        if g < len(groups) and g not in futures:
+            jobs = [(j, *_chunk_job(heads, j), chunk_pos[j]) for j in groups[g]]
+            if pool is None:
+                futures[g] = Future()
+                futures[g].set_result(_inflate_group(mm, jobs))
+            else:
+                futures[g] = pool.submit(_inflate_group, mm, jobs)
+
+    loose = _RecordCollector()
+    pending: list[tuple[bytes, int, int, int]] = []  # (data, offset, length, chunk position)
+    pending_bytes = 0
+
+    def flush() -> None:
+        nonlocal pending_bytes
+        if pending:
+            batch = _gather_batch(pending, state, kern)
+            pending.clear()
+            pending_bytes = 0
+            if batch is not None:
+                on_batch(*batch)
+
+    try:
+        for g in range(min(_AHEAD, len(groups))):
+            submit(g)
+        current: tuple[int, _Inflated] | None = None
+        j = -1
+        for pos, op, length in zip(ev_start.tolist(), ev_op.tolist(), ev_len.tolist(), strict=True):
+            body, end = pos + 9, pos + 9 + length
+            if op == Opcode.CHUNK:
+                j += 1
+                if not ok_list[j]:
+                    state.bad_chunks += 1
+                    state.damage(f"the chunk at byte {pos} has a malformed header; skipped")
+                    continue
+                state.chunks += 1
+                g = group_list[j]
+                if g >= 0:
+                    if current is None or current[0] != g:
+                        current = (g, futures.pop(g).result())
+                        submit(g + _AHEAD)
+                    piece = current[1].pieces[j]
+                    if isinstance(piece, str):
+                        state.bad_chunks += 1
+                        state.damage(piece)
+                        continue
+                    data, (offset, n) = current[1].data, piece
+                else:
+                    out = _inflate(mm, *_chunk_job(heads, j), pos, None)
+                    if isinstance(out, str):
+                        state.bad_chunks += 1
+                        state.damage(out)
+                        continue
+                    data, offset, n = out, 0, len(out)
+                pending.append((data, offset, n, pos))
+                pending_bytes += n
+                # Chunks are gathered in batches: numpy's per-call cost is paid once per batch.
+                if pending_bytes >= _BATCH_BYTES:
+                    flush()
+            elif op == Opcode.MESSAGE:
+                loose.add_record(mm, body, length)
+            else:
+                if op in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    flush()  # pending chunks came before this definition
+                _control_record(op, mm, body, end, pos, state)
+        current = None
+        if len(ends):
+            last = int(ends[0])
+            end = int(starts[last]) + 9 + int(lengths[last])
+            state.complete = True
+            if mm[size - len(MAGIC) :] != MAGIC or size - len(MAGIC) < end:
+                # All data is here; only the index after it is cut off.
+                state.warnings.append(
+                    f"the summary after byte {end} is cut off (no closing magic); all messages "
+                    "were read, but indexed readers may refuse the file"
+                )
+        else:
+            _note_cut_off(mm, int(stop), state)
+        flush()
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    if loose.ch:
+        view = np.frombuffer(mm, dtype=np.uint8)
+        batch = loose.batch(view)
+        assert batch is not None
+        on_batch(*batch)
+        del batch, view  # the map cannot close while a view exists
+
+
+def _note_cut_off(mm: mmap.mmap, pos: int, state: _FileState) -> None:
+    """The damage warning for a walk that stopped at byte `pos` without a data end record."""
+    size = len(mm)
+    if pos + 9 > size:
+        if pos < size:
+            state.damage(
+                f"the file ends inside a record header at byte {pos} ({size - pos} bytes "
+                "after the last complete record were lost): the writer did not finish"
+            )
+        else:
+            state.damage(
+                f"the file ends at byte {size} without a footer: the writer did not "
+                "finish; everything up to the last complete record was read"
+            )
+        return
+    op, length = _REC.unpack_from(mm, pos)
+    state.damage(
+        f"the record at byte {pos} (opcode 0x{op:02x}) claims {length} bytes but "
+        f"only {size - pos - 9} remain: the file was cut off; the last "
+        f"{size - pos} bytes were lost"
+    )
+
+
+def _drop_pages(mm: mmap.mmap, start: int, stop: int) -> None:
+    """Release the mapped file pages of [start, stop) from this process's resident set.
+
+    The pages stay in the page cache; a later read faults them back in. Without this the
+    whole mapped file counts towards the reader's peak memory.
+    """
+    advice = getattr(mmap, "MADV_DONTNEED", None)
+    if advice is None:
+        return
+    page = mmap.PAGESIZE
+    lo = start - start % page
+    hi = min(len(mm), stop + -stop % page)
+    if hi > lo:
+        mm.madvise(advice, lo, hi - lo)
+
+
+def _chunk_groups(ev_op: np.ndarray, heads: _ChunkHeads) -> tuple[list[list[int]], np.ndarray]:
+    """Chunks handed to the workers, grouped as the walk will batch them if none is damaged.
+
+    Returns the groups (chunk numbers) and each chunk's group (-1: read on the main thread,
+    a header that is malformed, oversized or names an unknown compression).
+    """
+    usable = (
+        heads.ok
+        & (heads.uncompressed_size <= np.uint64(_MAX_UNCOMPRESSED))
+        & (heads.compression != _COMPRESSION_OTHER)
+    )
+    group_of = np.full(len(usable), -1, dtype=np.int64)
+    groups: list[list[int]] = []
+    current: list[int] = []
+    filled = 0
+    sizes = heads.uncompressed_size.tolist()
+    usable_list = usable.tolist()
+    j = -1
+    for op in ev_op.tolist():
+        if op == Opcode.CHUNK:
+            j += 1
+            if usable_list[j]:
+                current.append(j)
+                filled += sizes[j]
+                if filled >= _BATCH_BYTES:
+                    groups.append(current)
+                    current, filled = [], 0
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL) and current:
+            groups.append(current)
+            current, filled = [], 0
+    if current:
+        groups.append(current)
+    for g, members in enumerate(groups):
+        group_of[members] = g
+    return groups, group_of
+
+
+def _chunk_job(heads: _ChunkHeads, j: int) -> tuple[int, int, int, int, int, int, int]:
+    """(data start, data length, compression, uncompressed size, crc, name start, name length)."""
+    return (
+        int(heads.data_start[j]),
+        int(heads.data_length[j]),
+        int(heads.compression[j]),
+        int(heads.uncompressed_size[j]),
+        int(heads.crc[j]),
+        int(heads.name_start[j]),
+        int(heads.name_length[j]),
+    )
+
+
+def _inflate_group(mm: mmap.mmap, jobs: Sequence[tuple[int, ...]]) -> _Inflated:
+    """Decompress and check a group of chunks (runs on a worker thread; zstd, lz4 and crc32
+    release the GIL). Damaged chunks get their warning text instead of a piece."""
+    dctx = zstandard.ZstdDecompressor()  # one per task: a decompressor is not thread-safe
+    pieces: dict[int, tuple[int, int] | str] = {}
+    parts: list[bytes] = []
+    total = 0
+    for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
+        out = _inflate(mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx)
+        if isinstance(out, str):
+            pieces[j] = out
+        else:
+            pieces[j] = (total, len(out))
+            parts.append(out)
+            total += len(out)
+    if jobs:
+        _drop_pages(mm, jobs[0][1], jobs[-1][1] + jobs[-1][2])
+    data = parts[0] if len(parts) == 1 else b"".join(parts)
+    return _Inflated(data=data, pieces=pieces)
+
+
+def _inflate(
+    mm: mmap.mmap,
+    start: int,
+    n: int,
+    compression: int,
+    uncompressed_size: int,
+    crc: int,
+    name_start: int,
+    name_length: int,
+    pos: int,
+    dctx: zstandard.ZstdDecompressor | None,
+) -> bytes | str:
+    """The verified, decompressed records of the chunk at `pos`, or the damage warning."""
     if uncompressed_size > _MAX_UNCOMPRESSED:
-        state.bad_chunks += 1
-        state.damage(
-            f"the chunk at byte {pos} claims {uncompressed_size} uncompressed bytes; skipped"
+        return f"the chunk at byte {pos} claims {uncompressed_size} uncompressed bytes; skipped"
+    if compression == _COMPRESSION_OTHER:
+        name = bytes(mm[name_start : name_start + name_length]).decode("utf-8", errors="replace")
+        return (
+            f"the chunk at byte {pos} uses compression '{name}', which amr-tool "
+            "cannot decompress (it reads zstd, lz4 and none); skipped"
         )
-        return None
     packed = memoryview(mm)[start : start + n]
     try:
-        if compression == "":
+        if compression == _COMPRESSION_NONE:
             data = bytes(packed)
-        elif compression == "zstd":
-            data = _unzstd(packed, uncompressed_size)
-        elif compression == "lz4":
-            data = lz4.frame.decompress(packed)
+        elif compression == _COMPRESSION_ZSTD:
+            data = _unzstd(packed, uncompressed_size, dctx or zstandard.ZstdDecompressor())
         else:
-            state.bad_chunks += 1
-            state.damage(
-                f"the chunk at byte {pos} uses compression '{compression}', which amr-tool "
-                "cannot decompress (it reads zstd, lz4 and none); skipped"
-            )
-            return None
+            data = lz4.frame.decompress(packed)
     except (zstandard.ZstdError, RuntimeError, ValueError) as exc:
-        state.bad_chunks += 1
-        state.damage(f"the chunk at byte {pos} does not decompress ({exc}); skipped")
-        return None
+        return f"the chunk at byte {pos} does not decompress ({exc}); skipped"
     finally:
         packed.release()
     if len(data) != uncompressed_size:
-        state.bad_chunks += 1
-        state.damage(
+        return (
             f"the chunk at byte {pos} decompresses to {len(data)} bytes, not the "
             f"{uncompressed_size} it declares; skipped"
         )
-        return None
     if crc != 0 and zlib.crc32(data) != crc:
-        state.bad_chunks += 1
-        state.damage(f"the chunk at byte {pos} fails its CRC check (corrupted); skipped")
-        return None
+        return f"the chunk at byte {pos} fails its CRC check (corrupted); skipped"
     return data
 
 
-def _unzstd(packed: memoryview, declared: int) -> bytes:
+def _unzstd(packed: memoryview, declared: int, dctx: zstandard.ZstdDecompressor) -> bytes:
     """Decompress a zstd chunk, allocating no more than the data really holds (+16 MiB)."""
     size = zstandard.frame_content_size(packed)
     if size >= 0:
         if size != declared:
             raise ValueError(f"its zstd frame holds {size} bytes, the chunk declares {declared}")
-        return _ZSTD_D.decompress(packed)
+        return dctx.decompress(packed)
     # No size in the frame: read in pieces, so a corrupt declared size cannot allocate.
-    reader = _ZSTD_D.stream_reader(io.BytesIO(packed))
+    reader = dctx.stream_reader(io.BytesIO(packed))
     pieces, total = [], 0
     while total <= declared:
         piece = reader.read(16 * 1024 * 1024)
@@ -1281,80 +1471,254 @@ def _unzstd(packed: memoryview, declared: int) -> bytes:
     return b"".join(pieces)
 
 
-def _scan_records(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Record starts, opcodes and lengths of a record sequence (uint8 buffer).
+def _summary_counts(mm: mmap.mmap, view: np.ndarray, kern: _Kernels) -> dict[int, int] | None:
+    """Message counts per channel id from the summary's statistics record, if trustworthy.
 
-    Stops at the first record whose length runs past the buffer; returns where it stopped.
-    Run compiled (`_record_scanner`): the per-record loop of interleaved chunks is the
-    reader's hot path.
+    Only a hint for preallocating columns: None when the file has no footer, the summary
+    fails its CRC, or the counts are implausible for the file's size.
+    """
+    size = len(mm)
+    footer = size - len(MAGIC) - 29
+    if footer <= len(MAGIC) or mm[size - len(MAGIC) :] != MAGIC:
+        return None
+    op, length, summary_start, _, crc = struct.unpack_from("<BQQQI", mm, footer)
+    if op != Opcode.FOOTER or length != 20 or not len(MAGIC) <= summary_start < footer:
+        return None
+    if crc != 0 and zlib.crc32(mm[summary_start : footer + 25]) != crc:
+        return None
+    starts, ops, lengths, _ = kern.scan_file(view[:footer], summary_start)
+    found = np.flatnonzero(ops == Opcode.STATISTICS)
+    if not len(found):
+        return None
+    body, end = int(starts[found[0]]) + 9, int(starts[found[0]]) + 9 + int(lengths[found[0]])
+    cur = _Cursor(mm, body, end)
+    counts: dict[int, int] = {}
+    try:
+        cur.take(42)  # message, schema, channel, attachment, metadata, chunk counts; times
+        map_start = cur.take(cur.u32())
+        stop = cur.pos
+        cur.pos, cur.end = map_start, stop
+        while cur.pos < stop:
+            cid = cur.u16()
+            counts[cid] = cur.u64()
+    except _Malformed:
+        return None
+    if sum(counts.values()) > size:  # a message record takes more than one byte of the file
+        return None
+    return counts
+
+
+@dataclass(frozen=True, slots=True)
+class _Kernels:
+    """The reader's compiled loops (`_kernels()`), all `nogil` so worker threads overlap."""
+
+    scan_file: Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]
+    chunk_heads: Callable[..., tuple[np.ndarray, ...]]
+    scan_chunks: Callable[..., tuple[np.ndarray, ...]]
+
+
+@cache
+def _kernels() -> _Kernels:
+    import numba  # imported on first read: the writer's users need not pay ~0.3 s for it
+
+    jit = numba.njit(cache=True, nogil=True)
+    return _Kernels(
+        scan_file=jit(_scan_file), chunk_heads=jit(_chunk_heads), scan_chunks=jit(_scan_chunks)
+    )
+
+
+def _scan_file(buf: np.ndarray, start: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Record starts, opcodes and lengths of the record sequence buf[start:] (uint8).
+
+    Stops at the first record whose header or length runs past the buffer; returns where it
+    stopped. Two passes (count, then fill), so nothing is allocated for records not there.
     """
     n = buf.shape[0]
-    cap = n // 9 + 1
-    starts = np.empty(cap, np.int64)
-    ops = np.empty(cap, np.uint8)
-    lengths = np.empty(cap, np.int64)
     count = 0
-    p = 0
+    p = start
     while p + 9 <= n:
         length = np.uint64(0)
         for k in range(8):
             length |= np.uint64(buf[p + 1 + k]) << np.uint64(8 * k)
         if length > np.uint64(n - p - 9):
             break
-        starts[count] = p
-        ops[count] = buf[p]
-        lengths[count] = np.int64(length)
         count += 1
         p += 9 + int(length)
-    return starts[:count], ops[:count], lengths[:count], p
+    starts = np.empty(count, np.int64)
+    ops = np.empty(count, np.uint8)
+    lengths = np.empty(count, np.int64)
+    p = start
+    for i in range(count):
+        length = np.uint64(0)
+        for k in range(8):
+            length |= np.uint64(buf[p + 1 + k]) << np.uint64(8 * k)
+        starts[i] = p
+        ops[i] = buf[p]
+        lengths[i] = np.int64(length)
+        p += 9 + int(length)
+    return starts, ops, lengths, p
 
 
-@cache
-def _record_scanner() -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
-    import numba  # imported on first read: the writer's users need not pay ~0.3 s for it
+def _chunk_heads(
+    buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """`_ChunkHeads` fields of the chunk records at `starts` (whole records within buf).
 
-    return numba.njit(cache=True)(_scan_records)  # type: ignore[no-any-return]
-
-
-def _gather_le(buf: np.ndarray, at: np.ndarray, width: int, dtype: str) -> np.ndarray:
-    """Little-endian integers of `width` bytes at byte positions `at`."""
-    block = buf[at[:, None] + np.arange(width)]
-    return block.view(dtype)[:, 0].astype(np.int64)
-
-
-def _walk_chunks(chunks: list[tuple[bytes, int]], state: _FileState) -> _Batch | None:
-    """Message records of decompressed chunks (data, file offset), gathered as one batch.
-
-    Each chunk is scanned on its own, so a bad record length cannot run into the next chunk;
-    schema and channel records inside chunks are registered.
+    Each read is bounded by its record, as `_Cursor` does: a field that would run past the
+    record leaves `ok` False.
     """
-    data = chunks[0][0] if len(chunks) == 1 else b"".join(c for c, _ in chunks)
-    buf = np.frombuffer(data, dtype=np.uint8)
-    scan = _record_scanner()
-    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    base = 0
-    for chunk, pos in chunks:
-        starts, ops, lengths, stop = scan(buf[base : base + len(chunk)])
-        if stop < len(chunk):
-            state.damage(
-                f"the chunk at byte {pos} holds a record at inner offset {stop} that overruns "
-                "it; the rest of that chunk was skipped"
-            )
-        parts.append((starts + base, ops, lengths))
-        base += len(chunk)
-    starts, ops, lengths = (
-        parts[0] if len(parts) == 1 else tuple(np.concatenate(x) for x in zip(*parts, strict=True))
-    )
-    for i in np.flatnonzero((ops == Opcode.SCHEMA) | (ops == Opcode.CHANNEL)).tolist():
-        p = int(starts[i])
-        _control_record(int(ops[i]), data, p + 9, p + 9 + int(lengths[i]), chunks[0][1], state)
-    is_msg = (ops == Opcode.MESSAGE) & (lengths >= 22)
-    if not is_msg.any():
+    k = starts.shape[0]
+    ok = np.zeros(k, np.bool_)
+    usize = np.zeros(k, np.uint64)
+    crc = np.zeros(k, np.uint32)
+    compression = np.zeros(k, np.int8)
+    data_start = np.zeros(k, np.int64)
+    data_length = np.zeros(k, np.int64)
+    name_start = np.zeros(k, np.int64)
+    name_length = np.zeros(k, np.int64)
+    for i in range(k):
+        p = starts[i] + 9
+        end = p + lengths[i]
+        if p + 28 > end:  # message start/end times, uncompressed size, crc
+            continue
+        size = np.uint64(0)
+        for b in range(8):
+            size |= np.uint64(buf[p + 16 + b]) << np.uint64(8 * b)
+        usize[i] = size
+        c = np.uint32(0)
+        for b in range(4):
+            c |= np.uint32(buf[p + 24 + b]) << np.uint32(8 * b)
+        crc[i] = c
+        p += 28
+        if p + 4 > end:
+            continue
+        name_len = 0
+        for b in range(4):
+            name_len |= int(buf[p + b]) << (8 * b)
+        p += 4
+        if name_len > end - p:
+            continue
+        name_start[i] = p
+        name_length[i] = name_len
+        if name_len == 0:
+            compression[i] = 0
+        elif (
+            name_len == 4
+            and buf[p] == 122  # "zstd"
+            and buf[p + 1] == 115
+            and buf[p + 2] == 116
+            and buf[p + 3] == 100
+        ):
+            compression[i] = 1
+        elif name_len == 3 and buf[p] == 108 and buf[p + 1] == 122 and buf[p + 2] == 52:  # "lz4"
+            compression[i] = 2
+        else:
+            compression[i] = 3
+        p += name_len
+        if p + 8 > end:
+            continue
+        n = np.uint64(0)
+        for b in range(8):
+            n |= np.uint64(buf[p + b]) << np.uint64(8 * b)
+        p += 8
+        if n > np.uint64(end - p):
+            continue
+        data_start[i] = p
+        data_length[i] = np.int64(n)
+        ok[i] = True
+    return ok, usize, crc, compression, data_start, data_length, name_start, name_length
+
+
+def _scan_chunks(buf: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Message and definition records of decompressed chunks laid end to end in buf.
+
+    bounds : (k, 2) int64 (start, length) of each chunk in buf. Each chunk is scanned on its
+        own, so a bad record length cannot run into the next chunk.
+    Returns the messages' payload offsets, payload lengths, channel ids and log times (int64;
+    records shorter than a message header are left out), the schema and channel records'
+    starts, opcodes and lengths, and per chunk the inner offset where its scan stopped.
+    """
+    n_msg = 0
+    n_ctrl = 0
+    k = bounds.shape[0]
+    stops = np.empty(k, np.int64)
+    for pass_ in range(2):
+        if pass_ == 1:
+            off = np.empty(n_msg, np.int64)
+            ln = np.empty(n_msg, np.int64)
+            cid = np.empty(n_msg, np.int64)
+            t = np.empty(n_msg, np.int64)
+            c_start = np.empty(n_ctrl, np.int64)
+            c_op = np.empty(n_ctrl, np.uint8)
+            c_len = np.empty(n_ctrl, np.int64)
+        m = 0
+        c = 0
+        for j in range(k):
+            a = bounds[j, 0]
+            end = a + bounds[j, 1]
+            p = a
+            while p + 9 <= end:
+                length = np.uint64(0)
+                for b in range(8):
+                    length |= np.uint64(buf[p + 1 + b]) << np.uint64(8 * b)
+                if length > np.uint64(end - p - 9):
+                    break
+                op = buf[p]
+                if op == 0x05 and length >= np.uint64(22):  # MESSAGE
+                    if pass_ == 1:
+                        off[m] = p + 31
+                        ln[m] = np.int64(length) - 22
+                        cid[m] = int(buf[p + 9]) | (int(buf[p + 10]) << 8)
+                        tv = np.uint64(0)
+                        for b in range(8):
+                            tv |= np.uint64(buf[p + 15 + b]) << np.uint64(8 * b)
+                        t[m] = np.int64(tv)
+                    m += 1
+                elif op == 0x03 or op == 0x04:  # SCHEMA, CHANNEL
+                    if pass_ == 1:
+                        c_start[c] = p
+                        c_op[c] = op
+                        c_len[c] = np.int64(length)
+                    c += 1
+                p += 9 + int(length)
+            stops[j] = p - a
+        n_msg = m
+        n_ctrl = c
+    return off, ln, cid, t, c_start, c_op, c_len, stops
+
+
+def _gather_batch(
+    pending: list[tuple[bytes, int, int, int]], state: _FileState, kern: _Kernels
+) -> _Batch | None:
+    """Message records of decompressed chunks (data, offset, length, file position) as one batch.
+
+    Schema and channel records inside the chunks are registered first.
+    """
+    data0, off0 = pending[0][0], pending[0][1]
+    contiguous, at = True, off0
+    for d, o, n, _ in pending:
+        contiguous = contiguous and d is data0 and o == at
+        at += n
+    lens = np.array([p[2] for p in pending], dtype=np.int64)
+    if contiguous:  # one worker group: its joined bytes, no copy
+        buf = np.frombuffer(data0, dtype=np.uint8)[off0 : off0 + int(lens.sum())]
+    else:
+        joined = b"".join(memoryview(d)[o : o + n] for d, o, n, _ in pending)
+        buf = np.frombuffer(joined, dtype=np.uint8)
+    bounds = np.empty((len(pending), 2), dtype=np.int64)
+    bounds[:, 1] = lens
+    bounds[:, 0] = np.cumsum(lens) - lens
+    off, ln, cid, t, c_start, c_op, c_len, stops = kern.scan_chunks(buf, bounds)
+    for i in np.flatnonzero(stops < lens).tolist():
+        state.damage(
+            f"the chunk at byte {pending[i][3]} holds a record at inner offset {int(stops[i])} "
+            "that overruns it; the rest of that chunk was skipped"
+        )
+    for p, op, length in zip(c_start.tolist(), c_op.tolist(), c_len.tolist(), strict=True):
+        _control_record(op, buf, p + 9, p + 9 + length, pending[0][3], state)
+    if not len(off):
         return None
-    heads = starts[is_msg]
-    cid = _gather_le(buf, heads + 9, 2, "<u2")
-    t = _gather_le(buf, heads + 15, 8, "<u8")
-    return buf, cid, heads + 31, lengths[is_msg] - 22, t
+    return buf, cid, off, ln, t
 
 
 # --- reading: decoding -----------------------------------------------------------------------
