@@ -685,24 +685,32 @@ class CleanSeries:
 
 
 def clean_series(topic: str, t_ns: np.ndarray, values: np.ndarray) -> CleanSeries:
-    """Drop rows with NaN values, then rows whose stamp does not increase; count both."""
+    """Drop rows with NaN values, then rows whose stamp does not increase; count both.
+
+    When nothing is dropped the arrays are the inputs themselves (as int64 / float): do not
+    write into them.
+    """
     t = np.asarray(t_ns, dtype=np.int64)
     vals = np.asarray(values, dtype=float)
-    finite = np.isfinite(vals).reshape(vals.shape[0], -1).all(axis=1)
-    t, vals = t[finite], vals[finite]
-    n_nan = int((~finite).sum())
-    keep = np.ones(t.size, dtype=bool)
-    if t.size > 1:
+    n_nan = n_order = 0
+    # Only index (copy) when something is dropped: an hour's log has none to drop.
+    if not np.isfinite(vals).all():
+        finite = np.isfinite(vals).reshape(vals.shape[0], -1).all(axis=1)
+        t, vals = t[finite], vals[finite]
+        n_nan = int((~finite).sum())
+    if t.size > 1 and not (t[1:] > t[:-1]).all():
+        keep = np.ones(t.size, dtype=bool)
         keep[1:] = t[1:] > np.maximum.accumulate(t)[:-1]
-    n_order = int((~keep).sum())
+        t, vals = t[keep], vals[keep]
+        n_order = int((~keep).sum())
     words = []
     if n_nan:
         words.append(f"{topic}: dropped {n_nan} samples with NaN")
     if n_order:
         words.append(f"{topic}: dropped {n_order} samples with non-increasing stamps")
     return CleanSeries(
-        t_ns=t[keep],
-        values=vals[keep],
+        t_ns=t,
+        values=vals,
         dropped_nan=n_nan,
         dropped_order=n_order,
         warnings=tuple(words),

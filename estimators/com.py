@@ -93,25 +93,110 @@ def interp_columns(t_ns: np.ndarray, src_t_ns: np.ndarray, values: np.ndarray) -
     return np.stack(cols, axis=1) if cols else np.empty((x.size, 0))
 
 
-def align_mounts(
-    mounts: dict[Wheel, TopicData], joint_states: TopicData | None = None
-) -> MountSamples:
-    """Interpolate all six wrenches onto the first one's stamps; count what was dropped.
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MountColumns:
+    """The six mount wrenches on one time base, as columns (what `MountSamples` holds).
 
-    The drive motors push back on the chassis with -tau about y. A sensor between the chassis
-    and a wheel assembly that includes the motor reports that in T_y; one that only sees the
-    axle does not. With `joint_states` (effort = commanded torque) the slope of the drive
-    mounts' T_y on the effort tells which: about -1 means included, about 0 means missing, and
-    then -tau is added here (`MountSamples.motor_reaction`).
+    t_ns : (N,) int64.  force_n[i][a], torque_nm[i][a] : (N,) arrays, mount i in `Wheel`
+    order, axis a (x, y, z) of base_link; zeros when the log has no torque columns. Views of
+    the log's own columns when the six topics share increasing stamps and are finite (a
+    simulated log: nothing to interpolate or drop), else columns of the interpolated arrays:
+    read only.
+    """
+
+    t_ns: np.ndarray
+    force_n: tuple[tuple[np.ndarray, ...], ...]
+    torque_nm: tuple[tuple[np.ndarray, ...], ...]
+    has_torque: bool
+    motor_reaction: str = "unknown"
+    warnings: tuple[str, ...] = ()
+
+
+def _shared_and_clean(mounts: dict[Wheel, TopicData], names: tuple[str, ...]) -> bool:
+    """Whether the six topics share strictly increasing stamps and all `names` are finite."""
+    t0 = mounts[WHEELS[0]].stamp_ns
+    if t0.size > 1 and not (t0[1:] > t0[:-1]).all():
+        return False
+    if not all(np.array_equal(mounts[w].stamp_ns, t0) for w in WHEELS[1:]):
+        return False
+    return all(np.isfinite(mounts[w].column(c)).all() for w in WHEELS for c in names)
+
+
+def mount_columns(
+    mounts: dict[Wheel, TopicData],
+    joint_states: TopicData | None = None,
+    *,
+    with_torque: bool = True,
+) -> MountColumns:
+    """`align_mounts` as columns, without copies when nothing needs interpolating.
+
+    with_torque False: the torque columns are not read (zeros) unless they must be aligned;
+    NaN torques still drop their samples, as in `align_mounts`.
     """
     warnings: list[str] = []
     has_torque = all(all(c in mounts[w].columns for c in _TORQUE) for w in WHEELS)
     if not has_torque:
         warnings.append("mount wrenches carry no torque: caster trail moments are missing")
+    names = _FORCE + (_TORQUE if has_torque else ())
+    if _shared_and_clean(mounts, names):
+        t_ns = np.asarray(mounts[WHEELS[0]].stamp_ns, dtype=np.int64)
+        force = tuple(
+            tuple(np.asarray(mounts[w].column(c), dtype=float) for c in _FORCE) for w in WHEELS
+        )
+        if has_torque and with_torque:
+            torque = tuple(
+                tuple(np.asarray(mounts[w].column(c), dtype=float) for c in _TORQUE) for w in WHEELS
+            )
+        else:
+            zeros = np.zeros(t_ns.size)
+            torque = tuple((zeros, zeros, zeros) for _ in WHEELS)
+    else:
+        t_ns, out = _aligned_array(mounts, names, warnings)
+        force = tuple(tuple(out[:, i, a] for a in range(3)) for i in range(len(WHEELS)))
+        if has_torque:
+            torque = tuple(tuple(out[:, i, 3 + a] for a in range(3)) for i in range(len(WHEELS)))
+        else:
+            zeros = np.zeros(t_ns.size)
+            torque = tuple((zeros, zeros, zeros) for _ in WHEELS)
+    reaction = "unknown"
+    if joint_states is not None and "effort" in joint_states.columns and t_ns.size:
+        effort = np.stack([joint_states.joint("effort", j) for j in topics.DRIVE_JOINTS], 1)
+        clean = clean_series(joint_states.topic, joint_states.stamp_ns, effort)
+        if clean.t_ns.size >= 2:
+            tau = interp_columns(t_ns, clean.t_ns, clean.values)
+            tau = np.nan_to_num(tau, nan=0.0)
+            if has_torque:
+                t_y = np.stack([torque[0][1], torque[1][1]], axis=1)
+                reaction = _motor_reaction(t_y, tau)
+            else:
+                reaction = "added"
+            if reaction == "added":
+                torque = (
+                    (torque[0][0], torque[0][1] - tau[:, 0], torque[0][2]),
+                    (torque[1][0], torque[1][1] - tau[:, 1], torque[1][2]),
+                    *torque[2:],
+                )
+                warnings.append(
+                    "drive-mount T_y does not follow the motor effort: added -effort as the "
+                    "motor's reaction on the chassis"
+                )
+    return MountColumns(
+        t_ns=t_ns,
+        force_n=force,
+        torque_nm=torque,
+        has_torque=has_torque,
+        motor_reaction=reaction,
+        warnings=tuple(warnings),
+    )
+
+
+def _aligned_array(
+    mounts: dict[Wheel, TopicData], names: tuple[str, ...], warnings: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Clean each topic, interpolate onto the first one's stamps: (t_ns, (N, 6, k) values)."""
     series = []
     for wheel in WHEELS:
         data = mounts[wheel]
-        names = _FORCE + (_TORQUE if has_torque else ())
         values = np.stack([data.column(c) for c in names], axis=1)
         clean = clean_series(data.topic, data.stamp_ns, values)
         warnings.extend(clean.warnings)
@@ -123,30 +208,36 @@ def align_mounts(
         warnings.append(
             f"mount wrenches: dropped {int((~ok).sum())} samples outside the span of all six topics"
         )
-    out, t_ns = out[ok], t_ns[ok]
-    force = out[:, :, :3]
-    torque = out[:, :, 3:].copy() if has_torque else np.zeros_like(force)
-    reaction = "unknown"
-    if joint_states is not None and "effort" in joint_states.columns and t_ns.size:
-        effort = np.stack([joint_states.joint("effort", j) for j in topics.DRIVE_JOINTS], 1)
-        clean = clean_series(joint_states.topic, joint_states.stamp_ns, effort)
-        if clean.t_ns.size >= 2:
-            tau = interp_columns(t_ns, clean.t_ns, clean.values)
-            tau = np.nan_to_num(tau, nan=0.0)
-            reaction = _motor_reaction(torque[:, :2, 1], tau) if has_torque else "added"
-            if reaction == "added":
-                torque[:, :2, 1] -= tau
-                warnings.append(
-                    "drive-mount T_y does not follow the motor effort: added -effort as the "
-                    "motor's reaction on the chassis"
-                )
+        out, t_ns = out[ok], t_ns[ok]
+    return t_ns, out
+
+
+def align_mounts(
+    mounts: dict[Wheel, TopicData], joint_states: TopicData | None = None
+) -> MountSamples:
+    """Interpolate all six wrenches onto the first one's stamps; count what was dropped.
+
+    The drive motors push back on the chassis with -tau about y. A sensor between the chassis
+    and a wheel assembly that includes the motor reports that in T_y; one that only sees the
+    axle does not. With `joint_states` (effort = commanded torque) the slope of the drive
+    mounts' T_y on the effort tells which: about -1 means included, about 0 means missing, and
+    then -tau is added here (`MountSamples.motor_reaction`).
+    """
+    cols = mount_columns(mounts, joint_states)
+    n = cols.t_ns.size
+    force = np.empty((n, len(WHEELS), 3))
+    torque = np.empty((n, len(WHEELS), 3))
+    for i in range(len(WHEELS)):
+        for a in range(3):
+            force[:, i, a] = cols.force_n[i][a]
+            torque[:, i, a] = cols.torque_nm[i][a]
     return MountSamples(
-        t_ns=t_ns,
+        t_ns=cols.t_ns,
         force_n=force,
         torque_nm=torque,
-        has_torque=has_torque,
-        motor_reaction=reaction,
-        warnings=tuple(warnings),
+        has_torque=cols.has_torque,
+        motor_reaction=cols.motor_reaction,
+        warnings=cols.warnings,
     )
 
 
@@ -167,9 +258,46 @@ def _motor_reaction(t_y_nm: np.ndarray, tau_nm: np.ndarray) -> str:
 
 def net_wrench(samples: MountSamples, mounts_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(S, M): summed force (N, 3) and moment about o' (N, 3) of the six mounts."""
-    force = samples.force_n
-    moment = np.cross(mounts_m[None, :, :], force).sum(axis=1) + samples.torque_nm.sum(axis=1)
-    return force.sum(axis=1), moment
+    n_m = samples.force_n.shape[1]
+    force = tuple(tuple(samples.force_n[:, i, a] for a in range(3)) for i in range(n_m))
+    torque = tuple(tuple(samples.torque_nm[:, i, a] for a in range(3)) for i in range(n_m))
+    s, m = _net_wrench_columns(force, torque, mounts_m)
+    return np.stack(s, axis=1), np.stack(m, axis=1)
+
+
+def _net_wrench_columns(
+    force: tuple[tuple[np.ndarray, ...], ...],
+    torque: tuple[tuple[np.ndarray, ...], ...],
+    mounts_m: np.ndarray,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(S, M) as three (N,) columns each: sum_i F_i and sum_i (p_i x F_i) + sum_i T_i.
+
+    The mounts are summed in order, the cross product as np.cross writes it, so the columns
+    are those of the (N, 6, 3) form bit for bit.
+    """
+    s: list[np.ndarray] = []
+    for a in range(3):
+        acc = force[0][a] + force[1][a]
+        for f in force[2:]:
+            acc += f[a]
+        s.append(acc)
+    cross: list[np.ndarray] = []
+    for i, f in enumerate(force):
+        px, py, pz = mounts_m[i]
+        c = (py * f[2] - pz * f[1], pz * f[0] - px * f[2], px * f[1] - py * f[0])
+        if i == 0:
+            cross = list(c)
+        else:
+            for a in range(3):
+                cross[a] += c[a]
+    m: list[np.ndarray] = []
+    for a in range(3):
+        t_sum = torque[0][a] + torque[1][a]
+        for t in torque[2:]:
+            t_sum += t[a]
+        t_sum += cross[a]  # (sum of crosses) + (sum of torques): commutative, the same bits
+        m.append(t_sum)
+    return s, m
 
 
 # --- windows -----------------------------------------------------------------------------------
@@ -425,13 +553,26 @@ def window_sums(
     inputs: AnalysisInputs, robot: Robot, params: ComParams, samples: MountSamples | None = None
 ) -> WindowSums:
     """Average the net mount wrench over fixed windows and classify them."""
-    samples = samples or align_mounts(inputs.mount_wrenches, inputs.joint_states)
-    s, m = net_wrench(samples, mount_positions_m(robot))
+    if samples is None:
+        cols = mount_columns(inputs.mount_wrenches, inputs.joint_states)
+        t_ns, motor_reaction, mount_warnings = cols.t_ns, cols.motor_reaction, cols.warnings
+        s, m = _net_wrench_columns(cols.force_n, cols.torque_nm, mount_positions_m(robot))
+    else:
+        t_ns, motor_reaction, mount_warnings = (
+            samples.t_ns,
+            samples.motor_reaction,
+            samples.warnings,
+        )
+        s_arr, m_arr = net_wrench(samples, mount_positions_m(robot))
+        s, m = [s_arr[:, a] for a in range(3)], [m_arr[:, a] for a in range(3)]
     window_ns = round(params.window_s * 1e9)
-    t0 = int(samples.t_ns[0]) if samples.t_ns.size else 0
-    idx = _bins(samples.t_ns, t0, window_ns)
+    t0 = int(t_ns[0]) if t_ns.size else 0
+    idx = _bins(t_ns, t0, window_ns)
     n = int(idx.max()) + 1 if idx.size else 0
-    mean, counts = _window_means(idx, n, np.concatenate([s, m], axis=1))
+    counts = np.bincount(idx, minlength=n).astype(float)
+    sums = np.stack([np.bincount(idx, weights=c, minlength=n) for c in s + m], 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = sums / counts[:, None]
     kind, words = classify_windows(n, t0, window_ns, inputs.joint_states, inputs.imu, params)
     keep = counts >= params.min_samples_per_window
     starts = t0 + np.arange(n, dtype=np.int64) * window_ns
@@ -442,8 +583,8 @@ def window_sums(
         m_nm=mean[keep, 3:],
         kind=kind[keep],
         n_samples=counts[keep].astype(np.int64),
-        motor_reaction=samples.motor_reaction,
-        warnings=samples.warnings + tuple(words),
+        motor_reaction=motor_reaction,
+        warnings=mount_warnings + tuple(words),
     )
 
 
