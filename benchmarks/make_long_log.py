@@ -1,11 +1,25 @@
-"""Long benchmark logs in seconds: every topic a simulated log has, at the robot's default rates.
+"""Long benchmark logs in seconds: every topic a closed-loop simulated log has, at the robot's
+default rates.
 
     .venv/bin/python benchmarks/make_long_log.py -o /tmp/long60.mcap --minutes 60
 
-The motion and the sensor topics come from `datasets/synthetic.py` (a figure-eight twist
-profile integrated exactly; encoders, IMU, six mount wrenches, ground truth, reference, CoM).
-This script adds what a simulated log has on top, so the reader decodes the same message
-layouts and every estimator finds its topics:
+The motion is a closed-loop scenario (`long_scenario`: a figure eight of 1.5 m circles at
+0.8 m/s, one lap a lobe, for the whole log, then a stop); its twist, sampled on the 5 ms
+knots of `datasets/synthetic.py`, is integrated exactly there, and the sensor topics come from
+that module (encoders, IMU, six mount wrenches, ground truth, CoM). The reference is the
+scenario's own (`reference_table` on the 1 ms grid, as the simulator builds it), so the truth
+follows it to within a fraction of a millimetre. This script adds what a simulated log has
+on top, so the reader decodes the same message layouts and every estimator finds its topics:
+
+- the closed loop: the thesis controller (`ControllerConfig()`, force feedback, fuzzy k5),
+  the PYTHON `sim.control.controller_step`, run over the log's own inputs at every control
+  instant (the true odometry, the mount wrenches, the reference), its torques logged as the
+  /joint_states effort, and the run, scenario and controller metadata `sim/run.py` writes; so
+  analyze's replay (compiled) has the other implementation's torques to reproduce. The drive
+  mounts' x force carries the push of the previous command, tau / r - (m_w + I_s / r^2)
+  a_wheel (the wheel's free body, with the true acceleration), so force feedback's
+  dissipative estimate sees what it would on a robot without drag (noise), not the whole
+  torque (with the synthetic zero traction the loop ran away to the grip limit);
 
 - /ground_truth/caster_joint_states: the four swivel angles from the exact no-slip caster
   kinematics (psi_dot = (v_P . n(psi)) / e - omega, RK4 at the ground-truth rate on the
@@ -15,8 +29,9 @@ layouts and every estimator finds its topics:
   for a caster `trail_m` behind the pivot along its angle), with its moment about the mount;
 - the zero covariance arrays and mount torques a simulated log writes.
 
-What it cannot give: dynamic load transfer, traction forces and a controller, so the replay
-estimator is skipped (its metadata says "no controller"). The log is written through
+What it cannot give: dynamic load transfer (the vertical loads are the static split, without
+the motors' reaction), and the motion does not respond to the torques (open loop in the
+physics, closed in the controller's inputs). The log is written through
 `LogWriter.write_columns`, one topic at a time.
 """
 
@@ -24,13 +39,16 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numba
 import numpy as np
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.mcap_log import run_metadata
 from amr_tool.datasets.robot import (
     CASTERS,
     GRAVITY_MPS2,
@@ -43,12 +61,25 @@ from amr_tool.datasets.robot import (
 from amr_tool.datasets.synthetic import (
     SyntheticConfig,
     TopicColumns,
-    make_profile,
+    TwistProfile,
+    integrate,
     sample_times_s,
     static_mount_loads_n,
     synthetic_topics,
     write_synthetic_log,
 )
+from amr_tool.estimators.replay import reference_rows
+from amr_tool.sim import control
+from amr_tool.sim.model import ModelParams
+from amr_tool.sim.replay_inputs import reference_sample, yaw_from_quat_xyzw
+from amr_tool.sim.scenarios import Scenario, Segment
+
+TIME_STEP_S = 0.001  # the simulator's physics step: the reference's grid
+RADIUS_M = 1.5
+SPEED_MPS = 0.8
+RAMP_S = 1.5  # as sim.scenarios.figure_eight: the yaw-rate reversal within the wheels' grip
+RUN_IN_S = 2.0
+STOP_S = 3.0
 
 
 @numba.njit(cache=True)
@@ -92,9 +123,45 @@ def _assembly_mass_kg(robot: Robot) -> np.ndarray:
     return masses
 
 
-def extra_topics(robot: Robot, config: SyntheticConfig) -> list[TopicColumns]:
+def long_scenario(duration_s: float) -> Scenario:
+    """A figure eight for `duration_s`: a straight run-in, lobes of one lap at +-speed/radius
+    in turn (the last one cut short), and a stop for the last `STOP_S`."""
+    w = SPEED_MPS / RADIUS_M
+    lap_s = 2 * np.pi / w
+    segments = [Segment(duration_s=RUN_IN_S, speed_mps=SPEED_MPS, yaw_rate_radps=0.0)]
+    left = duration_s - RUN_IN_S - STOP_S
+    sign = 1.0
+    while left > 1e-9:
+        d = min(lap_s, left)
+        segments.append(Segment(duration_s=d, speed_mps=SPEED_MPS, yaw_rate_radps=sign * w))
+        left -= d
+        sign = -sign
+    segments.append(Segment(duration_s=STOP_S, speed_mps=0.0, yaw_rate_radps=0.0))
+    scenario = Scenario(
+        name="long_figure_eight",
+        description=f"figure eight of {RADIUS_M} m circles at {SPEED_MPS} m/s for "
+        f"{duration_s:g} s (benchmarks/make_long_log.py)",
+        segments=tuple(segments),
+        ramp_s=RAMP_S,
+        params={"radius_m": RADIUS_M, "speed_mps": SPEED_MPS, "duration_s": duration_s},
+    )
+    # through its JSON form, so the reference here is the one a reader rebuilds
+    return Scenario.from_dict(json.loads(scenario.to_json()))
+
+
+def scenario_profile(scenario: Scenario, config: SyntheticConfig) -> TwistProfile:
+    """The scenario's twist on knots every `config.knot_dt_s` (on the 1 ms grid), to the end."""
+    n_steps = round(config.duration_s / TIME_STEP_S)
+    every = max(1, round(config.knot_dt_s / TIME_STEP_S))
+    knots = np.unique(np.append(np.arange(0, n_steps + 1, every), n_steps))
+    rows = reference_rows(scenario, n_steps, TIME_STEP_S, knots)
+    return TwistProfile(t_s=knots * TIME_STEP_S, v_mps=rows[:, 3], omega_radps=rows[:, 4])
+
+
+def extra_topics(
+    robot: Robot, config: SyntheticConfig, profile: TwistProfile
+) -> list[TopicColumns]:
     """Caster angles and contact wrenches on the ground-truth stamps (see the module text)."""
-    profile = make_profile(config)
     rate = robot.sensors.ground_truth.rate_hz
     t_s = sample_times_s(rate, config.duration_s)
     t_fine = np.arange(2 * len(t_s) - 1) / (2 * rate)
@@ -166,21 +233,169 @@ def _as_simulated(tc: TopicColumns) -> TopicColumns:
     )
 
 
+def _replace(tc: TopicColumns, columns: dict[str, np.ndarray]) -> TopicColumns:
+    return TopicColumns(
+        topic=tc.topic,
+        msgtype=tc.msgtype,
+        t_ns=tc.t_ns,
+        columns={**tc.columns, **columns},
+        frame_id=tc.frame_id,
+        child_frame_id=tc.child_frame_id,
+        names=tc.names,
+    )
+
+
+def python_closed_loop(
+    robot: Robot,
+    scenario: Scenario,
+    config: control.ControllerConfig,
+    odom: TopicColumns,
+    mount_force_n: np.ndarray,
+    wheel_accel_mps2: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Python controller over the log's inputs at every ground-truth instant.
+
+    odom : the true odometry (the control instants); mount_force_n (n, 6, 3) the synthetic
+    mount forces there, `Wheel` order; wheel_accel_mps2 (n, 2) the drive wheels' true
+    acceleration [right, left]. Each step's drive-mount x force gets the previous command's
+    push, tau / r - (m_w + I_s / r^2) a_wheel, before the controller reads it.
+    Returns the torques (n, 2), the forces as read (n, 6, 3) and the reference rows (n, 7),
+    all built the way `estimators.replay.replay_inputs` rebuilds them from the log.
+    """
+    params = ModelParams.from_robot(robot)
+    t_ns = odom.t_ns.astype(np.int64)
+    t0 = int(t_ns[0])
+    t_s = (t_ns - t0) * 1e-9
+    steps = np.round((t_ns - t0) / (TIME_STEP_S * 1e9)).astype(np.int64)
+    ref = reference_rows(scenario, int(steps[-1]), TIME_STEP_S, steps)
+    c = odom.columns
+    q = np.column_stack([c[f"pose.pose.orientation.{a}"] for a in "xyzw"])
+    pose = np.column_stack(
+        [
+            c["pose.pose.position.x"],
+            c["pose.pose.position.y"],
+            [yaw_from_quat_xyzw(row) for row in q],  # the per-row reference function
+        ]
+    )
+    twist = np.column_stack([c["twist.twist.linear.x"], c["twist.twist.angular.z"]])
+    r = params.wheel_radius_m
+    m_wheel = params.wheel_mass_kg + params.wheel_spin_inertia_kgm2 / (r * r)
+    inertial = m_wheel * wheel_accel_mps2
+    forces = np.array(mount_force_n, dtype=np.float64, copy=True)
+    torques = np.empty((t_s.shape[0], 2))
+    state = control.initial_state(config)
+    t_list, pose_l, twist_l = t_s.tolist(), pose.tolist(), twist.tolist()
+    tau1 = tau2 = 0.0
+    for i in range(t_s.shape[0]):
+        f = forces[i]
+        f[0, 0] += tau1 / r - inertial[i, 0]
+        f[1, 0] += tau2 / r - inertial[i, 1]
+        tau, state, _ = control.controller_step(
+            t_list[i],
+            tuple(pose_l[i]),  # type: ignore[arg-type]
+            tuple(twist_l[i]),  # type: ignore[arg-type]
+            f,
+            reference_sample(t_list[i], ref[i]),
+            state,
+            config,
+            params,
+        )
+        torques[i] = tau
+        tau1, tau2 = float(tau[0]), float(tau[1])
+    return torques, forces, ref
+
+
+def closed_loop_topics(
+    robot: Robot,
+    config: SyntheticConfig,
+    profile: TwistProfile,
+    scenario: Scenario,
+    controller: control.ControllerConfig,
+    stream: Iterable[TopicColumns],
+) -> Iterator[TopicColumns]:
+    """The stream with the controller's torques as the encoder effort, the drive mounts'
+    push, and the scenario's reference; the encoder and mount topics are held back until
+    the ground truth (the control instants) has passed."""
+    held: dict[str, TopicColumns] = {}
+    ref = None
+    for tc in stream:
+        if tc.topic == topics.JOINT_STATES or tc.topic in topics.MOUNT_WRENCHES:
+            held[tc.topic] = tc
+            continue
+        if tc.topic == topics.TRUE_ODOM:
+            mounts = [held[topics.mount_wrench_topic(w)] for w in WHEELS]
+            js = held[topics.JOINT_STATES]
+            for m in (*mounts, js):
+                if not np.array_equal(m.t_ns, tc.t_ns):
+                    raise ValueError(f"{m.topic} is not sampled at the control instants")
+            force = np.stack(
+                [np.column_stack([m.columns[f"wrench.force.{a}"] for a in "xyz"]) for m in mounts],
+                axis=1,
+            )
+            traj = integrate(profile, (tc.t_ns - config.start_ns) * 1e-9)
+            c = robot.geometry.half_track_m
+            accel = np.column_stack(
+                [traj.dv_mps2 + c * traj.domega_radps2, traj.dv_mps2 - c * traj.domega_radps2]
+            )
+            torques, force, ref = python_closed_loop(robot, scenario, controller, tc, force, accel)
+            for k, m in enumerate(mounts):
+                yield _replace(
+                    m, {f"wrench.force.{a}": force[:, k, i] for i, a in enumerate("xyz")}
+                )
+            yield _replace(js, {"effort": torques})
+            held.clear()
+            yield tc
+            continue
+        if tc.topic == topics.REFERENCE and ref is not None:
+            # what the controller tracked, as sim/run.py logs it
+            yaw = ref[:, 2]
+            yield _replace(
+                tc,
+                {
+                    "pose.pose.position.x": ref[:, 0],
+                    "pose.pose.position.y": ref[:, 1],
+                    "pose.pose.orientation.z": np.sin(yaw / 2),
+                    "pose.pose.orientation.w": np.cos(yaw / 2),
+                    "twist.twist.linear.x": ref[:, 3],
+                    "twist.twist.angular.z": ref[:, 4],
+                },
+            )
+            continue
+        yield tc
+    if held:
+        raise ValueError(f"no ground truth after {sorted(held)}: nothing to control on")
+
+
 def write_long_log(
     path: Path, robot: Robot, config: SyntheticConfig, *, overwrite: bool = True
 ) -> dict[str, int]:
     """Write the long log; message counts per topic."""
+    scenario = long_scenario(config.duration_s)
+    profile = scenario_profile(scenario, config)
+    controller = control.ControllerConfig()
+    base = itertools.chain(
+        synthetic_topics(robot, config, profile), extra_topics(robot, config, profile)
+    )
     stream = (
         _as_simulated(tc)
-        for tc in itertools.chain(synthetic_topics(robot, config), extra_topics(robot, config))
+        for tc in closed_loop_topics(robot, config, profile, scenario, controller, base)
     )
+    created_by = "benchmarks/make_long_log"
+    run = run_metadata(seed=config.seed, created_by=created_by)
+    run["time_step_s"] = repr(TIME_STEP_S)
+    run["pose_source"] = "truth"
     return write_synthetic_log(
         path,
         robot,
         config,
         overwrite=overwrite,
-        created_by="benchmarks/make_long_log",
+        created_by=created_by,
         topic_stream=stream,
+        metadata={
+            topics.META_RUN: run,
+            topics.META_SCENARIO: {"json": scenario.to_json()},
+            topics.META_CONTROLLER: {"json": json.dumps(controller.to_dict(), sort_keys=True)},
+        },
     )
 
 
@@ -191,7 +406,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     t0, cpu0 = time.perf_counter(), time.process_time()
-    config = SyntheticConfig(duration_s=args.minutes * 60.0, seed=args.seed, speed_mps=0.8)
+    config = SyntheticConfig(duration_s=args.minutes * 60.0, seed=args.seed, speed_mps=SPEED_MPS)
     counts = write_long_log(args.output, thesis_robot(), config)
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     print(

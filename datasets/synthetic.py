@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -281,9 +281,15 @@ def _odometry(topic: str, frame: str, traj: Trajectory, start_ns: int) -> TopicC
     )
 
 
-def synthetic_topics(robot: Robot, config: SyntheticConfig) -> Iterator[TopicColumns]:
-    """Every topic of the synthetic log, one at a time (bounded memory for long logs)."""
-    profile = make_profile(config)
+def synthetic_topics(
+    robot: Robot, config: SyntheticConfig, profile: TwistProfile | None = None
+) -> Iterator[TopicColumns]:
+    """Every topic of the synthetic log, one at a time (bounded memory for long logs).
+
+    profile : the motion (default: `make_profile(config)`); a caller with its own twist
+        profile (benchmarks/make_long_log.py: a closed-loop scenario's) passes it.
+    """
+    profile = make_profile(config) if profile is None else profile
     rng_encoders, rng_imu, rng_force = np.random.default_rng(config.seed).spawn(3)
     del rng_encoders  # reserved: encoder draws would not shift the others' streams
     s = robot.sensors
@@ -408,22 +414,28 @@ def write_synthetic_log(
     overwrite: bool = False,
     created_by: str = "amr_tool.datasets.synthetic",
     topic_stream: Iterable[TopicColumns] | None = None,
+    metadata: Mapping[str, Mapping[str, str]] | None = None,
 ) -> dict[str, int]:
     """Write the synthetic log of `robot` under `config`; returns message counts per topic.
 
     topic_stream : the topics to write (default: `synthetic_topics(robot, config)`); a caller
         that adds topics (benchmarks/make_long_log.py) passes its own stream.
+    metadata : records written instead of the default ones of the same name (run, scenario,
+        controller), or besides them (benchmarks/make_long_log.py: a closed-loop run's).
     """
     counts: dict[str, int] = {}
+    scenario = {"kind": "synthetic", **asdict(config)}
+    controller = {"kind": "none", "note": "kinematic profile, no controller"}
+    records: dict[str, Mapping[str, str]] = {
+        topics.META_RUN: run_metadata(seed=config.seed, created_by=created_by),
+        topics.META_ROBOT: {"toml": robot.source},
+        topics.META_SCENARIO: {"json": json.dumps(scenario, sort_keys=True)},
+        topics.META_CONTROLLER: {"json": json.dumps(controller, sort_keys=True)},
+        **(metadata or {}),
+    }
     with LogWriter(path, overwrite=overwrite) as writer:
-        writer.add_metadata(topics.META_RUN, run_metadata(seed=config.seed, created_by=created_by))
-        writer.add_metadata(topics.META_ROBOT, {"toml": robot.source})
-        scenario = {"kind": "synthetic", **asdict(config)}
-        writer.add_metadata(topics.META_SCENARIO, {"json": json.dumps(scenario, sort_keys=True)})
-        controller = {"kind": "none", "note": "kinematic profile, no controller"}
-        writer.add_metadata(
-            topics.META_CONTROLLER, {"json": json.dumps(controller, sort_keys=True)}
-        )
+        for name, record in records.items():
+            writer.add_metadata(name, dict(record))
         stream = synthetic_topics(robot, config) if topic_stream is None else topic_stream
         for tc in stream:
             writer.write_columns(
