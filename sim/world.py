@@ -15,11 +15,12 @@ import ctypes
 import os
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from itertools import chain
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 
 from amr_tool.datasets.robot import (
@@ -159,18 +160,26 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _quat_xyzw_to_matrices(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) in xyzw order."""
-    x, y, z, w = q.T
-    m = np.empty((q.shape[0], 3, 3))  # filled in place: nested np.stack costs ~60 us a call
-    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    m[:, 0, 1] = 2 * (x * y - z * w)
-    m[:, 0, 2] = 2 * (x * z + y * w)
-    m[:, 1, 0] = 2 * (x * y + z * w)
-    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    m[:, 1, 2] = 2 * (y * z - x * w)
-    m[:, 2, 0] = 2 * (x * z - y * w)
-    m[:, 2, 1] = 2 * (y * z + x * w)
-    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    m = np.empty((q.shape[0], 3, 3))
+    _rotations_kernel(q, m)
     return m
+
+
+@numba.njit(nogil=True, cache=True)
+def _rotations_kernel(q: np.ndarray, m: np.ndarray) -> None:  # pragma: no cover - compiled
+    """`quat_xyzw_to_matrix` of each row of q into m (n, 3, 3); the same operations in the
+    same order as the numpy expressions, so the same bits."""
+    for k in range(q.shape[0]):
+        x, y, z, w = q[k, 0], q[k, 1], q[k, 2], q[k, 3]
+        m[k, 0, 0] = 1 - 2 * (y * y + z * z)
+        m[k, 0, 1] = 2 * (x * y - z * w)
+        m[k, 0, 2] = 2 * (x * z + y * w)
+        m[k, 1, 0] = 2 * (x * y + z * w)
+        m[k, 1, 1] = 1 - 2 * (x * x + z * z)
+        m[k, 1, 2] = 2 * (y * z - x * w)
+        m[k, 2, 0] = 2 * (x * z - y * w)
+        m[k, 2, 1] = 2 * (y * z + x * w)
+        m[k, 2, 2] = 1 - 2 * (x * x + y * y)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -194,6 +203,138 @@ def _point_forces(points: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarr
     p, normal, fn = data[:, 0:3], data[:, 3:6], data[:, 6]
     f = fn[:, None] * normal + data[:, 7:8] * data[:, 8:11] + data[:, 11:12] * data[:, 12:15]
     return p, f, fn
+
+
+# One row per contact point of `getContactPoints`: link (3), position on the floor (6), normal
+# towards the robot (7), normal force (9), two friction forces (10, 12) along their directions
+# (11, 13); as columns: link 0, p 1:4, normal 4:7, fn 7, f1 8, d1 9:12, f2 12, d2 13:16.
+_POINT_COLUMNS = 16
+
+
+def _point_rows(steps: Iterable[tuple[tuple[Any, ...], ...]], n_points: int) -> np.ndarray:
+    """The contact points of several steps' `getContactPoints` as one (n_points, 16) array."""
+    return np.fromiter(  # ~40 us less than np.array of the row tuples
+        chain.from_iterable(
+            (pt[3], *pt[6], *pt[7], pt[9], pt[10], *pt[11], pt[12], *pt[13])
+            for points in steps
+            for pt in points
+        ),
+        dtype=np.float64,
+        count=_POINT_COLUMNS * n_points,
+    ).reshape(n_points, _POINT_COLUMNS)
+
+
+# The kernels below do in one compiled pass what numpy did in about 20 small calls each, with
+# the same operations in the same order (elementwise IEEE arithmetic, no fast-math, sums in
+# point order as np.add.at), so the results are the same bits. Contractions (matrix products,
+# einsum) stay in numpy: BLAS sums with fused multiply-adds in its own order.
+
+
+@numba.njit(nogil=True, cache=True)
+def _window_sums_kernel(  # pragma: no cover - compiled
+    data: np.ndarray,
+    counts: np.ndarray,
+    mounts: np.ndarray,
+    row_of_link: np.ndarray,
+    force: np.ndarray,
+    moment: np.ndarray,
+) -> None:
+    """Add each wheel's contact force (6, 3) and its moment about the step's mount point
+    (6, 3) over the window's points `data` (n, 16), `counts[s]` of them from step s, whose
+    mount points are `mounts[s]` (6, 3); map axes."""
+    i = 0
+    for step in range(counts.shape[0]):
+        for _ in range(counts[step]):
+            row = row_of_link[int(data[i, 0]) + 1]
+            if row >= 0:
+                fn, f1, f2 = data[i, 7], data[i, 8], data[i, 12]
+                fx = fn * data[i, 4] + f1 * data[i, 9] + f2 * data[i, 13]
+                fy = fn * data[i, 5] + f1 * data[i, 10] + f2 * data[i, 14]
+                fz = fn * data[i, 6] + f1 * data[i, 11] + f2 * data[i, 15]
+                ax = data[i, 1] - mounts[step, row, 0]
+                ay = data[i, 2] - mounts[step, row, 1]
+                az = data[i, 3] - mounts[step, row, 2]
+                force[row, 0] += fx
+                force[row, 1] += fy
+                force[row, 2] += fz
+                moment[row, 0] += ay * fz - az * fy
+                moment[row, 1] += az * fx - ax * fz
+                moment[row, 2] += ax * fy - ay * fx
+            i += 1
+
+
+@numba.njit(nogil=True, cache=True)
+def _contact_sums_kernel(  # pragma: no cover - compiled
+    data: np.ndarray,
+    row_of_link: np.ndarray,
+    force: np.ndarray,
+    normal_sum: np.ndarray,
+    point_sum: np.ndarray,
+    n_points: np.ndarray,
+) -> None:
+    """Per wheel: contact force (6, 3), normal force (6,), normal-force-weighted point (6, 3)
+    and point count (6,) of one step's points `data` (n, 16); map axes."""
+    for i in range(data.shape[0]):
+        row = row_of_link[int(data[i, 0]) + 1]
+        if row >= 0:
+            fn, f1, f2 = data[i, 7], data[i, 8], data[i, 12]
+            for a in range(3):
+                force[row, a] += fn * data[i, 4 + a] + f1 * data[i, 9 + a] + f2 * data[i, 13 + a]
+                point_sum[row, a] += fn * data[i, 1 + a]
+            normal_sum[row] += fn
+            n_points[row] += 1
+
+
+@numba.njit(nogil=True, cache=True)
+def _assembly_wrench_kernel(  # pragma: no cover - compiled
+    com0: np.ndarray,
+    mount0: np.ndarray,
+    com1: np.ndarray,
+    mount1: np.ndarray,
+    mean_arm: bool,
+    momentum0: np.ndarray,
+    momentum1: np.ndarray,
+    spin0: np.ndarray,
+    spin1: np.ndarray,
+    duration_s: float,
+    mass: np.ndarray,
+    row: np.ndarray,
+    gravity: np.ndarray,
+    force: np.ndarray,
+    torque: np.ndarray,
+) -> None:
+    """Add to each mount's contact force and torque (6, 3) its assembly links' weight less the
+    rate of change of their momentum, and the moments about the mount point (link CoM arm:
+    the mean of its start and end values if `mean_arm`, else the start's); map axes. Links
+    (L,): CoMs com0/com1 (L, 3), momenta (L, 3), angular momenta about the CoM (L, 3), at
+    the start (0) and the end (1) of `duration_s`; mount points mount0/mount1 (6, 3)."""
+    for k in range(row.shape[0]):
+        r = row[k]
+        if mean_arm:
+            rx = 0.5 * (com0[k, 0] - mount0[r, 0]) + 0.5 * (com1[k, 0] - mount1[r, 0])
+            ry = 0.5 * (com0[k, 1] - mount0[r, 1]) + 0.5 * (com1[k, 1] - mount1[r, 1])
+            rz = 0.5 * (com0[k, 2] - mount0[r, 2]) + 0.5 * (com1[k, 2] - mount1[r, 2])
+        else:
+            rx = com0[k, 0] - mount0[r, 0]
+            ry = com0[k, 1] - mount0[r, 1]
+            rz = com0[k, 2] - mount0[r, 2]
+        ix = (momentum1[k, 0] - momentum0[k, 0]) / duration_s
+        iy = (momentum1[k, 1] - momentum0[k, 1]) / duration_s
+        iz = (momentum1[k, 2] - momentum0[k, 2]) / duration_s
+        mx = (spin1[k, 0] - spin0[k, 0]) / duration_s + (ry * iz - rz * iy)
+        my = (spin1[k, 1] - spin0[k, 1]) / duration_s + (rz * ix - rx * iz)
+        mz = (spin1[k, 2] - spin0[k, 2]) / duration_s + (rx * iy - ry * ix)
+        wx, wy, wz = mass[k] * gravity[0], mass[k] * gravity[1], mass[k] * gravity[2]
+        force[r, 0] += wx - ix
+        force[r, 1] += wy - iy
+        force[r, 2] += wz - iz
+        torque[r, 0] += (ry * wz - rz * wy) - mx
+        torque[r, 1] += (rz * wx - rx * wz) - my
+        torque[r, 2] += (rx * wy - ry * wx) - mz
+
+
+_GRAVITY_MAP_MPS2 = np.array([0.0, 0.0, -GRAVITY_MPS2])
+_GRAVITY_MAP_MPS2.setflags(write=False)
 
 
 class _AssemblyMotion(NamedTuple):
@@ -276,6 +417,11 @@ class World:
         self.t_s = 0.0
         self.steps = 0
         self._base_cache: BaseState | None = None
+        # per physics step: every link's [CoM (3), quat_xyzw (4), v (3), w (3)] in map, and
+        # the step's contact points (raw, and as rows once converted), None until read
+        self._links_cache: np.ndarray | None = None
+        self._last_points: tuple[tuple[Any, ...], ...] | None = None
+        self._last_point_data: np.ndarray | None = None
 
         joints = {
             c.getJointInfo(self._body, j)[1].decode(): j for j in range(c.getNumJoints(self._body))
@@ -420,6 +566,7 @@ class World:
         for j, psi in zip(self._swivel_joints, self.config.start_swivel_rad, strict=True):
             c.resetJointState(self._body, j, psi, 0.0)
         self._base_cache = None
+        self._links_cache = None
 
     # --- stepping --------------------------------------------------------------------------
 
@@ -439,19 +586,22 @@ class World:
         """One stepSimulation, keeping what the mount readouts need: the assemblies' motion
         before the last step of a `step` call, and the open averaging window's sums."""
         window = self._window
+        self._last_point_data = None
         if window is None:
             if last:
                 self._before_last_step = self._assembly_motion()  # reads the base: cached
             self._client.stepSimulation()
-            self._base_cache = None
+            self._base_cache = self._links_cache = self._last_points = None
             return
         self._before_last_step = None  # the window supersedes it
         c = self._client
         # the pose at which the engine evaluates this step's contacts
         window.base_poses.append(c.getBasePositionAndOrientation(self._body))
         c.stepSimulation()
-        self._base_cache = None
-        window.points.append(c.getContactPoints(bodyA=self._body, bodyB=self._plane))
+        self._base_cache = self._links_cache = None
+        # (bodyA, bodyB) positional: the keywords cost 1 us a call; the same points
+        self._last_points = points = c.getContactPoints(self._body, self._plane)
+        window.points.append(points)
 
     def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
         """Drive the wheels [right, left] with pybullet's implicit velocity servo, torque limited
@@ -508,7 +658,7 @@ class World:
         """`n` bare `stepSimulation` calls (benchmark reference; applies no torque)."""
         for _ in range(n):
             self._client.stepSimulation()
-        self._base_cache = None
+        self._base_cache = self._links_cache = self._last_points = self._last_point_data = None
         self._before_last_step = None
         self._window = None
         self.steps += n
@@ -565,13 +715,10 @@ class World:
 
     def _assembly_motion(self) -> _AssemblyMotion:
         """Positions and momenta of the wheel-assembly links and the mount points, now."""
-        c = self._client
-        states = c.getLinkStates(self._body, self._assembly_links, computeLinkVelocity=1)
-        com = np.array([s[0] for s in states])
-        quat = np.array([s[1] for s in states])
-        v = np.array([s[6] for s in states])
-        w = np.array([s[7] for s in states])
-        rot = _quat_xyzw_to_matrices(quat)
+        links = self._link_states()[self._assembly_links]
+        com, v = links[:, 0:3], links[:, 7:10]
+        w = np.ascontiguousarray(links[:, 10:13])  # einsum's operands laid out as before
+        rot = _quat_xyzw_to_matrices(links[:, 3:7])
         # H = R I R^T w about each link's CoM (inertia diagonal in the link's inertial frame)
         local_w = np.einsum("nji,nj->ni", rot, w)
         h = np.einsum("nij,nj->ni", rot, self._assembly_inertia * local_w)
@@ -581,6 +728,19 @@ class World:
             spin_nms=h,
             mount_m=self._mount_points_world(),
         )
+
+    def _link_states(self) -> np.ndarray:
+        """Every link's [CoM (3), quat_xyzw (4), linear (3) and angular (3) velocity] in map,
+        (n_links, 13), now; one `getLinkStates` a physics step for the mount readouts and the
+        CoM (positions with and without computeLinkVelocity are the same numbers)."""
+        if self._links_cache is None:
+            states = self._client.getLinkStates(self._body, self._all_links, computeLinkVelocity=1)
+            self._links_cache = np.fromiter(
+                chain.from_iterable(chain(s[0], s[1], s[6], s[7]) for s in states),
+                dtype=np.float64,
+                count=13 * len(states),
+            ).reshape(len(states), 13)
+        return self._links_cache
 
     def _mount_points_world(self) -> np.ndarray:
         """Mount points (6, 3) in map, now."""
@@ -602,37 +762,21 @@ class World:
         n_steps = len(window.points)
         force = np.zeros((6, 3))
         moment = np.zeros((6, 3))
-        counts = [len(points) for points in window.points]
-        if sum(counts):
-            # All of the window's points at once (about 100-200): link (3), position on the
-            # floor (6), normal towards the robot (7), normal force (9), two friction forces
-            # (10, 12) along their directions (11, 13), one float row each.
-            n_points = sum(counts)
-            data = np.fromiter(  # ~40 us less than np.array of the row tuples
-                chain.from_iterable(
-                    (pt[3], *pt[6], *pt[7], pt[9], pt[10], *pt[11], pt[12], *pt[13])
-                    for points in window.points
-                    for pt in points
-                ),
+        counts = np.fromiter(map(len, window.points), dtype=np.int64, count=n_steps)
+        n_points = int(counts.sum())
+        if n_points:
+            data = _point_rows(window.points, n_points)  # about 100-200 points
+            poses = np.fromiter(
+                chain.from_iterable(chain(*pose) for pose in window.base_poses),
                 dtype=np.float64,
-                count=16 * n_points,
-            ).reshape(n_points, 16)
-            rows = self._row_of_link[data[:, 0].astype(np.int64) + 1]
-            keep = rows >= 0
-            step_idx = np.repeat(np.arange(n_steps), counts)[keep]
-            data, rows = data[keep], rows[keep]
-            p = data[:, 1:4]
-            f = (
-                data[:, 7:8] * data[:, 4:7]
-                + data[:, 8:9] * data[:, 9:12]
-                + data[:, 12:13] * data[:, 13:16]
-            )
-            com = np.array([pose[0] for pose in window.base_poses])
-            rot = _quat_xyzw_to_matrices(np.array([pose[1] for pose in window.base_poses]))
-            origin = com - rot @ self._base_inertial_offset_m  # o' of each step, (n, 3)
+                count=7 * n_steps,
+            ).reshape(n_steps, 7)
+            rot = _quat_xyzw_to_matrices(poses[:, 3:7])
+            origin = poses[:, 0:3] - rot @ self._base_inertial_offset_m  # o' of each step
             mounts = origin[:, None, :] + np.einsum("kij,mj->kmi", rot, self._mount_pos_m)
-            np.add.at(force, rows, f)
-            np.add.at(moment, rows, _cross(p - mounts[step_idx, rows], f))
+            _window_sums_kernel(data, counts, mounts, self._row_of_link, force, moment)
+            if window.points[-1] is self._last_points:  # the step `contacts` would read
+                self._last_point_data = data[n_points - int(counts[-1]) :]
         return force / n_steps, moment / n_steps
 
     def mount_wrenches(self) -> MountWrenches:
@@ -655,26 +799,34 @@ class World:
         if window is not None and window.points:
             before = window.start
             duration = len(window.points) * self.time_step_s
-            contact_f, contact_torque = self._window_contacts(window)
+            force, torque = self._window_contacts(window)
             # the arms change little over a window (a caster's swivel): their mean
-            arm = 0.5 * (before.com_m - before.mount_m[self._assembly_row]) + 0.5 * (
-                now.com_m - now.mount_m[self._assembly_row]
-            )
+            mean_arm = True
         else:
             before = self._before_last_step or now
             duration = self.time_step_s
-            contact_f, moment = self._contact_force_and_moment()
+            force, moment = self._contact_force_and_moment()
             # forces and moments at the start of the step, when the engine evaluated them
-            contact_torque = moment - _cross(before.mount_m, contact_f)
-            arm = before.com_m - before.mount_m[self._assembly_row]
-        gravity = np.array([0.0, 0.0, -GRAVITY_MPS2])
-        weight = self._assembly_mass[:, None] * gravity
-        inertial = (now.momentum_nsec - before.momentum_nsec) / duration
-        inertial_moment = (now.spin_nms - before.spin_nms) / duration + _cross(arm, inertial)
-        force = contact_f.copy()
-        np.add.at(force, self._assembly_row, weight - inertial)
-        torque = contact_torque.copy()
-        np.add.at(torque, self._assembly_row, _cross(arm, weight) - inertial_moment)
+            torque = moment - _cross(before.mount_m, force)
+            mean_arm = False
+        # + the assemblies' weight - their momentum's rate of change, and the moments
+        _assembly_wrench_kernel(
+            before.com_m,
+            before.mount_m,
+            now.com_m,
+            now.mount_m,
+            mean_arm,
+            before.momentum_nsec,
+            now.momentum_nsec,
+            before.spin_nms,
+            now.spin_nms,
+            duration,
+            self._assembly_mass,
+            self._assembly_row,
+            _GRAVITY_MAP_MPS2,
+            force,
+            torque,
+        )
         rot = self.base_state().map_from_base
         return MountWrenches(force_n=force @ rot, torque_nm=torque @ rot)
 
@@ -695,20 +847,17 @@ class World:
 
     def contacts(self) -> Contacts:
         """Floor-on-wheel forces from `getContactPoints`, summed per wheel, in base_link axes."""
-        points = self._client.getContactPoints(bodyA=self._body, bodyB=self._plane)
+        data = self._last_point_data  # converted by this step's mount reading
+        if data is None:
+            points = self._last_points  # the window keeps each step's points
+            if points is None:
+                points = self._client.getContactPoints(self._body, self._plane)
+            data = _point_rows((points,), len(points))
         force_world = np.zeros((6, 3))
         normal_sum = np.zeros(6)
         point_sum = np.zeros((6, 3))
         n_points = np.zeros(6, dtype=np.int64)
-        rows = [self._wheel_row.get(pt[3]) for pt in points]
-        keep = [i for i, row in enumerate(rows) if row is not None]
-        if keep:
-            idx = np.array([rows[i] for i in keep])
-            p, f, fn = _point_forces([points[i] for i in keep])
-            np.add.at(force_world, idx, f)
-            np.add.at(normal_sum, idx, fn)
-            np.add.at(point_sum, idx, fn[:, None] * p)
-            np.add.at(n_points, idx, 1)
+        _contact_sums_kernel(data, self._row_of_link, force_world, normal_sum, point_sum, n_points)
         base = self.base_state()
         rot = base.map_from_base
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -719,11 +868,10 @@ class World:
     def com_in_base_m(self) -> np.ndarray:
         """True centre of mass of the whole robot (every link) in base_link, shape (3,)."""
         c = self._client
-        base_com = c.getBasePositionAndOrientation(self._body)[0]
         # link CoMs (inertial frames) in world, one (n + 1, 3) array
-        com_world = np.array(
-            [base_com, *(s[0] for s in c.getLinkStates(self._body, self._all_links))]
-        )
+        com_world = np.empty((len(self._all_links) + 1, 3))
+        com_world[0] = c.getBasePositionAndOrientation(self._body)[0]
+        com_world[1:] = self._link_states()[:, 0:3]
         com = self._masses @ com_world / self._masses.sum()
         base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
