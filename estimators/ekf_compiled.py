@@ -15,7 +15,7 @@ X, Y, YAW, V, W, B = 0, 1, 2, 3, 4, 5
 ENCODERS, GYRO, ODOM_TWIST = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, inline="always")
 def _jacobian(x: np.ndarray, dt: float, F: np.ndarray, ik: int) -> None:
     """ik: the radius-scale index when it scales the travel (unobserved mode), else -1."""
     n = x.shape[0]
@@ -39,7 +39,7 @@ def _jacobian(x: np.ndarray, dt: float, F: np.ndarray, ik: int) -> None:
         F[Y, ik] = x[V] * dt * s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, inline="always")
 def _predict_state(x: np.ndarray, dt: float, out: np.ndarray, ik: int) -> None:
     for i in range(x.shape[0]):
         out[i] = x[i]
@@ -50,7 +50,7 @@ def _predict_state(x: np.ndarray, dt: float, out: np.ndarray, ik: int) -> None:
     out[YAW] = x[YAW] + x[W] * dt
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, inline="always")
 def _fpft_q(
     F: np.ndarray, P: np.ndarray, params: np.ndarray, dt: float, ir: int, it: int, out: np.ndarray
 ) -> None:
@@ -95,7 +95,7 @@ def _fpft_q(
         out[it, it] += params[5] * dt
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, inline="always")
 def _pft(P: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:
     """out = P F^T over F's non-zeros (see `_fpft_q`): only columns X, Y, YAW differ from P."""
     n = P.shape[0]
@@ -114,7 +114,7 @@ def _pft(P: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:
         out[i, YAW] = P[i, YAW] + F[YAW, W] * P[i, W]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, inline="always")
 def _measure(
     kind: int, x: np.ndarray, params: np.ndarray, ir: int, it: int, h: np.ndarray, H: np.ndarray
 ) -> int:
@@ -156,7 +156,7 @@ def _measure(
     return 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, inline="always")
 def _inv_small(S: np.ndarray, m: int, out: np.ndarray) -> None:
     if m == 1:
         out[0, 0] = 1.0 / S[0, 0]
@@ -168,11 +168,19 @@ def _inv_small(S: np.ndarray, m: int, out: np.ndarray) -> None:
     out[1, 0] = -S[1, 0] / det
 
 
-@njit(cache=True)
-def _inv(A: np.ndarray, M: np.ndarray, inv: np.ndarray) -> None:
-    """inv = A^-1 by Gauss-Jordan with partial pivoting (n x n, n <= 8); M is scratch."""
+@njit(cache=True, nogil=True)
+def _inv(A: np.ndarray, M: np.ndarray, inv: np.ndarray, g: np.ndarray) -> None:
+    """inv = A^-1 by Gauss-Jordan with partial pivoting (n x n, n <= 8); M, g (n,) are scratch.
+
+    The dense elimination's operations, less those that cannot change a value: M's columns up
+    to the pivot are never read again, and a row of inv is zero outside the columns of the
+    rows pivoted so far (g[:col + 1], the original row indices), so only those columns are
+    divided, swapped and eliminated. The inverse is the dense one's bit for bit (for finite
+    A; an entry that is exactly zero may differ in sign), in about half the operations.
+    """
     n = A.shape[0]
     for i in range(n):
+        g[i] = i
         for j in range(n):
             M[i, j] = A[i, j]
             inv[i, j] = 1.0 if i == j else 0.0
@@ -184,23 +192,31 @@ def _inv(A: np.ndarray, M: np.ndarray, inv: np.ndarray) -> None:
                 best = abs(M[r, col])
                 piv = r
         if piv != col:
-            for j in range(n):
+            for j in range(col, n):
                 M[col, j], M[piv, j] = M[piv, j], M[col, j]
+            g[col], g[piv] = g[piv], g[col]
+            for t in range(col + 1):
+                j = g[t]
                 inv[col, j], inv[piv, j] = inv[piv, j], inv[col, j]
+            j = g[piv]  # the row moved down keeps its own identity column
+            inv[col, j], inv[piv, j] = inv[piv, j], inv[col, j]
         d = M[col, col]
-        for j in range(n):
+        for j in range(col + 1, n):
             M[col, j] /= d
-            inv[col, j] /= d
+        for t in range(col + 1):
+            inv[col, g[t]] /= d
         for r in range(n):
             if r != col:
                 f = M[r, col]
                 if f != 0.0:
-                    for j in range(n):
+                    for j in range(col + 1, n):
                         M[r, j] -= f * M[col, j]
+                    for t in range(col + 1):
+                        j = g[t]
                         inv[r, j] -= f * inv[col, j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def filter_loop(
     t_ns: np.ndarray,
     kind: np.ndarray,
@@ -226,7 +242,7 @@ def filter_loop(
     return xs, Ps, dts, nis, acc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def filter_range(
     t_ns: np.ndarray,
     kind: np.ndarray,
@@ -262,6 +278,7 @@ def filter_range(
     HP = np.zeros((2, n))
     TH = np.zeros((n, 2))
     T = np.empty((n, n))
+    hc = np.empty(n, dtype=np.int64)
     ik = ir if ir >= 0 and params[8] > 0.0 else -1
     t_prev = t_ns[k0 - 1] if k0 > 0 else t_ns[0]
     for k in range(k0, k1):
@@ -275,19 +292,27 @@ def filter_range(
             _fpft_q(F, P, params, dt, ir, it, Pn)
             P[:, :] = Pn
         m = _measure(kind[k], x, params, ir, it, h, H)
+        # H's non-zero columns (2 to 4 of n): the products below skip its exact zeros, whose
+        # terms add nothing (+-0.0 to a sum that starts at +0.0), so the sums are the dense
+        # ones bit for bit, in the same order.
+        nh = 0
+        for c in range(n):
+            if H[0, c] != 0.0 or H[1, c] != 0.0:
+                hc[nh] = c
+                nh += 1
         for i in range(m):
             y[i] = z[k, i] - h[i]
         for i in range(n):
             for j in range(m):
                 a = 0.0
-                for l in range(n):
-                    a += P[i, l] * H[j, l]
+                for t in range(nh):
+                    a += P[i, hc[t]] * H[j, hc[t]]
                 PHT[i, j] = a
         for i in range(m):
             for j in range(m):
                 a = 0.0
-                for l in range(n):
-                    a += H[i, l] * PHT[l, j]
+                for t in range(nh):
+                    a += H[i, hc[t]] * PHT[hc[t], j]
                 S[i, j] = a + (r_var[k, i] if i == j else 0.0)
         _inv_small(S, m, SI)
         q = 0.0
@@ -314,8 +339,8 @@ def filter_range(
             for l in range(m):
                 for j in range(n):
                     a = 0.0
-                    for c in range(n):
-                        a += H[l, c] * P[c, j]
+                    for t in range(nh):
+                        a += H[l, hc[t]] * P[hc[t], j]
                     HP[l, j] = a
             for i in range(n):
                 for j in range(n):
@@ -326,8 +351,8 @@ def filter_range(
             for i in range(n):
                 for l in range(m):
                     a = 0.0
-                    for c in range(n):
-                        a += T[i, c] * H[l, c]
+                    for t in range(nh):
+                        a += T[i, hc[t]] * H[l, hc[t]]
                     TH[i, l] = a
             for i in range(n):
                 for j in range(n):
@@ -341,7 +366,7 @@ def filter_range(
         Ps[k - k0] = P
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def smoother_loop(
     x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -352,7 +377,7 @@ def smoother_loop(
     return xs, Ps
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def smoother_inplace(
     x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
 ) -> None:
@@ -364,7 +389,21 @@ def smoother_inplace(
     _smooth_into(x, P, dt_s, params, ir, it, x, P)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A B (n x n). Each element is summed over l in order from 0.0, as a dot product
+    written `a = 0.0; a += A[i, l] B[l, j]` is (the same bits), with the j loop innermost."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.0
+        for l in range(n):
+            a = A[i, l]
+            for j in range(n):
+                out[i, j] += a * B[l, j]
+
+
+@njit(cache=True, nogil=True)
 def _smooth_into(
     x: np.ndarray,
     P: np.ndarray,
@@ -382,47 +421,43 @@ def _smooth_into(
     Pp = np.empty((n, n))
     PFt = np.empty((n, n))
     C = np.empty((n, n))
+    Ct = np.empty((n, n))
     D = np.empty((n, n))
     CD = np.empty((n, n))
+    CDCt = np.empty((n, n))
     Pinv = np.empty((n, n))
     scratch = np.empty((n, n))
+    g = np.empty(n, dtype=np.int64)
     ik = ir if ir >= 0 and params[8] > 0.0 else -1
     for k in range(N - 2, -1, -1):
         dt = dt_s[k + 1]
-        _jacobian(x[k], dt, F, ik)
-        _predict_state(x[k], dt, xp, ik)
-        _fpft_q(F, P[k], params, dt, ir, it, Pp)
-        _inv(Pp, scratch, Pinv)
-        _pft(P[k], F, PFt)
-        for i in range(n):
-            for j in range(n):
-                a = 0.0
-                for l in range(n):
-                    a += PFt[i, l] * Pinv[l, j]
-                C[i, j] = a
+        xk, Pk = x[k], P[k]
+        _jacobian(xk, dt, F, ik)
+        _predict_state(xk, dt, xp, ik)
+        _fpft_q(F, Pk, params, dt, ir, it, Pp)
+        _inv(Pp, scratch, Pinv, g)
+        _pft(Pk, F, PFt)
+        _matmul(PFt, Pinv, C)
+        xn = xs[k + 1]
         for i in range(n):
             a = 0.0
             for l in range(n):
-                a += C[i, l] * (xs[k + 1, l] - xp[l])
-            xs[k, i] = x[k, i] + a
+                a += C[i, l] * (xn[l] - xp[l])
+            xs[k, i] = xk[i] + a
+        Pn = Ps[k + 1]
         for i in range(n):
             for j in range(n):
-                D[i, j] = Ps[k + 1, i, j] - Pp[i, j]
+                D[i, j] = Pn[i, j] - Pp[i, j]
+                Ct[j, i] = C[i, j]
+        _matmul(C, D, CD)
+        _matmul(CD, Ct, CDCt)
+        Po = Ps[k]
         for i in range(n):
             for j in range(n):
-                a = 0.0
-                for l in range(n):
-                    a += C[i, l] * D[l, j]
-                CD[i, j] = a
-        for i in range(n):
-            for j in range(n):
-                a = 0.0
-                for l in range(n):
-                    a += CD[i, l] * C[j, l]
-                Ps[k, i, j] = P[k, i, j] + a
+                Po[i, j] = Pk[i, j] + CDCt[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """err (N, m) @ inv(P[:, idx][:, :, idx]) @ err per row, NaN where err has a NaN."""
     N, m = err.shape
@@ -430,6 +465,7 @@ def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
     sub = np.empty((m, m))
     M = np.empty((m, m))
     inv = np.empty((m, m))
+    g = np.empty(m, dtype=np.int64)
     for k in range(N):
         bad = False
         for i in range(m):
@@ -441,7 +477,7 @@ def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
         for i in range(m):
             for j in range(m):
                 sub[i, j] = P[k, idx[i], idx[j]]
-        _inv(sub, M, inv)
+        _inv(sub, M, inv, g)
         q = 0.0
         for i in range(m):
             for j in range(m):
@@ -450,7 +486,7 @@ def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _p_metres(P: np.ndarray, k: int, a: int, b: int, kv: float, vv: float, ik: int) -> float:
     """Element (a, b) of J P[k] J^T, J the identity with row V = (k at V, v at ik) (`in_metres`)."""
     if ik < 0 or (a != V and b != V):
@@ -461,7 +497,7 @@ def _p_metres(P: np.ndarray, k: int, a: int, b: int, kv: float, vv: float, ik: i
     return kv * P[k, V, o] + vv * P[k, ik, o]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def metres_summary(x: np.ndarray, P: np.ndarray, ik: int) -> np.ndarray:
     """What the estimate table keeps of x (N, n), P (N, n, n), with V the speed over ground.
 
@@ -474,7 +510,7 @@ def metres_summary(x: np.ndarray, P: np.ndarray, ik: int) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def metres_summary_into(x: np.ndarray, P: np.ndarray, ik: int, out: np.ndarray) -> None:
     """`metres_summary` written into out (2 n + 3, >= N), e.g. a column slice of a larger block."""
     N, n = x.shape
@@ -492,7 +528,7 @@ def metres_summary_into(x: np.ndarray, P: np.ndarray, ik: int, out: np.ndarray) 
         out[2 * n + 2, k] = P[k, Y, YAW]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nees_metres_loop(
     err: np.ndarray, x: np.ndarray, P: np.ndarray, idx: np.ndarray, ik: int
 ) -> np.ndarray:
@@ -503,6 +539,7 @@ def nees_metres_loop(
     sub = np.empty((m, m))
     M = np.empty((m, m))
     inv = np.empty((m, m))
+    g = np.empty(m, dtype=np.int64)
     y = np.empty(m)
     for k in range(N):
         bad = False
@@ -519,7 +556,7 @@ def nees_metres_loop(
                 sub[i, j] = _p_metres(P, k, idx[i], idx[j], kv, vv, ik)
         q = _chol_quad(sub, err[k], M, y)
         if q < 0.0:  # not positive definite in floating point: the general inverse
-            _inv(sub, M, inv)
+            _inv(sub, M, inv, g)
             q = 0.0
             for i in range(m):
                 for j in range(m):
@@ -528,7 +565,7 @@ def nees_metres_loop(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _chol_quad(A: np.ndarray, e: np.ndarray, L: np.ndarray, y: np.ndarray) -> float:
     """e^T A^-1 e by Cholesky (A = L L^T, q = |L^-1 e|^2); -1.0 if a pivot is not positive."""
     m = A.shape[0]

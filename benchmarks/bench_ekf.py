@@ -1,0 +1,247 @@
+"""The EKF stage as analyze runs it (`ekf.run` + `ekf.motion_frame`), alone and beside com.
+
+    .venv/bin/python benchmarks/bench_ekf.py --log /tmp/perf/long20.mcap [--against COMMIT]
+    .venv/bin/python benchmarks/bench_ekf.py --log LOG --overlap      # ekf in a thread || com
+    .venv/bin/python benchmarks/bench_ekf.py --log LOG --memory       # transient peak, retained
+
+Reads the log once as analyze does, then times the stage `--repeat` times (best of, wall and
+CPU: `time.process_time`, all threads). With `--against COMMIT` the same process also loads
+that commit's `estimators/ekf.py`, `ekf_compiled.py` and `metrics.py` as private modules
+(`git show`, their imports of each other rewritten), times them the same way, and checks that
+every table column and every metric equal the current code's: bitwise, or the largest relative
+difference when not. `--overlap` times `ekf.run` on a worker thread while the main thread runs
+`com.run` on the same inputs, against the two run one after the other. `--memory` samples the
+process RSS on a thread while the stage runs (peak over the stage's start, and what is still
+held after it returns).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+OWN = ("metrics", "ekf_compiled", "ekf")
+
+
+def _inputs(log: Path) -> Any:
+    from amr_tool.cli.analyze import UNREAD_FIELDS
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.topics import TopicMap
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+
+    data = read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
+    return inputs_from_log(data, None, TopicMap())
+
+
+def _load_commit(commit: str, where: Path) -> ModuleType:
+    """That commit's ekf (with its own ekf_compiled and metrics) as private modules."""
+    mods: dict[str, ModuleType] = {}
+    for name in OWN:
+        text = subprocess.run(
+            ["git", "show", f"{commit}:estimators/{name}.py"],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        for other in OWN:
+            text = text.replace(
+                f"from amr_tool.estimators import {other}\n", f"import _old_{other} as {other}\n"
+            ).replace(f"from amr_tool.estimators.{other} import", f"from _old_{other} import")
+        path = where / f"_old_{name}.py"
+        path.write_text(text, encoding="utf-8")
+        spec = importlib.util.spec_from_file_location(f"_old_{name}", path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[f"_old_{name}"] = module
+        spec.loader.exec_module(module)
+        mods[name] = module
+    return mods["ekf"]
+
+
+def _stage(ekf: ModuleType, inputs: Any) -> tuple[Any, pd.DataFrame]:
+    result = ekf.run(inputs, options=ekf.EkfOptions(), compiled=True)
+    return result, ekf.motion_frame(result.tables["smoother"])
+
+
+def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
+    walls, cpus, out = [], [], None
+    for _ in range(repeat):
+        out = None
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return min(walls), min(cpus), out
+
+
+def _max_rel(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    if same.all():
+        return 0.0
+    d = np.abs(a - b)[~same]
+    scale = np.maximum(np.abs(a), np.abs(b))[~same]
+    return float(np.max(d / np.where(scale > 0, scale, 1.0)))
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    if isinstance(d, list | tuple):
+        out = {}
+        for i, v in enumerate(d):
+            out.update(_flatten(v, f"{prefix}{i}."))
+        return out
+    return {prefix.rstrip("."): d}
+
+
+def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> list[str]:
+    """Lines describing every difference (empty: all equal bitwise)."""
+    lines = []
+    (rn, mn), (ro, mo) = new, old
+    tables = {**rn.tables, "motion": mn}
+    tables_old = {**ro.tables, "motion": mo}
+    for name in sorted(set(tables) | set(tables_old)):
+        a, b = tables.get(name), tables_old.get(name)
+        if a is None or b is None or list(a.columns) != list(b.columns) or len(a) != len(b):
+            lines.append(f"table {name}: shape or columns differ")
+            continue
+        for c in a.columns:
+            if a[c].dtype != b[c].dtype:
+                lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
+            va, vb = a[c].to_numpy(), b[c].to_numpy()
+            r = _max_rel(va, vb)
+            if r:
+                lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
+            elif va.dtype.kind == "f" and (np.signbit(va) != np.signbit(vb)).any():
+                lines.append(f"table {name}.{c}: equal, but zeros differ in sign")
+    fa, fb = _flatten(rn.metrics), _flatten(ro.metrics)
+    for k in sorted(set(fa) | set(fb)):
+        va, vb = fa.get(k), fb.get(k)
+        if isinstance(va, float) and isinstance(vb, float):
+            if not (va == vb or (math.isnan(va) and math.isnan(vb))):
+                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {_max_rel(va, vb):.3g})")
+        elif va != vb:
+            lines.append(f"metric {k}: {va!r} vs {vb!r}")
+    if rn.warnings != ro.warnings:
+        lines.append(f"warnings differ: {rn.warnings} vs {ro.warnings}")
+    return lines
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def memory(ekf: ModuleType, inputs: Any) -> dict[str, float]:
+    """RSS before the stage, its peak while it runs (10 ms samples), and after it returns."""
+    peak = [0.0]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.is_set():
+            peak[0] = max(peak[0], _rss_mb())
+            time.sleep(0.01)
+
+    before = _rss_mb()
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    kept = _stage(ekf, inputs)
+    done.set()
+    sampler.join()
+    after = _rss_mb()
+    del kept
+    return {"before_mb": before, "peak_mb": max(peak[0], after), "after_mb": after}
+
+
+def overlap(ekf: ModuleType, inputs: Any, repeat: int) -> dict[str, float]:
+    """ekf.run on a worker thread while the main thread runs com.run, against serial."""
+    from amr_tool.estimators import com
+
+    def serial() -> None:
+        _stage(ekf, inputs)
+        com.run(inputs)
+
+    def concurrent() -> None:
+        box: list[Any] = []
+        worker = threading.Thread(target=lambda: box.append(_stage(ekf, inputs)))
+        worker.start()
+        com.run(inputs)
+        worker.join()
+        assert box
+
+    w_e, c_e, _ = _best(lambda: _stage(ekf, inputs), repeat)
+    w_c, c_c, _ = _best(lambda: com.run(inputs), repeat)
+    w_s, c_s, _ = _best(serial, repeat)
+    w_p, c_p, _ = _best(concurrent, repeat)
+    return {
+        "ekf_wall_s": w_e,
+        "ekf_cpu_s": c_e,
+        "com_wall_s": w_c,
+        "com_cpu_s": c_c,
+        "serial_wall_s": w_s,
+        "serial_cpu_s": c_s,
+        "threaded_wall_s": w_p,
+        "threaded_cpu_s": c_p,
+        "speedup": w_s / w_p,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--log", type=Path, required=True)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--against", help="a git commit whose EKF to time and compare with")
+    ap.add_argument("--overlap", action="store_true")
+    ap.add_argument("--memory", action="store_true")
+    args = ap.parse_args()
+
+    from amr_tool.estimators import ekf
+
+    t0 = time.perf_counter()
+    inputs = _inputs(args.log)
+    print(f"read {args.log} in {time.perf_counter() - t0:.1f} s")
+    _stage(ekf, inputs)  # warm-up: numba cache loads, first calls
+    if args.memory:
+        print("memory (MB):", {k: round(v) for k, v in memory(ekf, inputs).items()})
+    if args.overlap:
+        res = overlap(ekf, inputs, args.repeat)
+        print("overlap:", {k: round(v, 3) for k, v in res.items()})
+    if args.against:
+        with tempfile.TemporaryDirectory() as tmp:
+            sys.path.insert(0, tmp)
+            old = _load_commit(args.against, Path(tmp))
+            _stage(old, inputs)
+            w_o, c_o, out_old = _best(lambda: _stage(old, inputs), args.repeat)
+            w_n, c_n, out_new = _best(lambda: _stage(ekf, inputs), args.repeat)
+            print(f"{args.against}: {w_o:.3f} s wall, {c_o:.3f} s CPU (best of {args.repeat})")
+            print(f"current: {w_n:.3f} s wall, {c_n:.3f} s CPU (best of {args.repeat})")
+            diffs = compare(out_new, out_old)
+            print("\n".join(diffs) if diffs else "tables and metrics: bitwise equal")
+            if args.memory:
+                print("memory, old (MB):", {k: round(v) for k, v in memory(old, inputs).items()})
+    elif not args.overlap:
+        w, c, _ = _best(lambda: _stage(ekf, inputs), args.repeat)
+        print(f"current: {w:.3f} s wall, {c:.3f} s CPU (best of {args.repeat})")
+
+
+if __name__ == "__main__":
+    main()
