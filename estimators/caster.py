@@ -744,16 +744,17 @@ def measured_angles(true_casters: TopicData) -> CleanSeries:
 
 def interp_angles(t_ns: np.ndarray, src_t_ns: np.ndarray, src_rad: np.ndarray) -> np.ndarray:
     """Interpolate angles (N, k) through their unwrapped form; NaN outside the source span."""
-    unwrapped = np.unwrap(src_rad, axis=0)
-    x = (np.asarray(t_ns) - src_t_ns[0]).astype(float)
-    xs = (src_t_ns - src_t_ns[0]).astype(float)
-    out = np.stack(
-        [
-            np.interp(x, xs, unwrapped[:, j], left=np.nan, right=np.nan)
-            for j in range(src_rad.shape[1])
-        ],
-        axis=1,
-    )
+    t = np.asarray(t_ns)
+    out = np.empty((t.size, src_rad.shape[1]))
+    same = np.array_equal(t, src_t_ns)
+    x = (t - src_t_ns[0]).astype(float)
+    xs = x if same else (src_t_ns - src_t_ns[0]).astype(float)
+    # Column by column (np.unwrap along axis 0 works per column; so does np.interp): the same
+    # values with an (N,) rather than (N, k) set of temporaries. At the source's own stamps
+    # np.interp returns the knots' values, so it is skipped there.
+    for j in range(src_rad.shape[1]):
+        unwrapped = np.unwrap(src_rad[:, j])
+        out[:, j] = unwrapped if same else np.interp(x, xs, unwrapped, left=np.nan, right=np.nan)
     return np.asarray(wrap_rad(out))
 
 

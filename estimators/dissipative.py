@@ -201,6 +201,23 @@ def _configured(robot: Robot, wheel: Wheel, normal_n: float) -> tuple[float, flo
     return cc.rolling_resistance, cc.rolling_resistance + axle
 
 
+def _on_stamps(t_ns: np.ndarray, src_t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """`com.interp_columns`, without its copy when the stamps are the same."""
+    if np.array_equal(t_ns, src_t_ns):
+        return np.asarray(values, dtype=float).reshape(len(src_t_ns), -1)
+    return com.interp_columns(t_ns, src_t_ns, values)
+
+
+def _sample_columns() -> list[str]:
+    """The float columns of the samples table, in order (t_ns comes first)."""
+    names = []
+    for wheel in WHEELS:
+        names += [f"{wheel.label}_{q}" for q in ("dissipative_n", "normal_n", "rolling_speed_mps")]
+    for wheel in CASTERS:
+        names += [f"{wheel.label}_{q}" for q in ("along_n", "across_n", "psi_rad")]
+    return [*names, "yaw_moment_casters_nm", "yaw_moment_drive_nm"]
+
+
 def run(
     inputs: AnalysisInputs,
     *,
@@ -228,27 +245,34 @@ def run(
             ),
         )
     params = DissipativeParams()
-    samples = com.align_mounts(inputs.mount_wrenches)
-    warnings = list(samples.warnings)
-    t_ns = samples.t_ns
+    # Forces only (the torques are not used here); views of the log's columns when possible.
+    mounts = com.mount_columns(inputs.mount_wrenches, with_torque=False)
+    warnings = list(mounts.warnings)
+    t_ns = mounts.t_ns
     if t_ns.size < 2:
         return EstimatorResult(name=NAME, skipped="needs at least two mount-wrench samples")
     t_s = (t_ns - t_ns[0]) * 1e-9
+    n = t_ns.size
+    force = mounts.force_n  # [mount in WHEELS order][x, y, z], (N,) each
+    # The samples table's float columns, written in place: one (k, N) block that becomes the
+    # DataFrame's own block (no whole-log temporaries, no copy into the frame).
+    names = _sample_columns()
+    block = np.empty((len(names), n))
+    col = {name: block[i] for i, name in enumerate(names)}
 
     # Drive-wheel effort and speed on the mount stamps.
-    names = topics.DRIVE_JOINTS
+    drive = topics.DRIVE_JOINTS
     js_vals = np.concatenate(
         [
-            np.stack([js.joint("effort", j) for j in names], 1),
-            np.stack([js.joint("velocity", j) for j in names], 1),
+            np.stack([js.joint("effort", j) for j in drive], 1),
+            np.stack([js.joint("velocity", j) for j in drive], 1),
         ],
         axis=1,
     )
     js_clean = caster.clean_series(js.topic, js.stamp_ns, js_vals)
     warnings.extend(js_clean.warnings)
-    js_on = com.interp_columns(t_ns, js_clean.t_ns, js_clean.values)
-    tau, wheel_speed = js_on[:, :2], js_on[:, 2:]
-    wheel_accel = np.gradient(wheel_speed, t_s, axis=0)
+    js_on = _on_stamps(t_ns, js_clean.t_ns, js_clean.values)
+    del js_vals
 
     # Platform motion on the mount stamps.
     if motion is None:
@@ -257,8 +281,16 @@ def run(
     else:
         motion_source = "motion"
     m_t = motion["t_ns"].to_numpy(np.int64)
-    mv = com.interp_columns(t_ns, m_t, motion[["v_mps", "omega_radps"]].to_numpy(float))
-    v, w = mv[:, 0], mv[:, 1]
+    if np.array_equal(t_ns, m_t):
+        v = motion["v_mps"].to_numpy(float)
+        w = motion["omega_radps"].to_numpy(float)
+    else:
+        x = (np.asarray(t_ns) - m_t[0]).astype(float)
+        xs = (m_t - m_t[0]).astype(float)
+        v, w = (
+            np.interp(x, xs, motion[c].to_numpy(float), left=np.nan, right=np.nan)
+            for c in ("v_mps", "omega_radps")
+        )
 
     # Swivel angles: measured when the log has them, else the exact no-slip model.
     geometry = caster.CasterGeometry.from_robot(robot)
@@ -266,76 +298,116 @@ def run(
         meas = caster.measured_angles(inputs.true_casters)
         warnings.extend(meas.warnings)
         psi = caster.interp_angles(t_ns, meas.t_ns, meas.values)
+        del meas
         psi_source = "measured"
     else:
         ok = np.isfinite(v) & np.isfinite(w)
-        psi = np.full((t_ns.size, len(CASTERS)), np.nan)
+        psi = np.full((n, len(CASTERS)), np.nan)
         psi[ok] = caster.wrap_rad(
             caster.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
         )
         psi_source = "exact_model"
         warnings.append(f"no {topics.TRUE_CASTERS}: swivel angles from the no-slip model")
-    swivel_rate = np.gradient(np.unwrap(np.nan_to_num(psi), axis=0), t_s, axis=0)
 
-    force = samples.force_n
-    drive_idx = [WHEELS.index(wh) for wh in DRIVE_WHEELS]
-    caster_idx = [WHEELS.index(wh) for wh in CASTERS]
-    f_d = np.empty((t_ns.size, 6))
-    f_d[:, drive_idx] = drive_dissipative_n(tau, force[:, drive_idx, 0], robot, wheel_accel)
-    along, across = caster_force_components(force[:, caster_idx, :2], psi)
-    roll_speed = np.empty((t_ns.size, 6))
-    roll_speed[:, drive_idx] = wheel_speed * robot.geometry.drive_wheel_radius_m
-    roll_speed[:, caster_idx] = caster_rolling_speed_mps(v, w, psi, geometry.pivots_m)
-    f_d[:, caster_idx] = -along * np.sign(roll_speed[:, caster_idx])
-    f_d[:, drive_idx] *= np.sign(roll_speed[:, drive_idx])  # resistance opposes the motion
-    below = np.array([below_mass_kg(robot, wh) for wh in WHEELS])
-    normal = force[:, :, 2] + below[None, :] * GRAVITY_MPS2
-
-    com_xy, com_source = _com_xy(inputs, robot, com_result)
-    mounts = mount_positions_m(robot)
-    yaw_casters = yaw_moment_nm(force[:, caster_idx], mounts[caster_idx], com_xy)
-    yaw_drive = yaw_moment_nm(force[:, drive_idx], mounts[drive_idx], com_xy)
-
-    # Steady windows and per-window coefficients.
+    # Steady-window bins.
     window_ns = round(params.window_s * 1e9)
     idx = ((t_ns - t_ns[0]) // window_ns).astype(np.int64)
     n_win = int(idx.max()) + 1
     counts = np.bincount(idx, minlength=n_win)
-    slopes = np.stack([_window_slope(idx, n_win, t_s, wheel_speed[:, j]) for j in range(2)], 1)
-    accel_w = np.nan_to_num(np.abs(slopes), nan=np.inf).max(axis=1)
-    rows = []
-    coefficients: list[Coefficient] = []
+    firsts = np.r_[0, np.flatnonzero(np.diff(idx)) + 1]
+    present = np.unique(idx)
+
+    radius = robot.geometry.drive_wheel_radius_m
+    accel_slopes = []
+    for j, wheel in enumerate(DRIVE_WHEELS):
+        k = WHEELS.index(wheel)
+        speed = js_on[:, 2 + j]
+        roll = col[f"{wheel.label}_rolling_speed_mps"]
+        np.multiply(speed, radius, out=roll)
+        accel = np.gradient(speed, t_s)
+        f_d = col[f"{wheel.label}_dissipative_n"]
+        f_d[:] = drive_dissipative_n(js_on[:, j], force[k][0], robot, accel)
+        f_d *= np.sign(roll)  # resistance opposes the motion
+        accel_slopes.append(_window_slope(idx, n_win, t_s, speed))
+    accel_w = np.nan_to_num(np.abs(np.stack(accel_slopes, 1)), nan=np.inf).max(axis=1)
+    del js_on
+
+    swivel_rms: dict[Wheel, np.ndarray] = {}
+    for j, wheel in enumerate(CASTERS):
+        k = WHEELS.index(wheel)
+        psi_j = col[f"{wheel.label}_psi_rad"]
+        psi_j[:] = psi[:, j]
+        c, s = np.cos(psi_j), np.sin(psi_j)
+        fx, fy = force[k][0], force[k][1]
+        along, across = col[f"{wheel.label}_along_n"], col[f"{wheel.label}_across_n"]
+        along[:] = fx * c + fy * s  # `caster_force_components`
+        across[:] = -fx * s + fy * c
+        px, py = geometry.pivots_m[j]
+        roll = col[f"{wheel.label}_rolling_speed_mps"]
+        roll[:] = (v - w * py) * c + (w * px) * s  # `caster_rolling_speed_mps`
+        f_d = col[f"{wheel.label}_dissipative_n"]
+        np.negative(along, out=f_d)
+        f_d *= np.sign(roll)
+        del c, s
+        rate = np.gradient(np.unwrap(np.nan_to_num(psi_j)), t_s)
+        swivel_rms[wheel] = np.sqrt(_window_mean(idx, n_win, rate**2))
+    del psi
+
     for k, wheel in enumerate(WHEELS):
-        speed_w = _window_mean(idx, n_win, roll_speed[:, k])
-        fd_w = _window_mean(idx, n_win, f_d[:, k])
-        n_w = _window_mean(idx, n_win, normal[:, k])
-        min_speed = np.minimum.reduceat(
-            np.abs(roll_speed[:, k]), np.r_[0, np.flatnonzero(np.diff(idx)) + 1]
+        np.add(
+            force[k][2],
+            below_mass_kg(robot, wheel) * GRAVITY_MPS2,
+            out=col[f"{wheel.label}_normal_n"],
         )
-        present = np.unique(idx)
+
+    com_xy, com_source = _com_xy(inputs, robot, com_result)
+    points = mount_positions_m(robot)
+    for out_name, group in (("casters", CASTERS), ("drive", DRIVE_WHEELS)):
+        moment = col[f"yaw_moment_{out_name}_nm"]
+        for i, wheel in enumerate(group):
+            k = WHEELS.index(wheel)
+            rx, ry = points[k, 0] - com_xy[0], points[k, 1] - com_xy[1]
+            term = rx * force[k][1] - ry * force[k][0]  # `yaw_moment_nm`, summed in order
+            if i == 0:
+                moment[:] = term
+            else:
+                moment += term
+
+    # Steady windows and per-window coefficients.
+    window_cols: dict[str, list[np.ndarray]] = {
+        q: []
+        for q in (
+            "t_start_ns",
+            "wheel",
+            "rolling_speed_mps",
+            "dissipative_n",
+            "normal_n",
+            "coefficient",
+        )
+    }
+    coefficients: list[Coefficient] = []
+    for wheel in WHEELS:
+        roll = col[f"{wheel.label}_rolling_speed_mps"]
+        speed_w = _window_mean(idx, n_win, roll)
+        fd_w = _window_mean(idx, n_win, col[f"{wheel.label}_dissipative_n"])
+        n_w = _window_mean(idx, n_win, col[f"{wheel.label}_normal_n"])
         full_min = np.full(n_win, np.nan)
-        full_min[present] = min_speed
+        full_min[present] = np.minimum.reduceat(np.abs(roll), firsts)
         steady = (
             (counts >= params.min_samples_per_window)
             & (full_min >= params.min_speed_mps)
             & (accel_w <= params.max_wheel_accel_radps2)
         )
         if wheel.is_caster:
-            j = caster_idx.index(k)
-            rate_w = np.sqrt(_window_mean(idx, n_win, swivel_rate[:, j] ** 2))
-            steady &= rate_w <= params.max_swivel_rate_radps
+            steady &= swivel_rms[wheel] <= params.max_swivel_rate_radps
         mu_w = fd_w / n_w
-        for i in np.flatnonzero(steady):
-            rows.append(
-                {
-                    "t_start_ns": int(t_ns[0] + i * window_ns),
-                    "wheel": wheel.label,
-                    "rolling_speed_mps": float(speed_w[i]),
-                    "dissipative_n": float(fd_w[i]),
-                    "normal_n": float(n_w[i]),
-                    "coefficient": float(mu_w[i]),
-                }
-            )
+        at = np.flatnonzero(steady)
+        window_cols["t_start_ns"].append(t_ns[0] + at * window_ns)
+        window_cols["wheel"].append(np.full(at.size, wheel.label, dtype=object))
+        window_cols["rolling_speed_mps"].append(speed_w[at])
+        window_cols["dissipative_n"].append(fd_w[at])
+        window_cols["normal_n"].append(n_w[at])
+        window_cols["coefficient"].append(mu_w[at])
         mean, low, high = coefficient_interval(mu_w[steady], params.confidence)
         mu0, mu0_std, per_speed = speed_fit(
             speed_w[steady], mu_w[steady], params.min_speed_spread_mps
@@ -360,18 +432,20 @@ def run(
         )
     if not any(c.n_windows for c in coefficients):
         warnings.append("no steady windows: no rolling-resistance coefficients")
+        windows = pd.DataFrame([])
+    else:
+        windows = pd.DataFrame(
+            {
+                q: np.concatenate(parts).astype(np.int64)
+                if q == "t_start_ns"
+                else (list(np.concatenate(parts)) if q == "wheel" else np.concatenate(parts))
+                for q, parts in window_cols.items()
+            }
+        )
 
-    columns: dict[str, np.ndarray] = {"t_ns": t_ns}
-    for k, wheel in enumerate(WHEELS):
-        columns[f"{wheel.label}_dissipative_n"] = f_d[:, k]
-        columns[f"{wheel.label}_normal_n"] = normal[:, k]
-        columns[f"{wheel.label}_rolling_speed_mps"] = roll_speed[:, k]
-    for j, wheel in enumerate(CASTERS):
-        columns[f"{wheel.label}_along_n"] = along[:, j]
-        columns[f"{wheel.label}_across_n"] = across[:, j]
-        columns[f"{wheel.label}_psi_rad"] = psi[:, j]
-    columns["yaw_moment_casters_nm"] = yaw_casters
-    columns["yaw_moment_drive_nm"] = yaw_drive
+    samples = pd.DataFrame(block.T, columns=names, copy=False)
+    samples.insert(0, "t_ns", t_ns)
+    yaw_casters = col["yaw_moment_casters_nm"]
     coef_table = pd.DataFrame(
         [
             {
@@ -414,11 +488,7 @@ def run(
     }
     return EstimatorResult(
         name=NAME,
-        tables={
-            "samples": pd.DataFrame(columns),
-            "windows": pd.DataFrame(rows),
-            "coefficients": coef_table,
-        },
+        tables={"samples": samples, "windows": windows, "coefficients": coef_table},
         metrics=metrics,
         warnings=tuple(warnings),
     )

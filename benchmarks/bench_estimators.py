@@ -1,0 +1,228 @@
+"""The com, dissipative and caster estimators as analyze runs them, against an earlier commit.
+
+    .venv/bin/python benchmarks/bench_estimators.py /tmp/perf/long20.mcap [--baseline COMMIT]
+    .venv/bin/python benchmarks/bench_estimators.py LOG --motion-cache /tmp/me/long20.pkl
+
+The log is read and the EKF run once (as `cli/analyze.py` does: `read_log` with
+`UNREAD_FIELDS`, `inputs_from_log`, `ekf.motion_frame(ekf.run(inputs, compiled=True)...)`);
+`--motion-cache` keeps (inputs, motion) in a pickle for the next run. Then, for the working
+tree's modules and for the baseline commit's (`git show COMMIT:estimators/<name>.py` loaded as
+private modules, so both run in this one process on the same inputs), each estimator is called
+as analyze calls it (`com.run(inputs, motion=...)`, `dissipative.run(..., com_result=...)`,
+`caster.run(...)`): best of --repeat wall and CPU (process) time, interleaved old/new, then
+one more call with the RSS sampled every 5 ms (peak above the RSS before the call, and what
+the call's result keeps). Finally every table column and metric of the two versions is
+compared: bitwise, else the largest relative difference is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import pickle
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OWN = ("caster", "com", "dissipative")
+
+
+def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
+    if cache is not None and cache.exists():
+        with cache.open("rb") as f:
+            return pickle.load(f)  # our own cache file
+    from amr_tool.cli.analyze import UNREAD_FIELDS
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.topics import TopicMap
+    from amr_tool.estimators import ekf
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+
+    data = read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
+    inputs = inputs_from_log(data, None, TopicMap())
+    motion = ekf.motion_frame(ekf.run(inputs, compiled=True).tables["smoother"])
+    if cache is not None:
+        with cache.open("wb") as f:
+            pickle.dump((inputs, motion), f, protocol=5)
+    return inputs, motion
+
+
+def _load_commit(commit: str, where: Path) -> dict[str, ModuleType]:
+    """That commit's caster, com and dissipative as private modules importing each other."""
+    mods: dict[str, ModuleType] = {}
+    for name in OWN:  # caster first: com and dissipative import it
+        text = subprocess.run(
+            ["git", "show", f"{commit}:estimators/{name}.py"],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        text = text.replace(
+            "from amr_tool.estimators import caster, com\n",
+            "import _old_caster as caster\nimport _old_com as com\n",
+        ).replace("from amr_tool.estimators.caster import", "from _old_caster import")
+        path = where / f"_old_{name}.py"
+        path.write_text(text, encoding="utf-8")
+        spec = importlib.util.spec_from_file_location(f"_old_{name}", path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[f"_old_{name}"] = module
+        spec.loader.exec_module(module)
+        mods[name] = module
+    return mods
+
+
+def _calls(mods: dict[str, ModuleType], inputs: Any, motion: Any) -> dict[str, Callable[[], Any]]:
+    com_result = mods["com"].run(inputs, motion=motion)
+    return {
+        "com": lambda: mods["com"].run(inputs, motion=motion),
+        "dissipative": lambda: mods["dissipative"].run(
+            inputs, motion=motion, com_result=com_result
+        ),
+        "caster": lambda: mods["caster"].run(inputs, motion=motion),
+    }
+
+
+def _timed(fn: Callable[[], Any]) -> tuple[float, float]:
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    del out
+    return wall, cpu
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def _memory(fn: Callable[[], Any]) -> tuple[float, float]:
+    """(peak RSS above the RSS before the call, RSS the returned result keeps), MB."""
+    peak = [0.0]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.is_set():
+            peak[0] = max(peak[0], _rss_mb())
+            time.sleep(0.005)
+
+    before = _rss_mb()
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    kept = fn()
+    done.set()
+    sampler.join()
+    after = _rss_mb()
+    del kept
+    return max(peak[0], after) - before, after - before
+
+
+def _max_rel(a: Any, b: Any) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    if same.all():
+        return 0.0
+    d = np.abs(a - b)[~same]
+    scale = np.maximum(np.abs(a), np.abs(b))[~same]
+    return float(np.max(d / np.where(scale > 0, scale, 1.0)))
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    if isinstance(d, list | tuple):
+        out = {}
+        for i, v in enumerate(d):
+            out.update(_flatten(v, f"{prefix}{i}."))
+        return out
+    return {prefix.rstrip("."): d}
+
+
+def compare(new: Any, old: Any) -> list[str]:
+    """Lines describing every difference between two results (empty: all equal bitwise)."""
+    lines = []
+    for name in sorted(set(new.tables) | set(old.tables)):
+        a, b = new.tables.get(name), old.tables.get(name)
+        if a is None or b is None or list(a.columns) != list(b.columns) or len(a) != len(b):
+            lines.append(f"table {name}: shape or columns differ")
+            continue
+        for c in a.columns:
+            x, y = a[c].to_numpy(), b[c].to_numpy()
+            if a[c].dtype != b[c].dtype:
+                lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
+            if x.dtype.kind in "fiu" and y.dtype.kind in "fiu":
+                r = _max_rel(x, y)
+                if r:
+                    lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
+            elif not (x == y).all():
+                lines.append(f"table {name}.{c}: values differ")
+    fa, fb = _flatten(new.metrics), _flatten(old.metrics)
+    for k in sorted(set(fa) | set(fb)):
+        va, vb = fa.get(k), fb.get(k)
+        if isinstance(va, float) and isinstance(vb, float):
+            if not (va == vb or (math.isnan(va) and math.isnan(vb))):
+                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {_max_rel(va, vb):.3g})")
+        elif va != vb:
+            lines.append(f"metric {k}: {va!r} vs {vb!r}")
+    if new.warnings != old.warnings:
+        lines.append(f"warnings differ: {new.warnings} vs {old.warnings}")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("log", type=Path)
+    parser.add_argument("--baseline", default="c8a52d2", help="commit to compare with")
+    parser.add_argument("--motion-cache", type=Path, default=None)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--only", default=",".join(("com", "dissipative", "caster")))
+    args = parser.parse_args()
+
+    from amr_tool.estimators import caster, com, dissipative
+
+    inputs, motion = _inputs_and_motion(args.log, args.motion_cache)
+    with tempfile.TemporaryDirectory() as tmp:
+        old_mods = _load_commit(args.baseline, Path(tmp))
+        new_mods = {"caster": caster, "com": com, "dissipative": dissipative}
+        versions = {
+            "old": _calls(old_mods, inputs, motion),
+            "new": _calls(new_mods, inputs, motion),
+        }
+        if "caster" in args.only:
+            for calls in versions.values():
+                calls["caster"]()  # numba compile or cache load, outside the timings
+        print(f"{args.log.name}: {len(motion)} motion samples; baseline {args.baseline}")
+        for name in args.only.split(","):
+            best: dict[str, list[float]] = {"old": [math.inf] * 2, "new": [math.inf] * 2}
+            for _ in range(args.repeat):
+                for version, calls in versions.items():
+                    wall, cpu = _timed(calls[name])
+                    best[version] = [min(best[version][0], wall), min(best[version][1], cpu)]
+            mem = {v: _memory(calls[name]) for v, calls in versions.items()}
+            for version in ("old", "new"):
+                wall, cpu = best[version]
+                peak, kept = mem[version]
+                print(
+                    f"  {name:12s} {version}: wall {wall:6.3f} s  cpu {cpu:6.3f} s  "
+                    f"rss peak +{peak:6.0f} MB, kept +{kept:5.0f} MB"
+                )
+            print(f"  {name:12s} cpu old/new {best['old'][1] / best['new'][1]:.2f}x")
+            diffs = compare(versions["new"][name](), versions["old"][name]())
+            print("    results: " + ("bitwise equal" if not diffs else "; ".join(diffs)))
+
+
+if __name__ == "__main__":
+    main()
