@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numba
 import numpy as np
 import pandas as pd
 
@@ -99,8 +100,18 @@ def controller_config(
     return config
 
 
-def _at_stamps(what: str, t_ns: np.ndarray, wanted_ns: np.ndarray) -> np.ndarray:
-    """Indices into t_ns (sorted) of the exact stamps wanted_ns; UsageError if one is missing."""
+def _at_stamps(what: str, t_ns: np.ndarray, wanted_ns: np.ndarray) -> np.ndarray | slice:
+    """Indices into t_ns (sorted) of the exact stamps wanted_ns; UsageError if one is missing.
+
+    A slice of everything when t_ns are the wanted stamps, strictly increasing (a simulated
+    log's sensors share the control instants): no search and no gathered copy. (With a
+    repeated stamp the search picks the first of the two for both.)"""
+    if (
+        t_ns.shape == wanted_ns.shape
+        and np.array_equal(t_ns, wanted_ns)
+        and bool(np.all(t_ns[1:] > t_ns[:-1]))
+    ):
+        return slice(None)
     idx = np.searchsorted(t_ns, wanted_ns)
     idx = np.minimum(idx, t_ns.shape[0] - 1)
     missing = t_ns[idx] != wanted_ns
@@ -113,32 +124,137 @@ def _at_stamps(what: str, t_ns: np.ndarray, wanted_ns: np.ndarray) -> np.ndarray
     return idx
 
 
-def _twist_on(scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _Segments:
+    """A scenario's segments as `Scenario.twist` walks them: start (accumulated as it adds
+    them), ramp, the twist before and the target, each (S,)."""
+
+    start: np.ndarray
+    ramp: np.ndarray
+    prev_v: np.ndarray
+    prev_w: np.ndarray
+    speed: np.ndarray
+    rate: np.ndarray
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> _Segments:
+        start, ramp, prev_v, prev_w, speed, rate = [], [], [], [], [], []
+        t0 = 0.0
+        pv = pw = 0.0
+        for seg in scenario.segments:
+            start.append(t0)
+            ramp.append(min(scenario.ramp_s, seg.duration_s) if scenario.ramp_s > 0 else 0.0)
+            prev_v.append(pv)
+            prev_w.append(pw)
+            speed.append(seg.speed_mps)
+            rate.append(seg.yaw_rate_radps)
+            pv, pw = seg.speed_mps, seg.yaw_rate_radps
+            t0 += seg.duration_s
+        return cls(
+            start=np.array(start),
+            ramp=np.array(ramp),
+            prev_v=np.array(prev_v),
+            prev_w=np.array(prev_w),
+            speed=np.array(speed),
+            rate=np.array(rate),
+        )
+
+
+def _twist_on(segs: _Segments, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`Scenario.twist(t)` for sorted t, bit for bit, in O(len(t)) instead of one pass over
     all of t per segment: each t takes the formula of the last segment started at or before
     it (the one whose `np.where` wins there), with the same scalar operands."""
     v = np.zeros_like(t)
     w = np.zeros_like(t)
-    start = 0.0
-    prev_v = prev_w = 0.0
-    segments = scenario.segments
-    for k, seg in enumerate(segments):
-        ramp = min(scenario.ramp_s, seg.duration_s) if scenario.ramp_s > 0 else 0.0
-        lo = int(np.searchsorted(t, start, side="left"))  # first t >= start
-        end = start + seg.duration_s
-        hi = len(t) if k == len(segments) - 1 else int(np.searchsorted(t, end, side="left"))
-        if hi > lo:
-            ts = t[lo:hi]
-            if ramp > 0:
-                blend = np.clip((ts - start) / ramp, 0.0, 1.0)
-                blend = 0.5 - 0.5 * np.cos(np.pi * blend)
-            else:
-                blend = (ts >= start).astype(np.float64)
-            v[lo:hi] = prev_v + (seg.speed_mps - prev_v) * blend
-            w[lo:hi] = prev_w + (seg.yaw_rate_radps - prev_w) * blend
-        prev_v, prev_w = seg.speed_mps, seg.yaw_rate_radps
-        start = end
+    bounds = np.append(np.searchsorted(t, segs.start, side="left"), t.shape[0])
+    for k in np.flatnonzero(bounds[1:] > bounds[:-1]).tolist():
+        lo, hi = int(bounds[k]), int(bounds[k + 1])
+        ts = t[lo:hi]
+        start, ramp = float(segs.start[k]), float(segs.ramp[k])
+        prev_v, prev_w = float(segs.prev_v[k]), float(segs.prev_w[k])
+        if ramp > 0:
+            blend = np.clip((ts - start) / ramp, 0.0, 1.0)
+            blend = 0.5 - 0.5 * np.cos(np.pi * blend)
+        else:
+            blend = (ts >= start).astype(np.float64)
+        v[lo:hi] = prev_v + (float(segs.speed[k]) - prev_v) * blend
+        w[lo:hi] = prev_w + (float(segs.rate[k]) - prev_w) * blend
     return v, w
+
+
+@numba.njit(nogil=True, cache=True)
+def _yaw_pass(
+    t: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    first: bool,
+    prev_t: float,
+    prev_w: float,
+    w_last: float,
+    prev_v: float,
+    prev_yaw: float,
+    carry: float,
+    yaw0: float,
+    lo: int,
+    dt_out: np.ndarray,
+    yaw_out: np.ndarray,
+    yaw_mid_out: np.ndarray,
+    v_mid_out: np.ndarray,
+) -> float:
+    """One block of `Scenario.reference`'s yaw: dt = diff(t, prepend=t[0]), the trapezoid
+    terms 0.5 (w + roll(w, 1)) dt (index > 0), their running sum from `carry` (the first
+    block from its first term), and the midpoints; the same operations in the same order."""
+    cs = carry
+    for i in range(t.shape[0]):
+        if i == 0:
+            tp = t[0] if first else prev_t
+            wp = w_last if first else prev_w
+            vp = prev_v
+            yp = prev_yaw
+        else:
+            tp = t[i - 1]
+            wp = w[i - 1]
+            vp = v[i - 1]
+            yp = yaw_out[i - 1]
+        dt = t[i] - tp
+        term = 0.5 * (w[i] + wp) * dt * (1.0 if lo + i > 0 else 0.0)
+        cs = term if (first and i == 0) else cs + term
+        yaw = yaw0 + cs
+        dt_out[i] = dt
+        yaw_out[i] = yaw
+        if first and i == 0:
+            yaw_mid_out[i] = yaw
+            v_mid_out[i] = v[i]
+        else:
+            yaw_mid_out[i] = 0.5 * (yaw + yp)
+            v_mid_out[i] = 0.5 * (v[i] + vp)
+    return cs
+
+
+@numba.njit(nogil=True, cache=True)
+def _xy_pass(
+    v_mid: np.ndarray,
+    cos_mid: np.ndarray,
+    sin_mid: np.ndarray,
+    dt: np.ndarray,
+    first: bool,
+    carry_x: float,
+    carry_y: float,
+    x_out: np.ndarray,
+    y_out: np.ndarray,
+) -> tuple[float, float]:
+    """One block of the running sums of v_mid cos(yaw_mid) dt and v_mid sin(yaw_mid) dt."""
+    cx, cy = carry_x, carry_y
+    for i in range(dt.shape[0]):
+        dx = v_mid[i] * cos_mid[i] * dt[i]
+        dy = v_mid[i] * sin_mid[i] * dt[i]
+        if first and i == 0:
+            cx, cy = dx, dy
+        else:
+            cx, cy = cx + dx, cy + dy
+        x_out[i] = cx
+        y_out[i] = cy
+    return cx, cy
 
 
 def reference_rows(
@@ -165,8 +281,9 @@ def reference_rows(
     x0, y0, yaw0 = scenario.start_pose_xy_yaw
     n = n_steps + 1
     # the first term of the yaw sum pairs w[0] with w[-1] (np.roll), times dt[0] = 0 and False
-    w_last = _twist_on(scenario, np.array([n_steps * dt_s]))[1][0]
-    carry_yaw = carry_x = carry_y = None
+    segs = _Segments.of(scenario)
+    w_last = _twist_on(segs, np.array([n_steps * dt_s]))[1][0]
+    carry_yaw = carry_x = carry_y = 0.0
     prev_t = prev_v = prev_w = prev_yaw = 0.0
     for lo in range(0, n, chunk):
         hi = min(lo + chunk, n)
@@ -174,38 +291,21 @@ def reference_rows(
         # one row of halo on each side (the rates' central differences)
         g_lo, g_hi = max(lo - 1, 0), min(hi + 1, n)
         t_g = np.arange(g_lo, g_hi) * dt_s
-        v_g, w_g = _twist_on(scenario, t_g)
+        v_g, w_g = _twist_on(segs, t_g)
         a = lo - g_lo  # index of row lo in the halo arrays
         t, v, w = t_g[a : a + hi - lo], v_g[a : a + hi - lo], w_g[a : a + hi - lo]
-        # Scenario.reference, term by term (the np.roll / prepend neighbours from the halo)
-        t_prev = np.empty_like(t)
-        t_prev[0] = t[0] if first else prev_t
-        t_prev[1:] = t[:-1]
-        dt = t - t_prev
-        w_prev = np.empty_like(w)
-        w_prev[0] = w_last if first else prev_w
-        w_prev[1:] = w[:-1]
-        mask = np.arange(lo, hi) > 0
-        terms = 0.5 * (w + w_prev) * dt * mask
-        cs = np.cumsum(terms) if carry_yaw is None else np.cumsum(np.r_[carry_yaw, terms])[1:]
-        carry_yaw = cs[-1]
-        yaw = yaw0 + cs
-        yaw_prev = np.empty_like(yaw)
-        yaw_prev[1:] = yaw[:-1]
-        yaw_prev[0] = prev_yaw
-        yaw_mid = 0.5 * (yaw + yaw_prev)
-        v_prev = np.empty_like(v)
-        v_prev[1:] = v[:-1]
-        v_prev[0] = prev_v
-        v_mid = 0.5 * (v + v_prev)
-        if first:
-            yaw_mid[0] = yaw[0]
-            v_mid[0] = v[0]
-        dx = v_mid * np.cos(yaw_mid) * dt
-        dy = v_mid * np.sin(yaw_mid) * dt
-        cx = np.cumsum(dx) if carry_x is None else np.cumsum(np.r_[carry_x, dx])[1:]
-        cy = np.cumsum(dy) if carry_y is None else np.cumsum(np.r_[carry_y, dy])[1:]
-        carry_x, carry_y = cx[-1], cy[-1]
+        # Scenario.reference, term by term (the np.roll / prepend neighbours from the halo);
+        # the sums in compiled passes, the cos and sin by numpy as Scenario.reference takes them
+        m = hi - lo
+        dt, yaw, yaw_mid, v_mid = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+        carry_yaw = _yaw_pass(
+            t, v, w, first, prev_t, prev_w, w_last, prev_v, prev_yaw, carry_yaw, yaw0, lo,
+            dt, yaw, yaw_mid, v_mid,
+        )  # fmt: skip
+        cx, cy = np.empty(m), np.empty(m)
+        carry_x, carry_y = _xy_pass(
+            v_mid, np.cos(yaw_mid), np.sin(yaw_mid), dt, first, carry_x, carry_y, cx, cy
+        )
         prev_t, prev_v, prev_w, prev_yaw = t[-1], v[-1], w[-1], yaw[-1]
 
         i0, i1 = np.searchsorted(sorted_steps, [lo, hi], side="left")
@@ -288,11 +388,10 @@ def replay_inputs(
         if data is None:
             continue  # FF then sees NaN there and falls back, as the controller would
         idx = _at_stamps(data.topic, data.stamp_ns.astype(np.int64), t_ns)
-        forces[:, i] = np.column_stack([data.column(f"wrench.force.{a}")[idx] for a in "xyz"])
-        if "wrench.torque.x" in data.columns:
-            mount_torques[:, i] = np.column_stack(
-                [data.column(f"wrench.torque.{a}")[idx] for a in "xyz"]
-            )
+        for k, a in enumerate("xyz"):
+            forces[:, i, k] = data.column(f"wrench.force.{a}")[idx]
+            if "wrench.torque.x" in data.columns:
+                mount_torques[:, i, k] = data.column(f"wrench.torque.{a}")[idx]
     scenario = Scenario.from_dict(inputs.scenario)
     run = inputs.run or {}
     dt = float(run.get("time_step_s", "0.001"))
