@@ -1169,10 +1169,11 @@ class _ChunkHeads:
 
 @dataclass(frozen=True, slots=True)
 class _Inflated:
-    """One group of chunks decompressed and checked by a worker: their records joined."""
+    """One group of chunks decompressed, checked and scanned by a worker: records joined."""
 
     data: bytes
     pieces: dict[int, tuple[int, int] | str]  # chunk number -> (offset, length) in data, or damage
+    scan: tuple[np.ndarray, ...]  # `_scan_chunks` of data over its pieces
 
 
 def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
@@ -1219,7 +1220,8 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
                 futures[g] = pool.submit(_inflate_group, mm, jobs)
 
     loose = _RecordCollector()
-    pending: list[tuple[bytes, int, int, int]] = []  # (data, offset, length, chunk position)
+    # (a worker's group or a chunk's records, offset, length, chunk position)
+    pending: list[tuple[_Inflated | bytes, int, int, int]] = []
     pending_bytes = 0
 
     def flush() -> None:
@@ -1255,15 +1257,16 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
                         state.bad_chunks += 1
                         state.damage(piece)
                         continue
-                    data, (offset, n) = current[1].data, piece
+                    source: _Inflated | bytes = current[1]
+                    offset, n = piece
                 else:
                     out = _inflate(mm, *_chunk_job(heads, j), pos, None)
                     if isinstance(out, str):
                         state.bad_chunks += 1
                         state.damage(out)
                         continue
-                    data, offset, n = out, 0, len(out)
-                pending.append((data, offset, n, pos))
+                    source, offset, n = out, 0, len(out)
+                pending.append((source, offset, n, pos))
                 pending_bytes += n
                 # Chunks are gathered in batches: numpy's per-call cost is paid once per batch.
                 if pending_bytes >= _BATCH_BYTES:
@@ -1406,7 +1409,9 @@ def _inflate_group(mm: mmap.mmap, jobs: Sequence[tuple[int, ...]]) -> _Inflated:
     if jobs:
         _drop_pages(mm, jobs[0][1], jobs[-1][1] + jobs[-1][2])
     data = parts[0] if len(parts) == 1 else b"".join(parts)
-    return _Inflated(data=data, pieces=pieces)
+    bounds = np.array([p for p in pieces.values() if not isinstance(p, str)], dtype=np.int64)
+    scan = _kernels().scan_chunks(np.frombuffer(data, dtype=np.uint8), bounds.reshape(-1, 2))
+    return _Inflated(data=data, pieces=pieces, scan=scan)
 
 
 def _inflate(
@@ -1515,6 +1520,7 @@ class _Kernels:
     scan_file: Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]
     chunk_heads: Callable[..., tuple[np.ndarray, ...]]
     scan_chunks: Callable[..., tuple[np.ndarray, ...]]
+    rows_match: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 @cache
@@ -1523,8 +1529,24 @@ def _kernels() -> _Kernels:
 
     jit = numba.njit(cache=True, nogil=True)
     return _Kernels(
-        scan_file=jit(_scan_file), chunk_heads=jit(_chunk_heads), scan_chunks=jit(_scan_chunks)
+        scan_file=jit(_scan_file),
+        chunk_heads=jit(_chunk_heads),
+        scan_chunks=jit(_scan_chunks),
+        rows_match=jit(_rows_match),
     )
+
+
+def _rows_match(rows: np.ndarray, at: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Which (N, L) uint8 rows hold `expected` at byte positions `at` (a layout's strings and
+    counts): bool (N,)."""
+    n = rows.shape[0]
+    out = np.ones(n, np.bool_)
+    for i in range(n):
+        for j in range(at.shape[0]):
+            if rows[i, at[j]] != expected[j]:
+                out[i] = False
+                break
+    return out
 
 
 def _scan_file(buf: np.ndarray, start: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -1688,27 +1710,41 @@ def _scan_chunks(buf: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _gather_batch(
-    pending: list[tuple[bytes, int, int, int]], state: _FileState, kern: _Kernels
+    pending: Sequence[tuple[_Inflated | bytes, int, int, int]], state: _FileState, kern: _Kernels
 ) -> _Batch | None:
-    """Message records of decompressed chunks (data, offset, length, file position) as one batch.
-
-    Schema and channel records inside the chunks are registered first.
+    """Message records of decompressed chunks (source, offset, length, file position) as one
+    batch. Schema and channel records inside the chunks are registered first.
     """
-    data0, off0 = pending[0][0], pending[0][1]
+    src0, off0 = pending[0][0], pending[0][1]
     contiguous, at = True, off0
-    for d, o, n, _ in pending:
-        contiguous = contiguous and d is data0 and o == at
+    for src, o, n, _ in pending:
+        contiguous = contiguous and src is src0 and o == at
         at += n
     lens = np.array([p[2] for p in pending], dtype=np.int64)
+    total = int(lens.sum())
     if contiguous:  # one worker group: its joined bytes, no copy
-        buf = np.frombuffer(data0, dtype=np.uint8)[off0 : off0 + int(lens.sum())]
+        data0 = src0.data if isinstance(src0, _Inflated) else src0
+        buf = np.frombuffer(data0, dtype=np.uint8)[off0 : off0 + total]
     else:
-        joined = b"".join(memoryview(d)[o : o + n] for d, o, n, _ in pending)
+        joined = b"".join(
+            memoryview(src.data if isinstance(src, _Inflated) else src)[o : o + n]
+            for src, o, n, _ in pending
+        )
         buf = np.frombuffer(joined, dtype=np.uint8)
-    bounds = np.empty((len(pending), 2), dtype=np.int64)
-    bounds[:, 1] = lens
-    bounds[:, 0] = np.cumsum(lens) - lens
-    off, ln, cid, t, c_start, c_op, c_len, stops = kern.scan_chunks(buf, bounds)
+    if (
+        contiguous
+        and isinstance(src0, _Inflated)
+        and off0 == 0
+        and total == len(src0.data)
+        and len(src0.scan[-1]) == len(pending)
+    ):
+        scan = src0.scan  # the batch is the worker's group: scanned there
+    else:
+        bounds = np.empty((len(pending), 2), dtype=np.int64)
+        bounds[:, 1] = lens
+        bounds[:, 0] = np.cumsum(lens) - lens
+        scan = kern.scan_chunks(buf, bounds)
+    off, ln, cid, t, c_start, c_op, c_len, stops = scan
     for i in np.flatnonzero(stops < lens).tolist():
         state.damage(
             f"the chunk at byte {pending[i][3]} holds a record at inner offset {int(stops[i])} "
@@ -1752,9 +1788,46 @@ class _Gatherer:
         self.skip = skip
         self.start_ns = start_ns
         self.end_ns = end_ns
-        self.parts: dict[str, list[_Decoded]] = defaultdict(list)
+        self.parts: dict[str, list[_Decoded | _Filled]] = defaultdict(list)
         self.pending: dict[int, _Pending] = defaultdict(_Pending)
         self._selected: dict[int, bool] = {}
+        self._filling: dict[str, _Filled] = {}
+
+    def capacity(self, topic: str) -> int:
+        """Messages of `topic` the summary counts over the channels defined so far (0: unknown)."""
+        counts = self.state.message_counts
+        if not counts:
+            return 0
+        return sum(counts.get(c.id, 0) for c in self.state.channels.values() if c.topic == topic)
+
+    def add(self, topic: str, layout: _Layout, rows: np.ndarray, times: np.ndarray) -> None:
+        """Decode rows of one layout into the topic's preallocated columns, or as a part."""
+        parts = self.parts[topic]
+        key = _layout_key(layout, self.skip)
+        filling = self._filling.get(topic)
+        if filling is None and not parts:
+            capacity = self.capacity(topic)
+            if len(rows) <= capacity:
+                filling = _Filled.empty(layout, self.skip, capacity)
+                self._filling[topic] = filling
+                parts.append(filling)
+        if filling is not None:
+            if filling.fits(key, len(rows)):
+                filling.add(layout, rows, times)
+                return
+            filling.open = False
+        stamp, columns = _decode_rows(layout, rows, self.skip)
+        parts.append(_decoded(layout, times, stamp, columns))
+
+    def decoded_parts(self) -> dict[str, list[_Decoded]]:
+        """Every topic's parts, in the order they came."""
+        return defaultdict(
+            list,
+            {
+                t: [p.decoded() if isinstance(p, _Filled) else p for p in parts]
+                for t, parts in self.parts.items()
+            },
+        )
 
     def selected(self, cid: int, channels: dict[int, _ChannelInfo]) -> bool:
         known = self._selected.get(cid)
@@ -1817,8 +1890,9 @@ class _Gatherer:
             info = state.channels[cid]
             todo = None
             if info.msgtype in _SPECS:
-                parts, todo = _decode_fast(info.msgtype, rows, times, self.skip)
-                self.parts[info.topic].extend(parts)
+                groups, todo = _layout_groups(info.msgtype, rows)
+                for layout, idx, sub in groups:
+                    self.add(info.topic, layout, sub, times[idx])
                 if len(todo) == 0:
                     continue
             left = self.pending[cid]
@@ -1842,39 +1916,121 @@ class _Decoded:
 _MAX_LAYOUTS = 32  # distinct layouts tried per group before falling back to per-message decoding
 
 
-def _decode_fast(
-    msgtype: str, rows: np.ndarray, times: np.ndarray, skip: frozenset[str] = frozenset()
-) -> tuple[list[_Decoded], np.ndarray]:
-    """Vectorised decode; returns decoded parts and the indices of rows left undecoded."""
-    parts: list[_Decoded] = []
+def _layout_groups(
+    msgtype: str, rows: np.ndarray
+) -> tuple[list[tuple[_Layout, np.ndarray, np.ndarray]], np.ndarray]:
+    """Rows of `msgtype` split by fixed layout: (layout, row indices, those rows) per layout
+    found, and the indices of rows left for per-message decoding."""
+    groups: list[tuple[_Layout, np.ndarray, np.ndarray]] = []
     todo = np.arange(len(rows))
     for _ in range(_MAX_LAYOUTS):
         if len(todo) == 0:
             break
         layout = _probe(msgtype, rows[todo[0]].tobytes())
         if layout is None:
-            return parts, todo
+            return groups, todo
         everything = len(todo) == len(rows)
         sub = rows if everything else rows[todo]
         expected = np.frombuffer(layout.template, np.uint8)[layout.const_idx]
-        match = (sub[:, layout.const_idx] == expected).all(axis=1)
+        match = _kernels().rows_match(sub, layout.const_idx, expected)
         all_match = bool(match.all())
         idx = todo if all_match else todo[match]
-        stamp, columns = _decode_rows(layout, sub if all_match else sub[match], skip)
-        parts.append(
-            _Decoded(
-                log_time_ns=times[idx],
-                stamp_ns=stamp,
-                columns=columns,
-                frame_id=layout.string("frame_id"),
-                child_frame_id=layout.string("child_frame_id"),
-                names=tuple(
-                    n.rstrip(b"\0").decode("utf-8", errors="replace") for n in layout.names
-                ),
-            )
-        )
+        groups.append((layout, idx, sub if all_match else sub[match]))
         todo = todo[~match]
+    return groups, todo
+
+
+def _decode_fast(
+    msgtype: str, rows: np.ndarray, times: np.ndarray, skip: frozenset[str] = frozenset()
+) -> tuple[list[_Decoded], np.ndarray]:
+    """Vectorised decode; returns decoded parts and the indices of rows left undecoded."""
+    groups, todo = _layout_groups(msgtype, rows)
+    parts = []
+    for layout, idx, sub in groups:
+        stamp, columns = _decode_rows(layout, sub, skip)
+        parts.append(_decoded(layout, times[idx], stamp, columns))
     return parts, todo
+
+
+def _decoded(
+    layout: _Layout, log_time_ns: np.ndarray, stamp_ns: np.ndarray, columns: dict[str, np.ndarray]
+) -> _Decoded:
+    return _Decoded(
+        log_time_ns=log_time_ns,
+        stamp_ns=stamp_ns,
+        columns=columns,
+        frame_id=layout.string("frame_id"),
+        child_frame_id=layout.string("child_frame_id"),
+        names=tuple(n.rstrip(b"\0").decode("utf-8", errors="replace") for n in layout.names),
+    )
+
+
+@dataclass(slots=True)
+class _Filled:
+    """A topic's messages of one layout decoded straight into columns preallocated for the
+    summary's message count (no per-batch parts to concatenate at the end).
+
+    Holds a run of consecutive parts of the topic: it is closed when a part of another
+    layout comes or the capacity runs out, and later parts are kept as before, so the
+    parts' order (and so the assembled arrays) is what it would be without it.
+    """
+
+    key: tuple[Any, ...]
+    layout: _Layout
+    log_time_ns: np.ndarray
+    stamp_ns: np.ndarray
+    columns: dict[str, np.ndarray]
+    n: int = 0
+    open: bool = True
+
+    @classmethod
+    def empty(cls, layout: _Layout, skip: frozenset[str], capacity: int) -> _Filled:
+        columns = {
+            c.name: np.empty((capacity, c.width) if c.is_array else capacity, dtype=np.float64)
+            for c in layout.columns
+            if c.name not in skip
+        }
+        return cls(
+            key=_layout_key(layout, skip),
+            layout=layout,
+            log_time_ns=np.empty(capacity, dtype=np.int64),
+            stamp_ns=np.empty(capacity, dtype=np.int64),
+            columns=columns,
+        )
+
+    def fits(self, key: tuple[Any, ...], n: int) -> bool:
+        return self.open and key == self.key and self.n + n <= len(self.log_time_ns)
+
+    def add(self, layout: _Layout, rows: np.ndarray, log_time_ns: np.ndarray) -> None:
+        """Decode (N, >= size) payload rows of `layout` into the next N slots, as `_decode_rows`."""
+        a, b = self.n, self.n + len(rows)
+        self.log_time_ns[a:b] = log_time_ns
+        stamp = np.ascontiguousarray(rows[:, 4:12])
+        out = self.stamp_ns[a:b]
+        np.multiply(stamp.view("<i4")[:, 0], _NS, out=out, dtype=np.int64)
+        out += stamp.view("<u4")[:, 1]
+        for c in layout.columns:
+            column = self.columns.get(c.name)
+            if column is None or c.width == 0:
+                continue
+            values = rows[:, c.offset : c.offset + 8 * c.width].view("<f8")
+            column[a:b] = values if c.is_array else values[:, 0]
+        self.n = b
+
+    def decoded(self) -> _Decoded:
+        n = self.n
+        columns = {k: v[:n] for k, v in self.columns.items()}
+        return _decoded(self.layout, self.log_time_ns[:n], self.stamp_ns[:n], columns)
+
+
+def _layout_key(layout: _Layout, skip: frozenset[str]) -> tuple[Any, ...]:
+    """What a decoded part of `layout` carries besides its values: equal keys concatenate."""
+    return (
+        layout.msgtype,
+        layout.strings,
+        layout.names,
+        tuple((c.name, c.width, c.is_array) for c in layout.columns if c.name not in skip),
+    )
 
 
 _DECODE_ERRORS = (
@@ -2107,7 +2263,7 @@ def read_log(
     _walk(path, state, gather)
     _check_usable(state)
 
-    by_topic = gather.parts
+    by_topic = gather.decoded_parts()
     with _gc_paused():
         for cid in sorted(gather.pending):
             left = gather.pending.pop(cid)
