@@ -30,6 +30,7 @@ covariance history is kept (an hour of P is 0.55 GB).
 from __future__ import annotations
 
 import math
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import Any
@@ -798,6 +799,7 @@ def run_lean(
     components: tuple[State, ...] = (),
     *,
     block: int = 8192,
+    threads: int = 2,
 ) -> LeanRuns:
     """`run_compiled` + `rts_smooth` + `metres_frame`/`nees_in_metres` without keeping P.
 
@@ -806,6 +808,11 @@ def run_lean(
     the same inputs: bit for bit the same posteriors) and smooths it in place. Memory is
     O(block) for the covariances instead of N n^2 (0.55 GB per hour at n = 8), for one more
     filter pass of CPU.
+
+    threads : 2 overlaps independent work on a second thread (the compiled kernels release
+        the GIL): the forward pass's tables and NEES of block k while block k + 1 is filtered,
+        and the re-run of block k - 1 while block k is smoothed. Each block's arithmetic is
+        the same either way, so the results do not depend on it; 1 runs everything here.
     """
     from amr_tool.estimators import ekf_compiled
 
@@ -818,39 +825,48 @@ def run_lean(
     params = setup.params.astype(np.float64)
     ir, it = setup.idx_radius, setup.idx_track
     starts = np.arange(0, N, block)
-    ck_x, ck_P = np.empty((len(starts), n)), np.empty((len(starts), n, n))
-    xb, Pb = np.empty((block + 1, n)), np.empty((block + 1, n, n))
+    nb = len(starts)
+    ck_x, ck_P = np.empty((nb, n)), np.empty((nb, n, n))
+    # Two block buffers (the block being filtered, the one being summarised or smoothed), and
+    # the filter's running x, P for each.
+    xbs = [np.empty((block + 1, n)) for _ in range(2)]
+    Pbs = [np.empty((block + 1, n, n)) for _ in range(2)]
+    runs_x = [np.empty(n) for _ in range(2)]
+    runs_P = [np.empty((n, n)) for _ in range(2)]
     dts, nis, acc = np.zeros(N), np.zeros(N), np.ones(N, dtype=bool)
     fblock, sblock = np.empty((2 * n + 3, N)), np.empty((2 * n + 3, N))
     with_truth = truth_xyyvw is not None and len(components) > 0
     nees_f = np.empty(N) if with_truth else None
     nees_s = np.empty(N) if with_truth else None
-    x, P = setup.x0.astype(np.float64).copy(), setup.P0.astype(np.float64).copy()
 
-    def segment(bi: int) -> tuple[int, int]:
+    def bounds(bi: int) -> tuple[int, int]:
         k0 = int(starts[bi])
-        k1 = min(k0 + block, N)
-        ekf_compiled.filter_range(
-            t, kind, z, r, k0, k1, x, P, params, ir, it, xb, Pb, dts, nis, acc
-        )
-        return k0, k1
+        return k0, min(k0 + block, N)
 
-    def summarise(k0: int, k1: int, out: np.ndarray, nees_out: np.ndarray | None) -> None:
+    def segment(bi: int, slot: int) -> None:
+        """The filter over block bi into buffer slot, from runs_x/P[slot] (left at its end)."""
+        k0, k1 = bounds(bi)
+        ekf_compiled.filter_range(
+            t, kind, z, r, k0, k1, runs_x[slot], runs_P[slot], params, ir, it,
+            xbs[slot], Pbs[slot], dts, nis, acc,
+        )  # fmt: skip
+
+    def summarise(bi: int, slot: int, out: np.ndarray, nees_out: np.ndarray | None) -> None:
+        k0, k1 = bounds(bi)
         m = k1 - k0
+        xb, Pb = xbs[slot], Pbs[slot]
         ekf_compiled.metres_summary_into(xb[:m], Pb[:m], ik, out[:, k0:k1])
         if nees_out is not None and truth_xyyvw is not None:
             nees_out[k0:k1] = nees_in_metres(xb[:m], Pb[:m], truth_xyyvw[k0:k1], components, setup)
 
-    for bi in range(len(starts)):
-        ck_x[bi], ck_P[bi] = x, P
-        k0, k1 = segment(bi)
-        summarise(k0, k1, fblock, nees_f)
-    final_x, _ = in_metres(x[None, :].copy(), P[None, :, :].copy(), setup)
-    next_x, next_P = np.empty(n), np.empty((n, n))
-    for bi in range(len(starts) - 1, -1, -1):
-        x[:], P[:] = ck_x[bi], ck_P[bi]
-        k0, k1 = segment(bi)
+    def rerun(bi: int, slot: int) -> None:
+        runs_x[slot][:], runs_P[slot][:] = ck_x[bi], ck_P[bi]
+        segment(bi, slot)
+
+    def smooth(bi: int, slot: int, next_x: np.ndarray, next_P: np.ndarray) -> None:
+        k0, k1 = bounds(bi)
         m = k1 - k0
+        xb, Pb = xbs[slot], Pbs[slot]
         if k1 < N:  # the next block's first smoothed state closes this block's recursion
             xb[m], Pb[m] = next_x, next_P
             ekf_compiled.smoother_inplace(
@@ -859,7 +875,35 @@ def run_lean(
         else:
             ekf_compiled.smoother_inplace(xb[:m], Pb[:m], dts[k0:k1], params, ir, it)
         next_x[:], next_P[:] = xb[0], Pb[0]
-        summarise(k0, k1, sblock, nees_s)
+        summarise(bi, slot, sblock, nees_s)
+
+    with ThreadPoolExecutor(max_workers=1) if threads > 1 else _Inline() as pool:
+        # Forward: filter block bi (here) while block bi - 1 is summarised (pool).
+        x, P = runs_x[0], runs_P[0]
+        x[:], P[:] = setup.x0, setup.P0
+        pending: list[Future[None] | None] = [None, None]
+        for bi in range(nb):
+            slot = bi % 2
+            done = pending[slot]
+            if done is not None:  # this buffer's previous block is summarised
+                done.result()
+            ck_x[bi], ck_P[bi] = x, P
+            runs_x[slot][:], runs_P[slot][:] = x, P
+            segment(bi, slot)
+            x, P = runs_x[slot], runs_P[slot]
+            pending[slot] = pool.submit(summarise, bi, slot, fblock, nees_f)
+        for done in pending:
+            if done is not None:
+                done.result()
+        final_x, _ = in_metres(x[None, :].copy(), P[None, :, :].copy(), setup)
+        # Backward: smooth block bi (here) while block bi - 1 is re-run (pool).
+        next_x, next_P = np.empty(n), np.empty((n, n))
+        ahead = pool.submit(rerun, nb - 1, (nb - 1) % 2) if nb else None
+        for bi in range(nb - 1, -1, -1):
+            assert ahead is not None
+            ahead.result()
+            ahead = pool.submit(rerun, bi - 1, (bi - 1) % 2) if bi > 0 else None
+            smooth(bi, bi % 2, next_x, next_P)
     return LeanRuns(
         filter_block=fblock,
         smoother_block=sblock,
@@ -870,6 +914,21 @@ def run_lean(
         accepted=acc,
         final_x=final_x[0],
     )
+
+
+class _Inline:
+    """A one-thread stand-in for ThreadPoolExecutor: runs each submitted call at once."""
+
+    def __enter__(self) -> _Inline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def submit(self, fn: Any, *args: Any) -> Future[None]:
+        future: Future[None] = Future()
+        future.set_result(fn(*args))
+        return future
 
 
 # --- tables and the estimator entry point ------------------------------------------------------

@@ -104,11 +104,10 @@ def test_run_tables_are_the_runs_in_metres(make_run: Any, compiled: bool) -> Non
     assert final["v_mps"] == pytest.approx(f.x[-1, State.V_MPS] * f.x[-1, ik], abs=1e-9)
 
 
-def test_blocked_run_equals_the_whole_run(make_run: Any) -> None:
-    """run_lean (checkpointed blocks, re-run filter, in-place smoothing per block) against the
-    whole-log filter + smoother it replaces; 257-event blocks, so block edges and a short
-    last block occur. Not bit for bit: filter_loop's inlined copy of filter_range is
-    optimised differently by LLVM (last-ulp differences, ~1e-16 absolute on P)."""
+@pytest.fixture(scope="module")
+def whole_run(make_run: Any) -> dict[str, Any]:
+    """The whole-log compiled filter + smoother (checked against filterpy in test_ekf.py) as
+    tables and NEES: what run_lean must reproduce."""
     run, prep = _prepared(make_run, 10.0)
     setup = prep.setup
     f = ekf.run_compiled(prep.events, setup)
@@ -119,14 +118,51 @@ def test_blocked_run_equals_the_whole_run(make_run: Any) -> None:
     s = ekf.rts_smooth(f, setup)
     want_s = ekf.metres_frame(s.t_ns, s.x, s.P, setup)
     want_nees_s = ekf.nees_in_metres(s.x, s.P, truth, comps, setup)
-    assert len(prep.events) % 257 != 0 and len(prep.events) > 10 * 257
-    lean = ekf.run_lean(prep.events, setup, truth, comps, block=257)
+    return {
+        "prep": prep,
+        "filter": f,
+        "truth": truth,
+        "comps": comps,
+        "tables": (want_f, want_s),
+        "nees": (want_nees_f, want_nees_s),
+    }
+
+
+# Block sizes: 257 and 273 (block edges, a short last block; an even and an odd number of
+# blocks, so the two-thread pipeline ends on either buffer), one block holding every event
+# exactly, and one longer than the log (a single short block).
+@pytest.mark.parametrize("block", [257, 273, "N", "N+1"])
+def test_blocked_run_equals_the_whole_run(whole_run: dict[str, Any], block: int | str) -> None:
+    """run_lean (checkpointed blocks, re-run filter, in-place smoothing per block, on one and
+    on two threads) against the whole-log filter + smoother it replaces. Not bit for bit:
+    filter_loop's inlined copy of filter_range is optimised differently by LLVM (last-ulp
+    differences, ~1e-16 absolute on P). One thread and two give the same bits (each block's
+    arithmetic is the same, only the order the blocks are worked on differs)."""
+    prep, f = whole_run["prep"], whole_run["filter"]
+    truth, comps = whole_run["truth"], whole_run["comps"]
+    want_f, want_s = whole_run["tables"]
+    want_nees_f, want_nees_s = whole_run["nees"]
+    N = len(prep.events)
+    size = {"N": N, "N+1": N + 1}.get(str(block), block)
+    assert isinstance(size, int)
+    blocks = -(-N // size)
+    assert N > 10 * 257 and (size >= N or (N % size != 0 and blocks > 2))
+    assert blocks % 2 == {257: 0, 273: 1}.get(size, 1)
+    runs = {
+        threads: ekf.run_lean(prep.events, prep.setup, truth, comps, block=size, threads=threads)
+        for threads in (1, 2)
+    }
     cols = [c for c in want_f.columns if c != "t_ns"]
     tight = {"rtol": 0, "atol": 1e-12}
-    np.testing.assert_allclose(lean.filter_block.T, want_f[cols].to_numpy(), **tight)
-    np.testing.assert_allclose(lean.smoother_block.T, want_s[cols].to_numpy(), **tight)
-    np.testing.assert_allclose(lean.nees_filter, want_nees_f, rtol=1e-9)
-    np.testing.assert_allclose(lean.nees_smoother, want_nees_s, rtol=1e-9)
-    np.testing.assert_allclose(lean.nis, f.nis, rtol=1e-9)
-    np.testing.assert_array_equal(lean.accepted, f.accepted)
-    np.testing.assert_array_equal(lean.dt_s, f.dt_s)
+    for lean in runs.values():
+        np.testing.assert_allclose(lean.filter_block.T, want_f[cols].to_numpy(), **tight)
+        np.testing.assert_allclose(lean.smoother_block.T, want_s[cols].to_numpy(), **tight)
+        np.testing.assert_allclose(lean.nees_filter, want_nees_f, rtol=1e-9)
+        np.testing.assert_allclose(lean.nees_smoother, want_nees_s, rtol=1e-9)
+        np.testing.assert_allclose(lean.nis, f.nis, rtol=1e-9)
+        np.testing.assert_array_equal(lean.accepted, f.accepted)
+        np.testing.assert_array_equal(lean.dt_s, f.dt_s)
+    one, two = runs[1], runs[2]
+    for name in ("filter_block", "smoother_block", "nees_filter", "nees_smoother", "nis"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+    np.testing.assert_array_equal(one.final_x, two.final_x)
