@@ -132,15 +132,20 @@ def _unfolded_sin(psi_rad: np.ndarray | float) -> np.ndarray:
     return np.asarray(np.where(np.abs(psi) <= np.pi / 2, s, 2.0 * np.sign(psi) - s))
 
 
+def _clip(x: np.ndarray, low: float, high: float) -> np.ndarray:
+    """np.clip's values (NaN passes) without its Python-level overhead on small arrays."""
+    return np.minimum(np.maximum(x, low), high)
+
+
 def _unfolded_asin(value: np.ndarray) -> np.ndarray:
     """Inverse of `_unfolded_sin` on [-2, 2] -> [-pi, pi]."""
-    s = np.clip(value, -2.0, 2.0)
-    inner = np.arcsin(np.clip(s, -1.0, 1.0))
+    s = _clip(value, -2.0, 2.0)
+    inner = np.arcsin(_clip(s, -1.0, 1.0))
     return np.asarray(
         np.where(
             s > 1.0,
-            np.pi - np.arcsin(np.clip(2.0 - s, -1.0, 1.0)),
-            np.where(s < -1.0, -np.pi + np.arcsin(np.clip(2.0 + s, -1.0, 1.0)), inner),
+            np.pi - np.arcsin(_clip(2.0 - s, -1.0, 1.0)),
+            np.where(s < -1.0, -np.pi + np.arcsin(_clip(2.0 + s, -1.0, 1.0)), inner),
         )
     )
 
@@ -183,12 +188,12 @@ def turn_transition_thesis_rad(
 # --- exact ODE ---------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _psi_rate(psi: float, v: float, w: float, px: float, py: float, e: float) -> float:
     return (-(v - w * py) * np.sin(psi) + w * px * np.cos(psi)) / e - w
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def _integrate_rk4(
     t_s: np.ndarray,
     v: np.ndarray,
@@ -199,37 +204,44 @@ def _integrate_rk4(
     max_step: float,
 ) -> np.ndarray:
     n, m = t_s.shape[0], pivots.shape[0]
-    out = np.empty((m, n))  # caster-major: each thread writes its own row
+    out = np.empty((n, m))
     reach = 0.0
     for j in range(m):
         reach = max(reach, np.hypot(pivots[j, 0], pivots[j, 1]))
-    # The casters are independent: one thread each (the same operations, so the same bits).
-    for j in numba.prange(m):
-        out[j, 0] = psi0[j]
-        px, py = pivots[j, 0], pivots[j, 1]
-        y = psi0[j]
-        for k in range(n - 1):
-            dt = t_s[k + 1] - t_s[k]
-            v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
-            # Bound on |d psi_dot / d psi| over the interval: substep so that it times h
-            # stays small.
-            lip = (max(abs(v0), abs(v1)) + max(abs(w0), abs(w1)) * (reach + e)) / e
-            nsub = max(1, int(np.ceil(lip * dt / max_step)))
-            h = dt / nsub
-            for s in range(nsub):
-                a0 = s / nsub
-                am = (s + 0.5) / nsub
-                a1 = (s + 1.0) / nsub
-                va, wa = v0 + (v1 - v0) * a0, w0 + (w1 - w0) * a0
-                vm, wm = v0 + (v1 - v0) * am, w0 + (w1 - w0) * am
-                vb, wb = v0 + (v1 - v0) * a1, w0 + (w1 - w0) * a1
-                k1 = _psi_rate(y, va, wa, px, py, e)
-                k2 = _psi_rate(y + 0.5 * h * k1, vm, wm, px, py, e)
-                k3 = _psi_rate(y + 0.5 * h * k2, vm, wm, px, py, e)
-                k4 = _psi_rate(y + h * k3, vb, wb, px, py, e)
-                y += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            out[j, k + 1] = y
-    return np.ascontiguousarray(out.T)
+    px, py = pivots[:, 0].copy(), pivots[:, 1].copy()
+    y = psi0.copy()
+    k1, k2, k3, k4 = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    out[0] = y
+    for k in range(n - 1):
+        dt = t_s[k + 1] - t_s[k]
+        v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
+        # Bound on |d psi_dot / d psi| over the interval: substep so that it times h stays
+        # small. The same substeps for every caster.
+        lip = (max(abs(v0), abs(v1)) + max(abs(w0), abs(w1)) * (reach + e)) / e
+        nsub = max(1, int(np.ceil(lip * dt / max_step)))
+        h = dt / nsub
+        for s in range(nsub):
+            a0 = s / nsub
+            am = (s + 0.5) / nsub
+            a1 = (s + 1.0) / nsub
+            va, wa = v0 + (v1 - v0) * a0, w0 + (w1 - w0) * a0
+            vm, wm = v0 + (v1 - v0) * am, w0 + (w1 - w0) * am
+            vb, wb = v0 + (v1 - v0) * a1, w0 + (w1 - w0) * a1
+            # Stage by stage across the casters: their independent chains (each stage waits
+            # for the previous one's sin/cos) overlap in one core, which one caster at a time
+            # (or one thread per caster) cannot: half the CPU time, the same operations.
+            for j in range(m):
+                k1[j] = _psi_rate(y[j], va, wa, px[j], py[j], e)
+            for j in range(m):
+                k2[j] = _psi_rate(y[j] + 0.5 * h * k1[j], vm, wm, px[j], py[j], e)
+            for j in range(m):
+                k3[j] = _psi_rate(y[j] + 0.5 * h * k2[j], vm, wm, px[j], py[j], e)
+            for j in range(m):
+                k4[j] = _psi_rate(y[j] + h * k3[j], vb, wb, px[j], py[j], e)
+            for j in range(m):
+                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        out[k + 1] = y
+    return out
 
 
 def integrate_exact(
@@ -316,7 +328,7 @@ class Segments:
 _KIND_CODES = (SegmentKind.STOP, SegmentKind.STRAIGHT, SegmentKind.TURN)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cut(code: np.ndarray, sign: np.ndarray, icr: np.ndarray, tol: float, rel: float, k: int):
     n = code.shape[0]
     starts = np.empty(n, dtype=np.int64)
@@ -477,7 +489,11 @@ def predict_thesis(
             extreme = np.where(span > 0, shift_max[i_turn], shift_min[i_turn])
             with np.errstate(divide="ignore", invalid="ignore"):
                 reached = ((s0 + extreme) - s0) / span >= 1.0
-            psi = np.where(hold | reached, psi_f[i_turn], _unfolded_asin(s0 + shift_last[i_turn]))
+            done = hold | reached
+            if done.all():
+                psi = psi_f[i_turn]
+            else:
+                psi = np.where(done, psi_f[i_turn], _unfolded_asin(s0 + shift_last[i_turn]))
             s0_turn[i_turn] = s0
             i_turn += 1
 
@@ -513,11 +529,21 @@ def rmse_rad(predicted_rad: np.ndarray, measured_rad: np.ndarray, axis: int = 0)
         return np.asarray(np.sqrt(np.nanmean(d**2, axis=axis)))
 
 
+def _rms(squares: np.ndarray) -> float:
+    """sqrt of the mean of squared differences (N,), NaNs ignored: `rmse_rad`'s last step."""
+    with np.errstate(invalid="ignore"):
+        return float(np.sqrt(np.nanmean(squares, axis=0)))
+
+
 def _segment_rmse_rad(
     predicted_rad: np.ndarray, measured_rad: np.ndarray, seg: Segments
 ) -> np.ndarray:
     """`rmse_rad` over each segment's rows [start, stop), shape (n_segments, k), NaNs ignored."""
-    d2 = wrap_rad(np.asarray(predicted_rad) - np.asarray(measured_rad)) ** 2
+    return _segment_rms(wrap_rad(np.asarray(predicted_rad) - np.asarray(measured_rad)) ** 2, seg)
+
+
+def _segment_rms(d2: np.ndarray, seg: Segments) -> np.ndarray:
+    """`_segment_rmse_rad` from the squared wrapped differences (N, k)."""
     finite = np.isfinite(d2)
     sums = np.add.reduceat(np.where(finite, d2, 0.0), seg.start, axis=0)
     counts = np.add.reduceat(finite.astype(np.int64), seg.start, axis=0)
@@ -759,16 +785,24 @@ def interp_angles(t_ns: np.ndarray, src_t_ns: np.ndarray, src_rad: np.ndarray) -
 
 
 def predict_angles(
-    motion: pd.DataFrame, robot: Robot, psi0_rad: np.ndarray | None = None
+    motion: pd.DataFrame,
+    robot: Robot,
+    psi0_rad: np.ndarray | None = None,
+    *,
+    segments: Segments | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(thesis, exact) swivel angles on the motion's stamps, each (N, 4) in [-pi, pi)."""
+    """(thesis, exact) swivel angles on the motion's stamps, each (N, 4) in [-pi, pi).
+
+    segments : the motion's `segment_motion`, if the caller has it (None: cut here).
+    """
     geometry = CasterGeometry.from_robot(robot)
     t_ns = motion["t_ns"].to_numpy(np.int64)
     t_s = (t_ns - t_ns[0]) * 1e-9
     v = motion["v_mps"].to_numpy(float)
     w = motion["omega_radps"].to_numpy(float)
     exact = wrap_rad(integrate_exact(t_s, v, w, geometry, psi0_rad))
-    return predict_thesis(t_s, v, w, geometry, psi0_rad), np.asarray(exact)
+    thesis = predict_thesis(t_s, v, w, geometry, psi0_rad, segments=segments)
+    return thesis, np.asarray(exact)
 
 
 def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
@@ -812,7 +846,8 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
     psi0 = None
     if measured is not None and np.isfinite(measured[0]).all():
         psi0 = measured[0]
-    thesis, exact = predict_angles(motion, robot, psi0)
+    seg = segment_motion(motion["v_mps"].to_numpy(float), motion["omega_radps"].to_numpy(float))
+    thesis, exact = predict_angles(motion, robot, psi0, segments=seg)
 
     columns: dict[str, np.ndarray] = {"t_ns": t_ns}
     for j, wheel in enumerate(CASTERS):
@@ -826,7 +861,6 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         "psi0": "measured" if psi0 is not None else "neutral",
     }
 
-    seg = segment_motion(motion["v_mps"].to_numpy(float), motion["omega_radps"].to_numpy(float))
     # One row per segment and caster (segment-major), built from columns: an hour's log has
     # thousands of segments.
     n_seg, n_c = len(seg), len(CASTERS)
@@ -839,19 +873,21 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         "caster": [w.label for w in CASTERS] * n_seg,
     }
     if measured is not None:
-        seg_table["rmse_thesis_rad"] = _segment_rmse_rad(thesis, measured, seg).ravel()
-        seg_table["rmse_exact_rad"] = _segment_rmse_rad(exact, measured, seg).ravel()
+        # squared wrapped differences once per model, shared by every RMSE below (the same
+        # values `rmse_rad` and `_segment_rmse_rad` compute from the angles)
+        d2 = {
+            "thesis": wrap_rad(thesis - measured) ** 2,
+            "exact": wrap_rad(exact - measured) ** 2,
+        }
+        for model, sq in d2.items():
+            seg_table[f"rmse_{model}_rad"] = _segment_rms(sq, seg).ravel()
     tables["segments"] = pd.DataFrame(seg_table)
     metrics["segments"] = len(seg)
     if measured is not None:
-        metrics["rmse_thesis_rad"] = {
-            w.label: float(rmse_rad(thesis[:, j], measured[:, j])) for j, w in enumerate(CASTERS)
-        }
-        metrics["rmse_exact_rad"] = {
-            w.label: float(rmse_rad(exact[:, j], measured[:, j])) for j, w in enumerate(CASTERS)
-        }
-        metrics["rmse_thesis_all_rad"] = float(rmse_rad(thesis.ravel(), measured.ravel()))
-        metrics["rmse_exact_all_rad"] = float(rmse_rad(exact.ravel(), measured.ravel()))
+        for model, sq in d2.items():
+            metrics[f"rmse_{model}_rad"] = {w.label: _rms(sq[:, j]) for j, w in enumerate(CASTERS)}
+        for model, sq in d2.items():
+            metrics[f"rmse_{model}_all_rad"] = _rms(sq.ravel())
     else:
         warnings.append(f"no {topics.TRUE_CASTERS}: predictions only, no RMSE")
     return EstimatorResult(name=NAME, tables=tables, metrics=metrics, warnings=tuple(warnings))
