@@ -39,7 +39,19 @@ MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 def wrap_rad(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles into [-pi, pi)."""
-    return np.mod(np.asarray(angle_rad, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    a = np.asarray(angle_rad, dtype=float)
+    if a.size < 1 << 15:
+        return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    out = np.empty(a.shape)
+    _wrap_into(np.ascontiguousarray(a).reshape(-1), out.reshape(-1))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _wrap_into(angle_rad: np.ndarray, out: np.ndarray) -> None:
+    # np.mod's own steps (fmod, then the sign fix-up), so the same bits at twice the speed
+    for i in range(angle_rad.size):
+        out[i] = np.mod(angle_rad[i] + np.pi, 2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -503,18 +515,18 @@ def predict_thesis(
     half = 0.5 * np.repeat(psi_start[is_str], str_len, axis=0)
     out[str_rows] = 2.0 * np.arctan2(np.sin(half) * e_minus, np.cos(half) * e_plus)
     if turn_len.size:
+        span = usin_f - s0_turn
+        hold = (np.abs(span) < 1e-12) | ~(towards_coef * span > 0)
         s0 = s0_turn[turn_seg]
         arg = s0 + shift
-        span = (usin_f - s0_turn)[turn_seg]
         with np.errstate(divide="ignore", invalid="ignore"):
-            hit = ((arg - s0) / span >= 1.0).astype(np.int64)
-        hits = np.cumsum(hit, axis=0)
+            hits = np.cumsum((arg - s0) / span[turn_seg] >= 1.0, axis=0, dtype=np.int64)
         before = np.concatenate([np.zeros((1, n_c), np.int64), hits])[turn_first]
-        reached = hits > before[turn_seg]
-        psi_f_rows = psi_f[turn_seg]
-        span_seg = usin_f - s0_turn
-        hold = (np.abs(span_seg) < 1e-12) | ~(towards_coef * span_seg > 0)
-        turn_out = np.where(reached | hold[turn_seg], psi_f_rows, _unfolded_asin(arg))
+        # the final angle from the first sample that reaches it; eq. 3.26's inverse only
+        # where it is still on its way (few samples)
+        moving = ~((hits > before[turn_seg]) | hold[turn_seg])
+        turn_out = psi_f[turn_seg]
+        turn_out[moving] = _unfolded_asin(arg[moving])
         out[turn_rows] = turn_out
     return np.asarray(wrap_rad(out))
 

@@ -328,3 +328,19 @@ def test_whole_log_thesis_pass_equals_the_per_segment_formulas(seed: int) -> Non
         expected = _thesis_per_segment(t, v, w, psi0, seg)
         got = caster.predict_thesis(t, v, w, GEOMETRY, psi0, segments=seg)
         np.testing.assert_array_equal(got, expected)
+
+
+def test_wrap_rad_of_long_arrays_is_numpys_mod_formula() -> None:
+    """Long arrays go through a compiled loop; it must give np.mod's bits, signed zeros and
+    non-finite values included, and land in [-pi, pi)."""
+    rng = np.random.default_rng(3)
+    special = [np.nan, np.inf, -np.inf, 0.0, -0.0, np.pi, -np.pi, 3 * np.pi, 1e300, -5e-324]
+    x = np.concatenate([rng.normal(0.0, 20.0, 100_000), special]).reshape(-1, 2)
+    got = caster.wrap_rad(x)
+    with np.errstate(invalid="ignore"):
+        expected = np.mod(x + np.pi, 2.0 * np.pi) - np.pi
+    assert got.shape == x.shape
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))
+    finite = np.isfinite(got)
+    assert np.all((got[finite] >= -np.pi) & (got[finite] < np.pi))
