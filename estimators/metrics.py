@@ -92,8 +92,21 @@ class Associated:
 
 def associate(est: Planar, truth: Planar) -> Associated:
     """Interpolate the truth onto the estimate stamps inside the truth's span."""
-    inside = (est.t_ns >= truth.t_ns[0]) & (est.t_ns <= truth.t_ns[-1])
-    t = est.t_ns[inside]
+    return _with_estimate(_truth_on(est.t_ns, truth), est)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _TruthOn:
+    """The truth side of `associate` for one set of estimate stamps."""
+
+    inside: np.ndarray
+    t_ns: np.ndarray
+    ref: np.ndarray
+
+
+def _truth_on(t_ns: np.ndarray, truth: Planar) -> _TruthOn:
+    inside = (t_ns >= truth.t_ns[0]) & (t_ns <= truth.t_ns[-1])
+    t = t_ns[inside]
     base = truth.t_ns[0]
     q = (t - base).astype(np.float64)
     tt = (truth.t_ns - base).astype(np.float64)
@@ -104,8 +117,13 @@ def associate(est: Planar, truth: Planar) -> Associated:
             np.interp(q, tt, truth.yaw_rad),
         ]
     )
+    return _TruthOn(inside=inside, t_ns=t, ref=ref)
+
+
+def _with_estimate(on: _TruthOn, est: Planar) -> Associated:
+    inside = on.inside
     e = np.column_stack([est.x_m[inside], est.y_m[inside], est.yaw_rad[inside]])
-    return Associated(t_ns=t, est=e, ref=ref, outside=int((~inside).sum()))
+    return Associated(t_ns=on.t_ns, est=e, ref=on.ref, outside=int((~inside).sum()))
 
 
 def align_se2(est_xy: np.ndarray, ref_xy: np.ndarray) -> tuple[float, np.ndarray]:
@@ -172,26 +190,46 @@ def relative_error_per_m(assoc: Associated, segment_m: float = 1.0) -> dict[str,
     of the relative pose (ref_i^-1 ref_j)^-1 (est_i^-1 est_j) is divided by the distance
     travelled. Alignment-free (relative poses do not depend on the frame).
     """
-    ref, est = assoc.ref, assoc.est
+    return _relative(assoc.est, _segments(assoc.ref, segment_m))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _Segments:
+    """The truth side of `relative_error_per_m`: start and end samples i, j (M,), the
+    distance travelled between them, and the truth's relative poses (3 columns, M)."""
+
+    segment_m: float
+    i: np.ndarray
+    j: np.ndarray
+    length: np.ndarray
+    rel_ref: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _segments(ref: np.ndarray, segment_m: float) -> _Segments:
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(ref[:, 0]), np.diff(ref[:, 1])))])
     j = np.searchsorted(s, s + segment_m)
     i = np.nonzero(j < len(s))[0]
     j = j[i]
-    if i.size == 0:
-        return {"segment_m": segment_m, "segments": 0}
     length = s[j] - s[i]
+    return _Segments(segment_m=segment_m, i=i, j=j, length=length, rel_ref=_rel(ref, i, j))
 
-    def rel(p: np.ndarray) -> np.ndarray:
-        dx, dy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
-        c, sn = np.cos(p[i, 2]), np.sin(p[i, 2])
-        return np.column_stack([c * dx + sn * dy, -sn * dx + c * dy, p[j, 2] - p[i, 2]])
 
-    r, e = rel(ref), rel(est)
-    trans = np.hypot(e[:, 0] - r[:, 0], e[:, 1] - r[:, 1]) / length
-    yaw = np.abs(wrap_angle(e[:, 2] - r[:, 2])) / length
+def _rel(p: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The poses j relative to the poses i (x, y in pose i's frame, yaw)."""
+    dx, dy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
+    c, sn = np.cos(p[i, 2]), np.sin(p[i, 2])
+    return c * dx + sn * dy, -sn * dx + c * dy, p[j, 2] - p[i, 2]
+
+
+def _relative(est: np.ndarray, seg: _Segments) -> dict[str, Any]:
+    if seg.i.size == 0:
+        return {"segment_m": seg.segment_m, "segments": 0}
+    r, e = seg.rel_ref, _rel(est, seg.i, seg.j)
+    trans = np.hypot(e[0] - r[0], e[1] - r[1]) / seg.length
+    yaw = np.abs(wrap_angle(e[2] - r[2])) / seg.length
     return {
-        "segment_m": segment_m,
-        "segments": int(i.size),
+        "segment_m": seg.segment_m,
+        "segments": int(seg.i.size),
         "translation_error_m_per_m_mean": float(trans.mean()),
         "translation_error_m_per_m_rmse": float(np.sqrt(np.mean(trans**2))),
         "yaw_error_rad_per_m_mean": float(yaw.mean()),
@@ -212,14 +250,22 @@ def compare_trajectories(
     """
     ref = Planar.from_odometry(truth)
     out: dict[str, Any] = {}
+    # Estimates on the same stamps (the filter and the smoother) share the truth side: the
+    # interpolated truth and its relative poses are computed once (the same numbers).
+    t_prev: np.ndarray | None = None
     for name, df in estimates.items():
-        assoc = associate(Planar.from_frame(df), ref)
+        est = Planar.from_frame(df)
+        if t_prev is None or not np.array_equal(t_prev, est.t_ns):
+            t_prev, on, segments = est.t_ns, _truth_on(est.t_ns, ref), None
+        assoc = _with_estimate(on, est)
         if len(assoc.t_ns) < 2:
             out[name] = {"samples": len(assoc.t_ns), "outside_truth_span": assoc.outside}
             continue
+        if segments is None:
+            segments = _segments(assoc.ref, segment_m)
         out[name] = {
             "outside_truth_span": assoc.outside,
             "ate": {a: absolute_error(assoc, a) for a in alignments},
-            "relative": relative_error_per_m(assoc, segment_m),
+            "relative": _relative(assoc.est, segments),
         }
     return out
