@@ -256,6 +256,7 @@ def run_world(
                     next_block_s += block_s
                 if any(due.values()):
                     base = world.base_state()
+                if due["enc"] or due["gt"]:  # neither the IMU nor the controller reads joints
                     joints = world.joints()
                 if due["force"]:
                     mw = world.mount_wrenches()

@@ -231,6 +231,22 @@ def _point_rows(steps: Iterable[tuple[tuple[Any, ...], ...]], n_points: int) -> 
 
 
 @numba.njit(nogil=True, cache=True)
+def _origin_motion_kernel(  # pragma: no cover - compiled
+    raw: np.ndarray, offset_world: np.ndarray, position: np.ndarray, v_world: np.ndarray
+) -> None:
+    """o' from the base's CoM state raw = [com, quat_xyzw, v_com, w] (13,) and the inertial
+    offset in map axes: position = com - offset, velocity = v_com - w x offset."""
+    wx, wy, wz = raw[10], raw[11], raw[12]
+    ox, oy, oz = offset_world[0], offset_world[1], offset_world[2]
+    position[0] = raw[0] - ox
+    position[1] = raw[1] - oy
+    position[2] = raw[2] - oz
+    v_world[0] = raw[7] - (wy * oz - wz * oy)
+    v_world[1] = raw[8] - (wz * ox - wx * oz)
+    v_world[2] = raw[9] - (wx * oy - wy * ox)
+
+
+@numba.njit(nogil=True, cache=True)
 def _window_sums_kernel(  # pragma: no cover - compiled
     data: np.ndarray,
     counts: np.ndarray,
@@ -463,6 +479,8 @@ class World:
             np.arange(len(self._assemblies)), [len(links) for links in self._assemblies]
         )
         self._assembly_mass = self._masses[1:][self._assembly_links]
+        self._assembly_index = np.array(self._assembly_links, dtype=np.intp)
+        self._total_mass_kg = self._masses.sum()
         self._assembly_inertia = np.array(
             [c.getDynamicsInfo(self._body, j)[2] for j in self._assembly_links]
         )
@@ -574,13 +592,38 @@ class World:
         """Apply drive torques [right, left] (N m) for `n` steps; torque mode lasts one step."""
         c = self._client
         forces = [float(torques_nm[0]), float(torques_nm[1])]
-        for i in range(n):
-            c.setJointMotorControlArray(
-                self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
-            )
-            self._physics_step(last=i == n - 1)
+        if self._window is not None and n > 0:
+            self._window_steps(n, forces)
+        else:
+            for i in range(n):
+                c.setJointMotorControlArray(
+                    self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
+                )
+                self._physics_step(last=i == n - 1)
         self.steps += n
         self.t_s = self.steps * self.time_step_s
+
+    def _window_steps(self, n: int, forces: list[float]) -> None:
+        """`n` torque-mode steps inside an open mount window: `_physics_step`'s window path
+        with the pybullet functions and lists bound once (its calls, in its order)."""
+        window = self._window
+        assert window is not None
+        c, body, plane, joints = self._client, self._body, self._plane, self._drive_joints
+        motors, step = c.setJointMotorControlArray, c.stepSimulation
+        base_pose, contact_points = c.getBasePositionAndOrientation, c.getContactPoints
+        poses, steps_points = window.base_poses.append, window.points.append
+        points: tuple[tuple[Any, ...], ...] = ()
+        for _ in range(n):
+            motors(body, joints, pybullet.TORQUE_CONTROL, forces=forces)
+            # the pose at which the engine evaluates this step's contacts
+            poses(base_pose(body))
+            step()
+            # (bodyA, bodyB) positional: the keywords cost 1 us a call; the same points
+            points = contact_points(body, plane)
+            steps_points(points)
+        self._before_last_step = None  # the window supersedes it
+        self._base_cache = self._links_cache = self._last_point_data = None
+        self._last_points = points
 
     def _physics_step(self, *, last: bool) -> None:
         """One stepSimulation, keeping what the mount readouts need: the assemblies' motion
@@ -684,38 +727,44 @@ class World:
         c = self._client
         com, quat = c.getBasePositionAndOrientation(self._body)
         v_com, w = c.getBaseVelocity(self._body)
-        quat_xyzw = np.array(quat)
-        rot = quat_xyzw_to_matrix(quat_xyzw)
-        w_world = np.array(w)
+        # one array [com, quat_xyzw, v_com, w] (13,), its parts read-only views
+        raw = np.array((*com, *quat, *v_com, *w))
+        raw.setflags(write=False)
+        quat_xyzw, w_world = raw[3:7], raw[10:13]
+        rot = np.empty((3, 3))  # quat_xyzw_to_matrix's values, compiled
+        _rotations_kernel(raw[None, 3:7], rot[None])
+        rot.setflags(write=False)
         offset_world = rot @ self._base_inertial_offset_m
-        position = np.array(com) - offset_world
-        v_world = np.array(v_com) - cross3(w_world, offset_world)
-        arrays = (position, quat_xyzw, rot.T @ v_world, rot.T @ w_world, v_world, w_world)
+        position, v_world = np.empty(3), np.empty(3)
+        _origin_motion_kernel(raw, offset_world, position, v_world)
+        arrays = (position, rot.T @ v_world, rot.T @ w_world, v_world)
         for a in arrays:
             a.setflags(write=False)
-        return _ReadBaseState(
-            position_m=arrays[0],
-            quat_xyzw=arrays[1],
-            linear_velocity_mps=arrays[2],
-            angular_velocity_radps=arrays[3],
-            linear_velocity_world_mps=arrays[4],
-            angular_velocity_world_radps=arrays[5],
+        state = _ReadBaseState(
+            position_m=position,
+            quat_xyzw=quat_xyzw,
+            linear_velocity_mps=arrays[1],
+            angular_velocity_radps=arrays[2],
+            linear_velocity_world_mps=v_world,
+            angular_velocity_world_radps=w_world,
         )
+        state.__dict__["_rot"] = rot  # what map_from_base would compute from quat_xyzw
+        return state
 
     def joints(self) -> JointReadout:
-        c = self._client
-        drive = c.getJointStates(self._body, self._drive_joints)
-        swivel = c.getJointStates(self._body, self._swivel_joints)
+        states = self._client.getJointStates(self._body, self._mount_joints)
+        position = np.array([s[0] for s in states])  # drive [right, left], then swivels
+        velocity = np.array([s[1] for s in states])
         return JointReadout(
-            drive_position_rad=np.array([s[0] for s in drive]),
-            drive_velocity_radps=np.array([s[1] for s in drive]),
-            swivel_rad=np.array([s[0] for s in swivel]),
-            swivel_velocity_radps=np.array([s[1] for s in swivel]),
+            drive_position_rad=position[:2],
+            drive_velocity_radps=velocity[:2],
+            swivel_rad=position[2:],
+            swivel_velocity_radps=velocity[2:],
         )
 
     def _assembly_motion(self) -> _AssemblyMotion:
         """Positions and momenta of the wheel-assembly links and the mount points, now."""
-        links = self._link_states()[self._assembly_links]
+        links = self._link_states()[self._assembly_index]
         com, v = links[:, 0:3], links[:, 7:10]
         w = np.ascontiguousarray(links[:, 10:13])  # einsum's operands laid out as before
         rot = _quat_xyzw_to_matrices(links[:, 3:7])
@@ -872,7 +921,7 @@ class World:
         com_world = np.empty((len(self._all_links) + 1, 3))
         com_world[0] = c.getBasePositionAndOrientation(self._body)[0]
         com_world[1:] = self._link_states()[:, 0:3]
-        com = self._masses @ com_world / self._masses.sum()
+        com = self._masses @ com_world / self._total_mass_kg
         base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
 
