@@ -51,7 +51,8 @@ class ReplayInputs:
 
     t_ns (n,) log stamps; t_s (n,) seconds from the first control instant (as the loop's
     clock); pose_xy_yaw (n, 3) odom; twist_v_w (n, 2) of o' in base_link; mount_force_n
-    (n, 6, 3) in `Wheel` order, base_link axes; mount_torque_nm (n, 6, 3) likewise (read by
+    (n, 6, 3) in `Wheel` order, base_link axes (`replay_inputs` gives a transposed view of a
+    (6, 3, n) array); mount_torque_nm (n, 6, 3) likewise (read by
     the controller only with `com_from_mount_torques`); ref (n, 7) in `REFERENCE_COLUMNS`
     order; torque_nm (n, 2) the logged commands [right, left].
     """
@@ -173,8 +174,12 @@ def _twist_on(segs: _Segments, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         start, ramp = float(segs.start[k]), float(segs.ramp[k])
         prev_v, prev_w = float(segs.prev_v[k]), float(segs.prev_w[k])
         if ramp > 0:
-            blend = np.clip((ts - start) / ramp, 0.0, 1.0)
-            blend = 0.5 - 0.5 * np.cos(np.pi * blend)
+            u = (ts - start) / ramp
+            # past the ramp u clips to 1.0: the blend there is one value, taken once
+            m = int(np.searchsorted(u, 1.0, side="left"))
+            blend = np.empty_like(u)
+            blend[:m] = 0.5 - 0.5 * np.cos(np.pi * np.clip(u[:m], 0.0, 1.0))
+            blend[m:] = 0.5 - 0.5 * np.cos(np.pi * np.ones(1))
         else:
             blend = (ts >= start).astype(np.float64)
         v[lo:hi] = prev_v + (float(segs.speed[k]) - prev_v) * blend
@@ -381,17 +386,23 @@ def replay_inputs(
         }
         pose_xy_yaw = np.column_stack([cols["x_m"], cols["y_m"], cols["yaw_rad"]])
         twist = np.column_stack([cols["v_mps"], cols["omega_radps"]])
-    forces = np.full((t_ns.shape[0], len(WHEELS), 3), np.nan)
-    mount_torques = np.full_like(forces, np.nan)
+    # filled as (wheel, axis, n), each column one contiguous write, and handed on as its
+    # (n, wheel, axis) view: strided writes into an (n, 6, 3) array cost 0.2 s an hour
+    forces_t = np.empty((len(WHEELS), 3, t_ns.shape[0]))
+    torques_t = np.empty_like(forces_t)
     for i, wheel in enumerate(WHEELS):
         data = inputs.mount_wrenches.get(wheel)
         if data is None:
-            continue  # FF then sees NaN there and falls back, as the controller would
+            forces_t[i] = np.nan  # FF then sees NaN there and falls back, as the controller would
+            torques_t[i] = np.nan
+            continue
         idx = _at_stamps(data.topic, data.stamp_ns.astype(np.int64), t_ns)
+        has_torque = "wrench.torque.x" in data.columns
         for k, a in enumerate("xyz"):
-            forces[:, i, k] = data.column(f"wrench.force.{a}")[idx]
-            if "wrench.torque.x" in data.columns:
-                mount_torques[:, i, k] = data.column(f"wrench.torque.{a}")[idx]
+            forces_t[i, k] = data.column(f"wrench.force.{a}")[idx]
+            torques_t[i, k] = data.column(f"wrench.torque.{a}")[idx] if has_torque else np.nan
+    forces = forces_t.transpose(2, 0, 1)
+    mount_torques = torques_t.transpose(2, 0, 1)
     scenario = Scenario.from_dict(inputs.scenario)
     run = inputs.run or {}
     dt = float(run.get("time_step_s", "0.001"))
@@ -437,7 +448,8 @@ def replay(
             ri.ref,
             controller_arrays(config, params),
         )
-        return torques, pd.DataFrame(diag, columns=columns)
+        # one column per signal row, no copy (diag is the kernel's (k, n) array, transposed)
+        return torques, pd.DataFrame(dict(zip(columns, diag.T, strict=True)), copy=False)
     # The controller is sequential (integral, previous torque and commanded twist carry over).
     state = control.initial_state(config)
     n = ri.t_s.shape[0]
@@ -520,19 +532,21 @@ def run(
     torques, diags = replay(ri, config, ModelParams.from_robot(inputs.robot), compiled=compiled)
     cmp = compare(ri.t_s, ri.torque_nm, torques)
     logged_source = (inputs.run or {}).get("pose_source", "truth")
-    table = pd.DataFrame(
-        {
-            "t_ns": ri.t_ns,
-            "t_s": ri.t_s,
-            "logged_tau1_nm": ri.torque_nm[:, 0],
-            "logged_tau2_nm": ri.torque_nm[:, 1],
-            "replayed_tau1_nm": torques[:, 0],
-            "replayed_tau2_nm": torques[:, 1],
-            "diff_tau1_nm": torques[:, 0] - ri.torque_nm[:, 0],
-            "diff_tau2_nm": torques[:, 1] - ri.torque_nm[:, 1],
-        }
-    )
-    table = pd.concat([table, diags], axis=1)
+    logged_nm = np.ascontiguousarray(ri.torque_nm.T)  # (2, n): contiguous columns
+    replayed_nm = np.ascontiguousarray(torques.T)
+    columns = {
+        "t_ns": ri.t_ns,
+        "t_s": ri.t_s,
+        "logged_tau1_nm": logged_nm[0],
+        "logged_tau2_nm": logged_nm[1],
+        "replayed_tau1_nm": replayed_nm[0],
+        "replayed_tau2_nm": replayed_nm[1],
+        "diff_tau1_nm": replayed_nm[0] - logged_nm[0],
+        "diff_tau2_nm": replayed_nm[1] - logged_nm[1],
+    }
+    # the diagnostics' columns as they are (no consolidating copy of 16 x n floats)
+    columns.update({c: diags[c].to_numpy() for c in diags.columns})
+    table = pd.DataFrame(columns, copy=False)
     warnings: list[str] = []
     if logged_source != pose:
         warnings.append(

@@ -365,13 +365,12 @@ def _kernel(
         )  # fmt: skip
         torques[i, 0] = out1
         torques[i, 1] = out2
-        dg = diags[i]
-        dg[0], dg[1], dg[2], dg[3], dg[4] = e_x, e_y, e_yaw, v_cmd, w_cmd
-        dg[5], dg[6], dg[7], dg[8], dg[9] = e_v, e_w, s_v, s_w, k5
-        dg[10], dg[11] = b, a
-        dg[12] = 0.5 * r * fx + r / d * nz
-        dg[13] = 0.5 * r * fx - r / d * nz
-        dg[14], dg[15] = tau1, tau2
+        diags[0, i], diags[1, i], diags[2, i], diags[3, i] = e_x, e_y, e_yaw, v_cmd
+        diags[4, i], diags[5, i], diags[6, i], diags[7, i] = w_cmd, e_v, e_w, s_v
+        diags[8, i], diags[9, i], diags[10, i], diags[11, i] = s_w, k5, b, a
+        diags[12, i] = 0.5 * r * fx + r / d * nz
+        diags[13, i] = 0.5 * r * fx - r / d * nz
+        diags[14, i], diags[15, i] = tau1, tau2
     return -1, 0
 
 
@@ -399,7 +398,8 @@ def replay_torques(
     Returns
     -------
     torques_nm : (n, 2) [right, left], clipped to the motor limit.
-    diagnostics : (n, len(DIAGNOSTIC_COLUMNS)) in `sim.control.DIAGNOSTIC_COLUMNS` order.
+    diagnostics : (n, len(DIAGNOSTIC_COLUMNS)) in `sim.control.DIAGNOSTIC_COLUMNS` order,
+        Fortran-ordered (each signal contiguous, as a DataFrame's block wants it).
     """
     n = t_s.shape[0]
     have_forces = mount_force_n is not None
@@ -407,16 +407,13 @@ def replay_torques(
     if use_torques and have_forces and bool(arrays.flags[Flag.FORCE_FEEDBACK]):
         if mount_torque_nm is None:
             raise ValueError("com_from_mount_torques needs the mount torques (n, 6, 3)")
-        mtorques = np.ascontiguousarray(mount_torque_nm, dtype=np.float64)
+        mtorques = np.asarray(mount_torque_nm, dtype=np.float64)
     else:
         mtorques = np.zeros((0, 6, 3))
-    forces = (
-        np.ascontiguousarray(mount_force_n, dtype=np.float64)
-        if have_forces
-        else np.zeros((0, 6, 3))
-    )
+    # any layout (the replay's are transposed views): numba compiles one loop per layout
+    forces = np.asarray(mount_force_n, dtype=np.float64) if have_forces else np.zeros((0, 6, 3))
     torques = np.empty((n, 2))
-    diags = np.empty((n, N_DIAGNOSTICS))
+    diags = np.empty((N_DIAGNOSTICS, n))  # one row per signal: handed on as its (n, k) view
     index, code = _kernel(
         np.ascontiguousarray(t_s, dtype=np.float64),
         np.ascontiguousarray(pose_xy_yaw, dtype=np.float64),
@@ -434,7 +431,7 @@ def replay_torques(
     )
     if code != _OK:
         raise ValueError(f"controller step {index} (t = {t_s[index]!r} s): {_ERRORS[code]}")
-    return torques, diags
+    return torques, diags.T
 
 
 def yaw_from_quat_xyzw_many(q_xyzw: np.ndarray) -> np.ndarray:
