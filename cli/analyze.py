@@ -137,31 +137,45 @@ def _ekf_summary(metrics: dict[str, Any]) -> str:
     return text
 
 
+# Tables queued for writing but not yet written are held in memory: beyond this much the main
+# thread waits for the writer before its next estimator (an hour's EKF tables alone are 0.4 GB,
+# and the caster's transients come on top; docs/PERFORMANCE.md "Memory").
+MAX_PENDING_WRITE_BYTES = 192 * 2**20
+
+
 class _BackgroundWriter:
     """Output files written on one background thread while the main thread goes on.
 
-    Writing is mostly pyarrow, zstd-free compression, formatting and fsync, which release the
-    GIL, so on two cores the writing of an hour's tables (~5 s) overlaps the later estimators
-    and the rerun export instead of adding to them (docs/PERFORMANCE.md). One thread: the
-    files are written in the order they were submitted. `drain` waits and re-raises the
-    first failure.
+    Writing is mostly pyarrow encoding and compression, float formatting and fsync, which
+    release the GIL, so on two cores the writing of an hour's tables (~5 s) overlaps the later
+    estimators and the rerun export instead of adding to them (docs/PERFORMANCE.md). One
+    thread: files are written in the order they were submitted. `throttle` bounds the memory
+    held by the queue; `drain` waits for all and re-raises the first failure.
     """
 
     def __init__(self) -> None:
         from concurrent.futures import ThreadPoolExecutor
 
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="amr-tool-writer")
-        self._futures: list[Any] = []
+        self._queued: list[tuple[Any, int]] = []  # (future, bytes it holds)
 
-    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> None:
-        self._futures.append(self._pool.submit(fn, *args, **kwargs))
+    def submit(self, fn: Any, /, *args: Any, nbytes: int = 0, **kwargs: Any) -> None:
+        self._queued.append((self._pool.submit(fn, *args, **kwargs), nbytes))
+
+    def throttle(self, max_pending_bytes: int = MAX_PENDING_WRITE_BYTES) -> None:
+        """Wait, oldest first, until the unwritten tables hold at most `max_pending_bytes`."""
+        for future, _ in self._queued:
+            pending = sum(n for f, n in self._queued if not f.done())
+            if pending <= max_pending_bytes:
+                return
+            future.exception()  # waits; a failure is re-raised by drain
 
     def drain(self) -> None:
         try:
-            for future in self._futures:
+            for future, _ in self._queued:
                 future.result()
         finally:
-            self._futures.clear()
+            self._queued.clear()
 
     def close(self) -> None:
         """Wait for what is queued (also after a failure elsewhere: no half-written state)."""
@@ -171,7 +185,8 @@ class _BackgroundWriter:
 def _submit_tables(writer: _BackgroundWriter, directory: Any, result: Any) -> None:
     for table_name, df in result.tables.items():
         stem = f"{result.name}_{table_name}"
-        writer.submit(directory.write_table, stem, df, csv=stem not in SAMPLE_TABLES)
+        nbytes = int(df.memory_usage(index=False, deep=False).sum())
+        writer.submit(directory.write_table, stem, df, csv=stem not in SAMPLE_TABLES, nbytes=nbytes)
 
 
 def _submit_trajectories(
@@ -186,7 +201,15 @@ def _submit_trajectories(
         "dead_reckoning.tum": ekf_result.tables["dead_reckoning"],
     }
     for name, df in frames.items():
-        writer.submit(directory.write_tum, name, df["t_ns"], df["x_m"], df["y_m"], df["yaw_rad"])
+        writer.submit(
+            directory.write_tum,
+            name,
+            df["t_ns"],
+            df["x_m"],
+            df["y_m"],
+            df["yaw_rad"],
+            nbytes=32 * len(df),
+        )
     if inputs.true_odom is not None:
         from amr_tool.estimators.metrics import Planar
 
@@ -429,6 +452,7 @@ def analyze(
                         fallback = None if inputs.robot is not None else thesis_robot()
                         builder = RecordingBuilder(inputs, robot=fallback)
                     builder.add(result)
+                writer.throttle()
                 return dataclasses.replace(result, tables={})
 
             results, timing, motion = _run_estimators(
