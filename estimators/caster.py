@@ -374,6 +374,40 @@ def _cut(code: np.ndarray, sign: np.ndarray, icr: np.ndarray, tol: float, rel: f
     return starts[:n_seg]
 
 
+@numba.njit(cache=True, nogil=True)
+def _pairwise_sum(x: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise summation of x[lo:lo + n] (what np.sum and np.mean do), step by step."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += x[i]
+        return res
+    if n <= 128:
+        r = x[lo : lo + 8].copy()
+        i = 8
+        while i < n - n % 8:
+            for j in range(8):
+                r[j] += x[lo + i + j]
+            i += 8
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        while i < n:
+            res += x[lo + i]
+            i += 1
+        return res
+    half = n // 2
+    half -= half % 8
+    return _pairwise_sum(x, lo, half) + _pairwise_sum(x, lo + half, n - half)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _segment_means(x: np.ndarray, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
+    """x[a:b].mean() for every segment [a, b), the same bits (tests/estimators/test_caster.py)."""
+    out = np.empty(starts.size)
+    for k in range(starts.size):
+        out[k] = _pairwise_sum(x, starts[k], stops[k] - starts[k]) / (stops[k] - starts[k])
+    return out
+
+
 def segment_motion(
     v_mps: np.ndarray, omega_radps: np.ndarray, params: SegmentParams | None = None
 ) -> Segments:
@@ -390,8 +424,8 @@ def segment_motion(
     starts = _cut(code, sign, icr, p.icr_tolerance_m, p.icr_relative_tolerance, p.min_samples)
     stops = np.append(starts[1:], v.size).astype(np.int64)
     kinds = tuple(_KIND_CODES[int(code[s])] for s in starts)
-    v_mean = np.array([v[a:b].mean() for a, b in zip(starts, stops, strict=True)])
-    w_mean = np.array([w[a:b].mean() for a, b in zip(starts, stops, strict=True)])
+    v_mean = _segment_means(np.ascontiguousarray(v), starts, stops)
+    w_mean = _segment_means(np.ascontiguousarray(w), starts, stops)
     return Segments(start=starts, stop=stops, kind=kinds, v_mps=v_mean, omega_radps=w_mean)
 
 

@@ -344,3 +344,16 @@ def test_wrap_rad_of_long_arrays_is_numpys_mod_formula() -> None:
     np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))
     finite = np.isfinite(got)
     assert np.all((got[finite] >= -np.pi) & (got[finite] < np.pi))
+
+
+def test_segment_means_are_numpys_means() -> None:
+    """Segment means come from a compiled pass of numpy's pairwise summation: the same bits as
+    x[a:b].mean() for short and long segments (the 8-wide blocks, the 128 split, the rest)."""
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=200_000) * 10.0 ** rng.uniform(-6, 6, 200_000)
+    cuts = np.unique(np.concatenate([[0, 10, 11, 12], rng.integers(13, 140_000, 3000)]))
+    cuts = np.concatenate([cuts, [140_000, x.size]])
+    starts, stops = cuts[:-1], cuts[1:]
+    expected = np.array([x[a:b].mean() for a, b in zip(starts, stops, strict=True)])
+    assert (stops - starts).max() >= 60_000 and (stops - starts).min() == 1
+    np.testing.assert_array_equal(caster._segment_means(x, starts, stops), expected)
