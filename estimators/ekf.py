@@ -809,10 +809,11 @@ def run_lean(
     O(block) for the covariances instead of N n^2 (0.55 GB per hour at n = 8), for one more
     filter pass of CPU.
 
-    threads : 2 overlaps independent work on a second thread (the compiled kernels release
-        the GIL): the forward pass's tables and NEES of block k while block k + 1 is filtered,
-        and the re-run of block k - 1 while block k is smoothed. Each block's arithmetic is
-        the same either way, so the results do not depend on it; 1 runs everything here.
+    threads : 2 moves work off the recursion's path onto a second thread (the compiled
+        kernels release the GIL): the tables and NEES of block k while the filter runs over
+        block k + 1, and, going back, the re-run of block k - 1 and the smoother's tables of
+        block k + 1 while block k is smoothed. Each block's arithmetic is the same either
+        way, so the results do not depend on it; 1 runs everything on the calling thread.
     """
     from amr_tool.estimators import ekf_compiled
 
@@ -827,12 +828,13 @@ def run_lean(
     starts = np.arange(0, N, block)
     nb = len(starts)
     ck_x, ck_P = np.empty((nb, n)), np.empty((nb, n, n))
-    # Two block buffers (the block being filtered, the one being summarised or smoothed), and
-    # the filter's running x, P for each.
-    xbs = [np.empty((block + 1, n)) for _ in range(2)]
-    Pbs = [np.empty((block + 1, n, n)) for _ in range(2)]
-    runs_x = [np.empty(n) for _ in range(2)]
-    runs_P = [np.empty((n, n)) for _ in range(2)]
+    # Three block buffers, block bi in buffer bi % 3: going back, block bi is smoothed while
+    # bi - 1 is re-run and bi + 1 summarised. Each with the filter's running x, P.
+    slots = 3
+    xbs = [np.empty((block + 1, n)) for _ in range(slots)]
+    Pbs = [np.empty((block + 1, n, n)) for _ in range(slots)]
+    runs_x = [np.empty(n) for _ in range(slots)]
+    runs_P = [np.empty((n, n)) for _ in range(slots)]
     dts, nis, acc = np.zeros(N), np.zeros(N), np.ones(N, dtype=bool)
     fblock, sblock = np.empty((2 * n + 3, N)), np.empty((2 * n + 3, N))
     with_truth = truth_xyyvw is not None and len(components) > 0
@@ -875,35 +877,43 @@ def run_lean(
         else:
             ekf_compiled.smoother_inplace(xb[:m], Pb[:m], dts[k0:k1], params, ir, it)
         next_x[:], next_P[:] = xb[0], Pb[0]
-        summarise(bi, slot, sblock, nees_s)
 
     with ThreadPoolExecutor(max_workers=1) if threads > 1 else _Inline() as pool:
-        # Forward: filter block bi (here) while block bi - 1 is summarised (pool).
+        # Forward: filter block bi (here) while earlier blocks are summarised (pool).
+        busy: list[Future[None] | None] = [None] * slots  # the pool's last use of a buffer
+
+        def free(slot: int) -> None:
+            done = busy[slot]
+            if done is not None:
+                done.result()
+                busy[slot] = None
+
         x, P = runs_x[0], runs_P[0]
         x[:], P[:] = setup.x0, setup.P0
-        pending: list[Future[None] | None] = [None, None]
         for bi in range(nb):
-            slot = bi % 2
-            done = pending[slot]
-            if done is not None:  # this buffer's previous block is summarised
-                done.result()
+            slot = bi % slots
+            free(slot)
             ck_x[bi], ck_P[bi] = x, P
             runs_x[slot][:], runs_P[slot][:] = x, P
             segment(bi, slot)
             x, P = runs_x[slot], runs_P[slot]
-            pending[slot] = pool.submit(summarise, bi, slot, fblock, nees_f)
-        for done in pending:
-            if done is not None:
-                done.result()
+            busy[slot] = pool.submit(summarise, bi, slot, fblock, nees_f)
+        for slot in range(slots):
+            free(slot)
         final_x, _ = in_metres(x[None, :].copy(), P[None, :, :].copy(), setup)
-        # Backward: smooth block bi (here) while block bi - 1 is re-run (pool).
+        # Backward: smooth block bi (here) while the pool re-runs bi - 1 and summarises bi + 1.
+        # The last block's filter posteriors are still in its buffer: no re-run.
         next_x, next_P = np.empty(n), np.empty((n, n))
-        ahead = pool.submit(rerun, nb - 1, (nb - 1) % 2) if nb else None
         for bi in range(nb - 1, -1, -1):
-            assert ahead is not None
-            ahead.result()
-            ahead = pool.submit(rerun, bi - 1, (bi - 1) % 2) if bi > 0 else None
-            smooth(bi, bi % 2, next_x, next_P)
+            slot = bi % slots
+            free(slot)  # re-run done
+            if bi > 0:
+                free((bi - 1) % slots)  # the summary of bi + 2 done
+                busy[(bi - 1) % slots] = pool.submit(rerun, bi - 1, (bi - 1) % slots)
+            smooth(bi, slot, next_x, next_P)
+            busy[slot] = pool.submit(summarise, bi, slot, sblock, nees_s)
+        for slot in range(slots):
+            free(slot)
     return LeanRuns(
         filter_block=fblock,
         smoother_block=sblock,
