@@ -7,9 +7,11 @@ The motion is a closed-loop scenario (`long_scenario`: a figure eight of 1.5 m c
 0.8 m/s, one lap a lobe, for the whole log, then a stop); its twist, sampled on the 5 ms
 knots of `datasets/synthetic.py`, is integrated exactly there, and the sensor topics come from
 that module (encoders, IMU, six mount wrenches, ground truth, CoM). The reference is the
-scenario's own (`reference_table` on the 1 ms grid, as the simulator builds it), so the truth
-follows it to within a fraction of a millimetre. This script adds what a simulated log has
-on top, so the reader decodes the same message layouts and every estimator finds its topics:
+scenario's own (`reference_table` on the 1 ms grid, as the simulator builds it; taken with
+`estimators.replay.reference_rows`, its bit-identical blocked twin), so the truth follows it
+to within a few micrometres. An hour took 17 s of CPU (20 minutes: 6.9 s, 4.2 s before the
+closed loop was added). This script adds what a simulated log has on top, so the reader
+decodes the same message layouts and every estimator finds its topics:
 
 - the closed loop: the thesis controller (`ControllerConfig()`, force feedback, fuzzy k5),
   the PYTHON `sim.control.controller_step`, run over the log's own inputs at every control
@@ -19,7 +21,8 @@ on top, so the reader decodes the same message layouts and every estimator finds
   mounts' x force carries the push of the previous command, tau / r - (m_w + I_s / r^2)
   a_wheel (the wheel's free body, with the true acceleration), so force feedback's
   dissipative estimate sees what it would on a robot without drag (noise), not the whole
-  torque (with the synthetic zero traction the loop ran away to the grip limit);
+  previous torque: with the synthetic zero traction the torques built up to the grip clamp
+  (first minute: rms 5.2 N m, peak 9.5 N m; with the push 0.66 and 3.8 N m);
 
 - /ground_truth/caster_joint_states: the four swivel angles from the exact no-slip caster
   kinematics (psi_dot = (v_P . n(psi)) / e - omega, RK4 at the ground-truth rate on the
