@@ -1171,7 +1171,7 @@ class _ChunkHeads:
 class _Inflated:
     """One group of chunks decompressed, checked and scanned by a worker: records joined."""
 
-    data: bytes
+    data: np.ndarray  # uint8
     pieces: dict[int, tuple[int, int] | str]  # chunk number -> (offset, length) in data, or damage
     scan: tuple[np.ndarray, ...]  # `_scan_chunks` of data over its pieces
 
@@ -1201,7 +1201,7 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
 
     groups, group_of = _chunk_groups(ev_op, heads)
     ok_list, group_list = heads.ok.tolist(), group_of.tolist()
-    chunk_pos = ev_start[is_chunk].tolist()
+    chunk_jobs = _chunk_jobs(heads, ev_start[is_chunk].tolist())
     # One pool per read (no shared state); a log of one batch is decompressed inline.
     pool = (
         ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="amr-mcap-read")
@@ -1212,7 +1212,7 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
 
     def submit(g: int) -> None:
         if g < len(groups) and g not in futures:
-            jobs = [(j, *_chunk_job(heads, j), chunk_pos[j]) for j in groups[g]]
+            jobs = [chunk_jobs[j] for j in groups[g]]
             if pool is None:
                 futures[g] = Future()
                 futures[g].set_result(_inflate_group(mm, jobs))
@@ -1260,7 +1260,7 @@ def _walk_file(mm: mmap.mmap, state: _FileState, on_batch: _OnBatch) -> None:
                     source: _Inflated | bytes = current[1]
                     offset, n = piece
                 else:
-                    out = _inflate(mm, *_chunk_job(heads, j), pos, None)
+                    out = _inflate(mm, *chunk_jobs[j][1:], None)
                     if isinstance(out, str):
                         state.bad_chunks += 1
                         state.damage(out)
@@ -1378,40 +1378,104 @@ def _chunk_groups(ev_op: np.ndarray, heads: _ChunkHeads) -> tuple[list[list[int]
     return groups, group_of
 
 
-def _chunk_job(heads: _ChunkHeads, j: int) -> tuple[int, int, int, int, int, int, int]:
-    """(data start, data length, compression, uncompressed size, crc, name start, name length)."""
-    return (
-        int(heads.data_start[j]),
-        int(heads.data_length[j]),
-        int(heads.compression[j]),
-        int(heads.uncompressed_size[j]),
-        int(heads.crc[j]),
-        int(heads.name_start[j]),
-        int(heads.name_length[j]),
+# (number, data start, data length, compression, uncompressed size, crc, name start,
+# name length, record position) of one chunk
+_Job = tuple[int, int, int, int, int, int, int, int, int]
+
+
+def _chunk_jobs(heads: _ChunkHeads, chunk_pos: list[int]) -> list[_Job]:
+    """Per chunk: (number, data start, data length, compression, uncompressed size, crc,
+    name start, name length, record position), as Python ints."""
+    return list(
+        zip(
+            range(len(chunk_pos)),
+            heads.data_start.tolist(),
+            heads.data_length.tolist(),
+            heads.compression.tolist(),
+            heads.uncompressed_size.tolist(),
+            heads.crc.tolist(),
+            heads.name_start.tolist(),
+            heads.name_length.tolist(),
+            chunk_pos,
+            strict=True,
+        )
     )
 
 
-def _inflate_group(mm: mmap.mmap, jobs: Sequence[tuple[int, ...]]) -> _Inflated:
-    """Decompress and check a group of chunks (runs on a worker thread; zstd, lz4 and crc32
-    release the GIL). Damaged chunks get their warning text instead of a piece."""
+def _inflate_group(mm: mmap.mmap, jobs: Sequence[_Job]) -> _Inflated:
+    """Decompress, check and scan a group of chunks (runs on a worker thread: zstd, crc32 and
+    the scan release the GIL). Damaged chunks get their warning text instead of a piece.
+
+    A zstd frame that declares the chunk's size is decompressed straight into its slice of
+    the group's buffer; anything else (and any failure, for its exact warning) goes through
+    `_inflate`, as a chunk read on its own would.
+    """
     dctx = zstandard.ZstdDecompressor()  # one per task: a decompressor is not thread-safe
-    pieces: dict[int, tuple[int, int] | str] = {}
-    parts: list[bytes] = []
+    packed = memoryview(mm)
+    direct: dict[int, bool] = {}
+    inflated: dict[int, bytes | str] = {}
     total = 0
     for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
-        out = _inflate(mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx)
+        if compression == _COMPRESSION_ZSTD and (
+            zstandard.frame_content_size(packed[start : start + n]) == usize
+        ):
+            direct[j] = True
+            total += usize
+        else:
+            out = _inflate(
+                mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx
+            )
+            inflated[j] = out
+            total += 0 if isinstance(out, str) else len(out)
+    data = np.empty(total, dtype=np.uint8)
+    target = data.data  # a memoryview of the buffer
+    pieces: dict[int, tuple[int, int] | str] = {}
+    at = 0
+    for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
+        if direct.get(j):
+            piece = target[at : at + usize]
+            try:
+                filled = _unzstd_into(packed[start : start + n], piece, dctx)
+            except zstandard.ZstdError:
+                filled = -1
+            if filled == usize and (crc == 0 or zlib.crc32(piece) == crc):
+                pieces[j] = (at, usize)
+                at += usize
+                continue
+            out = _inflate(
+                mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx
+            )
+        else:
+            out = inflated[j]
         if isinstance(out, str):
             pieces[j] = out
         else:
-            pieces[j] = (total, len(out))
-            parts.append(out)
-            total += len(out)
+            target[at : at + len(out)] = out
+            pieces[j] = (at, len(out))
+            at += len(out)
+    target.release()
+    packed.release()
     if jobs:
         _drop_pages(mm, jobs[0][1], jobs[-1][1] + jobs[-1][2])
-    data = parts[0] if len(parts) == 1 else b"".join(parts)
+    data = data[:at]
     bounds = np.array([p for p in pieces.values() if not isinstance(p, str)], dtype=np.int64)
-    scan = _kernels().scan_chunks(np.frombuffer(data, dtype=np.uint8), bounds.reshape(-1, 2))
+    scan = _kernels().scan_chunks(data, bounds.reshape(-1, 2))
     return _Inflated(data=data, pieces=pieces, scan=scan)
+
+
+def _unzstd_into(packed: memoryview, out: memoryview, dctx: zstandard.ZstdDecompressor) -> int:
+    """Decompress one zstd frame into `out` (its declared size); returns the bytes written,
+    or -1 if the frame holds more."""
+    reader = dctx.stream_reader(packed, read_size=len(packed) + 1)
+    filled = 0
+    while filled < len(out):
+        got = reader.readinto(out[filled:])
+        if not got:
+            break
+        filled += got
+    if filled == len(out) and reader.read(1):
+        return -1
+    return filled
 
 
 def _inflate(
@@ -1659,54 +1723,60 @@ def _scan_chunks(buf: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, ...]:
     Returns the messages' payload offsets, payload lengths, channel ids and log times (int64;
     records shorter than a message header are left out), the schema and channel records'
     starts, opcodes and lengths, and per chunk the inner offset where its scan stopped.
+    One pass: the outputs are sized for the most records the bytes can hold (a message
+    record takes at least 31 bytes, any record 9); pages never written are never touched.
     """
-    n_msg = 0
-    n_ctrl = 0
     k = bounds.shape[0]
+    total = 0
+    for j in range(k):
+        total += bounds[j, 1]
+    off = np.empty(total // 31 + 1, np.int64)
+    ln = np.empty(total // 31 + 1, np.int64)
+    cid = np.empty(total // 31 + 1, np.int64)
+    t = np.empty(total // 31 + 1, np.int64)
+    c_start = np.empty(total // 9 + 1, np.int64)
+    c_op = np.empty(total // 9 + 1, np.uint8)
+    c_len = np.empty(total // 9 + 1, np.int64)
     stops = np.empty(k, np.int64)
-    for pass_ in range(2):
-        if pass_ == 1:
-            off = np.empty(n_msg, np.int64)
-            ln = np.empty(n_msg, np.int64)
-            cid = np.empty(n_msg, np.int64)
-            t = np.empty(n_msg, np.int64)
-            c_start = np.empty(n_ctrl, np.int64)
-            c_op = np.empty(n_ctrl, np.uint8)
-            c_len = np.empty(n_ctrl, np.int64)
-        m = 0
-        c = 0
-        for j in range(k):
-            a = bounds[j, 0]
-            end = a + bounds[j, 1]
-            p = a
-            while p + 9 <= end:
-                length = np.uint64(0)
+    m = 0
+    c = 0
+    for j in range(k):
+        a = bounds[j, 0]
+        end = a + bounds[j, 1]
+        p = a
+        while p + 9 <= end:
+            length = np.uint64(0)
+            for b in range(8):
+                length |= np.uint64(buf[p + 1 + b]) << np.uint64(8 * b)
+            if length > np.uint64(end - p - 9):
+                break
+            op = buf[p]
+            if op == 0x05 and length >= np.uint64(22):  # MESSAGE
+                off[m] = p + 31
+                ln[m] = np.int64(length) - 22
+                cid[m] = int(buf[p + 9]) | (int(buf[p + 10]) << 8)
+                tv = np.uint64(0)
                 for b in range(8):
-                    length |= np.uint64(buf[p + 1 + b]) << np.uint64(8 * b)
-                if length > np.uint64(end - p - 9):
-                    break
-                op = buf[p]
-                if op == 0x05 and length >= np.uint64(22):  # MESSAGE
-                    if pass_ == 1:
-                        off[m] = p + 31
-                        ln[m] = np.int64(length) - 22
-                        cid[m] = int(buf[p + 9]) | (int(buf[p + 10]) << 8)
-                        tv = np.uint64(0)
-                        for b in range(8):
-                            tv |= np.uint64(buf[p + 15 + b]) << np.uint64(8 * b)
-                        t[m] = np.int64(tv)
-                    m += 1
-                elif op == 0x03 or op == 0x04:  # SCHEMA, CHANNEL
-                    if pass_ == 1:
-                        c_start[c] = p
-                        c_op[c] = op
-                        c_len[c] = np.int64(length)
-                    c += 1
-                p += 9 + int(length)
-            stops[j] = p - a
-        n_msg = m
-        n_ctrl = c
-    return off, ln, cid, t, c_start, c_op, c_len, stops
+                    tv |= np.uint64(buf[p + 15 + b]) << np.uint64(8 * b)
+                t[m] = np.int64(tv)
+                m += 1
+            elif op == 0x03 or op == 0x04:  # SCHEMA, CHANNEL
+                c_start[c] = p
+                c_op[c] = op
+                c_len[c] = np.int64(length)
+                c += 1
+            p += 9 + int(length)
+        stops[j] = p - a
+    return (
+        off[:m],
+        ln[:m],
+        cid[:m],
+        t[:m],
+        c_start[:c].copy(),
+        c_op[:c].copy(),
+        c_len[:c].copy(),
+        stops,
+    )
 
 
 def _gather_batch(
@@ -1722,15 +1792,18 @@ def _gather_batch(
         at += n
     lens = np.array([p[2] for p in pending], dtype=np.int64)
     total = int(lens.sum())
-    if contiguous:  # one worker group: its joined bytes, no copy
-        data0 = src0.data if isinstance(src0, _Inflated) else src0
-        buf = np.frombuffer(data0, dtype=np.uint8)[off0 : off0 + total]
+    if contiguous:  # one worker group: its buffer, no copy
+        data0 = src0.data if isinstance(src0, _Inflated) else np.frombuffer(src0, np.uint8)
+        buf = data0[off0 : off0 + total]
     else:
-        joined = b"".join(
-            memoryview(src.data if isinstance(src, _Inflated) else src)[o : o + n]
-            for src, o, n, _ in pending
+        buf = np.concatenate(
+            [
+                (src.data if isinstance(src, _Inflated) else np.frombuffer(src, np.uint8))[
+                    o : o + n
+                ]
+                for src, o, n, _ in pending
+            ]
         )
-        buf = np.frombuffer(joined, dtype=np.uint8)
     if (
         contiguous
         and isinstance(src0, _Inflated)
