@@ -9,9 +9,9 @@ knots of `datasets/synthetic.py`, is integrated exactly there, and the sensor to
 that module (encoders, IMU, six mount wrenches, ground truth, CoM). The reference is the
 scenario's own (`reference_table` on the 1 ms grid, as the simulator builds it; taken with
 `estimators.replay.reference_rows`, its bit-identical blocked twin), so the truth follows it
-to within a few micrometres. An hour took 17 s of CPU (20 minutes: 6.9 s, 4.2 s before the
-closed loop was added). This script adds what a simulated log has on top, so the reader
-decodes the same message layouts and every estimator finds its topics:
+to 0.1 mm over an hour (2 urad in yaw). An hour took 17 s of CPU (20 minutes: 6.9 s; 4.2 s
+before the closed loop was added). This script adds what a simulated log has on top, so the
+reader decodes the same message layouts and every estimator finds its topics:
 
 - the closed loop: the thesis controller (`ControllerConfig()`, force feedback, fuzzy k5),
   the PYTHON `sim.control.controller_step`, run over the log's own inputs at every control
