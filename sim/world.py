@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 
 import numba
 import numpy as np
+from numba.extending import intrinsic
 
 from amr_tool.datasets.robot import (
     CASTERS,
@@ -158,30 +159,6 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def _quat_xyzw_to_matrices(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) in xyzw order."""
-    m = np.empty((q.shape[0], 3, 3))
-    _rotations_kernel(q, m)
-    return m
-
-
-@numba.njit(nogil=True, cache=True)
-def _rotations_kernel(q: np.ndarray, m: np.ndarray) -> None:  # pragma: no cover - compiled
-    """`quat_xyzw_to_matrix` of each row of q into m (n, 3, 3); the same operations in the
-    same order as the numpy expressions, so the same bits."""
-    for k in range(q.shape[0]):
-        x, y, z, w = q[k, 0], q[k, 1], q[k, 2], q[k, 3]
-        m[k, 0, 0] = 1 - 2 * (y * y + z * z)
-        m[k, 0, 1] = 2 * (x * y - z * w)
-        m[k, 0, 2] = 2 * (x * z + y * w)
-        m[k, 1, 0] = 2 * (x * y + z * w)
-        m[k, 1, 1] = 1 - 2 * (x * x + z * z)
-        m[k, 1, 2] = 2 * (y * z - x * w)
-        m[k, 2, 0] = 2 * (x * z - y * w)
-        m[k, 2, 1] = 2 * (y * z + x * w)
-        m[k, 2, 2] = 1 - 2 * (x * x + y * y)
-
-
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (..., 3) arrays: np.cross's formula term for term (so the
     same bits) without its axis handling (about 50 us a call)."""
@@ -224,42 +201,137 @@ def _point_rows(steps: Iterable[tuple[tuple[Any, ...], ...]], n_points: int) -> 
     ).reshape(n_points, _POINT_COLUMNS)
 
 
-# The kernels below do in one compiled pass what numpy did in about 20 small calls each, with
-# the same operations in the same order (elementwise IEEE arithmetic, no fast-math, sums in
-# point order as np.add.at), so the results are the same bits. Contractions (matrix products,
-# einsum) stay in numpy: BLAS sums with fused multiply-adds in its own order.
+# The kernels below do in one compiled pass what numpy did in many small calls (in the loop
+# each costs about 4 us: pybullet's step leaves the caches cold), with the same operations in
+# the same order, so the results are the same bits: elementwise IEEE arithmetic without
+# fast-math, sums in point order as np.add.at, and the 3-term contractions in the order this
+# numpy and its OpenBLAS evaluate them (measured exactly against rational arithmetic;
+# tests/sim/test_world_kernels.py checks each against numpy): `R @ v` and stacked `R_k @ v`
+# as fma(r2, v2, fma(r0, v0, r1 v1)); `R.T @ v`, `M @ R` and `M @ R.T` as a fused
+# multiply-add chain over j = 0, 1, 2; einsum "nji,nj" as (p0 + p1) + p2, "nij,nj" and
+# "kij,mj" as (p0 + p2) + p1.
+
+
+@intrinsic
+def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:  # pragma: no cover - compiled
+    """a * b + c rounded once (LLVM's llvm.fma), as OpenBLAS's kernels compute it."""
+    sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.fma(*args)
+
+    return sig, codegen
 
 
 @numba.njit(nogil=True, cache=True)
-def _origin_motion_kernel(  # pragma: no cover - compiled
-    raw: np.ndarray, offset_world: np.ndarray, position: np.ndarray, v_world: np.ndarray
+def _rotation(
+    x: float, y: float, z: float, w: float
+) -> tuple[float, float, float, float, float, float, float, float, float]:  # pragma: no cover
+    """`quat_xyzw_to_matrix` as nine scalars, row-major."""
+    return (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - z * w),
+        2 * (x * z + y * w),
+        2 * (x * y + z * w),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - x * w),
+        2 * (x * z - y * w),
+        2 * (y * z + x * w),
+        1 - 2 * (x * x + y * y),
+    )
+
+
+@numba.njit(nogil=True, cache=True)
+def _base_state_kernel(  # pragma: no cover - compiled
+    raw: np.ndarray, offset_m: np.ndarray, out: np.ndarray
 ) -> None:
-    """o' from the base's CoM state raw = [com, quat_xyzw, v_com, w] (13,) and the inertial
-    offset in map axes: position = com - offset, velocity = v_com - w x offset."""
+    """o''s state from the base's CoM state raw = [com, quat_xyzw, v_com, w] (13,) (map) and
+    the inertial offset (3,) (base axes). out (21,): map_from_base (9, row-major), position,
+    linear velocity in map, linear and angular velocity in base_link axes."""
+    r = _rotation(raw[3], raw[4], raw[5], raw[6])
+    for i in range(9):
+        out[i] = r[i]
+    o = np.empty(3)  # offset in map: R @ offset
+    for i in range(3):
+        o[i] = _fma(
+            r[3 * i + 2], offset_m[2], _fma(r[3 * i], offset_m[0], r[3 * i + 1] * offset_m[1])
+        )
     wx, wy, wz = raw[10], raw[11], raw[12]
-    ox, oy, oz = offset_world[0], offset_world[1], offset_world[2]
-    position[0] = raw[0] - ox
-    position[1] = raw[1] - oy
-    position[2] = raw[2] - oz
-    v_world[0] = raw[7] - (wy * oz - wz * oy)
-    v_world[1] = raw[8] - (wz * ox - wx * oz)
-    v_world[2] = raw[9] - (wx * oy - wy * ox)
+    out[9] = raw[0] - o[0]
+    out[10] = raw[1] - o[1]
+    out[11] = raw[2] - o[2]
+    vx = raw[7] - (wy * o[2] - wz * o[1])
+    vy = raw[8] - (wz * o[0] - wx * o[2])
+    vz = raw[9] - (wx * o[1] - wy * o[0])
+    out[12], out[13], out[14] = vx, vy, vz
+    for i in range(3):  # R.T @ v, R.T @ w
+        out[15 + i] = _fma(r[6 + i], vz, _fma(r[3 + i], vy, r[i] * vx))
+        out[18 + i] = _fma(r[6 + i], wz, _fma(r[3 + i], wy, r[i] * wx))
+
+
+@numba.njit(nogil=True, cache=True)
+def _assembly_motion_kernel(  # pragma: no cover - compiled
+    links: np.ndarray,
+    index: np.ndarray,
+    inertia: np.ndarray,
+    mass: np.ndarray,
+    base: np.ndarray,
+    mount_pos_m: np.ndarray,
+    com: np.ndarray,
+    momentum: np.ndarray,
+    spin: np.ndarray,
+    mount: np.ndarray,
+) -> None:
+    """The assembly links `index` (L,) of the link states `links` (n, 13) (`_link_states`):
+    CoM (L, 3), momentum m v (L, 3), angular momentum R I R^T w about the CoM (L, 3); and the
+    mount points (6, 3) in map from the base state `base` (21,) (`_base_state_kernel`)."""
+    for k in range(index.shape[0]):
+        row = index[k]
+        r = _rotation(links[row, 3], links[row, 4], links[row, 5], links[row, 6])
+        wx, wy, wz = links[row, 10], links[row, 11], links[row, 12]
+        t = np.empty(3)
+        for i in range(3):  # I * (R^T w), einsum "nji,nj"
+            t[i] = inertia[k, i] * ((r[i] * wx + r[3 + i] * wy) + r[6 + i] * wz)
+        for i in range(3):  # einsum "nij,nj"
+            spin[k, i] = (r[3 * i] * t[0] + r[3 * i + 2] * t[2]) + r[3 * i + 1] * t[1]
+            com[k, i] = links[row, i]
+            momentum[k, i] = mass[k] * links[row, 7 + i]
+    for m in range(6):  # position + mount_pos @ R.T
+        for i in range(3):
+            mount[m, i] = base[9 + i] + _fma(
+                mount_pos_m[m, 2],
+                base[3 * i + 2],
+                _fma(mount_pos_m[m, 1], base[3 * i + 1], mount_pos_m[m, 0] * base[3 * i]),
+            )
 
 
 @numba.njit(nogil=True, cache=True)
 def _window_sums_kernel(  # pragma: no cover - compiled
     data: np.ndarray,
     counts: np.ndarray,
-    mounts: np.ndarray,
+    poses: np.ndarray,
+    offset_m: np.ndarray,
+    mount_pos_m: np.ndarray,
     row_of_link: np.ndarray,
     force: np.ndarray,
     moment: np.ndarray,
 ) -> None:
     """Add each wheel's contact force (6, 3) and its moment about the step's mount point
-    (6, 3) over the window's points `data` (n, 16), `counts[s]` of them from step s, whose
-    mount points are `mounts[s]` (6, 3); map axes."""
+    (6, 3) over the window's points `data` (n, 16), `counts[s]` of them from step s, taken
+    with the base's CoM pose `poses[s]` = [com, quat_xyzw] (7,); map axes."""
     i = 0
+    mounts = np.empty((counts.shape[0], 6, 3))
     for step in range(counts.shape[0]):
+        r = _rotation(poses[step, 3], poses[step, 4], poses[step, 5], poses[step, 6])
+        for a in range(3):  # o' = com - R @ offset; mounts = o' + einsum("kij,mj", R, mount_pos)
+            origin = poses[step, a] - _fma(
+                r[3 * a + 2], offset_m[2], _fma(r[3 * a], offset_m[0], r[3 * a + 1] * offset_m[1])
+            )
+            for m in range(6):
+                mounts[step, m, a] = origin + (
+                    (r[3 * a] * mount_pos_m[m, 0] + r[3 * a + 2] * mount_pos_m[m, 2])
+                    + r[3 * a + 1] * mount_pos_m[m, 1]
+                )
         for _ in range(counts[step]):
             row = row_of_link[int(data[i, 0]) + 1]
             if row >= 0:
@@ -279,17 +351,21 @@ def _window_sums_kernel(  # pragma: no cover - compiled
             i += 1
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _contact_sums_kernel(  # pragma: no cover - compiled
     data: np.ndarray,
     row_of_link: np.ndarray,
-    force: np.ndarray,
-    normal_sum: np.ndarray,
-    point_sum: np.ndarray,
+    base: np.ndarray,
+    force_base: np.ndarray,
+    point_base: np.ndarray,
     n_points: np.ndarray,
 ) -> None:
-    """Per wheel: contact force (6, 3), normal force (6,), normal-force-weighted point (6, 3)
-    and point count (6,) of one step's points `data` (n, 16); map axes."""
+    """Per wheel, from one step's points `data` (n, 16): contact force (6, 3) and the
+    normal-force-weighted point (6, 3, NaN without contact) in base_link, point count (6,);
+    the base state `base` (21,) as `_base_state_kernel` writes it."""
+    force = np.zeros((6, 3))
+    normal_sum = np.zeros(6)
+    point_sum = np.zeros((6, 3))
     for i in range(data.shape[0]):
         row = row_of_link[int(data[i, 0]) + 1]
         if row >= 0:
@@ -299,6 +375,15 @@ def _contact_sums_kernel(  # pragma: no cover - compiled
                 point_sum[row, a] += fn * data[i, 1 + a]
             normal_sum[row] += fn
             n_points[row] += 1
+    for m in range(6):  # (point - position) @ R, force @ R
+        d = np.empty(3)
+        for a in range(3):
+            d[a] = point_sum[m, a] / normal_sum[m] - base[9 + a]
+        for a in range(3):
+            point_base[m, a] = _fma(d[2], base[6 + a], _fma(d[1], base[3 + a], d[0] * base[a]))
+            force_base[m, a] = _fma(
+                force[m, 2], base[6 + a], _fma(force[m, 1], base[3 + a], force[m, 0] * base[a])
+            )
 
 
 @numba.njit(nogil=True, cache=True)
@@ -318,12 +403,17 @@ def _assembly_wrench_kernel(  # pragma: no cover - compiled
     gravity: np.ndarray,
     force: np.ndarray,
     torque: np.ndarray,
+    base: np.ndarray,
+    force_base: np.ndarray,
+    torque_base: np.ndarray,
 ) -> None:
     """Add to each mount's contact force and torque (6, 3) its assembly links' weight less the
     rate of change of their momentum, and the moments about the mount point (link CoM arm:
     the mean of its start and end values if `mean_arm`, else the start's); map axes. Links
     (L,): CoMs com0/com1 (L, 3), momenta (L, 3), angular momenta about the CoM (L, 3), at
-    the start (0) and the end (1) of `duration_s`; mount points mount0/mount1 (6, 3)."""
+    the start (0) and the end (1) of `duration_s`; mount points mount0/mount1 (6, 3). The
+    sums rotated into base_link axes (`base` as `_base_state_kernel` writes it) go to
+    force_base and torque_base (6, 3)."""
     for k in range(row.shape[0]):
         r = row[k]
         if mean_arm:
@@ -347,6 +437,14 @@ def _assembly_wrench_kernel(  # pragma: no cover - compiled
         torque[r, 0] += (ry * wz - rz * wy) - mx
         torque[r, 1] += (rz * wx - rx * wz) - my
         torque[r, 2] += (rx * wy - ry * wx) - mz
+    for m in range(6):  # @ R
+        for a in range(3):
+            force_base[m, a] = _fma(
+                force[m, 2], base[6 + a], _fma(force[m, 1], base[3 + a], force[m, 0] * base[a])
+            )
+            torque_base[m, a] = _fma(
+                torque[m, 2], base[6 + a], _fma(torque[m, 1], base[3 + a], torque[m, 0] * base[a])
+            )
 
 
 _GRAVITY_MAP_MPS2 = np.array([0.0, 0.0, -GRAVITY_MPS2])
@@ -727,29 +825,30 @@ class World:
         c = self._client
         com, quat = c.getBasePositionAndOrientation(self._body)
         v_com, w = c.getBaseVelocity(self._body)
-        # one array [com, quat_xyzw, v_com, w] (13,), its parts read-only views
+        # one array [com, quat_xyzw, v_com, w] (13,) and one for what is computed from it
+        # (`_base_state_kernel`), their parts read-only views
         raw = np.array((*com, *quat, *v_com, *w))
         raw.setflags(write=False)
-        quat_xyzw, w_world = raw[3:7], raw[10:13]
-        rot = np.empty((3, 3))  # quat_xyzw_to_matrix's values, compiled
-        _rotations_kernel(raw[None, 3:7], rot[None])
-        rot.setflags(write=False)
-        offset_world = rot @ self._base_inertial_offset_m
-        position, v_world = np.empty(3), np.empty(3)
-        _origin_motion_kernel(raw, offset_world, position, v_world)
-        arrays = (position, rot.T @ v_world, rot.T @ w_world, v_world)
-        for a in arrays:
-            a.setflags(write=False)
+        out = np.empty(21)
+        _base_state_kernel(raw, self._base_inertial_offset_m, out)
+        out.setflags(write=False)
         state = _ReadBaseState(
-            position_m=position,
-            quat_xyzw=quat_xyzw,
-            linear_velocity_mps=arrays[1],
-            angular_velocity_radps=arrays[2],
-            linear_velocity_world_mps=v_world,
-            angular_velocity_world_radps=w_world,
+            position_m=out[9:12],
+            quat_xyzw=raw[3:7],
+            linear_velocity_mps=out[15:18],
+            angular_velocity_radps=out[18:21],
+            linear_velocity_world_mps=out[12:15],
+            angular_velocity_world_radps=raw[10:13],
         )
-        state.__dict__["_rot"] = rot  # what map_from_base would compute from quat_xyzw
+        # what map_from_base would compute from quat_xyzw; the whole array for the kernels
+        state.__dict__["_rot"] = out[0:9].reshape(3, 3)
+        state.__dict__["_packed"] = out
         return state
+
+    def _packed_base_state(self) -> np.ndarray:
+        """The base state now as `_base_state_kernel` writes it, (21,)."""
+        packed: np.ndarray = self.base_state().__dict__["_packed"]
+        return packed
 
     def joints(self) -> JointReadout:
         states = self._client.getJointStates(self._body, self._mount_joints)
@@ -764,19 +863,26 @@ class World:
 
     def _assembly_motion(self) -> _AssemblyMotion:
         """Positions and momenta of the wheel-assembly links and the mount points, now."""
-        links = self._link_states()[self._assembly_index]
-        com, v = links[:, 0:3], links[:, 7:10]
-        w = np.ascontiguousarray(links[:, 10:13])  # einsum's operands laid out as before
-        rot = _quat_xyzw_to_matrices(links[:, 3:7])
-        # H = R I R^T w about each link's CoM (inertia diagonal in the link's inertial frame)
-        local_w = np.einsum("nji,nj->ni", rot, w)
-        h = np.einsum("nij,nj->ni", rot, self._assembly_inertia * local_w)
-        return _AssemblyMotion(
-            com_m=com,
-            momentum_nsec=self._assembly_mass[:, None] * v,
-            spin_nms=h,
-            mount_m=self._mount_points_world(),
+        n = self._assembly_index.shape[0]
+        com, momentum, spin, mount = (
+            np.empty((n, 3)),
+            np.empty((n, 3)),
+            np.empty((n, 3)),
+            np.empty((6, 3)),
         )
+        _assembly_motion_kernel(
+            self._link_states(),
+            self._assembly_index,
+            self._assembly_inertia,
+            self._assembly_mass,
+            self._packed_base_state(),
+            self._mount_pos_m,
+            com,
+            momentum,
+            spin,
+            mount,
+        )
+        return _AssemblyMotion(com_m=com, momentum_nsec=momentum, spin_nms=spin, mount_m=mount)
 
     def _link_states(self) -> np.ndarray:
         """Every link's [CoM (3), quat_xyzw (4), linear (3) and angular (3) velocity] in map,
@@ -790,11 +896,6 @@ class World:
                 count=13 * len(states),
             ).reshape(len(states), 13)
         return self._links_cache
-
-    def _mount_points_world(self) -> np.ndarray:
-        """Mount points (6, 3) in map, now."""
-        base = self.base_state()
-        return base.position_m + self._mount_pos_m @ base.map_from_base.T
 
     def start_mount_window(self) -> None:
         """Average the next `mount_wrenches` over the physics steps from now on (a force
@@ -820,10 +921,16 @@ class World:
                 dtype=np.float64,
                 count=7 * n_steps,
             ).reshape(n_steps, 7)
-            rot = _quat_xyzw_to_matrices(poses[:, 3:7])
-            origin = poses[:, 0:3] - rot @ self._base_inertial_offset_m  # o' of each step
-            mounts = origin[:, None, :] + np.einsum("kij,mj->kmi", rot, self._mount_pos_m)
-            _window_sums_kernel(data, counts, mounts, self._row_of_link, force, moment)
+            _window_sums_kernel(
+                data,
+                counts,
+                poses,
+                self._base_inertial_offset_m,
+                self._mount_pos_m,
+                self._row_of_link,
+                force,
+                moment,
+            )
             if window.points[-1] is self._last_points:  # the step `contacts` would read
                 self._last_point_data = data[n_points - int(counts[-1]) :]
         return force / n_steps, moment / n_steps
@@ -875,9 +982,11 @@ class World:
             _GRAVITY_MAP_MPS2,
             force,
             torque,
+            self._packed_base_state(),
+            force_base := np.empty((6, 3)),
+            torque_base := np.empty((6, 3)),
         )
-        rot = self.base_state().map_from_base
-        return MountWrenches(force_n=force @ rot, torque_nm=torque @ rot)
+        return MountWrenches(force_n=force_base, torque_nm=torque_base)
 
     def _contact_force_and_moment(self) -> tuple[np.ndarray, np.ndarray]:
         """Floor-on-wheel force (6, 3) and its moment about the world origin (6, 3), in map
@@ -902,17 +1011,12 @@ class World:
             if points is None:
                 points = self._client.getContactPoints(self._body, self._plane)
             data = _point_rows((points,), len(points))
-        force_world = np.zeros((6, 3))
-        normal_sum = np.zeros(6)
-        point_sum = np.zeros((6, 3))
+        force, point = np.empty((6, 3)), np.empty((6, 3))
         n_points = np.zeros(6, dtype=np.int64)
-        _contact_sums_kernel(data, self._row_of_link, force_world, normal_sum, point_sum, n_points)
-        base = self.base_state()
-        rot = base.map_from_base
-        with np.errstate(invalid="ignore", divide="ignore"):
-            point_world = point_sum / normal_sum[:, None]
-        point_base = (point_world - base.position_m) @ rot
-        return Contacts(force_n=force_world @ rot, point_m=point_base, n_points=n_points)
+        _contact_sums_kernel(
+            data, self._row_of_link, self._packed_base_state(), force, point, n_points
+        )
+        return Contacts(force_n=force, point_m=point, n_points=n_points)
 
     def com_in_base_m(self) -> np.ndarray:
         """True centre of mass of the whole robot (every link) in base_link, shape (3,)."""
