@@ -518,30 +518,29 @@ def predict_thesis(
     psi_start = np.empty((n_seg, n_c))
     s0_turn = np.empty((turn_len.size, n_c))
     i_str = i_turn = 0
-    for i in range(n_seg):
-        psi_start[i] = psi
-        c = code[i]
-        if c == 1:
-            half = 0.5 * psi
-            j = str_last[i_str]
-            psi = 2.0 * np.arctan2(np.sin(half) * e_minus[j], np.cos(half) * e_plus[j])
-            i_str += 1
-        elif c == 2:
-            s0 = _unfolded_sin(psi)
-            span = usin_f[i_turn] - s0
-            hold = (np.abs(span) < 1e-12) | ~(towards_coef[i_turn] * span > 0)
-            # (s0 + x - s0) / span is monotone in x: reached somewhere in the segment iff at
-            # its largest (span > 0) or smallest (span < 0) shift.
-            extreme = np.where(span > 0, shift_max[i_turn], shift_min[i_turn])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                reached = ((s0 + extreme) - s0) / span >= 1.0
-            done = hold | reached
-            if done.all():
-                psi = psi_f[i_turn]
-            else:
-                psi = np.where(done, psi_f[i_turn], _unfolded_asin(s0 + shift_last[i_turn]))
-            s0_turn[i_turn] = s0
-            i_turn += 1
+    with np.errstate(divide="ignore", invalid="ignore"):  # held casters' 0 / 0, replaced
+        for i in range(n_seg):
+            psi_start[i] = psi
+            c = code[i]
+            if c == 1:
+                half = 0.5 * psi
+                j = str_last[i_str]
+                psi = 2.0 * np.arctan2(np.sin(half) * e_minus[j], np.cos(half) * e_plus[j])
+                i_str += 1
+            elif c == 2:
+                s0 = _unfolded_sin(psi)
+                span = usin_f[i_turn] - s0
+                hold = (np.abs(span) < 1e-12) | ~(towards_coef[i_turn] * span > 0)
+                # (s0 + x - s0) / span is monotone in x: reached somewhere in the segment iff
+                # at its largest (span > 0) or smallest (span < 0) shift.
+                extreme = np.where(span > 0, shift_max[i_turn], shift_min[i_turn])
+                done = hold | (((s0 + extreme) - s0) / span >= 1.0)
+                if done.all():
+                    psi = psi_f[i_turn]
+                else:
+                    psi = np.where(done, psi_f[i_turn], _unfolded_asin(s0 + shift_last[i_turn]))
+                s0_turn[i_turn] = s0
+                i_turn += 1
 
     # Every sample from its segment's start angle.
     stop_rows = _segment_rows(start[code == 0], length[code == 0])
