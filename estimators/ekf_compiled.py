@@ -59,33 +59,33 @@ def _fpft_q(
     F is the identity except rows X, Y (columns YAW, V, W and the travel scale) and row YAW
     (column W): about 150 multiplications instead of 2 n^3 (the products with F's zeros and
     ones are exact, so only the order of the remaining additions differs from the dense one).
+    F P is built in out (its rows other than X, Y, YAW are P's), then its columns X, Y, YAW
+    are replaced in place. out must not be P.
     """
     n = P.shape[0]
     ik = -1
     for c in range(6, n):
         if F[X, c] != 0.0 or F[Y, c] != 0.0:
             ik = c
-    FP = np.empty((n, n))
     for i in range(n):
-        for j in range(n):
-            FP[i, j] = P[i, j]
+        if i != X and i != Y and i != YAW:
+            for j in range(n):
+                out[i, j] = P[i, j]
     for j in range(n):
         for r in (X, Y):
-            a = FP[r, j] + F[r, YAW] * P[YAW, j] + F[r, V] * P[V, j] + F[r, W] * P[W, j]
+            a = P[r, j] + F[r, YAW] * P[YAW, j] + F[r, V] * P[V, j] + F[r, W] * P[W, j]
             if ik >= 0:
                 a += F[r, ik] * P[ik, j]
-            FP[r, j] = a
-        FP[YAW, j] = P[YAW, j] + F[YAW, W] * P[W, j]
+            out[r, j] = a
+        out[YAW, j] = P[YAW, j] + F[YAW, W] * P[W, j]
     for i in range(n):
-        for j in range(n):
-            out[i, j] = FP[i, j]
-    for i in range(n):
+        fy, fv, fw = out[i, YAW], out[i, V], out[i, W]
         for r in (X, Y):
-            a = FP[i, r] + F[r, YAW] * FP[i, YAW] + F[r, V] * FP[i, V] + F[r, W] * FP[i, W]
+            a = out[i, r] + F[r, YAW] * fy + F[r, V] * fv + F[r, W] * fw
             if ik >= 0:
-                a += F[r, ik] * FP[i, ik]
+                a += F[r, ik] * out[i, ik]
             out[i, r] = a
-        out[i, YAW] = FP[i, YAW] + F[YAW, W] * FP[i, W]
+        out[i, YAW] = fy + F[YAW, W] * fw
     out[V, V] += params[2] * dt
     out[W, W] += params[3] * dt
     out[B, B] += params[4] * dt
