@@ -755,24 +755,32 @@ def nees_in_metres(
     setup: FilterSetup,
 ) -> np.ndarray:
     """`nees` of `in_metres(x, P, setup)`, reading the raw x and P without converting them."""
+    out = np.empty(x.shape[0])
+    _nees_in_metres_into(x, P, truth_xyyvw, components, setup, out)
+    return out
+
+
+_TRUTH_COLUMN = {State.X_M: 0, State.Y_M: 1, State.YAW_RAD: 2, State.V_MPS: 3, State.OMEGA_RADPS: 4}
+
+
+def _nees_in_metres_into(
+    x: np.ndarray,
+    P: np.ndarray,
+    truth_xyyvw: np.ndarray,
+    components: tuple[State, ...],
+    setup: FilterSetup,
+    out: np.ndarray,
+) -> None:
     from amr_tool.estimators import ekf_compiled
 
-    ik = setup.travel_scale_idx
-    cols = {State.X_M: 0, State.Y_M: 1, State.YAW_RAD: 2, State.V_MPS: 3, State.OMEGA_RADPS: 4}
-    err = np.empty((x.shape[0], len(components)))
-    for j, c in enumerate(components):
-        est = x[:, c] * x[:, ik] if (c == State.V_MPS and ik >= 0) else x[:, c]
-        err[:, j] = est - truth_xyyvw[:, cols[c]]
-        if c == State.YAW_RAD:
-            err[:, j] = wrap_angle(err[:, j])
-    return np.asarray(
-        ekf_compiled.nees_metres_loop(
-            err,
-            np.ascontiguousarray(x, dtype=np.float64),
-            np.ascontiguousarray(P, dtype=np.float64),
-            np.asarray([int(c) for c in components], dtype=np.int64),
-            ik,
-        )
+    ekf_compiled.nees_metres_into(
+        np.ascontiguousarray(x, dtype=np.float64),
+        np.ascontiguousarray(P, dtype=np.float64),
+        np.ascontiguousarray(truth_xyyvw, dtype=np.float64),
+        np.asarray([int(c) for c in components], dtype=np.int64),
+        np.asarray([_TRUTH_COLUMN[c] for c in components], dtype=np.int64),
+        setup.travel_scale_idx,
+        out,
     )
 
 
@@ -859,7 +867,9 @@ def run_lean(
         xb, Pb = xbs[slot], Pbs[slot]
         ekf_compiled.metres_summary_into(xb[:m], Pb[:m], ik, out[:, k0:k1])
         if nees_out is not None and truth_xyyvw is not None:
-            nees_out[k0:k1] = nees_in_metres(xb[:m], Pb[:m], truth_xyyvw[k0:k1], components, setup)
+            _nees_in_metres_into(
+                xb[:m], Pb[:m], truth_xyyvw[k0:k1], components, setup, nees_out[k0:k1]
+            )
 
     def rerun(bi: int, slot: int) -> None:
         runs_x[slot][:], runs_P[slot][:] = ck_x[bi], ck_P[bi]

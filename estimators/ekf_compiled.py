@@ -542,27 +542,72 @@ def nees_metres_loop(
     g = np.empty(m, dtype=np.int64)
     y = np.empty(m)
     for k in range(N):
-        bad = False
-        for i in range(m):
-            if not np.isfinite(err[k, i]):
-                bad = True
-        if bad:
-            out[k] = np.nan
-            continue
-        kv = x[k, ik] if ik >= 0 else 1.0
-        vv = x[k, V]
+        out[k] = _nees_metres_row(err[k], x, P, k, idx, ik, sub, M, inv, g, y)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def nees_metres_into(
+    x: np.ndarray,
+    P: np.ndarray,
+    truth: np.ndarray,
+    idx: np.ndarray,
+    truth_col: np.ndarray,
+    ik: int,
+    out: np.ndarray,
+) -> None:
+    """`nees_metres_loop` with the error taken here: est - truth[:, truth_col] per component
+    (the speed as k v when ik >= 0, the yaw error wrapped to [-pi, pi) as `metrics.
+    wrap_angle` does: the same operations), written into out (N,)."""
+    N, m = x.shape[0], idx.shape[0]
+    e = np.empty(m)
+    sub = np.empty((m, m))
+    M = np.empty((m, m))
+    inv = np.empty((m, m))
+    g = np.empty(m, dtype=np.int64)
+    y = np.empty(m)
+    for k in range(N):
+        for j in range(m):
+            c = idx[j]
+            est = x[k, c] * x[k, ik] if (c == V and ik >= 0) else x[k, c]
+            d = est - truth[k, truth_col[j]]
+            if c == YAW:
+                d = (d + np.pi) % (2.0 * np.pi) - np.pi
+            e[j] = d
+        out[k] = _nees_metres_row(e, x, P, k, idx, ik, sub, M, inv, g, y)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nees_metres_row(
+    e: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    k: int,
+    idx: np.ndarray,
+    ik: int,
+    sub: np.ndarray,
+    M: np.ndarray,
+    inv: np.ndarray,
+    g: np.ndarray,
+    y: np.ndarray,
+) -> float:
+    m = e.shape[0]
+    for i in range(m):
+        if not np.isfinite(e[i]):
+            return np.nan
+    kv = x[k, ik] if ik >= 0 else 1.0
+    vv = x[k, V]
+    for i in range(m):
+        for j in range(m):
+            sub[i, j] = _p_metres(P, k, idx[i], idx[j], kv, vv, ik)
+    q = _chol_quad(sub, e, M, y)
+    if q < 0.0:  # not positive definite in floating point: the general inverse
+        _inv(sub, M, inv, g)
+        q = 0.0
         for i in range(m):
             for j in range(m):
-                sub[i, j] = _p_metres(P, k, idx[i], idx[j], kv, vv, ik)
-        q = _chol_quad(sub, err[k], M, y)
-        if q < 0.0:  # not positive definite in floating point: the general inverse
-            _inv(sub, M, inv, g)
-            q = 0.0
-            for i in range(m):
-                for j in range(m):
-                    q += err[k, i] * inv[i, j] * err[k, j]
-        out[k] = q
-    return out
+                q += e[i] * inv[i, j] * e[j]
+    return q
 
 
 @njit(cache=True, nogil=True)
