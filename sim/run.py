@@ -28,7 +28,7 @@ from amr_tool.sim.replay_inputs import (  # re-exported: sim.run API
     yaw_from_quat_xyzw,
 )
 from amr_tool.sim.scenarios import Scenario
-from amr_tool.sim.world import World, WorldConfig, cross3
+from amr_tool.sim.world import World, WorldConfig
 
 # Logs start at a fixed epoch (2023-11-14T22:13:20Z), so stamps look like a real ROS bag's.
 EPOCH_NS = 1_700_000_000 * 1_000_000_000
@@ -237,10 +237,7 @@ def run_world(
         )
         next_block_s = block_s
         world.settle(SETTLE_S)
-        base = world.base_state()
-        prev_imu_v = base.linear_velocity_world_mps + cross3(
-            base.angular_velocity_world_radps, base.map_from_base @ imu_pos
-        )
+        prev_imu_v = world.point_velocity_world_mps(imu_pos)
         out["imu_v"].append(prev_imu_v)
         k = 0
         next_progress = 0.0
@@ -323,9 +320,7 @@ def run_world(
                     out["enc_pos"].append(joints.drive_position_rad)
                     out["enc_eff"].append(torque.copy())
                 if due["imu"] and k > 0:
-                    v_imu = base.linear_velocity_world_mps + cross3(
-                        base.angular_velocity_world_radps, base.map_from_base @ imu_pos
-                    )
+                    v_imu = world.point_velocity_world_mps(imu_pos)
                     out["imu_t"].append(t)
                     out["imu_v"].append(v_imu)
                     out["imu_rot"].append(base.map_from_base.T)

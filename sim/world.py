@@ -270,6 +270,23 @@ def _base_state_kernel(  # pragma: no cover - compiled
 
 
 @numba.njit(nogil=True, cache=True)
+def _point_velocity_kernel(  # pragma: no cover - compiled
+    base: np.ndarray, point_m: np.ndarray, out: np.ndarray
+) -> None:
+    """Map-axes velocity (3,) of the base_link point `point_m` (3,): v + w x (R @ p), with
+    the base state `base` (21,) of `_base_state_kernel` and w = raw[10:13] in `out`'s place."""
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = _fma(
+            base[3 * i + 2], point_m[2], _fma(base[3 * i], point_m[0], base[3 * i + 1] * point_m[1])
+        )
+    wx, wy, wz = out[0], out[1], out[2]
+    out[0] = base[12] + (wy * r[2] - wz * r[1])
+    out[1] = base[13] + (wz * r[0] - wx * r[2])
+    out[2] = base[14] + (wx * r[1] - wy * r[0])
+
+
+@numba.njit(nogil=True, cache=True)
 def _assembly_motion_kernel(  # pragma: no cover - compiled
     links: np.ndarray,
     index: np.ndarray,
@@ -844,6 +861,15 @@ class World:
         state.__dict__["_rot"] = out[0:9].reshape(3, 3)
         state.__dict__["_packed"] = out
         return state
+
+    def point_velocity_world_mps(self, point_m: np.ndarray) -> np.ndarray:
+        """Velocity (3,) in map axes of a point fixed in base_link (`point_m`, (3,)), now:
+        v + w x (map_from_base @ point), as the IMU model needs it."""
+        out = np.array(self.base_state().angular_velocity_world_radps)
+        _point_velocity_kernel(
+            self._packed_base_state(), np.asarray(point_m, dtype=np.float64), out
+        )
+        return out
 
     def _packed_base_state(self) -> np.ndarray:
         """The base state now as `_base_state_kernel` writes it, (21,)."""

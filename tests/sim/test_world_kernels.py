@@ -199,3 +199,14 @@ def test_assembly_wrench_kernel_is_newton_euler_as_numpy_wrote_it():
             rot = base[0:9].reshape(3, 3)
             assert np.array_equal(fb, want_f @ rot)
             assert np.array_equal(tb, want_t @ rot)
+
+
+def test_point_velocity_kernel_is_the_numpy_expression_bit_for_bit():
+    rng = np.random.default_rng(6)
+    for _ in range(300):
+        base, point = _packed(rng), rng.normal(0, 0.3, 3)
+        om = rng.normal(size=3)
+        out = om.copy()
+        w._point_velocity_kernel(base, point, out)
+        rot = base[0:9].reshape(3, 3)
+        assert np.array_equal(out, base[12:15] + w.cross3(om, rot @ point))
