@@ -85,7 +85,10 @@ RUN_IN_S = 2.0
 STOP_S = 3.0
 
 
-@numba.njit(cache=True)
+# Not cached: numba keys its cache on the file but rebuilds a cached function's globals by
+# importing the module name that wrote it; this script runs as __main__ and is imported by a
+# test under another name, and a cache written by one breaks the other (ModuleNotFoundError).
+@numba.njit(cache=False)
 def _caster_rk4(
     v: np.ndarray, w: np.ndarray, pivots: np.ndarray, trail_m: float, h_s: float
 ) -> np.ndarray:
