@@ -704,8 +704,11 @@ def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
     origin); yaw is unwrapped before interpolating. Stamps outside truth's span give NaN.
     """
     tt = truth.stamp_ns.astype(np.int64)
-    order = np.argsort(tt, kind="stable")
-    tt = tt[order]
+    # A log's truth is in stamp order already: then the stable sort is the identity.
+    order: slice | np.ndarray = slice(None)
+    if (np.diff(tt) < 0).any():
+        order = np.argsort(tt, kind="stable")
+        tt = tt[order]
     px = truth.column("pose.pose.position.x")[order]
     py = truth.column("pose.pose.position.y")[order]
     qz = truth.column("pose.pose.orientation.z")[order]
@@ -719,7 +722,9 @@ def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
     t0 = tt[0]
     q = (t_ns.astype(np.int64) - t0).astype(np.float64)
     base = (tt - t0).astype(np.float64)
-    out = np.column_stack([np.interp(q, base, c, left=np.nan, right=np.nan) for c in cols])
+    out = np.empty((len(q), len(cols)))
+    for j, c in enumerate(cols):
+        out[:, j] = np.interp(q, base, c, left=np.nan, right=np.nan)
     x0, y0, yaw0 = (np.interp(q[:1], base, c)[0] for c in cols[:3])
     c0, s0 = np.cos(yaw0), np.sin(yaw0)
     dx, dy = out[:, 0] - x0, out[:, 1] - y0
