@@ -1149,7 +1149,7 @@ _WALKED_OPS = np.array(
     dtype=np.uint8,
 )
 _COMPRESSION_NONE, _COMPRESSION_ZSTD, _COMPRESSION_LZ4, _COMPRESSION_OTHER = 0, 1, 2, 3
-_AHEAD = 4  # chunk groups decompressed ahead of the gatherer (bounds memory: ~8 MiB each)
+_AHEAD = 2  # chunk groups decompressed ahead of the gatherer (bounds memory: ~9 MiB each)
 _WORKERS = 2
 
 
@@ -1767,11 +1767,11 @@ def _scan_chunks(buf: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, ...]:
                 c += 1
             p += 9 + int(length)
         stops[j] = p - a
-    return (
-        off[:m],
-        ln[:m],
-        cid[:m],
-        t[:m],
+    return (  # copies: the worst-case allocations are not kept alive by views
+        off[:m].copy(),
+        ln[:m].copy(),
+        cid[:m].copy(),
+        t[:m].copy(),
         c_start[:c].copy(),
         c_op[:c].copy(),
         c_len[:c].copy(),
