@@ -504,9 +504,15 @@ def predict_thesis(
     reach = dist / trail
     towards_coef = reach * np.cos(gamma) * np.sign(w_t)
     usin_f = _unfolded_sin(psi_f)
-    turn_seg = np.repeat(np.arange(turn_len.size), turn_len)
+
+    def per_sample(x: np.ndarray) -> np.ndarray:
+        """A per-turn-segment array (n_turns, ...) repeated onto the turns' samples."""
+        return np.repeat(x, turn_len, axis=0)
+
     phi = yaw[turn_rows] - yaw[np.repeat(start[is_turn], turn_len)]
-    shift = reach[turn_seg] * (np.sin(gamma[turn_seg] + phi[:, None]) - np.sin(gamma)[turn_seg])
+    shift = per_sample(reach) * (
+        np.sin(per_sample(gamma) + phi[:, None]) - per_sample(np.sin(gamma))
+    )
     turn_first = np.cumsum(turn_len) - turn_len
     if turn_len.size:
         shift_max = np.maximum.reduceat(shift, turn_first, axis=0)
@@ -517,8 +523,24 @@ def predict_thesis(
     n_seg = code.size
     psi_start = np.empty((n_seg, n_c))
     s0_turn = np.empty((turn_len.size, n_c))
-    i_str = i_turn = 0
     with np.errstate(divide="ignore", invalid="ignore"):  # held casters' 0 / 0, replaced
+
+        def turn_end(s0: np.ndarray, t: int | slice) -> tuple[np.ndarray, np.ndarray]:
+            """(done, end angle where not done) of turn(s) t starting at unfolded sine s0."""
+            span = usin_f[t] - s0
+            hold = (np.abs(span) < 1e-12) | ~(towards_coef[t] * span > 0)
+            # (s0 + x - s0) / span is monotone in x: reached somewhere in the segment iff at
+            # its largest (span > 0) or smallest (span < 0) shift.
+            extreme = np.where(span > 0, shift_max[t], shift_min[t])
+            return hold | (((s0 + extreme) - s0) / span >= 1.0), s0 + shift_last[t]
+
+        # A turn that ends on its final angle hands the next turn exactly psi_f, whose
+        # unfolded sine is known: the next turn's outcome is then computed for all at once.
+        if turn_len.size:
+            done_after, arg_after = turn_end(usin_f[:-1], slice(1, None))
+            all_done_after = np.asarray(done_after.all(axis=1))
+        on_final = False  # the angle is the previous turn's psi_f (bit for bit)
+        i_str = i_turn = 0
         for i in range(n_seg):
             psi_start[i] = psi
             c = code[i]
@@ -527,19 +549,21 @@ def predict_thesis(
                 j = str_last[i_str]
                 psi = 2.0 * np.arctan2(np.sin(half) * e_minus[j], np.cos(half) * e_plus[j])
                 i_str += 1
+                on_final = False
             elif c == 2:
-                s0 = _unfolded_sin(psi)
-                span = usin_f[i_turn] - s0
-                hold = (np.abs(span) < 1e-12) | ~(towards_coef[i_turn] * span > 0)
-                # (s0 + x - s0) / span is monotone in x: reached somewhere in the segment iff
-                # at its largest (span > 0) or smallest (span < 0) shift.
-                extreme = np.where(span > 0, shift_max[i_turn], shift_min[i_turn])
-                done = hold | (((s0 + extreme) - s0) / span >= 1.0)
-                if done.all():
+                if on_final:
+                    s0_turn[i_turn] = usin_f[i_turn - 1]
+                    on_final = bool(all_done_after[i_turn - 1])
+                    if not on_final:
+                        done, arg = done_after[i_turn - 1], arg_after[i_turn - 1]
+                else:
+                    s0_turn[i_turn] = s0 = _unfolded_sin(psi)
+                    done, arg = turn_end(s0, i_turn)
+                    on_final = bool(done.all())
+                if on_final:
                     psi = psi_f[i_turn]
                 else:
-                    psi = np.where(done, psi_f[i_turn], _unfolded_asin(s0 + shift_last[i_turn]))
-                s0_turn[i_turn] = s0
+                    psi = np.where(done, psi_f[i_turn], _unfolded_asin(arg))
                 i_turn += 1
 
     # Every sample from its segment's start angle.
@@ -550,15 +574,15 @@ def predict_thesis(
     if turn_len.size:
         span = usin_f - s0_turn
         hold = (np.abs(span) < 1e-12) | ~(towards_coef * span > 0)
-        s0 = s0_turn[turn_seg]
+        s0 = per_sample(s0_turn)
         arg = s0 + shift
         with np.errstate(divide="ignore", invalid="ignore"):
-            hits = np.cumsum((arg - s0) / span[turn_seg] >= 1.0, axis=0, dtype=np.int64)
+            hits = np.cumsum((arg - s0) / per_sample(span) >= 1.0, axis=0, dtype=np.int64)
         before = np.concatenate([np.zeros((1, n_c), np.int64), hits])[turn_first]
         # the final angle from the first sample that reaches it; eq. 3.26's inverse only
         # where it is still on its way (few samples)
-        moving = ~((hits > before[turn_seg]) | hold[turn_seg])
-        turn_out = psi_f[turn_seg]
+        moving = ~((hits > per_sample(before)) | per_sample(hold))
+        turn_out = per_sample(psi_f)
         turn_out[moving] = _unfolded_asin(arg[moving])
         out[turn_rows] = turn_out
     return np.asarray(wrap_rad(out))
