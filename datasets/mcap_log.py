@@ -10,6 +10,11 @@ and decodes the five amr-tool types vectorised: for given strings and array leng
 message has a fixed layout, so equal-length payloads are stacked and sliced with numpy.
 Other types go through `mcap_ros2`'s generic decoder and are flattened into columns by path.
 Damage is reported in `Log.warnings` and `Log.damaged`; unusable files raise `LogReadError`.
+The walk's loops are compiled (numba, `nogil`); chunks are decompressed, CRC-checked and
+scanned in groups of about one batch on two worker threads a little ahead of the main thread,
+which consumes them in file order (so warnings and results do not depend on the threads).
+When the summary's statistics give message counts, each topic is decoded straight into
+columns preallocated for them. Nothing is kept between calls: reads may run concurrently.
 """
 
 from __future__ import annotations
@@ -1412,49 +1417,50 @@ def _inflate_group(mm: mmap.mmap, jobs: Sequence[_Job]) -> _Inflated:
     """
     dctx = zstandard.ZstdDecompressor()  # one per task: a decompressor is not thread-safe
     packed = memoryview(mm)
-    direct: dict[int, bool] = {}
-    inflated: dict[int, bytes | str] = {}
-    total = 0
-    for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
-        if compression == _COMPRESSION_ZSTD and (
-            zstandard.frame_content_size(packed[start : start + n]) == usize
-        ):
-            direct[j] = True
-            total += usize
-        else:
-            out = _inflate(
-                mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx
-            )
-            inflated[j] = out
-            total += 0 if isinstance(out, str) else len(out)
-    data = np.empty(total, dtype=np.uint8)
-    target = data.data  # a memoryview of the buffer
-    pieces: dict[int, tuple[int, int] | str] = {}
-    at = 0
-    for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
-        if direct.get(j):
-            piece = target[at : at + usize]
-            try:
-                filled = _unzstd_into(packed[start : start + n], piece, dctx)
-            except zstandard.ZstdError:
-                filled = -1
-            if filled == usize and (crc == 0 or zlib.crc32(piece) == crc):
-                pieces[j] = (at, usize)
-                at += usize
-                continue
-            out = _inflate(
-                mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx
-            )
-        else:
-            out = inflated[j]
-        if isinstance(out, str):
-            pieces[j] = out
-        else:
-            target[at : at + len(out)] = out
-            pieces[j] = (at, len(out))
-            at += len(out)
-    target.release()
-    packed.release()
+    try:
+        direct: dict[int, bool] = {}
+        inflated: dict[int, bytes | str] = {}
+        total = 0
+        for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
+            if compression == _COMPRESSION_ZSTD and (
+                zstandard.frame_content_size(packed[start : start + n]) == usize
+            ):
+                direct[j] = True
+                total += usize
+            else:
+                out = _inflate(
+                    mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx
+                )
+                inflated[j] = out
+                total += 0 if isinstance(out, str) else len(out)
+        data = np.empty(total, dtype=np.uint8)
+        target = data.data  # a memoryview of the buffer
+        pieces: dict[int, tuple[int, int] | str] = {}
+        at = 0
+        for j, start, n, compression, usize, crc, name_start, name_length, pos in jobs:
+            if direct.get(j):
+                piece = target[at : at + usize]
+                try:
+                    filled = _unzstd_into(packed[start : start + n], piece, dctx)
+                except zstandard.ZstdError:
+                    filled = -1
+                if filled == usize and (crc == 0 or zlib.crc32(piece) == crc):
+                    pieces[j] = (at, usize)
+                    at += usize
+                    continue
+                out = _inflate(
+                    mm, start, n, compression, usize, crc, name_start, name_length, pos, dctx
+                )
+            else:
+                out = inflated[j]
+            if isinstance(out, str):
+                pieces[j] = out
+            else:
+                target[at : at + len(out)] = out
+                pieces[j] = (at, len(out))
+                at += len(out)
+    finally:  # the map cannot close while a view of it exists
+        packed.release()
     if jobs:
         _drop_pages(mm, jobs[0][1], jobs[-1][1] + jobs[-1][2])
     data = data[:at]
