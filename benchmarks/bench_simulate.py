@@ -54,6 +54,7 @@ def main() -> None:
         seed=0,
     )
     sim_walls, bare_walls, sim_cpus, bare_cpus = [], [], [], []
+    engine_walls, engine_cpus = [], []
     # Alternate and keep the best of each: other processes on a 2-core machine add noise.
     # CPU time (this process; pybullet steps in this thread) is that noise's complement: a
     # busy machine stretches the wall time of both runs unevenly.
@@ -69,6 +70,11 @@ def main() -> None:
         bare_steps = _bare(scen, robot, record, config is None)
         bare_walls.append(time.perf_counter() - t0)
         bare_cpus.append(time.process_time() - c0)
+        if not (scen.open_loop or config is None):
+            t0, c0 = time.perf_counter(), time.process_time()
+            _engine_only(scen, robot, record)
+            engine_walls.append(time.perf_counter() - t0)
+            engine_cpus.append(time.process_time() - c0)
     sim_steps = summary.steps + round(SETTLE_S / 1e-3)
     sim_rate, bare_rate = sim_steps / min(sim_walls), bare_steps / min(bare_walls)
     sim_cpu_rate, bare_cpu_rate = sim_steps / min(sim_cpus), bare_steps / min(bare_cpus)
@@ -88,6 +94,14 @@ def main() -> None:
         f"ratio {sim_rate / bare_rate:.2f} wall, {sim_cpu_rate / bare_cpu_rate:.2f} CPU "
         "(target >= 0.8)"
     )
+    if engine_walls:
+        engine_rate = bare_steps / min(engine_walls)
+        engine_cpu_rate = bare_steps / min(engine_cpus)
+        print(
+            f"engine only (torque command + stepSimulation, no readouts): {engine_rate:8.0f} "
+            f"steps/s wall, {engine_cpu_rate:8.0f} per CPU s; simulate / engine "
+            f"{sim_rate / engine_rate:.2f} wall, {sim_cpu_rate / engine_cpu_rate:.2f} CPU"
+        )
 
 
 def _bare(scen, robot, record, open_loop: bool) -> int:  # type: ignore[no-untyped-def]
@@ -102,6 +116,18 @@ def _bare(scen, robot, record, open_loop: bool) -> int:  # type: ignore[no-untyp
                 world.step_velocity(target / g.drive_wheel_radius_m, per)
             else:
                 world.step(record.torque_nm[i], per)
+        return world.steps + round(SETTLE_S / 1e-3)
+
+
+def _engine_only(scen, robot, record) -> int:  # type: ignore[no-untyped-def]
+    """The run's torques through `World.step_bare`: the engine and the command, nothing the
+    readouts need (`World.step` also keeps the assemblies' motion before each call's last
+    step, about 2 % of a control period)."""
+    per = round(0.01 / 1e-3)
+    with World(robot, WorldConfig(start_xy_yaw=scen.start_pose_xy_yaw)) as world:
+        world.settle(SETTLE_S)
+        for i in range(record.ctrl_t_s.shape[0] - 1):
+            world.step_bare(per, record.torque_nm[i])
         return world.steps + round(SETTLE_S / 1e-3)
 
 

@@ -812,10 +812,20 @@ class World:
         states = self._client.getJointStates(self._body, self._drive_joints)
         return np.array([s[3] for s in states])
 
-    def step_bare(self, n: int) -> None:
-        """`n` bare `stepSimulation` calls (benchmark reference; applies no torque)."""
-        for _ in range(n):
-            self._client.stepSimulation()
+    def step_bare(self, n: int, torques_nm: np.ndarray | None = None) -> None:
+        """`n` bare `stepSimulation` calls (benchmark reference), each after the drive torque
+        command [right, left] if given (torque mode lasts one step); no readouts."""
+        c = self._client
+        if torques_nm is None:
+            for _ in range(n):
+                c.stepSimulation()
+        else:
+            forces = [float(torques_nm[0]), float(torques_nm[1])]
+            for _ in range(n):
+                c.setJointMotorControlArray(
+                    self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
+                )
+                c.stepSimulation()
         self._base_cache = self._links_cache = self._last_points = self._last_point_data = None
         self._before_last_step = None
         self._window = None

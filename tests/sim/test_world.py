@@ -204,3 +204,35 @@ def test_reversing_flips_the_trailing_casters_by_half_a_turn():
     assert np.all(np.degrees(np.abs(_wrap(before))) < 1.0)
     # Trailing again, now behind the new direction of travel: psi = +-180 deg.
     assert np.all(np.degrees(np.abs(_wrap(after - np.pi))) < 2.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("speed_mps", [0.5, 1.0, 2.0])
+def test_mount_loads_sum_to_the_carried_weight_while_rolling_straight(speed_mps):
+    """Steady straight rolling: nothing accelerates vertically, so the six mounts' vertical
+    readouts (10 ms Newton-Euler means) carry the weight of everything but the wheel
+    assemblies. pybullet's joint sensors read 57.97 / 46.12 / 27.67 of 60 kg here (their
+    velocity-product error grows with the wheel spin, docs/SIMULATOR.md)."""
+    robot = thesis_robot()
+    g = robot.geometry
+    m = robot.mass
+    wheels_kg = 2 * m.drive_wheel_kg + 4 * (m.caster_fork_kg + m.caster_wheel_kg)
+    carried_n = (total_mass_kg(robot) - wheels_kg) * GRAVITY_MPS2
+    ramp_s, hold_s, period = 2.5, 0.8, 10  # raised cosine: peak 1.26 m/s^2 at 2 m/s
+    fz_sums = []
+    with World(robot) as world:
+        world.settle(0.5)
+        world.mount_wrenches()
+        world.start_mount_window()
+        n_periods = round((ramp_s + hold_s) / (period * world.time_step_s))
+        for i in range(n_periods):
+            t = i * period * world.time_step_s
+            v = speed_mps * (0.5 - 0.5 * np.cos(np.pi * min(t / ramp_s, 1.0)))
+            world.step_velocity(np.full(2, v / g.drive_wheel_radius_m), period)
+            loads = world.mount_wrenches()
+            world.start_mount_window()
+            if t >= ramp_s + 0.5 * hold_s:
+                fz_sums.append(loads.force_n[:, 2].sum())
+        travelled = world.base_state().position_m[0]
+    assert travelled > 0.5 * speed_mps * ramp_s  # it rolled (no slip-out at the ramp)
+    assert np.mean(fz_sums) == pytest.approx(carried_n, rel=0.005)
