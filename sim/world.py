@@ -18,6 +18,7 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from itertools import chain
+from operator import itemgetter
 from typing import Any, NamedTuple
 
 import numba
@@ -464,6 +465,8 @@ def _assembly_wrench_kernel(  # pragma: no cover - compiled
             )
 
 
+# getLinkStates fields: CoM position, CoM orientation (xyzw), linear and angular velocity
+_LINK_FIELDS = itemgetter(0, 1, 6, 7)
 _GRAVITY_MAP_MPS2 = np.array([0.0, 0.0, -GRAVITY_MPS2])
 _GRAVITY_MAP_MPS2.setflags(write=False)
 
@@ -927,7 +930,7 @@ class World:
         if self._links_cache is None:
             states = self._client.getLinkStates(self._body, self._all_links, computeLinkVelocity=1)
             self._links_cache = np.fromiter(
-                chain.from_iterable(chain(s[0], s[1], s[6], s[7]) for s in states),
+                chain.from_iterable(chain.from_iterable(map(_LINK_FIELDS, states))),
                 dtype=np.float64,
                 count=13 * len(states),
             ).reshape(len(states), 13)
@@ -952,8 +955,8 @@ class World:
         n_points = int(counts.sum())
         if n_points:
             data = _point_rows(window.points, n_points)  # about 100-200 points
-            poses = np.fromiter(
-                chain.from_iterable(chain(*pose) for pose in window.base_poses),
+            poses = np.fromiter(  # [com, quat_xyzw] of each step
+                chain.from_iterable(chain.from_iterable(window.base_poses)),
                 dtype=np.float64,
                 count=7 * n_steps,
             ).reshape(n_steps, 7)
