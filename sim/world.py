@@ -15,11 +15,11 @@ import ctypes
 import os
 import sys
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from itertools import chain
 from operator import itemgetter
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numba
 import numpy as np
@@ -214,14 +214,17 @@ def _point_rows(steps: Iterable[tuple[tuple[Any, ...], ...]], n_points: int) -> 
 
 
 @intrinsic
-def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:  # pragma: no cover - compiled
-    """a * b + c rounded once (LLVM's llvm.fma), as OpenBLAS's kernels compute it."""
+def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:  # pragma: no cover
     sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         return builder.fma(*args)
 
     return sig, codegen
+
+
+# a * b + c rounded once (LLVM's llvm.fma), as OpenBLAS's kernels compute it; compiled code only
+_fma = cast(Callable[[float, float, float], float], _fma_intrinsic)
 
 
 @numba.njit(nogil=True, cache=True)
