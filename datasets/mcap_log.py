@@ -1923,21 +1923,30 @@ class _Gatherer:
     ) -> None:
         state = self.state
         keep = np.ones(len(ch), dtype=bool)
+        filtered = False  # keep is all True: its checks and the selection are skipped
         if self.start_ns is not None:
             keep &= t >= self.start_ns
+            filtered = True
         if self.end_ns is not None:
             keep &= t < self.end_ns
-        unique_ch = np.unique(ch)
+            filtered = True
+        if len(ch) and ch[0] == ch[-1] and bool((ch == ch[0]).all()):
+            unique_ch = ch[:1]  # a batch of one channel's chunks: no sort needed
+        else:
+            unique_ch = np.unique(ch)
         for cid in unique_ch.tolist():
             if cid not in state.channels:
                 state.unknown_channel_messages += int(np.count_nonzero(ch == cid))
                 keep &= ch != cid
+                filtered = True
             elif not self.selected(cid, state.channels):
                 keep &= ch != cid
-        if not keep.any():
-            return
-        if not keep.all():
-            ch, off, ln, t = ch[keep], off[keep], ln[keep], t[keep]
+                filtered = True
+        if filtered:
+            if not keep.any():
+                return
+            if not keep.all():
+                ch, off, ln, t = ch[keep], off[keep], ln[keep], t[keep]
         key = ch * (1 << 32) + ln
         if len(unique_ch) == 1 and ln[0] == ln[-1] and (ln == ln[0]).all():
             splits = [np.arange(len(key))]
