@@ -866,15 +866,19 @@ def run_lean(
             xbs[slot], Pbs[slot], dts, nis, acc,
         )  # fmt: skip
 
+    # Without truth: empty arrays (block_summary_into then skips the NEES).
+    truth = np.ascontiguousarray(truth_xyyvw if with_truth else np.empty((0, 5)), dtype=float)
+    idx = np.asarray([int(c) for c in components] if with_truth else [], dtype=np.int64)
+    truth_col = np.asarray([_TRUTH_COLUMN[c] for c in components] if with_truth else [], np.int64)
+    no_nees = np.empty(0)
+
     def summarise(bi: int, slot: int, out: np.ndarray, nees_out: np.ndarray | None) -> None:
         k0, k1 = bounds(bi)
         m = k1 - k0
-        xb, Pb = xbs[slot], Pbs[slot]
-        ekf_compiled.metres_summary_into(xb[:m], Pb[:m], ik, out[:, k0:k1])
-        if nees_out is not None and truth_xyyvw is not None:
-            _nees_in_metres_into(
-                xb[:m], Pb[:m], truth_xyyvw[k0:k1], components, setup, nees_out[k0:k1]
-            )
+        ekf_compiled.block_summary_into(
+            xbs[slot][:m], Pbs[slot][:m], ik, out[:, k0:k1], truth[k0:k1], idx, truth_col,
+            (no_nees if nees_out is None else nees_out)[k0:k1],
+        )  # fmt: skip
 
     def rerun(bi: int, slot: int) -> None:
         runs_x[slot][:], runs_P[slot][:] = ck_x[bi], ck_P[bi]

@@ -529,6 +529,24 @@ def metres_summary_into(x: np.ndarray, P: np.ndarray, ik: int, out: np.ndarray) 
 
 
 @njit(cache=True, nogil=True)
+def block_summary_into(
+    x: np.ndarray,
+    P: np.ndarray,
+    ik: int,
+    out: np.ndarray,
+    truth: np.ndarray,
+    idx: np.ndarray,
+    truth_col: np.ndarray,
+    nees_out: np.ndarray,
+) -> None:
+    """`metres_summary_into` and, when idx is not empty, `nees_metres_into` of one block: one
+    call (one release of the GIL) per block."""
+    metres_summary_into(x, P, ik, out)
+    if idx.shape[0] > 0:
+        nees_metres_into(x, P, truth, idx, truth_col, ik, nees_out)
+
+
+@njit(cache=True, nogil=True)
 def nees_metres_loop(
     err: np.ndarray, x: np.ndarray, P: np.ndarray, idx: np.ndarray, ik: int
 ) -> np.ndarray:

@@ -166,3 +166,8 @@ def test_blocked_run_equals_the_whole_run(whole_run: dict[str, Any], block: int 
     for name in ("filter_block", "smoother_block", "nees_filter", "nees_smoother", "nis"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
     np.testing.assert_array_equal(one.final_x, two.final_x)
+    # Without truth: the same tables, no NEES.
+    plain = ekf.run_lean(prep.events, prep.setup, block=size)
+    assert plain.nees_filter is None and plain.nees_smoother is None
+    np.testing.assert_array_equal(plain.filter_block, two.filter_block)
+    np.testing.assert_array_equal(plain.smoother_block, two.smoother_block)
