@@ -183,17 +183,25 @@ def test_analyze_killed_midway_leaves_nothing_that_looks_complete(
     first = _run(["analyze", str(long_log), "-o", str(out)])
     assert first.returncode == 0, first.stderr
     rng = np.random.default_rng(int.from_bytes(os.urandom(4), "little"))
-    proc, lines = _popen(["analyze", str(long_log), "-o", str(out)])
-    try:
-        lines.wait_for(r"analyze: (ekf: \d+ measurements|writing)", TIMEOUT_S)
-        time.sleep(float(rng.uniform(0.0, 0.3)))
-        proc.kill()
-        proc.wait(timeout=TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
+    killed = False
+    # The kill lands at a random instant after the EKF; a run that finished first proves
+    # nothing (its metrics.json is legitimate), so try again with a shorter delay.
+    for attempt in range(6):
+        proc, lines = _popen(["analyze", str(long_log), "-o", str(out)])
+        try:
+            lines.wait_for(r"analyze: (ekf: \d+ measurements|writing)", TIMEOUT_S)
+            time.sleep(float(rng.uniform(0.0, 0.3)) / 4**attempt)
+            killed = proc.poll() is None
             proc.kill()
             proc.wait(timeout=TIMEOUT_S)
-        lines.close()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=TIMEOUT_S)
+            lines.close()
+        if killed:
+            break
+    assert killed, "every run finished before the kill"
     assert not (out / "metrics.json").exists(), sorted(p.name for p in out.iterdir())
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp") and not p.name.startswith(".")]
     again = _run(["analyze", str(long_log), "-o", str(out)])  # the dead run's lock is stale
