@@ -1083,6 +1083,7 @@ def run(
             nees_f = nees_in_metres(frun.x, frun.P, truth, comps, setup)
             nees_s = nees_in_metres(srun.x, srun.P, truth, comps, setup)
         del frun, srun
+    has_truth, truth = truth is not None, None  # (N, 5): not needed past the NEES
     kinds = ev.kind
     filt["kind"] = kinds
     filt["nis"] = nis_all
@@ -1122,7 +1123,7 @@ def run(
         "nis": nis_stats,
         "final_state": final_state,
     }
-    if truth is not None and nees_f is not None and nees_s is not None:
+    if has_truth and nees_f is not None and nees_s is not None:
         m["nees"] = {
             "components": [c.name.lower() for c in comps],
             "filter": chi_square_stat(nees_f, len(comps)).to_dict(),
