@@ -1022,11 +1022,13 @@ def run(
     motion: pd.DataFrame | None = None,
     options: EkfOptions | None = None,
     compiled: bool = True,
+    threads: int = 2,
 ) -> EstimatorResult:
     """The EKF estimator for analyze: filter, smoother, dead reckoning, NEES/NIS, ATE.
 
     Tables: `filter`, `smoother`, `dead_reckoning` (time series; smoother is what other
-    estimators get as motion). `motion` is ignored (the EKF produces it).
+    estimators get as motion). `motion` is ignored (the EKF produces it). threads: the
+    compiled path's `run_lean` threads (1 or 2; the results are the same).
     """
     from amr_tool.estimators import metrics
 
@@ -1066,7 +1068,7 @@ def run(
     nees_f: np.ndarray | None = None
     nees_s: np.ndarray | None = None
     if compiled:  # blocked: no per-event covariance history (run_lean)
-        lean = run_lean(ev, setup, truth, comps)
+        lean = run_lean(ev, setup, truth, comps, threads=threads)
         filt = _block_frame(ev.t_ns, lean.filter_block, setup)
         smooth = _block_frame(ev.t_ns, lean.smoother_block, setup)
         nis_all, accepted, x_end = lean.nis, lean.accepted, lean.final_x
