@@ -190,9 +190,10 @@ def _submit_tables(writer: _BackgroundWriter, directory: Any, result: Any) -> No
 
 
 def _submit_trajectories(
-    writer: _BackgroundWriter, directory: Any, inputs: Any, ekf_result: Any, motion: Any
+    writer: _BackgroundWriter, directory: Any, ekf_result: Any, motion: Any, truth: Any
 ) -> None:
-    """TUM files of the filter, smoother (= motion), dead reckoning and the ground truth."""
+    """TUM files of the filter, smoother (= motion), dead reckoning and the ground truth
+    (`truth`: a `metrics.Planar`, or None)."""
     from amr_tool.estimators.ekf import motion_frame
 
     frames = {
@@ -210,13 +211,20 @@ def _submit_trajectories(
             df["yaw_rad"],
             nbytes=32 * len(df),
         )
-    if inputs.true_odom is not None:
-        from amr_tool.estimators.metrics import Planar
-
-        truth = Planar.from_odometry(inputs.true_odom)
+    if truth is not None:
         writer.submit(
             directory.write_tum, "ground_truth.tum", truth.t_ns, truth.x_m, truth.y_m, truth.yaw_rad
         )
+
+
+def _only_fields(inputs: Any, keep: Any) -> Any:
+    """`inputs` with every topic field not in `keep` emptied (robot and metadata stay)."""
+    empty = {
+        f.name: (f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        for f in dataclasses.fields(inputs)
+        if f.name not in keep and f.name not in ("robot", "scenario", "controller", "run")
+    }
+    return dataclasses.replace(inputs, **empty)
 
 
 def _timed(fn: Any, /, *args: Any, **kwargs: Any) -> tuple[Any, float]:
@@ -225,25 +233,31 @@ def _timed(fn: Any, /, *args: Any, **kwargs: Any) -> tuple[Any, float]:
 
 
 def _run_estimators(
-    inputs: Any,
+    load_inputs: Any,
     only: tuple[str, ...],
     ekf_options: Any,
     compiled: bool,
+    on_start: Any = None,
     on_result: Any = None,
 ) -> tuple[dict[str, Any], dict[str, float], Any]:
     """Every selected estimator; (results by name in ESTIMATORS order, seconds each, the
     motion the others got).
 
+    `load_inputs()` gives the `AnalysisInputs`; this function holds the only reference to
+    them, so it can let go of the topics the last estimator does not read (the caster reads
+    three of fourteen: an hour's mount and contact wrenches alone are 0.26 GB).
     The EKF (motion for dissipative and caster; it runs even when --only leaves it out) runs
-    on a worker thread: its compiled loops release the GIL, so com and replay, which do not
-    take the motion, run beside it on the main thread. `on_result(result, motion)` is called
-    on the main thread as each result is ready, the EKF's too; it returns the result to keep
-    (analyze keeps them without their tables once those are queued for writing).
+    on a worker thread: its compiled loops release the GIL, so `on_start(inputs)`, com and
+    replay, which do not take the motion, run beside it on the main thread.
+    `on_result(result, motion)` is called on the main thread as each result is ready, the
+    EKF's too; it returns the result to keep (analyze keeps them without their tables once
+    those are queued for writing).
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from amr_tool.estimators import ekf
+    from amr_tool.estimators import caster, dissipative, ekf
 
+    inputs = load_inputs()
     results: dict[str, Any] = {}
     timing: dict[str, float] = {}
     motion = None
@@ -266,6 +280,8 @@ def _run_estimators(
     _progress("ekf: filter, smoother, dead reckoning (on a worker thread) ...")
     with ThreadPoolExecutor(1, thread_name_prefix="amr-tool-ekf") as pool:
         ekf_future = pool.submit(_timed, ekf.run, inputs, options=ekf_options, compiled=compiled)
+        if on_start is not None:
+            on_start(inputs)
         for name in ("com", "replay"):  # neither takes the motion
             if name in only:
                 run_one(name)
@@ -276,9 +292,13 @@ def _run_estimators(
     ekf_result = keep(ekf_result)
     if "ekf" in only:
         results["ekf"] = ekf_result
-    for name in ("dissipative", "caster"):
-        if name in only:
-            run_one(name)
+    if "com" in results:  # dissipative takes com's result and reads four topics
+        inputs = _only_fields(inputs, dissipative.READS_GIVEN_COM | caster.READS)
+    if "dissipative" in only:
+        run_one("dissipative")
+    if "caster" in only:
+        inputs = _only_fields(inputs, caster.READS)
+        run_one("caster")
     ordered = {name: results[name] for name in ESTIMATORS if name in results}
     return ordered, timing, motion
 
@@ -423,49 +443,66 @@ def analyze(
         # metrics.json is written last and marks the outputs complete: drop an earlier run's,
         # so a run killed midway leaves no complete-looking mix of old and new files.
         directory.discard("metrics.json")
-        _progress(f"reading {log} ...")
-        t0 = time.perf_counter()
-        wanted = [topic_map.actual(t) for t in canonical_topics()]
-        data = read_log(log, wanted, skip_fields=UNREAD_FIELDS)
-        read_s = time.perf_counter() - t0
-        inputs = inputs_from_log(data, robot, topic_map)
-        _progress(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
+        facts: dict[str, Any] = {}
+
+        def load_inputs() -> Any:
+            """Read the log; keep what the report needs from it (the log itself is let go)."""
+            _progress(f"reading {log} ...")
+            t0 = time.perf_counter()
+            wanted = [topic_map.actual(t) for t in canonical_topics()]
+            data = read_log(log, wanted, skip_fields=UNREAD_FIELDS)
+            facts["read_s"] = time.perf_counter() - t0
+            inputs = inputs_from_log(data, robot, topic_map)
+            n_messages = sum(len(t) for t in data.topics.values())
+            _progress(f"read {n_messages} messages in {facts['read_s']:.2f} s")
+            # The log's own warnings first: what the data lacks explains what the estimators say.
+            facts["log_warnings"] = [*data.warnings, *_gap_warnings(data)]
+            facts["damaged"], facts["log_message"] = data.damaged, "; ".join(data.warnings)
+            facts["robot_name"] = inputs.robot.name if inputs.robot is not None else None
+            facts["robot_from_log"] = inputs.robot is not None
+            if inputs.true_odom is not None:
+                from amr_tool.estimators.metrics import Planar
+
+                facts["truth"] = Planar.from_odometry(inputs.true_odom)
+            return inputs
+
         builder = None
         writer = _BackgroundWriter()
         try:
 
+            def on_start(inputs: Any) -> None:
+                """The recording's part from the log, while the EKF runs on its thread."""
+                nonlocal builder
+                if rrd_file is not None:
+                    from amr_tool.cli.rerun_export import RecordingBuilder
+                    from amr_tool.datasets.robot import thesis_robot
+
+                    # Without a robot description: the thesis robot's geometry.
+                    fallback = None if inputs.robot is not None else thesis_robot()
+                    builder = RecordingBuilder(inputs, robot=fallback)
+
             def on_result(result: Any, motion: Any) -> Any:
                 """Queue the result's files, hand it to the recording, keep it without tables."""
-                nonlocal builder
                 if result.name in selected:
                     _submit_tables(writer, directory, result)
                     if result.name == "ekf" and result.skipped is None:
-                        _submit_trajectories(writer, directory, inputs, result, motion)
-                if rrd_file is not None:
-                    if builder is None:
-                        # Made here, not before the EKF starts: the first result comes while
-                        # the EKF still runs on its thread, so the log's part overlaps it.
-                        from amr_tool.cli.rerun_export import RecordingBuilder
-                        from amr_tool.datasets.robot import thesis_robot
-
-                        # Without a robot description: the thesis robot's geometry.
-                        fallback = None if inputs.robot is not None else thesis_robot()
-                        builder = RecordingBuilder(inputs, robot=fallback)
+                        truth = facts.get("truth")
+                        _submit_trajectories(writer, directory, result, motion, truth)
+                if builder is not None:
                     builder.add(result)
                 writer.throttle()
                 return dataclasses.replace(result, tables={})
 
             results, timing, motion = _run_estimators(
-                inputs, selected, ekf_options, compiled=not reference_ekf, on_result=on_result
+                load_inputs,
+                selected,
+                ekf_options,
+                compiled=not reference_ekf,
+                on_start=on_start,
+                on_result=on_result,
             )
-            timing["read_log"] = read_s
-            # What the report needs from the log; then the log goes (an hour is ~0.5 GB) before
-            # the recording is written.
-            log_warnings = [*data.warnings, *_gap_warnings(data)]
-            damaged, log_message = data.damaged, "; ".join(data.warnings)
-            robot_name = inputs.robot.name if inputs.robot is not None else None
-            robot_from_log = inputs.robot is not None
-            data = inputs = None
+            timing["read_log"] = facts["read_s"]
+            log_warnings, damaged = facts["log_warnings"], facts["damaged"]
             if builder is not None and rrd_file is not None:
                 t0 = time.perf_counter()
                 recording, builder = builder.build(motion), None
@@ -487,11 +524,11 @@ def analyze(
             "tool_version": __version__,
             "log": {"path": str(log), "damaged": damaged},
             "configuration": {
-                "robot": robot_name,
+                "robot": facts["robot_name"],
                 "robot_from": (
                     str(robot_file)
                     if robot_file is not None
-                    else ("log metadata" if robot_from_log else None)
+                    else ("log metadata" if facts["robot_from_log"] else None)
                 ),
                 "topic_map": dict(topic_map.renames),
                 "only": list(selected),
@@ -528,6 +565,6 @@ def analyze(
     click.echo(f"wrote {out}")
     if damaged:
         raise DamagedLogError(
-            f"Log {log} is damaged ({log_message}); the results in {out} cover the "
+            f"Log {log} is damaged ({facts['log_message']}); the results in {out} cover the "
             "readable part only. Re-record or repair the log for complete results."
         )

@@ -34,6 +34,9 @@ from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 
 NAME = "caster"
+# The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
+# (tests/cli/test_analyze.py checks the list against the code).
+READS = frozenset({"robot", "joint_states", "true_casters"})
 MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 

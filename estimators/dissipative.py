@@ -44,6 +44,9 @@ from amr_tool.estimators import caster, com
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 
 NAME = "dissipative"
+# The `AnalysisInputs` fields `run` reads when it is given `com_result` (without it, it runs
+# com, which reads more): analyze lets go of the others before running it.
+READS_GIVEN_COM = frozenset({"robot", "joint_states", "mount_wrenches", "true_casters"})
 
 
 def below_mass_kg(robot: Robot, wheel: Wheel) -> float:

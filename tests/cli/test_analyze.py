@@ -147,3 +147,68 @@ def test_dissipative_given_the_com_result_equals_computing_it(log_path: Path) ->
     assert json.dumps(shared.metrics, sort_keys=True) == json.dumps(alone.metrics, sort_keys=True)
     for name, table in alone.tables.items():
         pd.testing.assert_frame_equal(shared.tables[name], table)
+
+
+def test_the_caster_reads_only_the_inputs_it_declares() -> None:
+    """analyze empties every AnalysisInputs field outside `caster.READS` before the caster
+    runs (memory): the module may touch no other field, nor hand `inputs` on whole."""
+    import ast
+
+    from amr_tool.estimators import caster
+
+    tree = ast.parse(Path(caster.__file__).read_text(encoding="utf-8"))
+    read = {
+        node.attr
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute)
+        and isinstance(node.value, ast.Name)
+        and node.value.id == "inputs"
+    }
+    handed_on = [
+        ast.unparse(node)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call)
+        and any(isinstance(a, ast.Name) and a.id == "inputs" for a in node.args)
+    ]
+    assert read <= caster.READS, read - caster.READS
+    assert not handed_on, handed_on
+
+
+def test_caster_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> None:
+    from amr_tool.cli.analyze import UNREAD_FIELDS, _only_fields
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.topics import TopicMap
+    from amr_tool.estimators import caster
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+
+    inputs = inputs_from_log(
+        read_log(log_path, list(canonical_topics()), skip_fields=UNREAD_FIELDS), None, TopicMap()
+    )
+    slim = _only_fields(inputs, caster.READS)
+    assert slim.mount_wrenches == {} and slim.imu is None and slim.true_odom is None
+    full, emptied = caster.run(inputs), caster.run(slim)
+    assert json.dumps(full.metrics, sort_keys=True) == json.dumps(emptied.metrics, sort_keys=True)
+    for name, table in full.tables.items():
+        pd.testing.assert_frame_equal(table, emptied.tables[name])
+
+
+def test_dissipative_given_com_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> None:
+    from amr_tool.cli.analyze import UNREAD_FIELDS, _only_fields
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.topics import TopicMap
+    from amr_tool.estimators import com, dissipative
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+
+    inputs = inputs_from_log(
+        read_log(log_path, list(canonical_topics()), skip_fields=UNREAD_FIELDS), None, TopicMap()
+    )
+    slim = _only_fields(inputs, dissipative.READS_GIVEN_COM)
+    assert slim.true_contacts == {} and slim.imu is None and slim.reference is None
+    com_result = com.run(inputs)
+    full = dissipative.run(inputs, com_result=com_result)
+    emptied = dissipative.run(slim, com_result=com_result)
+    assert full.skipped is None
+    # NaN-aware and exact: json writes NaN as NaN and floats by their shortest repr
+    assert json.dumps(full.metrics, sort_keys=True) == json.dumps(emptied.metrics, sort_keys=True)
+    for name, table in full.tables.items():
+        pd.testing.assert_frame_equal(table, emptied.tables[name])
