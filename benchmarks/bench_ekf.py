@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_ekf.py --log /tmp/perf/long20.mcap [--against COMMIT]
     .venv/bin/python benchmarks/bench_ekf.py --log LOG --overlap      # ekf in a thread || com
     .venv/bin/python benchmarks/bench_ekf.py --log LOG --memory       # transient peak, retained
-    .venv/bin/python benchmarks/bench_ekf.py --log LOG --threads 1    # run_lean on one thread
+    .venv/bin/python benchmarks/bench_ekf.py --log LOG --threads 1    # ekf.run on one thread
 
 Reads the log once as analyze does, then times the stage `--repeat` times (best of, wall and
 CPU: `time.process_time`, all threads). With `--against COMMIT` the same process also loads
@@ -213,13 +213,13 @@ def main() -> None:
     ap.add_argument("--against", help="a git commit whose EKF to time and compare with")
     ap.add_argument("--overlap", action="store_true")
     ap.add_argument("--memory", action="store_true")
-    ap.add_argument("--threads", type=int, help="run_lean's threads (default: its own)")
+    ap.add_argument("--threads", type=int, help="ekf.run's threads (default: its own)")
     args = ap.parse_args()
 
     from amr_tool.estimators import ekf
 
     if args.threads is not None:
-        ekf.run_lean.__kwdefaults__["threads"] = args.threads
+        ekf.run.__kwdefaults__["threads"] = args.threads
 
     t0 = time.perf_counter()
     inputs = _inputs(args.log)
