@@ -25,6 +25,7 @@ What comes from where:
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -95,11 +96,7 @@ class RecordingBuilder:
             self.trajectories["truth"] = self.truth
         if inputs.wheel_odom is not None:
             self.trajectories["wheel_odom"] = _planar_frame(inputs.wheel_odom)
-        self.log_series: dict[str, pd.DataFrame] = {}
-        if self.truth is not None and "reference" in self.trajectories:
-            self.log_series["controller/tracking_error"] = tracking_error(
-                self.trajectories["reference"], self.truth
-            )
+        self.log_series: dict[str, pd.DataFrame] = {}  # after the tracking error (at build)
         js = inputs.joint_states
         if js is not None and len(js.columns.get("effort", ())) > 0:
             self.log_series["controller/torques"] = _joint_frame(
@@ -129,8 +126,7 @@ class RecordingBuilder:
             else None
         )
         # per estimator: what it adds (filled by `add`)
-        self.ekf_trajectories: dict[str, pd.DataFrame] = {}
-        self.ekf_series: dict[str, pd.DataFrame] = {}
+        self.ekf: _EkfParts | None = None
         self.model_casters: dict[str, pd.DataFrame] = {}
         self.other_series: dict[str, dict[str, pd.DataFrame]] = {}
         self.com_parts: tuple[
@@ -147,8 +143,7 @@ class RecordingBuilder:
             return
         name = result.name
         if name == "ekf":
-            self.ekf_trajectories, self.ekf_series = {}, {}
-            _add_ekf(result, self.truth, self.ekf_trajectories, self.ekf_series)
+            self.ekf = _ekf_parts(result, self.truth)
         elif name == "caster":
             self.model_casters = {}
             if "angles" in result.tables:
@@ -174,15 +169,26 @@ class RecordingBuilder:
             self.other_series[name] = series
 
     def build(self, motion: pd.DataFrame | None = None) -> RecordingInputs:
-        """The recording inputs, in the order `recording_inputs_from_results` always used."""
+        """The recording inputs, in the order `recording_inputs_from_results` always used.
+
+        Panels derived from what was added (tracking and EKF errors, chi-square bounds) are
+        made here, once the estimators' tables are gone.
+        """
         trajectories = dict(self.trajectories)
-        if self.ekf_trajectories:
-            trajectories.update(self.ekf_trajectories)
+        if self.ekf is not None and self.ekf.aligned:
+            trajectories.update(self.ekf.aligned)
         elif motion is not None and {"x_m", "y_m", "yaw_rad"} <= set(motion.columns):
             trajectories["motion"] = _align_to(
                 motion[["t_ns", "x_m", "y_m", "yaw_rad"]], self.truth
             )
-        series = {**self.log_series, **self.ekf_series}
+        series: dict[str, pd.DataFrame] = {}
+        if self.truth is not None and "reference" in self.trajectories:
+            series["controller/tracking_error"] = tracking_error(
+                self.trajectories["reference"], self.truth
+            )
+        series.update(self.log_series)
+        if self.ekf is not None:
+            series.update(_ekf_series(self.ekf, self.truth))
         for extra in self.other_series.values():
             series.update(extra)
         series.update(self.dissipative_series)
@@ -297,13 +303,23 @@ def _align_to(est: pd.DataFrame, truth: pd.DataFrame | None) -> pd.DataFrame:
     return out
 
 
-def _add_ekf(
-    result: EstimatorResult,
-    truth: pd.DataFrame | None,
-    trajectories: dict[str, pd.DataFrame],
-    series: dict[str, pd.DataFrame],
-) -> None:
-    from amr_tool.estimators.consistency import chi2_ppf
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _EkfParts:
+    """What the recording takes from the EKF's tables, before the panels derived from it.
+
+    aligned : name -> one pose per stamp, moved onto the truth's first pose; band : the
+    filter's pose sigmas, one row per stamp; nis : sensor -> (t_ns, nis, dof); nees : (t_ns,
+    nees, dof) or None. The error panels and the chi-square bounds are made from these when
+    the recording is built (`_ekf_series`), after the tables are gone.
+    """
+
+    aligned: dict[str, pd.DataFrame]
+    band: pd.DataFrame | None
+    nis: dict[str, tuple[np.ndarray, np.ndarray, int]]
+    nees: tuple[np.ndarray, np.ndarray, int] | None
+
+
+def _ekf_parts(result: EstimatorResult, truth: pd.DataFrame | None) -> _EkfParts:
     from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor
 
     names = {"filter": "ekf", "smoother": "smoother", "dead_reckoning": "dead_reckoning"}
@@ -313,41 +329,64 @@ def _add_ekf(
         if df is not None and len(df) and {"x_m", "y_m", "yaw_rad"} <= set(df.columns):
             # only the pose columns through the row selection (the tables have ~20 more)
             pose = df[["t_ns", "x_m", "y_m", "yaw_rad"]]
-            aligned[name] = trajectories[name] = _align_to(_last_per_stamp(pose), truth)
+            aligned[name] = _align_to(_last_per_stamp(pose), truth)
     filt = result.tables.get("filter")
-    if truth is not None and aligned:
-        band = None
-        if filt is not None:
-            used = [c for c in ("x_m_std", "y_m_std", "yaw_rad_std") if c in filt.columns]
-            band = _last_per_stamp(filt[["t_ns", *used]])
-        _add_errors(aligned, band, truth, series)
-    if filt is None or "nis" not in filt.columns:
-        return
-    lo_p, hi_p = (1 - NIS_PROBABILITY) / 2, (1 + NIS_PROBABILITY) / 2
-    if "kind" in filt.columns:
-        for sensor in Sensor:
-            rows = filt[filt["kind"].to_numpy() == int(sensor)]
-            if len(rows) == 0:
-                continue
-            dof = MEASUREMENT_DOF[sensor]
-            series[f"ekf/nis_{sensor.name.lower()}"] = pd.DataFrame(
-                {
-                    "t_ns": rows["t_ns"].to_numpy(np.int64),
-                    "nis": rows["nis"].to_numpy(float),
-                    "nis_lower": np.full(len(rows), chi2_ppf(lo_p, dof)),
-                    "nis_upper": np.full(len(rows), chi2_ppf(hi_p, dof)),
-                }
+    band = None
+    if truth is not None and aligned and filt is not None:
+        used = [c for c in ("x_m_std", "y_m_std", "yaw_rad_std") if c in filt.columns]
+        band = _last_per_stamp(filt[["t_ns", *used]]).copy()  # its own columns, not a view
+    nis: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+    nees = None
+    if filt is not None and "nis" in filt.columns:
+        if "kind" in filt.columns:
+            kind = filt["kind"].to_numpy()
+            for sensor in Sensor:
+                rows = kind == int(sensor)
+                if rows.any():
+                    nis[sensor.name.lower()] = (
+                        filt["t_ns"].to_numpy(np.int64)[rows],
+                        filt["nis"].to_numpy(float)[rows],
+                        MEASUREMENT_DOF[sensor],
+                    )
+        if "nees" in filt.columns:
+            dof = len(result.metrics.get("nees", {}).get("components", ("x", "y", "yaw")))
+            nees = (
+                filt["t_ns"].to_numpy(np.int64).copy(),
+                filt["nees"].to_numpy(float).copy(),
+                dof,
             )
-    if "nees" in filt.columns:
-        dof = len(result.metrics.get("nees", {}).get("components", ("x", "y", "yaw")))
-        series["ekf/nees"] = pd.DataFrame(
+    return _EkfParts(aligned=aligned, band=band, nis=nis, nees=nees)
+
+
+def _ekf_series(parts: _EkfParts, truth: pd.DataFrame | None) -> dict[str, pd.DataFrame]:
+    """The EKF's panels: errors against the truth with the 3-sigma band, NIS per sensor and
+    NEES with their two-sided chi-square bounds."""
+    from amr_tool.estimators.consistency import chi2_ppf
+
+    series: dict[str, pd.DataFrame] = {}
+    if truth is not None and parts.aligned:
+        _add_errors(parts.aligned, parts.band, truth, series)
+    lo_p, hi_p = (1 - NIS_PROBABILITY) / 2, (1 + NIS_PROBABILITY) / 2
+    for sensor, (t_ns, nis, dof) in parts.nis.items():
+        series[f"ekf/nis_{sensor}"] = pd.DataFrame(
             {
-                "t_ns": filt["t_ns"].to_numpy(np.int64),
-                "nees": filt["nees"].to_numpy(float),
-                "nees_lower": np.full(len(filt), chi2_ppf(lo_p, dof)),
-                "nees_upper": np.full(len(filt), chi2_ppf(hi_p, dof)),
+                "t_ns": t_ns,
+                "nis": nis,
+                "nis_lower": np.full(len(t_ns), chi2_ppf(lo_p, dof)),
+                "nis_upper": np.full(len(t_ns), chi2_ppf(hi_p, dof)),
             }
         )
+    if parts.nees is not None:
+        t_ns, nees, dof = parts.nees
+        series["ekf/nees"] = pd.DataFrame(
+            {
+                "t_ns": t_ns,
+                "nees": nees,
+                "nees_lower": np.full(len(t_ns), chi2_ppf(lo_p, dof)),
+                "nees_upper": np.full(len(t_ns), chi2_ppf(hi_p, dof)),
+            }
+        )
+    return series
 
 
 def _last_per_stamp(df: pd.DataFrame) -> pd.DataFrame:
