@@ -247,8 +247,8 @@ def _run_estimators(
     them, so it can let go of the topics the last estimator does not read (the caster reads
     three of fourteen: an hour's mount and contact wrenches alone are 0.26 GB).
     The EKF (motion for dissipative and caster; it runs even when --only leaves it out) runs
-    on a worker thread: its compiled loops release the GIL, so `on_start(inputs)`, com and
-    replay, which do not take the motion, run beside it on the main thread.
+    on a worker thread: its compiled loops release the GIL, so `on_start(inputs)` and com,
+    which does not take the motion, run beside it on the main thread.
     `on_result(result, motion)` is called on the main thread as each result is ready, the
     EKF's too; it returns the result to keep (analyze keeps them without their tables once
     those are queued for writing).
@@ -282,16 +282,20 @@ def _run_estimators(
         ekf_future = pool.submit(_timed, ekf.run, inputs, options=ekf_options, compiled=compiled)
         if on_start is not None:
             on_start(inputs)
-        for name in ("com", "replay"):  # neither takes the motion
-            if name in only:
-                run_one(name)
+        if "com" in only:  # takes no motion
+            run_one("com")
         ekf_result, timing["ekf"] = ekf_future.result()
+        del ekf_future  # it holds the full result (an hour's EKF tables: 0.4 GB) otherwise
     if ekf_result.skipped is None:
         motion = ekf.motion_frame(ekf_result.tables["smoother"])
         _progress(f"ekf: {ekf_result.metrics['events']} measurements in {timing['ekf']:.2f} s")
     ekf_result = keep(ekf_result)
     if "ekf" in only:
         results["ekf"] = ekf_result
+    if "replay" in only:
+        # Takes no motion either, but not beside the EKF: the EKF already keeps both cores
+        # busy and the two together held the peak memory (docs/PERFORMANCE.md "Memory").
+        run_one("replay")
     if "com" in results:  # dissipative takes com's result and reads four topics
         inputs = _only_fields(inputs, dissipative.READS_GIVEN_COM | caster.READS)
     if "dissipative" in only:
@@ -411,6 +415,7 @@ def analyze(
     /ground_truth/com, /ground_truth/contacts/<wheel>/wrench.
     """
     from amr_tool import __version__
+    from amr_tool.cli.memory import return_freed_memory_promptly
     from amr_tool.datasets.mcap_log import read_log
     from amr_tool.datasets.outputs import OutputDirectory
     from amr_tool.datasets.robot import load_robot
@@ -420,6 +425,7 @@ def analyze(
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log, parse_topic_map
 
     started = time.perf_counter()
+    return_freed_memory_promptly()
     selected = _parse_only(only)
     robot = load_robot(robot_file) if robot_file is not None else None
     topic_map = TopicMap()
