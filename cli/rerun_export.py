@@ -220,16 +220,20 @@ class RecordingBuilder:
 
 def _planar_frame(odom: TopicData) -> pd.DataFrame:
     p = metrics.Planar.from_odometry(odom)
-    return pd.DataFrame({"t_ns": p.t_ns, "x_m": p.x_m, "y_m": p.y_m, "yaw_rad": p.yaw_rad})
+    return pd.DataFrame(
+        {"t_ns": p.t_ns, "x_m": p.x_m, "y_m": p.y_m, "yaw_rad": p.yaw_rad}, copy=False
+    )
 
 
 def _joint_frame(data: TopicData, path: str, columns: Mapping[str, str]) -> pd.DataFrame:
     """t_ns + the named joints' `path` values (missing joints are left out)."""
-    out = {"t_ns": data.stamp_ns.astype(np.int64)}
+    out = {"t_ns": data.stamp_ns.astype(np.int64, copy=False)}
     for column, joint in columns.items():
         if joint in data.names:
             out[column] = data.joint(path, joint)
-    return pd.DataFrame(out)
+    # the log's own columns, not copies: an hour's log-derived frames are ~0.1 GB, and the
+    # estimators still hold the log when this is built
+    return pd.DataFrame(out, copy=False)
 
 
 def _on_stamps(t_ns: np.ndarray, data: TopicData, path: str) -> np.ndarray:
@@ -247,11 +251,11 @@ def _on_stamps(t_ns: np.ndarray, data: TopicData, path: str) -> np.ndarray:
 def _wrench_z(wrenches: Mapping[object, TopicData]) -> pd.DataFrame:
     """t_ns (the first wheel's) + `load_column` per wheel: wrench.force.z in N."""
     present = [w for w in WHEELS if w in wrenches]
-    t_ns = wrenches[present[0]].stamp_ns.astype(np.int64)
+    t_ns = wrenches[present[0]].stamp_ns.astype(np.int64, copy=False)
     out = {"t_ns": t_ns}
     for w in present:
         out[load_column(w)] = _on_stamps(t_ns, wrenches[w], "wrench.force.z")
-    return pd.DataFrame(out)
+    return pd.DataFrame(out, copy=False)  # the log's columns where the stamps match
 
 
 def tracking_error(reference: pd.DataFrame, actual: pd.DataFrame) -> pd.DataFrame:
