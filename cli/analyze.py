@@ -247,8 +247,10 @@ def _run_estimators(
     them, so it can let go of the topics the last estimator does not read (the caster reads
     three of fourteen: an hour's mount and contact wrenches alone are 0.26 GB).
     The EKF (motion for dissipative and caster; it runs even when --only leaves it out) runs
-    on a worker thread: its compiled loops release the GIL, so `on_start(inputs)` and com,
-    which does not take the motion, run beside it on the main thread.
+    on a worker thread (its compiled loops release the GIL and use a second thread of their
+    own); `on_start(inputs)` runs beside it on the main thread. com and replay take no motion
+    but run after it: beside it they bought no time (the EKF keeps both cores busy) and
+    raised the peak memory (docs/PERFORMANCE.md "Memory").
     `on_result(result, motion)` is called on the main thread as each result is ready, the
     EKF's too; it returns the result to keep (analyze keeps them without their tables once
     those are queued for writing).
@@ -282,8 +284,6 @@ def _run_estimators(
         ekf_future = pool.submit(_timed, ekf.run, inputs, options=ekf_options, compiled=compiled)
         if on_start is not None:
             on_start(inputs)
-        if "com" in only:  # takes no motion
-            run_one("com")
         ekf_result, timing["ekf"] = ekf_future.result()
         del ekf_future  # it holds the full result (an hour's EKF tables: 0.4 GB) otherwise
     if ekf_result.skipped is None:
@@ -292,9 +292,9 @@ def _run_estimators(
     ekf_result = keep(ekf_result)
     if "ekf" in only:
         results["ekf"] = ekf_result
+    if "com" in only:
+        run_one("com")
     if "replay" in only:
-        # Takes no motion either, but not beside the EKF: the EKF already keeps both cores
-        # busy and the two together held the peak memory (docs/PERFORMANCE.md "Memory").
         run_one("replay")
     if "com" in results:  # dissipative takes com's result and reads four topics
         inputs = _only_fields(inputs, dissipative.READS_GIVEN_COM | caster.READS)
