@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from bench_common import flatten, max_rel  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parent.parent
 OWN = ("metrics", "ekf_compiled", "ekf")
@@ -90,30 +91,6 @@ def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
     return min(walls), min(cpus), out
 
 
-def _max_rel(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    same = (a == b) | (np.isnan(a) & np.isnan(b))
-    if same.all():
-        return 0.0
-    d = np.abs(a - b)[~same]
-    scale = np.maximum(np.abs(a), np.abs(b))[~same]
-    return float(np.max(d / np.where(scale > 0, scale, 1.0)))
-
-
-def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-        return out
-    if isinstance(d, list | tuple):
-        out = {}
-        for i, v in enumerate(d):
-            out.update(_flatten(v, f"{prefix}{i}."))
-        return out
-    return {prefix.rstrip("."): d}
-
-
 def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> list[str]:
     """Lines describing every difference (empty: all equal bitwise)."""
     lines = []
@@ -129,17 +106,17 @@ def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> lis
             if a[c].dtype != b[c].dtype:
                 lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
             va, vb = a[c].to_numpy(), b[c].to_numpy()
-            r = _max_rel(va, vb)
+            r = max_rel(va, vb)
             if r:
                 lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
             elif va.dtype.kind == "f" and (np.signbit(va) != np.signbit(vb)).any():
                 lines.append(f"table {name}.{c}: equal, but zeros differ in sign")
-    fa, fb = _flatten(rn.metrics), _flatten(ro.metrics)
+    fa, fb = flatten(rn.metrics), flatten(ro.metrics)
     for k in sorted(set(fa) | set(fb)):
         va, vb = fa.get(k), fb.get(k)
         if isinstance(va, float) and isinstance(vb, float):
             if not (va == vb or (math.isnan(va) and math.isnan(vb))):
-                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {_max_rel(va, vb):.3g})")
+                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {max_rel(va, vb):.3g})")
         elif va != vb:
             lines.append(f"metric {k}: {va!r} vs {vb!r}")
     if rn.warnings != ro.warnings:

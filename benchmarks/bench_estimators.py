@@ -31,7 +31,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-import numpy as np
+from bench_common import flatten, max_rel  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parents[1]
 OWN = ("caster", "com", "dissipative")
@@ -127,30 +127,6 @@ def _memory(fn: Callable[[], Any]) -> tuple[float, float]:
     return max(peak[0], after) - before, after - before
 
 
-def _max_rel(a: Any, b: Any) -> float:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    same = (a == b) | (np.isnan(a) & np.isnan(b))
-    if same.all():
-        return 0.0
-    d = np.abs(a - b)[~same]
-    scale = np.maximum(np.abs(a), np.abs(b))[~same]
-    return float(np.max(d / np.where(scale > 0, scale, 1.0)))
-
-
-def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-        return out
-    if isinstance(d, list | tuple):
-        out = {}
-        for i, v in enumerate(d):
-            out.update(_flatten(v, f"{prefix}{i}."))
-        return out
-    return {prefix.rstrip("."): d}
-
-
 def compare(new: Any, old: Any) -> list[str]:
     """Lines describing every difference between two results (empty: all equal bitwise)."""
     lines = []
@@ -164,17 +140,17 @@ def compare(new: Any, old: Any) -> list[str]:
             if a[c].dtype != b[c].dtype:
                 lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
             if x.dtype.kind in "fiu" and y.dtype.kind in "fiu":
-                r = _max_rel(x, y)
+                r = max_rel(x, y)
                 if r:
                     lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
             elif not (x == y).all():
                 lines.append(f"table {name}.{c}: values differ")
-    fa, fb = _flatten(new.metrics), _flatten(old.metrics)
+    fa, fb = flatten(new.metrics), flatten(old.metrics)
     for k in sorted(set(fa) | set(fb)):
         va, vb = fa.get(k), fb.get(k)
         if isinstance(va, float) and isinstance(vb, float):
             if not (va == vb or (math.isnan(va) and math.isnan(vb))):
-                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {_max_rel(va, vb):.3g})")
+                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {max_rel(va, vb):.3g})")
         elif va != vb:
             lines.append(f"metric {k}: {va!r} vs {vb!r}")
     if new.warnings != old.warnings:

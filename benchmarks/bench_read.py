@@ -93,20 +93,11 @@ def _child_time(log: Path, rev: str | None, repeat: int, decode_limit: int) -> d
         "read_messages": n_messages,
     }
     if decode_limit:
-        from mcap.reader import make_reader
-        from mcap_ros2.decoder import DecoderFactory
+        from bench_common import mcap_ros2_decode
 
         from amr_tool.datasets.mcap_log import scan_log
 
-        n = 0
-        t0, c0 = time.perf_counter(), time.process_time()
-        with open(log, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _ in reader.iter_decoded_messages():
-                n += 1
-                if n >= decode_limit:
-                    break
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        n, wall, cpu = mcap_ros2_decode(log, decode_limit)
         total = sum(t.message_count for t in scan_log(log).topics)
         result["decode"] = {"decoded": n, "total": total, "wall_s": wall * total / n}
         result["decode"]["cpu_s"] = cpu * total / n
