@@ -477,7 +477,8 @@ def analyze(
         try:
 
             def on_start(inputs: Any) -> None:
-                """The recording's part from the log, while the EKF runs on its thread."""
+                """The recording's part from the log and replay's controller table, while the
+                EKF runs on its thread."""
                 nonlocal builder
                 if rrd_file is not None:
                     from amr_tool.cli.rerun_export import RecordingBuilder
@@ -486,6 +487,10 @@ def analyze(
                     # Without a robot description: the thesis robot's geometry.
                     fallback = None if inputs.robot is not None else thesis_robot()
                     builder = RecordingBuilder(inputs, robot=fallback)
+                if "replay" in selected:
+                    from amr_tool.estimators import replay
+
+                    replay.prepare(inputs)
 
             def on_result(result: Any, motion: Any) -> Any:
                 """Queue the result's files, hand it to the recording, keep it without tables."""

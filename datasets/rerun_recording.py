@@ -516,7 +516,9 @@ class _Logger:
     ) -> None:
         """k series (N, k) on one entity: one row per stamp shared by all of them."""
         rows = self.scene_rows(t_ns, plot=True)
-        t_ns, values = np.asarray(t_ns)[rows], np.asarray(values, dtype=np.float64)[rows]
+        t_ns, values = np.asarray(t_ns), np.asarray(values, dtype=np.float64)
+        if rows.size != t_ns.shape[0]:  # rows are increasing and unique: all of them or fewer
+            t_ns, values = t_ns[rows], values[rows]
         lines = rr.SeriesLines(names=names, colors=colors, widths=widths or [1.5] * len(names))
         self.static(entity, lines)
         self.columns(entity, t_ns, rr.Scalars.columns(scalars=values), values.size)

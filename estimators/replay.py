@@ -84,6 +84,20 @@ def is_controller_config(record: Mapping[str, Any]) -> bool:
     return bool(record) and set(record) <= known
 
 
+def prepare(inputs: AnalysisInputs) -> None:
+    """Build what `run` needs that does not depend on the motion, ahead of it: the logged
+    controller's fuzzy k5 table (0.2-0.6 s of numpy, cached per process by `sim.fuzzy`).
+    analyze calls this while the EKF runs on its thread; `run` gives the same result either
+    way. Malformed controller records are left for `run` to report."""
+    logged = inputs.controller
+    if logged is None or not is_controller_config(logged):
+        return
+    try:
+        controller_config(logged)
+    except (UsageError, ValueError, TypeError):
+        return
+
+
 def controller_config(
     logged: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
 ) -> control.ControllerConfig:
