@@ -1,6 +1,6 @@
 """Steps per second of `simulate` against bare stepping of the same world, in one process.
 
-    .venv/bin/python benchmarks/bench_simulate.py [--scenario NAME] [--duration S]
+    .venv/bin/python benchmarks/bench_simulate.py [--scenario NAME] [--duration S] [--repeat N]
 
 The bare run replays the simulated run's drive commands (one motor call per control period,
 then `stepSimulation` for each step), so both worlds move alike: pybullet's cost depends on
@@ -35,7 +35,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="circle")
     parser.add_argument("--duration", type=float, default=10.0)
-    parser.add_argument("--repeat", type=int, default=3)
+    # Best of 7: with best of 3 a run's ratio carried +-0.05 of noise (the bare rate alone moved
+    # 12 % between runs on a quiet machine); with 7 five runs gave 0.79-0.84.
+    parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args()
     robot = thesis_robot()
     scen = make_scenario(args.scenario)
