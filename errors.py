@@ -18,7 +18,8 @@ class ExitCode(IntEnum):
     USAGE = 2
     DAMAGED_INPUT = 3  # the input was damaged; partial results were produced and counted
     BAD_INPUT = 4  # the input could not be used at all (missing, not MCAP, bad robot file)
-    OUTPUT_BUSY = 5  # another run holds the output directory
+    OUTPUT_BUSY = 5  # the output directory is unavailable: another run holds it, or a file
+    # could not be written there (disk full, permissions)
 
 
 class AmrToolError(Exception):
@@ -82,5 +83,11 @@ class MissingTopicError(AmrToolError):
 
 class OutputBusyError(AmrToolError):
     """Another run is writing to the same output directory."""
+
+    exit_code = ExitCode.OUTPUT_BUSY
+
+
+class OutputWriteError(AmrToolError):
+    """An output file could not be written (the system refused: disk full, permissions)."""
 
     exit_code = ExitCode.OUTPUT_BUSY

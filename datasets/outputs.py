@@ -21,7 +21,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import pandas as pd
 
-from amr_tool.errors import OutputBusyError, UsageError
+from amr_tool.errors import OutputBusyError, OutputWriteError, UsageError
 
 LOCK_NAME = ".amr-tool.lock"
 _TUM_SPLIT_ROWS = 50_000  # below this one thread formats the TUM text
@@ -122,6 +122,12 @@ class OutputDirectory:
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, target)
+        except OSError as exc:
+            raise OutputWriteError(
+                f"Could not write {target}: {exc.strerror or exc}. Free space or fix the "
+                f"permissions of {self.path}, or choose another -o DIR, and run again; the files "
+                "already there are whole, and no metrics.json vouches for this run."
+            ) from exc
         finally:
             tmp.unlink(missing_ok=True)
         self.written.append(target)

@@ -212,3 +212,64 @@ def test_dissipative_given_com_on_the_emptied_inputs_equals_the_full_ones(log_pa
     assert json.dumps(full.metrics, sort_keys=True) == json.dumps(emptied.metrics, sort_keys=True)
     for name, table in full.tables.items():
         pd.testing.assert_frame_equal(table, emptied.tables[name])
+
+
+def test_a_failed_write_on_the_writer_thread_is_a_clear_error_and_no_metrics(
+    log_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    """The background writer's failure (here: the disk fills while caster_angles is written)
+    reaches the user as exit 5 (output unavailable) with one paragraph, no traceback; no
+    metrics.json, no temp files."""
+    import errno
+    import os
+
+    out = tmp_path / "out"
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        if "caster_angles" in os.readlink(f"/proc/self/fd/{fd}"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["analyze", str(log_path), "-o", str(out)])
+    assert exit_info.value.code == ExitCode.OUTPUT_BUSY
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "caster_angles.parquet" in err
+    assert "Traceback" not in err
+    assert not (out / "metrics.json").exists()
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert (out / "ekf_filter.parquet").exists()  # written before the failure, whole
+    pd.read_parquet(out / "ekf_filter.parquet")
+
+
+def test_the_writer_throttle_waits_for_the_oldest_until_under_the_limit() -> None:
+    import threading
+
+    from amr_tool.cli.analyze import _BackgroundWriter
+
+    writer = _BackgroundWriter()
+    gates = [threading.Event() for _ in range(3)]
+    done: list[int] = []
+
+    def task(i: int) -> None:
+        gates[i].wait(10)
+        done.append(i)
+
+    try:
+        for i in range(3):
+            writer.submit(task, i, nbytes=100)
+        releaser = threading.Timer(0.2, gates[0].set)
+        releaser.start()
+        writer.throttle(max_pending_bytes=200)  # 300 queued: returns once the first is done
+        assert done == [0]
+        gates[1].set()
+        gates[2].set()
+        writer.throttle(max_pending_bytes=0)
+        assert done == [0, 1, 2]
+        writer.drain()
+    finally:
+        for g in gates:
+            g.set()
+        writer.close()
