@@ -184,9 +184,11 @@ def test_analyze_killed_midway_leaves_nothing_that_looks_complete(
     assert first.returncode == 0, first.stderr
     rng = np.random.default_rng(int.from_bytes(os.urandom(4), "little"))
     killed = False
-    # The kill lands at a random instant after the EKF; a run that finished first proves
-    # nothing (its metrics.json is legitimate), so try again with a shorter delay.
+    # The kill lands at a random instant after the EKF; a run that finished first (alive
+    # but past writing metrics.json) proves nothing, so try again with a shorter delay. A
+    # metrics.json older than the attempt is the earlier run's: the failure looked for.
     for attempt in range(6):
+        started = time.time()
         proc, lines = _popen(["analyze", str(long_log), "-o", str(out)])
         try:
             lines.wait_for(r"analyze: (ekf: \d+ measurements|writing)", TIMEOUT_S)
@@ -199,6 +201,9 @@ def test_analyze_killed_midway_leaves_nothing_that_looks_complete(
                 proc.kill()
                 proc.wait(timeout=TIMEOUT_S)
             lines.close()
+        metrics = out / "metrics.json"
+        if killed and metrics.exists() and metrics.stat().st_mtime >= started:
+            killed = False  # this run wrote it: it had finished and was exiting
         if killed:
             break
     assert killed, "every run finished before the kill"
