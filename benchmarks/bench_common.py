@@ -6,6 +6,7 @@ package and is not installed).
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,20 @@ def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
             out.update(flatten(v, f"{prefix}{i}."))
         return out
     return {prefix.rstrip("."): d}
+
+
+def metric_differences(new: dict[str, Any], old: dict[str, Any]) -> list[str]:
+    """One line per metric that differs (NaN equal to NaN, floats compared exactly)."""
+    lines = []
+    fa, fb = flatten(new), flatten(old)
+    for k in sorted(set(fa) | set(fb)):
+        va, vb = fa.get(k), fb.get(k)
+        if isinstance(va, float) and isinstance(vb, float):
+            if not (va == vb or (math.isnan(va) and math.isnan(vb))):
+                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {max_rel(va, vb):.3g})")
+        elif va != vb:
+            lines.append(f"metric {k}: {va!r} vs {vb!r}")
+    return lines
 
 
 def mcap_ros2_decode(log: Path, limit: int) -> tuple[int, float, float]:

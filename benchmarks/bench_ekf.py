@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import math
 import subprocess
 import sys
 import tempfile
@@ -33,7 +32,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from bench_common import flatten, max_rel  # this folder is sys.path[0] for a script
+from bench_common import max_rel, metric_differences  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parent.parent
 OWN = ("metrics", "ekf_compiled", "ekf")
@@ -111,14 +110,7 @@ def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> lis
                 lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
             elif va.dtype.kind == "f" and (np.signbit(va) != np.signbit(vb)).any():
                 lines.append(f"table {name}.{c}: equal, but zeros differ in sign")
-    fa, fb = flatten(rn.metrics), flatten(ro.metrics)
-    for k in sorted(set(fa) | set(fb)):
-        va, vb = fa.get(k), fb.get(k)
-        if isinstance(va, float) and isinstance(vb, float):
-            if not (va == vb or (math.isnan(va) and math.isnan(vb))):
-                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {max_rel(va, vb):.3g})")
-        elif va != vb:
-            lines.append(f"metric {k}: {va!r} vs {vb!r}")
+    lines += metric_differences(rn.metrics, ro.metrics)
     if rn.warnings != ro.warnings:
         lines.append(f"warnings differ: {rn.warnings} vs {ro.warnings}")
     return lines

@@ -31,7 +31,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from bench_common import flatten, max_rel  # this folder is sys.path[0] for a script
+from bench_common import max_rel, metric_differences  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parents[1]
 OWN = ("caster", "com", "dissipative")
@@ -145,14 +145,7 @@ def compare(new: Any, old: Any) -> list[str]:
                     lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
             elif not (x == y).all():
                 lines.append(f"table {name}.{c}: values differ")
-    fa, fb = flatten(new.metrics), flatten(old.metrics)
-    for k in sorted(set(fa) | set(fb)):
-        va, vb = fa.get(k), fb.get(k)
-        if isinstance(va, float) and isinstance(vb, float):
-            if not (va == vb or (math.isnan(va) and math.isnan(vb))):
-                lines.append(f"metric {k}: {va!r} vs {vb!r} (rel {max_rel(va, vb):.3g})")
-        elif va != vb:
-            lines.append(f"metric {k}: {va!r} vs {vb!r}")
+    lines += metric_differences(new.metrics, old.metrics)
     if new.warnings != old.warnings:
         lines.append(f"warnings differ: {new.warnings} vs {old.warnings}")
     return lines
