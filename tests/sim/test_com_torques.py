@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from amr_tool.datasets import topics as tp
 from amr_tool.datasets.mcap_log import read_log
-from amr_tool.datasets.robot import Payload, parse_robot, rigid_bodies, thesis_robot
+from amr_tool.datasets.robot import Payload, rigid_bodies, thesis_robot
+from amr_tool.datasets.topics import TopicMap
+from amr_tool.estimators import replay
+from amr_tool.estimators.inputs import inputs_from_log
 from amr_tool.sim import control
 from amr_tool.sim.model import ModelParams
-from amr_tool.sim.run import ClosedLoop, controller_inputs, reference_sample, run_world, simulate
+from amr_tool.sim.run import ClosedLoop, run_world, simulate
 from amr_tool.sim.scenarios import scenario
 
 pytestmark = pytest.mark.sim
@@ -58,30 +58,14 @@ def test_logged_mount_torques_replay_the_controller_bit_for_bit(tmp_path):
     out = tmp_path / "torques.mcap"
     config = control.ControllerConfig(com_from_mount_torques=True)
     simulate(scenario("circle"), _loaded(), config, duration_s=3.0, seed=4, out_path=out)
-    log = read_log(out)
-    inputs = controller_inputs(log)
-    assert inputs.mount_torque_nm is not None
-    logged = control.ControllerConfig.from_dict(
-        json.loads(log.metadata[tp.META_CONTROLLER]["json"])
-    )
+    analysis = inputs_from_log(read_log(out), None, TopicMap())
+    logged = replay.controller_config(analysis.controller)
     assert logged.com_from_mount_torques
-    params = ModelParams.from_robot(parse_robot(log.metadata[tp.META_ROBOT]["toml"]))
-    state = control.initial_state(logged)
-    replayed = []
-    for i in range(inputs.t_s.shape[0]):
-        torques, state, _ = control.controller_step(
-            float(inputs.t_s[i]),
-            tuple(float(v) for v in inputs.pose_xy_yaw[i]),
-            tuple(float(v) for v in inputs.twist_v_w[i]),
-            inputs.mount_force_n[i],
-            reference_sample(float(inputs.t_s[i]), inputs.ref[i]),
-            state,
-            logged,
-            params,
-            mount_torques_nm=inputs.mount_torque_nm[i],
-        )
-        replayed.append(torques)
-    np.testing.assert_array_equal(np.array(replayed), inputs.torque_nm)
+    ri = replay.replay_inputs(analysis)
+    assert np.isfinite(ri.mount_torque_nm).all()
+    # the Python controller_step loop, the reference (not the compiled twin)
+    torques, _ = replay.replay(ri, logged, ModelParams.from_robot(analysis.robot), compiled=False)
+    np.testing.assert_array_equal(torques, ri.torque_nm)
 
 
 def test_config_without_the_key_is_the_forces_only_balance():

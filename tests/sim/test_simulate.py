@@ -253,32 +253,19 @@ def test_closed_loop_tracks_the_default_circle(circle_log):
 
 @pytest.mark.slow
 def test_logged_inputs_replay_the_controller_bit_for_bit(circle_log):
-    from amr_tool.sim import control
+    from amr_tool.datasets.topics import TopicMap
+    from amr_tool.estimators import replay
+    from amr_tool.estimators.inputs import inputs_from_log
     from amr_tool.sim.model import ModelParams
-    from amr_tool.sim.run import controller_inputs, reference_sample
 
     _, log = circle_log
-    inputs = controller_inputs(log)
-    config = control.ControllerConfig.from_dict(
-        json.loads(log.metadata[tp.META_CONTROLLER]["json"])
-    )
-    params = ModelParams.from_robot(parse_robot(log.metadata[tp.META_ROBOT]["toml"]))
-    state = control.initial_state(config)
-    replayed = []
-    for i in range(inputs.t_s.shape[0]):
-        torques, state, _ = control.controller_step(
-            float(inputs.t_s[i]),
-            tuple(float(v) for v in inputs.pose_xy_yaw[i]),
-            tuple(float(v) for v in inputs.twist_v_w[i]),
-            inputs.mount_force_n[i],
-            reference_sample(float(inputs.t_s[i]), inputs.ref[i]),
-            state,
-            config,
-            params,
-        )
-        replayed.append(torques)
-    np.testing.assert_array_equal(np.array(replayed), inputs.torque_nm)
-    assert np.abs(inputs.torque_nm).max() > 0.1
+    analysis = inputs_from_log(log, None, TopicMap())
+    ri = replay.replay_inputs(analysis)
+    config = replay.controller_config(analysis.controller)
+    # the Python controller_step loop, the reference (not the compiled twin)
+    torques, _ = replay.replay(ri, config, ModelParams.from_robot(analysis.robot), compiled=False)
+    np.testing.assert_array_equal(torques, ri.torque_nm)
+    assert np.abs(ri.torque_nm).max() > 0.1
 
 
 @pytest.mark.slow
