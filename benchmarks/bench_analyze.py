@@ -78,19 +78,9 @@ def _child(log: Path, out: Path, decode_limit: int, profile: int) -> None:
         stats.sort_stats("cumulative").print_stats(profile)
         result["profile"] = stream.getvalue()
     if decode_limit:
-        from mcap.reader import make_reader
-        from mcap_ros2.decoder import DecoderFactory
+        from bench_common import mcap_ros2_decode  # this folder is sys.path[0] for a script
 
-        n = 0
-        t0, cpu0 = time.perf_counter(), time.process_time()
-        with open(log, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _ in reader.iter_decoded_messages():
-                n += 1
-                if n >= decode_limit:
-                    break
-        result["decode_s"] = time.perf_counter() - t0
-        result["decode_cpu_s"] = time.process_time() - cpu0
+        n, result["decode_s"], result["decode_cpu_s"] = mcap_ros2_decode(log, decode_limit)
         result["decoded"] = n
     print(json.dumps(result))
 

@@ -7,7 +7,9 @@ package and is not installed).
 from __future__ import annotations
 
 import math
+import threading
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,77 @@ def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
             out.update(flatten(v, f"{prefix}{i}."))
         return out
     return {prefix.rstrip("."): d}
+
+
+def table_differences(new: Mapping[str, Any], old: Mapping[str, Any]) -> list[str]:
+    """One line per table column that differs between two name -> DataFrame maps: shape,
+    dtype, the largest relative difference of numeric columns, the sign of zeros of float
+    columns, any difference of other columns."""
+    lines = []
+    for name in sorted(set(new) | set(old)):
+        a, b = new.get(name), old.get(name)
+        if a is None or b is None or list(a.columns) != list(b.columns) or len(a) != len(b):
+            lines.append(f"table {name}: shape or columns differ")
+            continue
+        for c in a.columns:
+            x, y = a[c].to_numpy(), b[c].to_numpy()
+            if a[c].dtype != b[c].dtype:
+                lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
+            if x.dtype.kind in "fiu" and y.dtype.kind in "fiu":
+                r = max_rel(x, y)
+                if r:
+                    lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
+                elif x.dtype.kind == "f" and (np.signbit(x) != np.signbit(y)).any():
+                    lines.append(f"table {name}.{c}: equal, but zeros differ in sign")
+            elif not (x == y).all():
+                lines.append(f"table {name}.{c}: values differ")
+    return lines
+
+
+def result_differences(
+    new: Any,
+    old: Any,
+    *,
+    tables: Mapping[str, Any] | None = None,
+    tables_old: Mapping[str, Any] | None = None,
+) -> list[str]:
+    """Every difference between two `EstimatorResult`s (empty: equal bitwise): their tables
+    (or `tables` / `tables_old` in their place), metrics and warnings."""
+    lines = table_differences(
+        new.tables if tables is None else tables, old.tables if tables_old is None else tables_old
+    )
+    lines += metric_differences(new.metrics, old.metrics)
+    if new.warnings != old.warnings:
+        lines.append(f"warnings differ: {new.warnings} vs {old.warnings}")
+    return lines
+
+
+def rss_mb() -> float:
+    """This process's resident set size now, MB (Linux /proc)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def rss_during(fn: Callable[[], Any], period_s: float = 0.005) -> tuple[float, float, float]:
+    """Run `fn`, sampling the RSS every `period_s`: (before, peak, after) in MB; the peak
+    counts the RSS after the call too, and `fn`'s result is dropped only after `after`."""
+    peak = [0.0]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.is_set():
+            peak[0] = max(peak[0], rss_mb())
+            time.sleep(period_s)
+
+    before = rss_mb()
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    kept = fn()
+    done.set()
+    sampler.join()
+    after = rss_mb()
+    del kept
+    return before, max(peak[0], after), after
 
 
 def metric_differences(new: dict[str, Any], old: dict[str, Any]) -> list[str]:

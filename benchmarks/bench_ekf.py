@@ -30,9 +30,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-import numpy as np
 import pandas as pd
-from bench_common import max_rel, metric_differences  # this folder is sys.path[0] for a script
+from bench_common import result_differences, rss_during  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parent.parent
 OWN = ("metrics", "ekf_compiled", "ekf")
@@ -92,54 +91,16 @@ def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
 
 def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> list[str]:
     """Lines describing every difference (empty: all equal bitwise)."""
-    lines = []
     (rn, mn), (ro, mo) = new, old
-    tables = {**rn.tables, "motion": mn}
-    tables_old = {**ro.tables, "motion": mo}
-    for name in sorted(set(tables) | set(tables_old)):
-        a, b = tables.get(name), tables_old.get(name)
-        if a is None or b is None or list(a.columns) != list(b.columns) or len(a) != len(b):
-            lines.append(f"table {name}: shape or columns differ")
-            continue
-        for c in a.columns:
-            if a[c].dtype != b[c].dtype:
-                lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
-            va, vb = a[c].to_numpy(), b[c].to_numpy()
-            r = max_rel(va, vb)
-            if r:
-                lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
-            elif va.dtype.kind == "f" and (np.signbit(va) != np.signbit(vb)).any():
-                lines.append(f"table {name}.{c}: equal, but zeros differ in sign")
-    lines += metric_differences(rn.metrics, ro.metrics)
-    if rn.warnings != ro.warnings:
-        lines.append(f"warnings differ: {rn.warnings} vs {ro.warnings}")
-    return lines
-
-
-def _rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * 4096 / 2**20
+    return result_differences(
+        rn, ro, tables={**rn.tables, "motion": mn}, tables_old={**ro.tables, "motion": mo}
+    )
 
 
 def memory(ekf: ModuleType, inputs: Any) -> dict[str, float]:
     """RSS before the stage, its peak while it runs (10 ms samples), and after it returns."""
-    peak = [0.0]
-    done = threading.Event()
-
-    def sample() -> None:
-        while not done.is_set():
-            peak[0] = max(peak[0], _rss_mb())
-            time.sleep(0.01)
-
-    before = _rss_mb()
-    sampler = threading.Thread(target=sample)
-    sampler.start()
-    kept = _stage(ekf, inputs)
-    done.set()
-    sampler.join()
-    after = _rss_mb()
-    del kept
-    return {"before_mb": before, "peak_mb": max(peak[0], after), "after_mb": after}
+    before, peak, after = rss_during(lambda: _stage(ekf, inputs), period_s=0.01)
+    return {"before_mb": before, "peak_mb": peak, "after_mb": after}
 
 
 def overlap(ekf: ModuleType, inputs: Any, repeat: int) -> dict[str, float]:

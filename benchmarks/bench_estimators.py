@@ -24,14 +24,13 @@ import pickle
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from bench_common import max_rel, metric_differences  # this folder is sys.path[0] for a script
+from bench_common import result_differences, rss_during  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parents[1]
 OWN = ("caster", "com", "dissipative")
@@ -101,54 +100,15 @@ def _timed(fn: Callable[[], Any]) -> tuple[float, float]:
     return wall, cpu
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * 4096 / 2**20
-
-
 def _memory(fn: Callable[[], Any]) -> tuple[float, float]:
     """(peak RSS above the RSS before the call, RSS the returned result keeps), MB."""
-    peak = [0.0]
-    done = threading.Event()
-
-    def sample() -> None:
-        while not done.is_set():
-            peak[0] = max(peak[0], _rss_mb())
-            time.sleep(0.005)
-
-    before = _rss_mb()
-    sampler = threading.Thread(target=sample)
-    sampler.start()
-    kept = fn()
-    done.set()
-    sampler.join()
-    after = _rss_mb()
-    del kept
-    return max(peak[0], after) - before, after - before
+    before, peak, after = rss_during(fn)
+    return peak - before, after - before
 
 
 def compare(new: Any, old: Any) -> list[str]:
     """Lines describing every difference between two results (empty: all equal bitwise)."""
-    lines = []
-    for name in sorted(set(new.tables) | set(old.tables)):
-        a, b = new.tables.get(name), old.tables.get(name)
-        if a is None or b is None or list(a.columns) != list(b.columns) or len(a) != len(b):
-            lines.append(f"table {name}: shape or columns differ")
-            continue
-        for c in a.columns:
-            x, y = a[c].to_numpy(), b[c].to_numpy()
-            if a[c].dtype != b[c].dtype:
-                lines.append(f"table {name}.{c}: dtype {a[c].dtype} != {b[c].dtype}")
-            if x.dtype.kind in "fiu" and y.dtype.kind in "fiu":
-                r = max_rel(x, y)
-                if r:
-                    lines.append(f"table {name}.{c}: max relative difference {r:.3g}")
-            elif not (x == y).all():
-                lines.append(f"table {name}.{c}: values differ")
-    lines += metric_differences(new.metrics, old.metrics)
-    if new.warnings != old.warnings:
-        lines.append(f"warnings differ: {new.warnings} vs {old.warnings}")
-    return lines
+    return result_differences(new, old)
 
 
 def main() -> None:

@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench_common import mcap_ros2_decode, rss_mb  # this folder is sys.path[0] for a script
+
 ROOT = Path(__file__).resolve().parent.parent
 WARM_LOG = ROOT / "datasets" / "reference" / "reverse.mcap"
 
@@ -64,14 +66,6 @@ def _analyze_read(read_log: Any, log: Path) -> Any:
     return read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
-
-
 def _child_time(log: Path, rev: str | None, repeat: int, decode_limit: int) -> dict[str, Any]:
     readers = {"tree": _reader(None)}
     if rev is not None:
@@ -93,8 +87,6 @@ def _child_time(log: Path, rev: str | None, repeat: int, decode_limit: int) -> d
         "read_messages": n_messages,
     }
     if decode_limit:
-        from bench_common import mcap_ros2_decode
-
         from amr_tool.datasets.mcap_log import scan_log
 
         n, wall, cpu = mcap_ros2_decode(log, decode_limit)
@@ -107,12 +99,12 @@ def _child_time(log: Path, rev: str | None, repeat: int, decode_limit: int) -> d
 def _child_memory(log: Path, rev: str | None) -> dict[str, Any]:
     read_log = _reader(rev)
     _analyze_read(read_log, WARM_LOG)
-    before = _rss_mb()
+    before = rss_mb()
     t0, c0 = time.perf_counter(), time.process_time()
     data = _analyze_read(read_log, log)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    after = _rss_mb()
+    after = rss_mb()
     decoded = (
         sum(
             t.log_time_ns.nbytes + t.stamp_ns.nbytes + sum(v.nbytes for v in t.columns.values())
