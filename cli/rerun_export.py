@@ -324,7 +324,7 @@ class _EkfParts:
 
 
 def _ekf_parts(result: EstimatorResult, truth: pd.DataFrame | None) -> _EkfParts:
-    from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor
+    from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor, last_per_stamp
 
     names = {"filter": "ekf", "smoother": "smoother", "dead_reckoning": "dead_reckoning"}
     aligned: dict[str, pd.DataFrame] = {}
@@ -332,13 +332,13 @@ def _ekf_parts(result: EstimatorResult, truth: pd.DataFrame | None) -> _EkfParts
         df = result.tables.get(table)
         if df is not None and len(df) and {"x_m", "y_m", "yaw_rad"} <= set(df.columns):
             # only the pose columns through the row selection (the tables have ~20 more)
-            pose = df[["t_ns", "x_m", "y_m", "yaw_rad"]]
-            aligned[name] = _align_to(_last_per_stamp(pose), truth)
+            pose = last_per_stamp(df, ["t_ns", "x_m", "y_m", "yaw_rad"])
+            aligned[name] = _align_to(pose, truth)
     filt = result.tables.get("filter")
     band = None
     if truth is not None and aligned and filt is not None:
         used = [c for c in ("x_m_std", "y_m_std", "yaw_rad_std") if c in filt.columns]
-        band = _last_per_stamp(filt[["t_ns", *used]]).copy()  # its own columns, not a view
+        band = last_per_stamp(filt, ["t_ns", *used])
     nis: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
     nees = None
     if filt is not None and "nis" in filt.columns:
@@ -391,16 +391,6 @@ def _ekf_series(parts: _EkfParts, truth: pd.DataFrame | None) -> dict[str, pd.Da
             }
         )
     return series
-
-
-def _last_per_stamp(df: pd.DataFrame) -> pd.DataFrame:
-    """The last row of each run of equal `t_ns` (the state after every measurement at that
-    stamp; encoder and gyro stamps coincide, so the filter tables have a third more rows than
-    stamps, and a timeline shows one pose per instant)."""
-    t = df["t_ns"].to_numpy()
-    last = np.ones(len(t), dtype=bool)
-    last[:-1] = t[1:] != t[:-1]
-    return df if last.all() else df.loc[last].reset_index(drop=True)
 
 
 def _add_errors(

@@ -1003,17 +1003,23 @@ def _block_frame(t_ns: np.ndarray, block: np.ndarray, setup: FilterSetup) -> pd.
     return df
 
 
+def last_per_stamp(table: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
+    """`columns` of the last row of each run of equal `t_ns`: the state after every
+    measurement at that stamp (encoder and gyro stamps coincide, so the filter and smoother
+    tables have a third more rows than stamps). A new frame, its index 0..n-1."""
+    last = np.ones(len(table), dtype=bool)
+    t = table["t_ns"].to_numpy()
+    last[:-1] = t[1:] != t[:-1]
+    return table.loc[last, columns].reset_index(drop=True)
+
+
 def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
     """The `motion` other estimators take: t_ns, x_m, y_m, yaw_rad, v_mps, omega_radps.
 
     One row per stamp, strictly increasing: where several measurements share a stamp, the
     state after the last of them.
     """
-    last = np.ones(len(table), dtype=bool)
-    t = table["t_ns"].to_numpy()
-    last[:-1] = t[1:] != t[:-1]
-    cols = ["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]
-    return table.loc[last, cols].reset_index(drop=True)
+    return last_per_stamp(table, ["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"])
 
 
 def run(
