@@ -2028,18 +2028,6 @@ def _layout_groups(
     return groups, todo
 
 
-def _decode_fast(
-    msgtype: str, rows: np.ndarray, times: np.ndarray, skip: frozenset[str] = frozenset()
-) -> tuple[list[_Decoded], np.ndarray]:
-    """Vectorised decode; returns decoded parts and the indices of rows left undecoded."""
-    groups, todo = _layout_groups(msgtype, rows)
-    parts = []
-    for layout, idx, sub in groups:
-        stamp, columns = _decode_rows(layout, sub, skip)
-        parts.append(_decoded(layout, times[idx], stamp, columns))
-    return parts, todo
-
-
 def _decoded(
     layout: _Layout, log_time_ns: np.ndarray, stamp_ns: np.ndarray, columns: dict[str, np.ndarray]
 ) -> _Decoded:
