@@ -3,6 +3,7 @@ peak memory, linearity, and the ratio to mcap_ros2's per-message decode of the s
 
     .venv/bin/python benchmarks/bench_analyze.py [--minutes 5 20 60] [--logs DIR]
     .venv/bin/python benchmarks/bench_analyze.py --minutes 60 --profile 30   # top 30 functions
+    .venv/bin/python benchmarks/bench_analyze.py --minutes 60 --against REV  # ratio to REV
 
 Each run is a fresh child process (this script with --child) that runs the analyze command
 itself, in process, exactly as the CLI does (`cli.analyze.analyze.main`, all estimators and the
@@ -120,6 +121,45 @@ def _ensure_log(logs: Path, minutes: float) -> tuple[Path, int]:
     return path, sum(t.message_count for t in scan_log(path).topics)
 
 
+def _against(rev: str, log: Path, repeat: int) -> None:
+    """This tree's analyze against revision REV's on one log, the runs alternating, so both
+    see the same machine; prints the best wall and CPU time of each and their ratio."""
+    root = HERE.parent
+    with tempfile.TemporaryDirectory() as tmp:
+        tree, pkg = Path(tmp) / "tree", Path(tmp) / "pkg"
+        subprocess.run(
+            ["git", "-C", str(root), "worktree", "add", "--detach", str(tree), rev],
+            check=True,
+            capture_output=True,
+        )
+        try:
+            pkg.mkdir()
+            (pkg / "amr_tool").symlink_to(tree)  # REV imported as amr_tool ahead of this tree
+            envs = {"this tree": None, rev: {**os.environ, "PYTHONPATH": str(pkg)}}
+            for env in envs.values():  # warm-up: numba caches of both trees filled
+                _run_child(log, 0, env=env)
+            runs: dict[str, list[dict]] = {name: [] for name in envs}
+            for _ in range(repeat):
+                for name, env in envs.items():
+                    runs[name].append(_run_child(log, 0, env=env))
+        finally:
+            subprocess.run(
+                ["git", "-C", str(root), "worktree", "remove", "--force", str(tree)], check=False
+            )
+    best = {name: min(r, key=lambda x: x["analyze_wall_s"]) for name, r in runs.items()}
+    for name, r in best.items():
+        walls = ", ".join(f"{x['analyze_wall_s']:.2f}" for x in runs[name])
+        print(
+            f"{name:>12}: best wall {r['analyze_wall_s']:.2f} s (runs {walls}), CPU "
+            f"{r['analyze_cpu_s']:.2f} s, peak {r['peak_rss_mb']:.0f} MB"
+        )
+    new, old = best["this tree"], best[rev]
+    print(
+        f"ratio this tree / {rev}: wall {new['analyze_wall_s'] / old['analyze_wall_s']:.3f}, "
+        f"CPU {new['analyze_cpu_s'] / old['analyze_cpu_s']:.3f} (below 1: this tree is faster)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, nargs="+", default=[5.0, 20.0, 60.0])
@@ -128,10 +168,20 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="runs per log; the best is kept")
     parser.add_argument("--profile", type=int, default=0, help="print the top N functions")
     parser.add_argument("--no-cold", action="store_true", help="skip the empty-cache run")
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="time this tree against git revision REV instead: runs alternate between the two "
+        "(best of --repeat each, after a warm-up of each), on the longest of --minutes",
+    )
     parser.add_argument("--child", nargs=2, type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         _child(args.child[0], args.child[1], args.decode_limit, args.profile)
+        return
+    if args.against:
+        args.logs.mkdir(parents=True, exist_ok=True)
+        _against(args.against, _ensure_log(args.logs, max(args.minutes))[0], max(args.repeat, 3))
         return
 
     args.logs.mkdir(parents=True, exist_ok=True)
