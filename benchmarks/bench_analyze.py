@@ -107,7 +107,7 @@ def _ensure_log(logs: Path, minutes: float) -> tuple[Path, int]:
     sys.path.insert(0, str(HERE))
     from make_long_log import write_long_log
 
-    from amr_tool.datasets.mcap_log import scan_log
+    from amr_tool.datasets.mcap import scan_log
     from amr_tool.datasets.robot import thesis_robot
     from amr_tool.datasets.synthetic import SyntheticConfig
 

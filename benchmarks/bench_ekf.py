@@ -39,7 +39,7 @@ OWN = ("metrics", "ekf_compiled", "ekf")
 
 def _inputs(log: Path) -> Any:
     from amr_tool.cli.analyze import UNREAD_FIELDS
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.topics import TopicMap
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
 

@@ -41,7 +41,7 @@ def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
         with cache.open("rb") as f:
             return pickle.load(f)  # our own cache file
     from amr_tool.cli.analyze import UNREAD_FIELDS
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.topics import TopicMap
     from amr_tool.estimators import ekf
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log

@@ -38,7 +38,7 @@ WARM_LOG = ROOT / "datasets" / "reference" / "reverse.mcap"
 def _reader(rev: str | None) -> Any:
     """read_log of this tree, or of git revision `rev` loaded as its own module."""
     if rev is None:
-        from amr_tool.datasets.mcap_log import read_log
+        from amr_tool.datasets.mcap import read_log
 
         return read_log
     import importlib.util
@@ -87,7 +87,7 @@ def _child_time(log: Path, rev: str | None, repeat: int, decode_limit: int) -> d
         "read_messages": n_messages,
     }
     if decode_limit:
-        from amr_tool.datasets.mcap_log import scan_log
+        from amr_tool.datasets.mcap import scan_log
 
         n, wall, cpu = mcap_ros2_decode(log, decode_limit)
         total = sum(t.message_count for t in scan_log(log).topics)

@@ -51,7 +51,7 @@ import numba
 import numpy as np
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import run_metadata
+from amr_tool.datasets.mcap import run_metadata
 from amr_tool.datasets.robot import (
     CASTERS,
     GRAVITY_MPS2,

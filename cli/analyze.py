@@ -55,7 +55,7 @@ UNREAD_FIELDS = (
 def _gap_warnings(data: Any) -> list[str]:
     """One line per read topic with gaps longer than five median periods (a sensor that
     stopped, a clock jump): the estimators have no data from it there."""
-    from amr_tool.datasets.mcap_log import summarize_times
+    from amr_tool.datasets.mcap import summarize_times
 
     lines = []
     for name, topic in sorted(data.topics.items()):
@@ -416,7 +416,7 @@ def analyze(
     """
     from amr_tool import __version__
     from amr_tool.cli.memory import return_freed_memory_promptly
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.outputs import OutputDirectory
     from amr_tool.datasets.robot import load_robot
     from amr_tool.datasets.topics import TopicMap

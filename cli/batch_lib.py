@@ -163,7 +163,7 @@ def _get(tree: Any, *keys: str | int) -> Any:
 def _log_facts(log: Path) -> dict[str, Any]:
     """Payload, controller and scenario as the log's metadata records them (no decoding)."""
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap_log import scan_log
+    from amr_tool.datasets.mcap import scan_log
 
     meta = scan_log(log).metadata
     facts: dict[str, Any] = {

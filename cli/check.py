@@ -68,7 +68,7 @@ def _write_atomic(path: Path, text: str) -> None:
 def check_log(log: Path, expectations: Expectations, work_dir: Path) -> LogOutcome:
     """Check one log; a log that cannot be read or analyzed becomes an error outcome."""
     from amr_tool.cli.pipeline import analyze_log, log_run_summary
-    from amr_tool.datasets.mcap_log import scan_log
+    from amr_tool.datasets.mcap import scan_log
 
     started = time.perf_counter()
     try:

@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import LogScan, scan_log
+from amr_tool.datasets.mcap import LogScan, scan_log
 from amr_tool.errors import DamagedLogError
 
 

@@ -91,7 +91,7 @@ SUMMARY_TOPICS = ("JOINT_STATES", "IMU", "WHEEL_ODOM", "REFERENCE", "TRUE_ODOM",
 def log_run_summary(log: str | Path, options: AnalyzeOptions | None = None) -> dict[str, Any]:
     """`estimators.run_summary.run_summary` of a log (reads only the topics it needs)."""
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.robot import load_robot
     from amr_tool.estimators.inputs import inputs_from_log, parse_topic_map
     from amr_tool.estimators.run_summary import run_summary
@@ -110,6 +110,6 @@ def log_run_summary(log: str | Path, options: AnalyzeOptions | None = None) -> d
 
 def topic_rates_hz(log: str | Path) -> dict[str, float]:
     """Message rate of every topic (from a scan that decodes nothing), by topic name."""
-    from amr_tool.datasets.mcap_log import scan_log
+    from amr_tool.datasets.mcap import scan_log
 
     return {t.topic: t.rate_hz for t in scan_log(log).topics}

@@ -159,7 +159,7 @@ def decoded_differences(old_path: Path, new_path: Path) -> list[str]:
     import numpy as np
 
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
 
     old, new = read_log(old_path), read_log(new_path)
     lines = []

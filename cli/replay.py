@@ -105,7 +105,7 @@ def replay(
     scenario runs again in the simulator with that controller, and the tracking errors of the
     logged and the new run are printed side by side (exit 0).
     """
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
 
     overrides = _overrides(ff, gains, controller)
     data = read_log(log)

@@ -154,7 +154,7 @@ def _recording_from_log(
     """The recording of the log, written to `rrd`, and whether the log was damaged."""
     from amr_tool.cli.rerun_export import recording_inputs_from_log
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.rerun_recording import write_recording
     from amr_tool.datasets.robot import load_robot, thesis_robot
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log

@@ -1,6 +1,6 @@
 """In-memory, columnar form of a log: the contract between the MCAP reader and its users.
 
-`datasets/mcap_log.py` produces these; estimators and commands consume them. Columns are
+`datasets/mcap/` produces these; estimators and commands consume them. Columns are
 named by the ROS message field path (`angular_velocity.z`, `pose.pose.position.x`,
 `wrench.force.z`); JointState's `position`, `velocity` and `effort` are (N, n_joints).
 """

@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import LogWriter, run_metadata
+from amr_tool.datasets.mcap import LogWriter, run_metadata
 from amr_tool.datasets.robot import (
     DRIVE_WHEELS,
     GRAVITY_MPS2,

@@ -612,7 +612,7 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
     """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
     count. Written in bulk, one topic at a time. An interrupted record is left as
     `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
-    from amr_tool.datasets.mcap_log import LogWriter
+    from amr_tool.datasets.mcap import LogWriter
 
     with LogWriter(out_path, overwrite=overwrite) as log:
         _write_header(log, record)
@@ -625,7 +625,7 @@ def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = Fals
 def _write_header(log: Any, r: SimRecord) -> None:
     """Metadata and the URDF attachment: everything but the messages."""
     from amr_tool.datasets import topics as tp
-    from amr_tool.datasets.mcap_log import run_metadata
+    from amr_tool.datasets.mcap import run_metadata
 
     run_meta = run_metadata(seed=r.seed, created_by="amr-tool simulate")
     run_meta["time_step_s"] = repr(r.time_step_s)
@@ -757,7 +757,7 @@ def simulate(
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
     pose_source : see `run_world` (None: the controller sees the true pose).
     """
-    from amr_tool.datasets.mcap_log import LogWriter
+    from amr_tool.datasets.mcap import LogWriter
     from amr_tool.sim.urdf import robot_urdf
 
     controller = None

@@ -17,13 +17,14 @@ ALLOWED = {
     "estimators": {"datasets", "sim"},
     "cli": {"datasets", "sim", "estimators"},
 }
-# third-party library -> the only module(s) allowed to import it
+# third-party library -> the only module(s) allowed to import it (a path ending in "/": the
+# modules of that package)
 EXCLUSIVE = {
     "pybullet": {"sim/world.py"},
     "pybullet_utils": {"sim/world.py"},
     "rerun": {"datasets/rerun_recording.py"},
-    "mcap": {"datasets/mcap_log.py"},
-    "mcap_ros2": {"datasets/mcap_log.py"},
+    "mcap": {"datasets/mcap/"},
+    "mcap_ros2": {"datasets/mcap/"},
 }
 
 
@@ -42,6 +43,12 @@ def _imports(path: Path) -> set[str]:
     return names
 
 
+def _exclusive_to(rel: Path, places: set[str]) -> bool:
+    """`rel` is one of `places`, or a module of a package among them ("dir/")."""
+    path = rel.as_posix()
+    return any(path == p or (p.endswith("/") and path.startswith(p)) for p in places)
+
+
 @pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_dependencies_point_one_way(path: Path) -> None:
     rel = path.relative_to(ROOT)
@@ -53,7 +60,7 @@ def test_dependencies_point_one_way(path: Path) -> None:
         if parts[0] == "click":
             assert sub == "cli", f"{rel} imports click; only cli/ may"
         if parts[0] in EXCLUSIVE:
-            assert str(rel) in EXCLUSIVE[parts[0]], f"{rel} imports {parts[0]}"
+            assert _exclusive_to(rel, EXCLUSIVE[parts[0]]), f"{rel} imports {parts[0]}"
 
 
 def test_no_generic_top_level_modules_are_installed() -> None:

@@ -20,7 +20,7 @@ from amr_tool.cli.reference import (
     simulate_run,
 )
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import read_log, scan_log
+from amr_tool.datasets.mcap import read_log, scan_log
 from amr_tool.estimators.checks import parse_expectations
 
 RUNS = load_manifest()

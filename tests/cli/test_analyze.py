@@ -136,7 +136,7 @@ def test_output_over_the_input_is_refused(log_path: Path, tmp_path: Path) -> Non
 def test_dissipative_given_the_com_result_equals_computing_it(log_path: Path) -> None:
     """analyze hands com's result to dissipative; dissipative alone computes the same one."""
     from amr_tool.cli.analyze import UNREAD_FIELDS
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators import com, dissipative
     from amr_tool.estimators.inputs import inputs_from_log
 
@@ -176,7 +176,7 @@ def test_the_caster_reads_only_the_inputs_it_declares() -> None:
 
 def test_caster_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> None:
     from amr_tool.cli.analyze import UNREAD_FIELDS, _only_fields
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.topics import TopicMap
     from amr_tool.estimators import caster
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
@@ -194,7 +194,7 @@ def test_caster_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> No
 
 def test_dissipative_given_com_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> None:
     from amr_tool.cli.analyze import UNREAD_FIELDS, _only_fields
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.topics import TopicMap
     from amr_tool.estimators import com, dissipative
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log

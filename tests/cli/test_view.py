@@ -28,7 +28,7 @@ from rerun.chunk import RrdReader
 
 from amr_tool.cli.main import cli, main
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import LogWriter
+from amr_tool.datasets.mcap import LogWriter
 from amr_tool.datasets.rerun_recording import RecordingInputs, write_recording
 from amr_tool.datasets.robot import CASTERS, WHEELS, Payload, thesis_robot
 from amr_tool.errors import ExitCode

@@ -1,7 +1,9 @@
-"""The MCAP log module against independent readers and encoders: mcap, mcap_ros2, rosbags."""
+"""The MCAP package (`datasets/mcap/`) against independent readers and encoders: mcap,
+mcap_ros2 (its writer and decoder), rosbags."""
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import subprocess
@@ -15,13 +17,13 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
-from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer as Ros2Writer
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys import Stores, get_typestore
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import (
+from amr_tool.datasets.mcap import (
     LogWriter,
     read_log,
     scan_log,
@@ -60,6 +62,36 @@ def _vec(v: Any) -> dict[str, float]:
     return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
 
 
+def _encode_all(msgtype: str, msgs: list[dict[str, Any]]) -> list[bytes]:
+    """CDR payloads of `msgs` as mcap_ros2's writer encodes them."""
+    buf = io.BytesIO()
+    writer = Ros2Writer(buf)
+    schema = writer.register_msgdef(msgtype, MSGDEFS[msgtype])
+    for k, msg in enumerate(msgs):
+        writer.write_message("/x", schema, msg, log_time=k)
+    writer.finish()
+    buf.seek(0)
+    return [m.data for _, _, m in make_reader(buf).iter_messages(log_time_order=True)]
+
+
+def _encode(msgtype: str, msg: dict[str, Any]) -> bytes:
+    (data,) = _encode_all(msgtype, [msg])
+    return data
+
+
+def _cols(prefix: str, values: Any, axes: str = "xyz") -> dict[str, float]:
+    """Columns `prefix.x`, `prefix.y`, ... of one message."""
+    return {f"{prefix}.{a}": float(v) for a, v in zip(axes, values, strict=True)}
+
+
+def _write_one(
+    w: LogWriter, topic: str, msgtype: str, t_ns: int, columns: dict[str, Any], **kw: Any
+) -> None:
+    """One message through `write_columns` (each column one row)."""
+    rows = {k: np.asarray(v, dtype=float)[None] for k, v in columns.items()}
+    w.write_columns(topic, msgtype, np.array([t_ns]), rows, **kw)
+
+
 def _write_every_type(path: Path, rng: np.random.Generator) -> list[tuple[str, str, dict]]:
     """One message of each type and layout per frame_id; returns (topic, type, ros dict)."""
     written: list[tuple[str, str, dict]] = []
@@ -69,7 +101,8 @@ def _write_every_type(path: Path, rng: np.random.Generator) -> list[tuple[str, s
             child = FRAMES[-1 - i]
             t += 10_000_000
             f, tq = rng.normal(size=3), rng.normal(size=3)
-            w.write_wrench(f"/w{i}", t, frame, f, tq)
+            wrench = {**_cols("wrench.force", f), **_cols("wrench.torque", tq)}
+            _write_one(w, f"/w{i}", topics.WRENCH_TYPE, t, wrench, frame_id=frame)
             written.append(
                 (
                     f"/w{i}",
@@ -78,23 +111,21 @@ def _write_every_type(path: Path, rng: np.random.Generator) -> list[tuple[str, s
                 )
             )
             p = rng.normal(size=3)
-            w.write_point(f"/p{i}", t, frame, p)
+            _write_one(w, f"/p{i}", topics.POINT_TYPE, t, _cols("point", p), frame_id=frame)
             written.append(
                 (f"/p{i}", topics.POINT_TYPE, {"header": _header(t, frame), "point": _vec(p)})
             )
             gyro, acc, quat = rng.normal(size=3), rng.normal(size=3), rng.normal(size=4)
             covs = [rng.normal(size=9) for _ in range(3)]
-            w.write_imu(
-                f"/i{i}",
-                t,
-                frame,
-                gyro,
-                acc,
-                quat,
-                orientation_covariance=covs[0],
-                angular_velocity_covariance=covs[1],
-                linear_acceleration_covariance=covs[2],
-            )
+            imu = {
+                **_cols("orientation", quat, "xyzw"),
+                "orientation_covariance": covs[0],
+                **_cols("angular_velocity", gyro),
+                "angular_velocity_covariance": covs[1],
+                **_cols("linear_acceleration", acc),
+                "linear_acceleration_covariance": covs[2],
+            }
+            _write_one(w, f"/i{i}", topics.IMU_TYPE, t, imu, frame_id=frame)
             written.append(
                 (
                     f"/i{i}",
@@ -112,9 +143,15 @@ def _write_every_type(path: Path, rng: np.random.Generator) -> list[tuple[str, s
             )
             pos, q, lin, ang = (rng.normal(size=k) for k in (3, 4, 3, 3))
             pc, tc = rng.normal(size=36), rng.normal(size=36)
-            w.write_odometry(
-                f"/o{i}", t, frame, child, pos, q, lin, ang, pose_covariance=pc, twist_covariance=tc
-            )
+            odom = {
+                **_cols("pose.pose.position", pos),
+                **_cols("pose.pose.orientation", q, "xyzw"),
+                "pose.covariance": pc,
+                **_cols("twist.twist.linear", lin),
+                **_cols("twist.twist.angular", ang),
+                "twist.covariance": tc,
+            }
+            _write_one(w, f"/o{i}", topics.ODOM_TYPE, t, odom, frame_id=frame, child_frame_id=child)
             written.append(
                 (
                     f"/o{i}",
@@ -142,7 +179,10 @@ def _write_every_type(path: Path, rng: np.random.Generator) -> list[tuple[str, s
                 vel = rng.normal(size=n_joints) if i % 2 else np.zeros(0)
                 eff = rng.normal(size=n_joints)
                 topic = f"/j{i}_{n_joints}"
-                w.write_joint_state(topic, t, names, pos_j, vel, eff, frame_id=frame)
+                joints = {"position": pos_j, "velocity": vel, "effort": eff}
+                _write_one(
+                    w, topic, topics.JOINT_STATE_TYPE, t, joints, frame_id=frame, names=names
+                )
                 written.append(
                     (
                         topic,
@@ -170,26 +210,21 @@ def test_hand_packed_cdr_is_byte_identical_to_mcap_ros2(tmp_path: Path) -> None:
     path = tmp_path / "all.mcap"
     written = _write_every_type(path, np.random.default_rng(1))
     raw = {topic: data for topic, _, data in _raw_messages(path)}
-    encoders = {t: serialize_dynamic(t, MSGDEFS[t])[t] for t in MSGDEFS}
     assert len(raw) == len(written)
     for topic, msgtype, msg in written:
-        assert raw[topic] == encoders[msgtype](msg), topic
+        assert raw[topic] == _encode(msgtype, msg), topic
 
 
-def test_bulk_packing_equals_per_message_packing(tmp_path: Path) -> None:
+def test_bulk_packing_of_many_rows_and_defaults_is_byte_identical_to_mcap_ros2(
+    tmp_path: Path,
+) -> None:
     rng = np.random.default_rng(2)
     n = 50
     t = T0 + np.arange(n) * 5_000_000
     force, torque = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
     pos, vel = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
     q = rng.normal(size=(n, 4))
-    one, bulk = tmp_path / "one.mcap", tmp_path / "bulk.mcap"
-    with LogWriter(one) as w:
-        for k in range(n):
-            w.write_wrench("/w", int(t[k]), "abc", force[k], torque[k])
-            w.write_joint_state("/j", int(t[k]), ["l", "rr", "sss"], pos[k], vel[k], ())
-            w.write_odometry("/o", int(t[k]), "odom", "base_link", pos[k], q[k], vel[k], force[k])
-            w.write_imu("/i", int(t[k]), "imu_link", vel[k], force[k])
+    bulk = tmp_path / "bulk.mcap"
     with LogWriter(bulk) as w:
         cols = {f"wrench.force.{a}": force[:, i] for i, a in enumerate("xyz")}
         cols.update({f"wrench.torque.{a}": torque[:, i] for i, a in enumerate("xyz")})
@@ -212,13 +247,75 @@ def test_bulk_packing_equals_per_message_packing(tmp_path: Path) -> None:
         imu.update({f"linear_acceleration.{a}": force[:, i] for i, a in enumerate("xyz")})
         w.write_columns("/i", topics.IMU_TYPE, t, imu, frame_id="imu_link")
 
-    def by_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
-        out: dict[str, list[tuple[int, bytes]]] = {}
-        for topic, log_time, data in _raw_messages(path):
-            out.setdefault(topic, []).append((log_time, data))
-        return out
-
-    assert by_topic(one) == by_topic(bulk)
+    # The same messages as ROS dicts; the columns not given are the writer's defaults: zero,
+    # a unit quaternion's w, and for Imu orientation_covariance[0] = -1 (no orientation).
+    quat = [dict(zip("xyzw", map(float, v), strict=True)) for v in q]
+    zeros9, zeros36 = [0.0] * 9, [0.0] * 36
+    expected = {
+        "/w": (
+            topics.WRENCH_TYPE,
+            [
+                {
+                    "header": _header(int(t[k]), "abc"),
+                    "wrench": {"force": _vec(force[k]), "torque": _vec(torque[k])},
+                }
+                for k in range(n)
+            ],
+        ),
+        "/j": (
+            topics.JOINT_STATE_TYPE,
+            [
+                {
+                    "header": _header(int(t[k]), ""),
+                    "name": ["l", "rr", "sss"],
+                    "position": pos[k].tolist(),
+                    "velocity": vel[k].tolist(),
+                    "effort": [],
+                }
+                for k in range(n)
+            ],
+        ),
+        "/o": (
+            topics.ODOM_TYPE,
+            [
+                {
+                    "header": _header(int(t[k]), "odom"),
+                    "child_frame_id": "base_link",
+                    "pose": {
+                        "pose": {"position": _vec(pos[k]), "orientation": quat[k]},
+                        "covariance": zeros36,
+                    },
+                    "twist": {
+                        "twist": {"linear": _vec(vel[k]), "angular": _vec(force[k])},
+                        "covariance": zeros36,
+                    },
+                }
+                for k in range(n)
+            ],
+        ),
+        "/i": (
+            topics.IMU_TYPE,
+            [
+                {
+                    "header": _header(int(t[k]), "imu_link"),
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                    "orientation_covariance": [-1.0] + [0.0] * 8,
+                    "angular_velocity": _vec(vel[k]),
+                    "angular_velocity_covariance": zeros9,
+                    "linear_acceleration": _vec(force[k]),
+                    "linear_acceleration_covariance": zeros9,
+                }
+                for k in range(n)
+            ],
+        ),
+    }
+    raw: dict[str, list[tuple[int, bytes]]] = {}
+    for topic, log_time, data in _raw_messages(bulk):
+        raw.setdefault(topic, []).append((log_time, data))
+    assert set(raw) == set(expected)
+    for topic, (msgtype, msgs) in expected.items():
+        assert [lt for lt, _ in raw[topic]] == t.tolist(), topic
+        assert [data for _, data in raw[topic]] == _encode_all(msgtype, msgs), topic
 
 
 def _assert_equal_decoded(td: Any, msgs: list[Any], msgtype: str) -> None:
@@ -269,14 +366,37 @@ def test_skip_fields_leaves_them_out_and_decodes_the_rest_like_mcap_ros2(tmp_pat
 
 
 def test_fast_decoder_on_many_messages_with_mixed_layouts(tmp_path: Path) -> None:
-    """One topic whose frame_id changes length: every layout is found, order kept."""
+    """One topic whose frame_id changes length, interleaved with another topic in the chunks
+    of a third-party writer: every layout is found, order kept."""
     path = tmp_path / "mixed.mcap"
     rng = np.random.default_rng(4)
-    with LogWriter(path, chunk_interval_s=0.05) as w:
+    with open(path, "wb") as f:
+        writer = Ros2Writer(f, chunk_size=16 * 1024)
+        wrench = writer.register_msgdef(topics.WRENCH_TYPE, MSGDEFS[topics.WRENCH_TYPE])
+        imu = writer.register_msgdef(topics.IMU_TYPE, MSGDEFS[topics.IMU_TYPE])
         for k in range(400):
             t = T0 + k * 1_000_000
-            w.write_wrench("/w", t, FRAMES[k % 5], rng.normal(size=3), rng.normal(size=3))
-            w.write_imu("/i", t, "imu_link", rng.normal(size=3), rng.normal(size=3))
+            force, torque = rng.normal(size=3), rng.normal(size=3)
+            msg = {
+                "header": _header(t, FRAMES[k % 5]),
+                "wrench": {"force": _vec(force), "torque": _vec(torque)},
+            }
+            writer.write_message("/w", wrench, msg, log_time=t)
+            gyro, acc = rng.normal(size=3), rng.normal(size=3)
+            msg = {
+                "header": _header(t, "imu_link"),
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                "orientation_covariance": [-1.0] + [0.0] * 8,
+                "angular_velocity": _vec(gyro),
+                "angular_velocity_covariance": [0.0] * 9,
+                "linear_acceleration": _vec(acc),
+                "linear_acceleration_covariance": [0.0] * 9,
+            }
+            writer.write_message("/i", imu, msg, log_time=t)
+        writer.finish()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 4
     log = read_log(path)
     reference = _decoded(path)
     for topic in ("/w", "/i"):
@@ -321,8 +441,14 @@ def test_summary_and_metadata_read_by_mcap(tmp_path: Path) -> None:
     with LogWriter(path, chunk_interval_s=0.5) as w:
         w.add_metadata(topics.META_RUN, {"seed": "7", "created_by": "test"})
         w.add_attachment(topics.URDF_ATTACHMENT, b"<robot name='x'/>", "application/xml")
-        for k in range(300):  # 3 s at 100 Hz
-            w.write_point(topics.TRUE_COM, T0 + k * 10_000_000, "base_link", (k, 0, 0))
+        t = T0 + np.arange(300) * 10_000_000  # 3 s at 100 Hz
+        w.write_columns(
+            topics.TRUE_COM,
+            topics.POINT_TYPE,
+            t,
+            {"point.x": np.arange(300.0)},
+            frame_id="base_link",
+        )
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -399,12 +525,20 @@ def test_turtlebot3_counts_and_values_against_rosbags() -> None:
 
 
 def _small_log(path: Path, n: int = 60) -> None:
+    t = T0 + np.arange(n) * 10_000_000
+    k = np.arange(float(n))
     with LogWriter(path, chunk_interval_s=0.1) as w:
         w.add_metadata(topics.META_RUN, {"seed": "0"})
-        for k in range(n):
-            t = T0 + k * 10_000_000
-            w.write_wrench(topics.MOUNT_WRENCHES[0], t, "m", (k, 0, 0), (0, 0, 0))
-            w.write_joint_state(topics.JOINT_STATES, t, ["a", "b"], (k, k), (), ())
+        w.write_columns(
+            topics.MOUNT_WRENCHES[0], topics.WRENCH_TYPE, t, {"wrench.force.x": k}, frame_id="m"
+        )
+        w.write_columns(
+            topics.JOINT_STATES,
+            topics.JOINT_STATE_TYPE,
+            t,
+            {"position": np.stack([k, k], axis=1)},
+            names=("a", "b"),
+        )
 
 
 def _message_count(log: Any) -> int:
@@ -462,11 +596,13 @@ def test_truncation_at_every_byte(tmp_path: Path) -> None:
     assert following == 0
 
 
+_T50, _X50 = T0 + np.arange(50) * 10_000_000, {"point.x": np.arange(50.0)}  # 0.5 s at 100 Hz
+
+
 def test_crc_mismatch_skips_that_chunk_only(tmp_path: Path) -> None:
     path = tmp_path / "crc.mcap"
     with LogWriter(path, chunk_interval_s=0.1, compression="none") as w:
-        for k in range(50):
-            w.write_point("/p", T0 + k * 10_000_000, "base_link", (k, 0, 0))
+        w.write_columns("/p", topics.POINT_TYPE, _T50, _X50, frame_id="base_link")
     with open(path, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
     assert len(chunks) == 5
@@ -484,8 +620,7 @@ def test_crc_mismatch_skips_that_chunk_only(tmp_path: Path) -> None:
 def test_bad_record_inside_an_unchecked_chunk_stays_in_that_chunk(tmp_path: Path) -> None:
     path = tmp_path / "inner.mcap"
     with LogWriter(path, chunk_interval_s=0.1, compression="none") as w:
-        for k in range(50):
-            w.write_point("/p", T0 + k * 10_000_000, "base_link", (k, 0, 0))
+        w.write_columns("/p", topics.POINT_TYPE, _T50, _X50, frame_id="base_link")
     with open(path, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
     victim = chunks[1].chunk_start_offset
@@ -561,10 +696,7 @@ def _foreign_log(path: Path, *, with_ros2: bool) -> None:
                 topics.POINT_TYPE, "ros2msg", MSGDEFS[topics.POINT_TYPE].encode()
             )
             rcid = w.register_channel("/p", "cdr", rid)
-            enc = serialize_dynamic(topics.POINT_TYPE, MSGDEFS[topics.POINT_TYPE])[
-                topics.POINT_TYPE
-            ]
-            good = enc({"header": _header(5, "f"), "point": _vec((1, 2, 3))})
+            good = _encode(topics.POINT_TYPE, {"header": _header(5, "f"), "point": _vec((1, 2, 3))})
             for k in range(4):
                 w.add_message(rcid, log_time=k, publish_time=k, data=good)
             w.add_message(rcid, log_time=9, publish_time=9, data=good[:13])  # cut payload
@@ -588,10 +720,14 @@ def test_non_ros2_mcap(tmp_path: Path) -> None:
 
 _KILLED_WRITER = """
 import sys, time
-from amr_tool.datasets.mcap_log import LogWriter
+import numpy as np
+from amr_tool.datasets import topics
+from amr_tool.datasets.mcap import LogWriter
 w = LogWriter(sys.argv[1])
-for k in range(500):
-    w.write_point("/p", 10**18 + k * 10_000_000, "base_link", (k, 0.0, 0.0))
+t = 10**18 + np.arange(500) * 10_000_000
+for a in range(0, 500, 100):  # second by second, as the simulator streams
+    x = {"point.x": np.arange(a, a + 100.0)}
+    w.write_columns("/p", topics.POINT_TYPE, t[a : a + 100], x, frame_id="base_link")
 print("ready", flush=True)
 time.sleep(60)
 """
@@ -616,8 +752,8 @@ def test_sigkilled_writer_leaves_a_readable_partial(tmp_path: Path) -> None:
     assert partial.exists() and not path.exists()
     log = read_log(partial)
     assert log.damaged
-    # 5 s at 100 Hz, chunks closed every 1 s of log time: four complete chunks on disk.
-    np.testing.assert_array_equal(log.topics["/p"].column("point.x"), np.arange(400.0))
+    # 5 s at 100 Hz, every second's chunk flushed when written: all five on disk.
+    np.testing.assert_array_equal(log.topics["/p"].column("point.x"), np.arange(500.0))
 
 
 def test_writer_refuses_overwrite_and_renames_on_close(tmp_path: Path) -> None:
@@ -625,15 +761,15 @@ def test_writer_refuses_overwrite_and_renames_on_close(tmp_path: Path) -> None:
     with LogWriter(path) as w:
         assert w.partial_path == Path(str(path) + ".partial")
         assert w.partial_path.exists() and not path.exists()
-        w.write_point("/p", T0, "", (0, 0, 0))
+        w.write_columns("/p", topics.POINT_TYPE, np.array([T0]), {"point.x": np.array([0.0])})
     assert path.exists() and not w.partial_path.exists()
     with pytest.raises(UsageError, match="exists"):
         LogWriter(path)
     with LogWriter(path, overwrite=True) as w:
-        w.write_point("/p", T0, "", (1, 0, 0))
+        w.write_columns("/p", topics.POINT_TYPE, np.array([T0]), {"point.x": np.array([1.0])})
     assert read_log(path).topics["/p"].column("point.x").tolist() == [1.0]
     with pytest.raises(RuntimeError), LogWriter(tmp_path / "boom.mcap") as w:
-        w.write_point("/p", T0, "", (2, 0, 0))
+        w.write_columns("/p", topics.POINT_TYPE, np.array([T0]), {"point.x": np.array([2.0])})
         raise RuntimeError("simulated crash")
     assert not (tmp_path / "boom.mcap").exists()
     kept = read_log(tmp_path / "boom.mcap.partial")
@@ -681,7 +817,13 @@ def test_read_throughput_smoke(tmp_path: Path) -> None:
 def test_joint_arrays_must_match_the_names(tmp_path: Path) -> None:
     with LogWriter(tmp_path / "j.mcap") as w:
         with pytest.raises(ValueError, match="2 joint names"):
-            w.write_joint_state("/j", T0, ["a", "b"], (1.0, 2.0, 3.0))
+            w.write_columns(
+                "/j",
+                topics.JOINT_STATE_TYPE,
+                np.array([T0]),
+                {"position": np.zeros((1, 3))},
+                names=("a", "b"),
+            )
         with pytest.raises(ValueError, match="1 joint names"):
             w.write_columns(
                 "/j",
@@ -705,15 +847,15 @@ def test_topics_come_back_in_log_time_order(tmp_path: Path) -> None:
 
 def test_unchunked_file_from_another_writer(tmp_path: Path) -> None:
     path = tmp_path / "flat.mcap"
-    enc = serialize_dynamic(topics.POINT_TYPE, MSGDEFS[topics.POINT_TYPE])[topics.POINT_TYPE]
+    msgs = [{"header": _header(T0 + k, "map"), "point": _vec((k, -k, 0.5))} for k in range(30)]
+    payloads = _encode_all(topics.POINT_TYPE, msgs)
     with open(path, "wb") as f:
         w = McapWriter(f, use_chunking=False)
         w.start(profile="ros2", library="test")
         sid = w.register_schema(topics.POINT_TYPE, "ros2msg", MSGDEFS[topics.POINT_TYPE].encode())
         cid = w.register_channel("/p", "cdr", sid)
-        for k in range(30):
-            msg = enc({"header": _header(T0 + k, "map"), "point": _vec((k, -k, 0.5))})
-            w.add_message(cid, log_time=T0 + k, publish_time=T0 + k, data=msg)
+        for k, data in enumerate(payloads):
+            w.add_message(cid, log_time=T0 + k, publish_time=T0 + k, data=data)
         w.finish()
     td = read_log(path).topics["/p"]
     np.testing.assert_array_equal(td.column("point.y"), -np.arange(30.0))

@@ -21,7 +21,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import Log, TopicData
-from amr_tool.datasets.mcap_log import PARTIAL_SUFFIX, LogWriter, read_log
+from amr_tool.datasets.mcap import PARTIAL_SUFFIX, LogWriter, read_log
 
 T0 = 1_767_225_600_000_000_000
 RATE_HZ = 1000  # 1 s chunks of 1000 messages: a few hundred kB each

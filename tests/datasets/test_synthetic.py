@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import (
     GRAVITY_MPS2,
     WHEELS,

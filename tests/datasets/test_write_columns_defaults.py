@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import LogWriter
+from amr_tool.datasets.mcap import LogWriter
 
 T0 = 1_700_000_000 * 10**9
 

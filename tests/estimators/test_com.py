@@ -214,7 +214,7 @@ def test_skips_without_a_mount_topic_and_counts_nans() -> None:
 @pytest.fixture(scope="module")
 def sim_inputs(tmp_path_factory: pytest.TempPathFactory) -> AnalysisInputs:
     """Stop-and-go with a 20 kg off-centre payload, simulated, written as MCAP and read back."""
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import inputs_from_log
     from amr_tool.sim import scenarios
     from amr_tool.sim.run import simulate

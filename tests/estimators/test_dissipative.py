@@ -197,7 +197,7 @@ def test_skips_without_effort() -> None:
 
 @pytest.fixture(scope="module")
 def sim_inputs(tmp_path_factory: pytest.TempPathFactory) -> AnalysisInputs:
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import inputs_from_log
     from amr_tool.sim import scenarios
     from amr_tool.sim.run import simulate

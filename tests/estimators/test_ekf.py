@@ -240,7 +240,7 @@ def test_odometry_twist_mode_on_turtlebot3() -> None:
     """A log with only /odom twist and IMU: the EKF (twist + gyro) must reproduce the robot's own
     /odom pose (Gazebo integrates the same twist), and find a near-zero gyro bias."""
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import inputs_from_log
 
     log = read_log(TURTLEBOT, [topics.WHEEL_ODOM, "/imu"])
@@ -265,7 +265,7 @@ def test_encoder_mode_on_turtlebot3_beats_wheel_odometry() -> None:
     the slipping Gazebo wheels are off by 0.12 rad/s): fusion beats wheel-only dead reckoning
     with the nominal Waffle geometry, and more so with the encoder noise set to the slip level."""
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import inputs_from_log
 
     log = read_log(TURTLEBOT, [topics.WHEEL_ODOM, "/imu", topics.JOINT_STATES])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import Payload, Robot, parse_robot, thesis_robot
 from amr_tool.estimators import ekf
 from amr_tool.estimators.base import AnalysisInputs

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.mcap import read_log
 from amr_tool.estimators import replay
 from amr_tool.estimators.inputs import inputs_from_log
 from amr_tool.sim.replay_inputs import reference_table

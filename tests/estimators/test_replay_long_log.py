@@ -13,7 +13,7 @@ import pytest
 
 from amr_tool.cli.analyze import UNREAD_FIELDS
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.datasets.synthetic import SyntheticConfig
 from amr_tool.estimators import replay

@@ -190,7 +190,7 @@ def check_mutant(path: Path, data: bytes) -> Callable[[], None]:
 
     def run() -> None:
         from amr_tool.cli.info import info_report
-        from amr_tool.datasets.mcap_log import read_log, scan_log
+        from amr_tool.datasets.mcap import read_log, scan_log
         from amr_tool.errors import AmrToolError
 
         try:

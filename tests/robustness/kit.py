@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import LogWriter, run_metadata
+from amr_tool.datasets.mcap import LogWriter, run_metadata
 from amr_tool.datasets.messages import MSGDEFS
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.datasets.synthetic import SyntheticConfig, TopicColumns, synthetic_topics

@@ -54,7 +54,7 @@ def seeds() -> dict[str, bytes]:
 
 def test_seed_logs_read_clean(seeds: dict[str, bytes], tmp_path: Path) -> None:
     """The unmutated seeds read without damage (so a mutant's damage is the mutation's)."""
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
     from amr_tool.errors import LogReadError
 
     for name in SEEDS:

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import PARTIAL_SUFFIX, read_log
+from amr_tool.datasets.mcap import PARTIAL_SUFFIX, read_log
 
 AMR_TOOL = str(Path(sys.executable).with_name("amr-tool"))
 TIMEOUT_S = 120

@@ -12,7 +12,7 @@ from types import ModuleType
 
 import pytest
 
-from amr_tool.datasets.mcap_log import read_log, scan_log
+from amr_tool.datasets.mcap import read_log, scan_log
 
 LIMIT_BYTES = 8 * 1024 * 1024  # the test log is 38 kB; decoding it peaks well below this
 

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from amr_tool.datasets import topics
-from amr_tool.datasets.mcap_log import run_metadata
+from amr_tool.datasets.mcap import run_metadata
 from amr_tool.datasets.robot import thesis_robot
 
 HERE = Path(__file__).resolve().parent
@@ -993,7 +993,7 @@ def test_robustness_doc_is_generated_from_the_outcomes() -> None:
 def test_duplicates_and_gaps_are_counted_exactly(env: Env, kit: ModuleType) -> None:
     """Duplicated messages: the reader drops exactly the copies and says how many; a sensor
     silent for 5 s: analyze names the one gap and its length."""
-    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.datasets.mcap import read_log
 
     clean = read_log(env.put("clean.mcap", env.demo))
     dup = read_log(env.log("dup.mcap", edit=kit.duplicated))

@@ -9,7 +9,7 @@ from types import ModuleType
 
 import pytest
 
-from amr_tool.datasets.mcap_log import read_log, scan_log
+from amr_tool.datasets.mcap import read_log, scan_log
 from amr_tool.errors import AmrToolError, LogReadError
 
 

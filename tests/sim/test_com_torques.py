@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import Payload, rigid_bodies, thesis_robot
 from amr_tool.datasets.topics import TopicMap
 from amr_tool.estimators import replay

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from amr_tool.datasets.mcap_log import read_log
+from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.errors import ExitCode
 from amr_tool.sim.control import ControllerConfig

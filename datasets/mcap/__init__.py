@@ -1,0 +1,23 @@
+"""The one package that writes and reads MCAP logs (ROS 2 profile, CDR messages, zstd chunks).
+
+Writing: `LogWriter` (`writer.py`) packs CDR by hand from the layouts in `cdr.py`. Reading:
+`read_log` and `scan_log` (`reader.py`) walk the records themselves (`walk.py`), chunks
+decompressed on worker threads (`chunks.py`) and scanned by compiled loops (`kernels.py`);
+amr-tool's five types are decoded vectorised (`decode.py`), others through mcap_ros2
+(`generic.py`); damage is reported as warnings (`damage.py`). Only this package imports
+mcap and mcap_ros2.
+"""
+
+from amr_tool.datasets.mcap.reader import LogScan, read_log, scan_log, summarize_times
+from amr_tool.datasets.mcap.writer import COMPRESSIONS, PARTIAL_SUFFIX, LogWriter, run_metadata
+
+__all__ = [
+    "COMPRESSIONS",
+    "PARTIAL_SUFFIX",
+    "LogScan",
+    "LogWriter",
+    "read_log",
+    "run_metadata",
+    "scan_log",
+    "summarize_times",
+]
