@@ -6,8 +6,10 @@ memory, and the ratio to mcap_ros2's per-message decode of the same file.
 For each log (default /tmp/perf/long20.mcap):
 - time: one child process reads the log --repeat times (best kept) with this tree's reader
   and, with --against REV, alternately with the reader of git revision REV (its
-  datasets/mcap_log.py loaded as a separate module), so both are measured under the same
-  machine load. Wall (perf_counter) and CPU (process_time: all threads) are reported.
+  datasets/mcap/ package, or datasets/mcap_log.py before the package, loaded beside this
+  tree's), so both are measured under the same machine load. Wall (perf_counter) and CPU
+  (process_time: all threads) are reported, and the two readers' logs are compared: every
+  topic's times, strings and columns bitwise, the metadata and the warnings.
 - memory: a fresh child per reader reads the log once after a warm-up read of a small
   reference log (compiled kernels loaded): RSS before, peak (ru_maxrss) and after the read,
   and the decoded arrays' size. "over" = peak - before - decoded.
@@ -35,28 +37,98 @@ ROOT = Path(__file__).resolve().parent.parent
 WARM_LOG = ROOT / "datasets" / "reference" / "reverse.mcap"
 
 
+PACKAGE = "amr_tool.datasets.mcap"
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(
+        ["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True
+    ).stdout
+
+
 def _reader(rev: str | None) -> Any:
-    """read_log of this tree, or of git revision `rev` loaded as its own module."""
+    """read_log of this tree, or of git revision `rev` loaded beside it."""
     if rev is None:
         from amr_tool.datasets.mcap import read_log
 
         return read_log
+    files = _git("ls-tree", "-r", "--name-only", rev, "datasets/mcap_log.py", "datasets/mcap/")
+    if "datasets/mcap_log.py" in files.split():
+        return _load_module(rev).read_log
+    return _load_package(rev, [f for f in files.split() if f.endswith(".py")]).read_log
+
+
+def _load_module(rev: str) -> Any:
+    """`datasets/mcap_log.py` of `rev` (the reader before it became a package) as a module."""
     import importlib.util
 
-    source = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{rev}:datasets/mcap_log.py"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
     path = Path(tempfile.mkdtemp()) / f"mcap_log_{rev.replace('/', '_')}.py"
-    path.write_text(source)
+    path.write_text(_git("show", f"{rev}:datasets/mcap_log.py"))
     spec = importlib.util.spec_from_file_location(path.stem, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[path.stem] = module
     spec.loader.exec_module(module)
-    return module.read_log
+    return module
+
+
+def _load_package(rev: str, files: list[str]) -> Any:
+    """`datasets/mcap/` of `rev`, imported under the package's own name while this tree's
+    modules are set aside (its modules import each other by that name); this tree's are put
+    back afterwards, and the revision's functions keep the globals of their own modules."""
+    import importlib.util
+
+    import amr_tool.datasets
+    import amr_tool.datasets.mcap  # this tree's modules, to set aside
+
+    folder = Path(tempfile.mkdtemp()) / "mcap"
+    folder.mkdir()
+    for name in files:
+        (folder / Path(name).name).write_text(_git("show", f"{rev}:{name}"))
+
+    def loaded() -> list[str]:
+        return [k for k in sys.modules if k == PACKAGE or k.startswith(PACKAGE + ".")]
+
+    saved = {k: sys.modules.pop(k) for k in loaded()}
+    try:
+        spec = importlib.util.spec_from_file_location(
+            PACKAGE, folder / "__init__.py", submodule_search_locations=[str(folder)]
+        )
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[PACKAGE] = module
+        spec.loader.exec_module(module)
+    finally:
+        for k in loaded():
+            del sys.modules[k]
+        sys.modules.update(saved)
+        amr_tool.datasets.mcap = saved[PACKAGE]
+    return module
+
+
+def _log_differences(new: Any, old: Any) -> list[str]:
+    """Every difference between two reads of one log (empty: identical): topics, their times,
+    strings and columns (shape, dtype and bytes), metadata, attachments, warnings, damage."""
+    lines = []
+    if list(new.topics) != list(old.topics):
+        lines.append(f"topics differ: {list(new.topics)} vs {list(old.topics)}")
+    for topic in sorted(set(new.topics) & set(old.topics)):
+        a, b = new.topics[topic], old.topics[topic]
+        strings_a = (a.msgtype, a.frame_id, a.child_frame_id, a.names)
+        if strings_a != (b.msgtype, b.frame_id, b.child_frame_id, b.names):
+            lines.append(f"{topic}: type, frames or joint names differ")
+        arrays_a = {"log_time_ns": a.log_time_ns, "stamp_ns": a.stamp_ns, **a.columns}
+        arrays_b = {"log_time_ns": b.log_time_ns, "stamp_ns": b.stamp_ns, **b.columns}
+        if list(arrays_a) != list(arrays_b):
+            lines.append(f"{topic}: columns {list(arrays_a)} vs {list(arrays_b)}")
+        for key in sorted(set(arrays_a) & set(arrays_b)):
+            x, y = arrays_a[key], arrays_b[key]
+            if x.shape != y.shape or x.dtype != y.dtype or x.tobytes() != y.tobytes():
+                lines.append(f"{topic} {key}: {x.shape} {x.dtype} vs {y.shape} {y.dtype}, differ")
+    for name in ("topic_types", "metadata", "attachments", "warnings", "damaged"):
+        if getattr(new, name) != getattr(old, name):
+            lines.append(f"{name} differ")
+    return lines
 
 
 def _analyze_read(read_log: Any, log: Path) -> Any:
@@ -86,6 +158,11 @@ def _child_time(log: Path, rev: str | None, repeat: int, decode_limit: int) -> d
         "best": {k: [min(w for w, _ in v), min(c for _, c in v)] for k, v in runs.items()},
         "read_messages": n_messages,
     }
+    if rev is not None:
+        new = _analyze_read(readers["tree"], log)
+        result["arrays"] = sum(2 + len(t.columns) for t in new.topics.values())
+        result["differences"] = _log_differences(new, _analyze_read(readers[rev], log))
+        del new
     if decode_limit:
         from amr_tool.datasets.mcap import scan_log
 
@@ -167,6 +244,9 @@ def main() -> None:
         if args.against:
             (w1, c1), (w0, c0) = timing["best"]["tree"], timing["best"][args.against]
             print(f"  {'speed-up':>12}: wall {w0 / w1:5.2f}x, CPU {c0 / c1:5.2f}x")
+            diff = timing["differences"]
+            same = f"identical ({timing['arrays']} arrays, metadata, warnings)"
+            print(f"  {'logs':>12}: " + ("; ".join(diff) if diff else same))
         if "decode" in timing:
             d = timing["decode"]
             w1, c1 = timing["best"]["tree"]
