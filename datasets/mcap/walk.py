@@ -46,11 +46,12 @@ from amr_tool.errors import LogReadError
 _MSG_FIELDS = struct.Struct("<HIQQ")  # a message record's channel, sequence, log and publish time
 
 # One batch of message records: buffer, channel ids, payload offsets/lengths, log times.
-Batch = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+_Batch = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 OnBatch = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
 def _open_map(path: Path) -> tuple[Any, mmap.mmap]:
+    """The file at `path` (open) and its read-only map; `LogReadError` if it is no MCAP file."""
     where = str(path)
     if not path.exists():
         raise LogReadError(where, "the file does not exist", "Check the path.")
@@ -102,7 +103,7 @@ def _open_map(path: Path) -> tuple[Any, mmap.mmap]:
 
 @contextmanager
 def gc_paused() -> Iterator[None]:
-    """Python's garbage collector off inside the block, as it was after it.
+    """Python's garbage collector switched off inside the block and restored after it.
 
     The collector costs 35-40 % of read speed on big logs (docs/LOG_FORMAT.md "Reader notes").
     """
@@ -133,7 +134,7 @@ class _RecordCollector:
         self.ln.append(length - 22)
         self.t.append(t)
 
-    def batch(self, buf: np.ndarray) -> Batch | None:
+    def batch(self, buf: np.ndarray) -> _Batch | None:
         if not self.ch:
             return None
         return (
@@ -334,7 +335,7 @@ def _summary_counts(mm: mmap.mmap, view: np.ndarray, kern: Kernels) -> dict[int,
 
 def _gather_batch(
     pending: Sequence[tuple[Inflated | bytes, int, int, int]], state: FileState, kern: Kernels
-) -> Batch | None:
+) -> _Batch | None:
     """Message records of decompressed chunks (source, offset, length, file position) as one
     batch. Schema and channel records inside the chunks are registered first.
     """
