@@ -38,10 +38,9 @@ OWN = ("metrics", "ekf_compiled", "ekf")
 
 
 def _inputs(log: Path) -> Any:
-    from amr_tool.cli.analyze import UNREAD_FIELDS
     from amr_tool.datasets.mcap_log import read_log
     from amr_tool.datasets.topics import TopicMap
-    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+    from amr_tool.estimators.inputs import UNREAD_FIELDS, canonical_topics, inputs_from_log
 
     data = read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
     return inputs_from_log(data, None, TopicMap())

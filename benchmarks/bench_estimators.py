@@ -40,11 +40,10 @@ def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
     if cache is not None and cache.exists():
         with cache.open("rb") as f:
             return pickle.load(f)  # our own cache file
-    from amr_tool.cli.analyze import UNREAD_FIELDS
     from amr_tool.datasets.mcap_log import read_log
     from amr_tool.datasets.topics import TopicMap
     from amr_tool.estimators import ekf
-    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+    from amr_tool.estimators.inputs import UNREAD_FIELDS, canonical_topics, inputs_from_log
 
     data = read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
     inputs = inputs_from_log(data, None, TopicMap())

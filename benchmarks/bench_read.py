@@ -60,8 +60,7 @@ def _reader(rev: str | None) -> Any:
 
 
 def _analyze_read(read_log: Any, log: Path) -> Any:
-    from amr_tool.cli.analyze import UNREAD_FIELDS
-    from amr_tool.estimators.inputs import canonical_topics
+    from amr_tool.estimators.inputs import UNREAD_FIELDS, canonical_topics
 
     return read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
 

@@ -1,8 +1,9 @@
 """`amr-tool check LOG|DIR --expect FILE.toml`: regression checks on logs, for CI.
 
-Each log is analyzed exactly as `amr-tool analyze` would (into a temporary directory), its run
-summary and topic rates are computed, and every check of its expectation file is evaluated
-(`estimators.checks`). Output: a table, optionally JUnit XML and GitHub Actions annotations.
+Each log is analyzed as `amr-tool analyze` does (`analyze_to_directory`, into a temporary
+directory), its run summary and topic rates are computed, and every check of its expectation
+file is evaluated (`estimators.checks`). Output: a table, optionally JUnit XML and GitHub
+Actions annotations.
 """
 
 from __future__ import annotations
@@ -67,8 +68,8 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def check_log(log: Path, expectations: Expectations, work_dir: Path) -> LogOutcome:
     """Check one log; a log that cannot be read or analyzed becomes an error outcome."""
-    from amr_tool.cli.pipeline import analyze_log, log_run_summary
     from amr_tool.datasets.mcap_log import scan_log
+    from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory, log_run_summary
 
     started = time.perf_counter()
     try:
@@ -79,10 +80,10 @@ def check_log(log: Path, expectations: Expectations, work_dir: Path) -> LogOutco
         rates = {t.topic: t.rate_hz for t in scan.topics}
         context: dict[str, object] = {}
         if needs_analysis(expectations):
-            outcome = analyze_log(log, work_dir)
-            if outcome.damaged:
-                raise _Damaged(log, outcome.damage or "")
-            context = check_context(outcome.report, log_run_summary(log))
+            analysis = analyze_to_directory(log, work_dir, AnalysisConfig())
+            if analysis.damage is not None:
+                raise _Damaged(log, analysis.damage)
+            context = check_context(analysis.report(), log_run_summary(log))
     except AmrToolError as exc:
         return LogOutcome(log=str(log), error=exc.message, time_s=time.perf_counter() - started)
     return LogOutcome(
@@ -135,6 +136,9 @@ def check(target: Path, expect: Path | None, junit: Path | None, github: bool) -
     Exit 0 when every check passes, 1 when one fails, 4 when a log cannot be checked
     (unreadable, or damaged: a gate does not pass on part of a log).
     """
+    from amr_tool.cli.memory import return_freed_memory_promptly
+
+    return_freed_memory_promptly()
     pairs = _pairs(target, expect)
     parsed: dict[Path, Expectations] = {}
     for _, path in pairs:

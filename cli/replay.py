@@ -124,7 +124,7 @@ def replay(
         result = ekf.run(inputs)
         if result.skipped is not None:
             raise UsageError(f"--pose ekf: the EKF cannot run on {log} ({result.skipped}).")
-        motion = ekf.motion_frame(result.tables["filter"])  # causal, as online
+        motion = result.motion(causal=True)  # as online
     t0 = time.perf_counter()
     res = rp.run(inputs, motion=motion, pose=pose, overrides=overrides)
     if res.skipped is not None:  # the log lacks what replay needs: unusable input (4)
@@ -134,12 +134,12 @@ def replay(
             "Replay reads closed-loop logs written by `amr-tool simulate`."
             + (f" The log is also damaged: {'; '.join(data.warnings)}." if data.damaged else ""),
         )
-    m = res.metrics
+    m = res.to_metrics()
     if output_dir is not None:
         from amr_tool.datasets.outputs import OutputDirectory
 
         with OutputDirectory(output_dir, protect=[log]) as out:
-            out.write_table("replay_torques", res.tables["torques"])
+            out.write_table("replay_torques", res.tables()["torques"])
             out.write_json("replay.json", {"log": str(log), **m, "warnings": list(res.warnings)})
     for line in res.warnings:
         click.echo(f"warning: {line}", err=True)

@@ -152,11 +152,11 @@ def _recording_from_log(
     log_path: Path, rrd: Path, robot_path: Path | None
 ) -> tuple[RecordingSummary, bool]:
     """The recording of the log, written to `rrd`, and whether the log was damaged."""
-    from amr_tool.cli.rerun_export import recording_inputs_from_log
     from amr_tool.datasets import topics
     from amr_tool.datasets.mcap_log import read_log
     from amr_tool.datasets.rerun_recording import write_recording
     from amr_tool.datasets.robot import load_robot, thesis_robot
+    from amr_tool.estimators.analysis.recording import recording_inputs_from_log
     from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
 
     log = read_log(log_path, topics=canonical_topics())

@@ -1,14 +1,17 @@
-"""What every estimator takes and returns, so `amr-tool analyze` can run them uniformly."""
+"""What every estimator takes and returns: `AnalysisInputs`, `Motion` and the result protocol."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, Self
 
+import numpy as np
 import pandas as pd
 
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot, Wheel
+
+MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -31,17 +34,65 @@ class AnalysisInputs:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class EstimatorResult:
-    """One estimator's outcome.
+class Motion:
+    """The platform's motion, one row per stamp, stamps strictly increasing.
 
-    tables : name -> DataFrame, written as Parquet and CSV (`<estimator>_<name>`).
-    metrics : JSON-serialisable figures, merged into metrics.json under the estimator name.
-    skipped : None when it ran; otherwise one line naming the topic it needed.
-    warnings : counts of what it dropped (NaNs, out-of-order, gated), in words.
+    t_ns (N,) int64; x_m, y_m, yaw_rad (N,) the pose in odom; v_mps, omega_radps (N,) the
+    speed of o' along base_link x and the yaw rate. warnings : what making it dropped (NaN or
+    out-of-order samples), in words.
     """
 
-    name: str
-    tables: dict[str, pd.DataFrame] = field(default_factory=dict)
-    metrics: dict[str, Any] = field(default_factory=dict)
-    skipped: str | None = None
+    t_ns: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    yaw_rad: np.ndarray
+    v_mps: np.ndarray
+    omega_radps: np.ndarray
     warnings: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @classmethod
+    def from_frame(cls, df: pd.DataFrame) -> Motion:
+        """From a DataFrame with the `MOTION_COLUMNS` (its columns, not copies)."""
+        return cls(
+            t_ns=df["t_ns"].to_numpy(np.int64),
+            x_m=df["x_m"].to_numpy(float),
+            y_m=df["y_m"].to_numpy(float),
+            yaw_rad=df["yaw_rad"].to_numpy(float),
+            v_mps=df["v_mps"].to_numpy(float),
+            omega_radps=df["omega_radps"].to_numpy(float),
+        )
+
+    def frame(self) -> pd.DataFrame:
+        """The `MOTION_COLUMNS` as a DataFrame over these arrays (no copies)."""
+        return pd.DataFrame({c: getattr(self, c) for c in MOTION_COLUMNS}, copy=False)
+
+
+class EstimatorResult(Protocol):
+    """What every estimator's `run` returns (one frozen dataclass per estimator).
+
+    name : the estimator's name (the prefix of its table files, its key in metrics.json).
+    skipped : None when it ran; otherwise one line naming what it needed.
+    warnings : counts of what it dropped (NaNs, out-of-order, gated), in words.
+    to_metrics() : JSON-serialisable figures, metrics.json's entry under `name` ({} if skipped).
+    tables() : name -> DataFrame, written as `<estimator>_<name>` ({} if skipped).
+    without_tables() : the same result without its tables (what analyze keeps once they are
+        queued for writing).
+    """
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def skipped(self) -> str | None: ...
+
+    @property
+    def warnings(self) -> tuple[str, ...]: ...
+
+    def to_metrics(self) -> dict[str, Any]: ...
+
+    def tables(self) -> dict[str, pd.DataFrame]: ...
+
+    def without_tables(self) -> Self: ...

@@ -21,7 +21,7 @@ every comparison uses wrapped differences, `wrap_rad(a - b)` in [-pi, pi).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numba
@@ -31,13 +31,12 @@ import pandas as pd
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.base import AnalysisInputs, Motion
 
 NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
-# (tests/cli/test_analyze.py checks the list against the code).
+# (tests/estimators/test_analysis_graph.py checks the list against the code).
 READS = frozenset({"robot", "joint_states", "true_casters"})
-MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 
 def wrap_rad(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -815,8 +814,9 @@ def clean_series(topic: str, t_ns: np.ndarray, values: np.ndarray) -> CleanSerie
     )
 
 
-def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> pd.DataFrame:
-    """Platform motion from the drive-wheel speeds (dead reckoning), motion-DataFrame columns."""
+def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> Motion:
+    """Platform motion from the drive-wheel speeds (dead reckoning); its warnings say what the
+    cleaning dropped."""
     right = joint_states.joint("velocity", topics.drive_joint(Wheel.RIGHT_DRIVE))
     left = joint_states.joint("velocity", topics.drive_joint(Wheel.LEFT_DRIVE))
     clean = clean_series(topics.JOINT_STATES, joint_states.stamp_ns, np.stack([right, left], 1))
@@ -827,11 +827,15 @@ def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> pd.DataFr
     yaw = _cumulative(t_s, w) if t_s.size else t_s
     x = _cumulative(t_s, v * np.cos(yaw)) if t_s.size else t_s
     y = _cumulative(t_s, v * np.sin(yaw)) if t_s.size else t_s
-    df = pd.DataFrame(
-        {"t_ns": clean.t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
+    return Motion(
+        t_ns=clean.t_ns,
+        x_m=x,
+        y_m=y,
+        yaw_rad=yaw,
+        v_mps=v,
+        omega_radps=w,
+        warnings=clean.warnings,
     )
-    df.attrs["warnings"] = clean.warnings
-    return df
 
 
 def measured_angles(true_casters: TopicData) -> CleanSeries:
@@ -877,37 +881,38 @@ def predict_angles(
     return thesis, np.asarray(exact)
 
 
-def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
-    """Predict swivel angles with both models; RMSE per segment against the measured angles."""
+def run(inputs: AnalysisInputs, *, motion: Motion | None = None) -> CasterResult:
+    """Predict swivel angles with both models; RMSE per segment against the measured angles.
+
+    motion : the platform's motion (None: dead reckoning from the drive-wheel speeds).
+    """
     robot = inputs.robot
     if robot is None:
-        return EstimatorResult(
-            name=NAME, skipped="needs a robot description (log metadata or --robot)"
-        )
+        return CasterResult(skipped="needs a robot description (log metadata or --robot)")
     warnings: list[str] = []
     if motion is None:
         if inputs.joint_states is None:
-            return EstimatorResult(
-                name=NAME,
+            return CasterResult(
                 skipped=(
                     f"needs {topics.JOINT_STATES} ({topics.JOINT_STATE_TYPE}) or a motion estimate"
                 ),
             )
-        motion = motion_from_joint_states(inputs.joint_states, robot)
-        warnings.extend(motion.attrs.get("warnings", ()))
+        dead_reckoned = motion_from_joint_states(inputs.joint_states, robot)
+        warnings.extend(dead_reckoned.warnings)
+        frame = dead_reckoned.frame()
         source = "joint_states"
     else:
         clean = clean_series(
-            "motion", motion["t_ns"].to_numpy(np.int64), motion[["v_mps", "omega_radps"]].to_numpy()
+            "motion", motion.t_ns, np.column_stack([motion.v_mps, motion.omega_radps])
         )
         warnings.extend(clean.warnings)
-        motion = pd.DataFrame(
+        frame = pd.DataFrame(
             {"t_ns": clean.t_ns, "v_mps": clean.values[:, 0], "omega_radps": clean.values[:, 1]}
         )
         source = "motion"
-    if len(motion) < 2:
-        return EstimatorResult(name=NAME, skipped="needs at least two motion samples")
-    t_ns = motion["t_ns"].to_numpy(np.int64)
+    if len(frame) < 2:
+        return CasterResult(skipped="needs at least two motion samples")
+    t_ns = frame["t_ns"].to_numpy(np.int64)
 
     measured: np.ndarray | None = None
     if inputs.true_casters is not None:
@@ -918,8 +923,8 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
     psi0 = None
     if measured is not None and np.isfinite(measured[0]).all():
         psi0 = measured[0]
-    seg = segment_motion(motion["v_mps"].to_numpy(float), motion["omega_radps"].to_numpy(float))
-    thesis, exact = predict_angles(motion, robot, psi0, segments=seg)
+    seg = segment_motion(frame["v_mps"].to_numpy(float), frame["omega_radps"].to_numpy(float))
+    thesis, exact = predict_angles(frame, robot, psi0, segments=seg)
 
     columns: dict[str, np.ndarray] = {"t_ns": t_ns}
     for j, wheel in enumerate(CASTERS):
@@ -927,11 +932,7 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         columns[f"{wheel.label}_exact_rad"] = exact[:, j]
         if measured is not None:
             columns[f"{wheel.label}_measured_rad"] = measured[:, j]
-    tables = {"angles": pd.DataFrame(columns)}
-    metrics: dict[str, object] = {
-        "motion_source": source,
-        "psi0": "measured" if psi0 is not None else "neutral",
-    }
+    angles = pd.DataFrame(columns)
 
     # One row per segment and caster (segment-major), built from columns: an hour's log has
     # thousands of segments.
@@ -944,6 +945,8 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         "icr_m": np.repeat(seg.icr_m, n_c),
         "caster": [w.label for w in CASTERS] * n_seg,
     }
+    rmse_rad = None
+    rmse_all_rad = None
     if measured is not None:
         # squared wrapped differences once per model, shared by every RMSE below (the same
         # values `rmse_rad` and `_segment_rmse_rad` compute from the angles)
@@ -953,13 +956,70 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         }
         for model, sq in d2.items():
             seg_table[f"rmse_{model}_rad"] = _segment_rms(sq, seg).ravel()
-    tables["segments"] = pd.DataFrame(seg_table)
-    metrics["segments"] = len(seg)
-    if measured is not None:
-        for model, sq in d2.items():
-            metrics[f"rmse_{model}_rad"] = {w.label: _rms(sq[:, j]) for j, w in enumerate(CASTERS)}
-        for model, sq in d2.items():
-            metrics[f"rmse_{model}_all_rad"] = _rms(sq.ravel())
+        rmse_rad = {
+            model: {w.label: _rms(sq[:, j]) for j, w in enumerate(CASTERS)}
+            for model, sq in d2.items()
+        }
+        rmse_all_rad = {model: _rms(sq.ravel()) for model, sq in d2.items()}
     else:
         warnings.append(f"no {topics.TRUE_CASTERS}: predictions only, no RMSE")
-    return EstimatorResult(name=NAME, tables=tables, metrics=metrics, warnings=tuple(warnings))
+    return CasterResult(
+        angles=angles,
+        segments=pd.DataFrame(seg_table),
+        motion_source=source,
+        psi0="measured" if psi0 is not None else "neutral",
+        n_segments=len(seg),
+        rmse_rad=rmse_rad,
+        rmse_all_rad=rmse_all_rad,
+        warnings=tuple(warnings),
+    )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CasterResult:
+    """The caster estimator's outcome (`run`).
+
+    angles : per motion sample the thesis and exact predictions of each swivel angle (and the
+        measured one, when the log has it). segments : one row per manoeuvre segment and
+        caster, with the RMSE of each model there.
+    motion_source : "motion" or "joint_states"; psi0 : the initial angles, "measured" or
+        "neutral"; n_segments : the manoeuvre segments.
+    rmse_rad : model -> caster -> RMSE over the log; rmse_all_rad : model -> RMSE over every
+        caster (both None without measured angles).
+    """
+
+    skipped: str | None = None
+    warnings: tuple[str, ...] = ()
+    angles: pd.DataFrame | None = None
+    segments: pd.DataFrame | None = None
+    motion_source: str = ""
+    psi0: str = ""
+    n_segments: int = 0
+    rmse_rad: dict[str, dict[str, float]] | None = None
+    rmse_all_rad: dict[str, float] | None = None
+
+    @property
+    def name(self) -> str:
+        return NAME
+
+    def to_metrics(self) -> dict[str, object]:
+        if self.skipped is not None:
+            return {}
+        metrics: dict[str, object] = {
+            "motion_source": self.motion_source,
+            "psi0": self.psi0,
+            "segments": self.n_segments,
+        }
+        if self.rmse_rad is not None and self.rmse_all_rad is not None:
+            for model, per_caster in self.rmse_rad.items():
+                metrics[f"rmse_{model}_rad"] = per_caster
+            for model, value in self.rmse_all_rad.items():
+                metrics[f"rmse_{model}_all_rad"] = value
+        return metrics
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        named = {"angles": self.angles, "segments": self.segments}
+        return {name: df for name, df in named.items() if df is not None}
+
+    def without_tables(self) -> CasterResult:
+        return replace(self, angles=None, segments=None)

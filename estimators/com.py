@@ -24,7 +24,7 @@ angular-momentum change, which is bounded), which tames the contact noise of the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -41,10 +41,12 @@ from amr_tool.datasets.robot import (
     rigid_bodies,
     total_mass_kg,
 )
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.base import AnalysisInputs
 from amr_tool.estimators.caster import clean_series
 
 NAME = "com"
+# The `AnalysisInputs` fields `run` reads (analyze lets go of the others it no longer needs).
+READS = frozenset({"robot", "imu", "joint_states", "mount_wrenches", "true_com"})
 SENSED_BODIES = ("chassis", "payload")  # above the mount sensors; every other body hangs below
 
 
@@ -621,32 +623,27 @@ def _metrics(est: ComEstimate, truth: np.ndarray | None, robot: Robot) -> dict[s
     return out
 
 
-def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> EstimatorResult:
+def run(inputs: AnalysisInputs) -> ComResult:
     """CoM and mass at rest and over the whole log; a per-window table.
 
     Window columns: apparent_* is the thesis's load-weighted mean of the sensed loads (with the
     mount moments); sensed_corrected_* removes the load transfer -c_z a/g; corrected_* is that
     converted to the whole robot (the figure comparable with /ground_truth/com).
     """
-    del motion  # window classes come from the wheel speeds and the IMU
     robot = inputs.robot
     if robot is None:
-        return EstimatorResult(
-            name=NAME, skipped="needs a robot description (log metadata or --robot)"
-        )
+        return ComResult(skipped="needs a robot description (log metadata or --robot)")
     skip = missing_mounts(inputs)
     if skip:
-        return EstimatorResult(name=NAME, skipped=skip)
+        return ComResult(skipped=skip)
     params = ComParams()
     ws = window_sums(inputs, robot, params)
     warnings = list(ws.warnings)
     if ws.s_n.shape[0] < 2:
-        return EstimatorResult(
-            name=NAME,
+        return ComResult(
             skipped="needs at least two windows of mount wrenches",
             warnings=tuple(warnings),
         )
-    metrics: dict[str, Any] = {}
     everything = estimate_com(
         robot,
         ws.s_n,
@@ -655,7 +652,7 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         min_excitation=params.min_excitation,
     )
     truth = _truth_mean(inputs.true_com, int(ws.t_start_ns[0]), int(ws.t_end_ns[-1]))
-    metrics["driving"] = _metrics(everything, truth, robot)
+    fits = {"driving": _metrics(everything, truth, robot)}
     at_rest = ws.kind == "rest"
     best = everything
     if at_rest.sum() >= 2:
@@ -671,7 +668,7 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         rest_truth = _truth_mean(
             inputs.true_com, int(ws.t_start_ns[at_rest][0]), int(ws.t_end_ns[at_rest][-1])
         )
-        metrics["rest"] = _metrics(rest, rest_truth, robot)
+        fits["rest"] = _metrics(rest, rest_truth, robot)
         best = rest
     else:
         warnings.append("no windows at rest: mass and CoM from moving windows only")
@@ -679,14 +676,6 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
         warnings.append(
             "too little acceleration to observe the CoM height: description's height used"
         )
-    metrics["com_m"] = [float(v) for v in best.com_m]
-    metrics["com_std_m"] = [float(v) for v in best.com_std_m]
-    metrics["height_m"] = float(everything.com_m[2]) if everything.height_observed else None
-    metrics["height_std_m"] = float(everything.com_std_m[2]) if everything.height_observed else None
-    metrics["total_mass_kg"] = best.total_mass_kg
-    metrics["payload_mass_kg"] = best.payload_mass_kg
-    metrics["from"] = "rest" if best is not everything else "driving"
-    metrics["motor_reaction"] = ws.motor_reaction
 
     c_z = everything.sensed_com_m[2]
     s, m = ws.s_n, ws.m_nm
@@ -711,6 +700,63 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
             "corrected_y_m": whole[:, 1],
         }
     )
-    return EstimatorResult(
-        name=NAME, tables={"windows": table}, metrics=metrics, warnings=tuple(warnings)
+    return ComResult(
+        windows=table,
+        estimate=best,
+        source="rest" if best is not everything else "driving",
+        fits=fits,
+        height_m=float(everything.com_m[2]) if everything.height_observed else None,
+        height_std_m=float(everything.com_std_m[2]) if everything.height_observed else None,
+        motor_reaction=ws.motor_reaction,
+        warnings=tuple(warnings),
     )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ComResult:
+    """The com estimator's outcome (`run`).
+
+    windows : one row per window (its kind, sums and the apparent and corrected CoM).
+    estimate : the reported fit: over the windows at rest when there are two or more
+        (`source` "rest"), else over all windows ("driving").
+    fits : "driving" (and "rest") -> that fit's figures and its errors against the truth.
+    height_m, height_std_m : the whole robot's CoM height from load transfer; None when too
+        little acceleration made it unobservable (the estimate then carries the description's).
+    motor_reaction : how the mounts carry the drive motors' reaction ("added", "in_sensor").
+    """
+
+    skipped: str | None = None
+    warnings: tuple[str, ...] = ()
+    windows: pd.DataFrame | None = None
+    estimate: ComEstimate | None = None
+    source: str = ""
+    fits: dict[str, dict[str, Any]] = field(default_factory=dict)
+    height_m: float | None = None
+    height_std_m: float | None = None
+    motor_reaction: str = ""
+
+    @property
+    def name(self) -> str:
+        return NAME
+
+    def to_metrics(self) -> dict[str, Any]:
+        best = self.estimate
+        if self.skipped is not None or best is None:
+            return {}
+        return {
+            **self.fits,
+            "com_m": [float(v) for v in best.com_m],
+            "com_std_m": [float(v) for v in best.com_std_m],
+            "height_m": self.height_m,
+            "height_std_m": self.height_std_m,
+            "total_mass_kg": best.total_mass_kg,
+            "payload_mass_kg": best.payload_mass_kg,
+            "from": self.source,
+            "motor_reaction": self.motor_reaction,
+        }
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        return {} if self.windows is None else {"windows": self.windows}
+
+    def without_tables(self) -> ComResult:
+        return replace(self, windows=None)

@@ -23,7 +23,7 @@ Sign conventions (base_link axes; F_i the force wheel assembly i applies to the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -41,12 +41,12 @@ from amr_tool.datasets.robot import (
     mount_positions_m,
 )
 from amr_tool.estimators import caster, com
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.base import AnalysisInputs, Motion
 
 NAME = "dissipative"
 # The `AnalysisInputs` fields `run` reads when it is given `com_result` (without it, it runs
-# com, which reads more): analyze lets go of the others before running it.
-READS_GIVEN_COM = frozenset({"robot", "joint_states", "mount_wrenches", "true_casters"})
+# com, which also reads `com.READS`): analyze lets go of the others before running it.
+READS = frozenset({"robot", "joint_states", "mount_wrenches", "true_casters"})
 
 
 def below_mass_kg(robot: Robot, wheel: Wheel) -> float:
@@ -224,25 +224,23 @@ def _sample_columns() -> list[str]:
 def run(
     inputs: AnalysisInputs,
     *,
-    motion: pd.DataFrame | None = None,
-    com_result: EstimatorResult | None = None,
-) -> EstimatorResult:
+    motion: Motion | None = None,
+    com_result: com.ComResult | None = None,
+) -> DissipativeResult:
     """Dissipative forces per wheel, coefficients with t-intervals, eq. 4.12 yaw moment.
 
+    motion : the platform's motion (None: dead reckoning from the drive-wheel speeds).
     com_result : `com.run(inputs)` if the caller already has it (None: run it here).
     """
     robot = inputs.robot
     if robot is None:
-        return EstimatorResult(
-            name=NAME, skipped="needs a robot description (log metadata or --robot)"
-        )
+        return DissipativeResult(skipped="needs a robot description (log metadata or --robot)")
     skip = com.missing_mounts(inputs)
     if skip:
-        return EstimatorResult(name=NAME, skipped=skip)
+        return DissipativeResult(skipped=skip)
     js = inputs.joint_states
     if js is None or "effort" not in js.columns or "velocity" not in js.columns:
-        return EstimatorResult(
-            name=NAME,
+        return DissipativeResult(
             skipped=(
                 f"needs {topics.JOINT_STATES} ({topics.JOINT_STATE_TYPE}) with effort and velocity"
             ),
@@ -253,7 +251,7 @@ def run(
     warnings = list(mounts.warnings)
     t_ns = mounts.t_ns
     if t_ns.size < 2:
-        return EstimatorResult(name=NAME, skipped="needs at least two mount-wrench samples")
+        return DissipativeResult(skipped="needs at least two mount-wrench samples")
     t_s = (t_ns - t_ns[0]) * 1e-9
     n = t_ns.size
     force = mounts.force_n  # [mount in WHEELS order][x, y, z], (N,) each
@@ -283,16 +281,16 @@ def run(
         motion_source = "joint_states"
     else:
         motion_source = "motion"
-    m_t = motion["t_ns"].to_numpy(np.int64)
+    m_t = motion.t_ns
     if np.array_equal(t_ns, m_t):
-        v = motion["v_mps"].to_numpy(float)
-        w = motion["omega_radps"].to_numpy(float)
+        v = motion.v_mps
+        w = motion.omega_radps
     else:
         x = (np.asarray(t_ns) - m_t[0]).astype(float)
         xs = (m_t - m_t[0]).astype(float)
         v, w = (
-            np.interp(x, xs, motion[c].to_numpy(float), left=np.nan, right=np.nan)
-            for c in ("v_mps", "omega_radps")
+            np.interp(x, xs, values, left=np.nan, right=np.nan)
+            for values in (motion.v_mps, motion.omega_radps)
         )
 
     # Swivel angles: measured when the log has them, else the exact no-slip model.
@@ -467,42 +465,96 @@ def run(
             for c in coefficients
         ]
     )
-    metrics: dict[str, Any] = {
-        "coefficients": {
-            c.wheel: {
-                "mean": c.mean,
-                "ci_low": c.ci_low,
-                "ci_high": c.ci_high,
-                "windows": c.n_windows,
-                "configured": c.configured,
-                "configured_with_axle": c.configured_with_axle,
-                "at_zero_speed": c.at_zero_speed,
-                "at_zero_speed_std": c.at_zero_speed_std,
-                "per_speed_s_per_m": c.per_speed_s_per_m,
-            }
-            for c in coefficients
-        },
-        "confidence": params.confidence,
-        "yaw_moment_casters_mean_nm": float(np.nanmean(yaw_casters)),
-        "yaw_moment_casters_rms_nm": float(np.sqrt(np.nanmean(yaw_casters**2))),
-        "swivel_angles": psi_source,
-        "motion": motion_source,
-        "com": com_source,
-    }
-    return EstimatorResult(
-        name=NAME,
-        tables={"samples": samples, "windows": windows, "coefficients": coef_table},
-        metrics=metrics,
+    return DissipativeResult(
+        samples=samples,
+        windows=windows,
+        coefficient_table=coef_table,
+        coefficients=tuple(coefficients),
+        confidence=params.confidence,
+        yaw_moment_casters_mean_nm=float(np.nanmean(yaw_casters)),
+        yaw_moment_casters_rms_nm=float(np.sqrt(np.nanmean(yaw_casters**2))),
+        swivel_angles=psi_source,
+        motion_source=motion_source,
+        com_source=com_source,
         warnings=tuple(warnings),
     )
 
 
 def _com_xy(
-    inputs: AnalysisInputs, robot: Robot, estimate: EstimatorResult | None = None
+    inputs: AnalysisInputs, robot: Robot, result: com.ComResult | None = None
 ) -> tuple[np.ndarray, str]:
     """CoM (x, y) for eq. 4.12: the mount-load estimate, else the description's."""
-    if estimate is None:
-        estimate = com.run(inputs)
-    if estimate.skipped is None and "com_m" in estimate.metrics:
-        return np.asarray(estimate.metrics["com_m"][:2], dtype=float), "mount_loads"
+    if result is None:
+        result = com.run(inputs)
+    if result.skipped is None and result.estimate is not None:
+        return np.asarray(result.estimate.com_m[:2], dtype=float), "mount_loads"
     return np.asarray(com_in_base_m(robot)[:2]), "description"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DissipativeResult:
+    """The dissipative estimator's outcome (`run`).
+
+    samples : per mount-wrench sample and wheel: rolling speed, dissipative force, normal
+        load (casters also the force along and across and the swivel angle), and the eq. 4.12
+        yaw moments. windows : the steady windows' means per wheel. coefficient_table : one
+        row per wheel (`coefficients` as a table).
+    coefficients : the rolling-resistance coefficient per wheel, `WHEELS` order.
+    confidence : the t-intervals' confidence. yaw_moment_casters_* : mean and RMS of eq. 4.12.
+    swivel_angles : "measured" or "exact_model"; motion_source : "motion" or "joint_states";
+    com_source : "mount_loads" (com's estimate) or "description".
+    """
+
+    skipped: str | None = None
+    warnings: tuple[str, ...] = ()
+    samples: pd.DataFrame | None = None
+    windows: pd.DataFrame | None = None
+    coefficient_table: pd.DataFrame | None = None
+    coefficients: tuple[Coefficient, ...] = ()
+    confidence: float = float("nan")
+    yaw_moment_casters_mean_nm: float = float("nan")
+    yaw_moment_casters_rms_nm: float = float("nan")
+    swivel_angles: str = ""
+    motion_source: str = ""
+    com_source: str = ""
+
+    @property
+    def name(self) -> str:
+        return NAME
+
+    def to_metrics(self) -> dict[str, Any]:
+        if self.skipped is not None:
+            return {}
+        return {
+            "coefficients": {
+                c.wheel: {
+                    "mean": c.mean,
+                    "ci_low": c.ci_low,
+                    "ci_high": c.ci_high,
+                    "windows": c.n_windows,
+                    "configured": c.configured,
+                    "configured_with_axle": c.configured_with_axle,
+                    "at_zero_speed": c.at_zero_speed,
+                    "at_zero_speed_std": c.at_zero_speed_std,
+                    "per_speed_s_per_m": c.per_speed_s_per_m,
+                }
+                for c in self.coefficients
+            },
+            "confidence": self.confidence,
+            "yaw_moment_casters_mean_nm": self.yaw_moment_casters_mean_nm,
+            "yaw_moment_casters_rms_nm": self.yaw_moment_casters_rms_nm,
+            "swivel_angles": self.swivel_angles,
+            "motion": self.motion_source,
+            "com": self.com_source,
+        }
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        named = {
+            "samples": self.samples,
+            "windows": self.windows,
+            "coefficients": self.coefficient_table,
+        }
+        return {name: df for name, df in named.items() if df is not None}
+
+    def without_tables(self) -> DissipativeResult:
+        return replace(self, samples=None, windows=None, coefficient_table=None)

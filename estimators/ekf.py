@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
 from typing import Any
 
@@ -42,8 +42,8 @@ from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot
 from amr_tool.errors import UsageError
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
-from amr_tool.estimators.consistency import chi2_ppf, chi_square_stat
+from amr_tool.estimators.base import AnalysisInputs, Motion
+from amr_tool.estimators.consistency import ChiSquareStat, chi2_ppf, chi_square_stat
 from amr_tool.estimators.deadreckoning import (
     WheelIncrements,
     dead_reckoning,
@@ -1022,34 +1022,36 @@ def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
     return last_per_stamp(table, ["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"])
 
 
+NAME = "ekf"
+# The `AnalysisInputs` fields `run` reads.
+READS = frozenset({"robot", "joint_states", "imu", "wheel_odom", "true_odom"})
+
+
 def run(
     inputs: AnalysisInputs,
     *,
-    motion: pd.DataFrame | None = None,
     options: EkfOptions | None = None,
     compiled: bool = True,
     threads: int = 2,
-) -> EstimatorResult:
+) -> EkfResult:
     """The EKF estimator for analyze: filter, smoother, dead reckoning, NEES/NIS, ATE.
 
-    Tables: `filter`, `smoother`, `dead_reckoning` (time series; smoother is what other
-    estimators get as motion). `motion` is ignored (the EKF produces it). threads: the
-    compiled path's `run_lean` threads (1 or 2; the results are the same).
+    Tables: `filter`, `smoother`, `dead_reckoning` (time series; the smoother's is the motion
+    other estimators get, `EkfResult.motion`). threads: the compiled path's `run_lean`
+    threads (1 or 2; the results are the same).
     """
     from amr_tool.estimators import metrics
 
     options = options or EkfOptions()
     if inputs.joint_states is None and inputs.wheel_odom is None:
-        return EstimatorResult(
-            name="ekf",
+        return EkfResult(
             skipped=f"needs {topics.JOINT_STATES} (encoders) or {topics.WHEEL_ODOM} (twist)",
         )
     geometry_known = inputs.robot is not None or (
         options.wheel_radius_m is not None and options.half_track_m is not None
     )
     if inputs.wheel_odom is None and not geometry_known:
-        return EstimatorResult(
-            name="ekf",
+        return EkfResult(
             skipped="needs the drive-wheel geometry for the encoders: a robot description "
             "(log metadata or --robot FILE) or --wheel-radius-m and --half-track-m",
         )
@@ -1098,7 +1100,7 @@ def run(
     filt["accepted"] = accepted
     final_state = {s.name.lower(): float(x_end[i]) for i, s in enumerate(setup.states)}
     if nees_f is not None and nees_s is not None:
-        # per step, for the viewer's NEES panel (cli/rerun_export.py reads these columns)
+        # per step, for the viewer's NEES panel (read by estimators/analysis/recording.py)
         filt["nees"], smooth["nees"] = nees_f, nees_s
     if prep.increments is not None:
         p = prep.setup.params
@@ -1119,33 +1121,104 @@ def run(
                 )
     warnings += [f"{n} {what} dropped" for what, n in prep.dropped.items() if n]
     nis_stats = {
-        Sensor(k).name.lower(): chi_square_stat(
-            nis_all[kinds == k], MEASUREMENT_DOF[Sensor(k)]
-        ).to_dict()
+        Sensor(k).name.lower(): chi_square_stat(nis_all[kinds == k], MEASUREMENT_DOF[Sensor(k)])
         for k in np.unique(kinds)
     }
-    m: dict[str, Any] = {
-        "config": prep.resolved,
-        "events": len(prep.events),
-        "rejected_by_gate": rejected,
-        "nis": nis_stats,
-        "final_state": final_state,
-    }
+    nees_stats = None
+    trajectory = None
     if has_truth and nees_f is not None and nees_s is not None:
-        m["nees"] = {
-            "components": [c.name.lower() for c in comps],
-            "filter": chi_square_stat(nees_f, len(comps)).to_dict(),
-            "smoother": chi_square_stat(nees_s, len(comps)).to_dict(),
-        }
+        nees_stats = (chi_square_stat(nees_f, len(comps)), chi_square_stat(nees_s, len(comps)))
         assert inputs.true_odom is not None
-        m["trajectory"] = metrics.compare_trajectories(
+        trajectory = metrics.compare_trajectories(
             {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr},
             inputs.true_odom,
             alignments=("origin", "se2"),
         )
-    return EstimatorResult(
-        name="ekf",
-        tables={"filter": filt, "smoother": smooth, "dead_reckoning": dr},
-        metrics=m,
+    return EkfResult(
+        filter=filt,
+        smoother=smooth,
+        dead_reckoning=dr,
+        config=prep.resolved,
+        events=len(prep.events),
+        rejected_by_gate=rejected,
+        nis=nis_stats,
+        final_state=final_state,
+        nees_components=comps if nees_stats is not None else (),
+        nees=nees_stats,
+        trajectory=trajectory,
         warnings=tuple(warnings),
     )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EkfResult:
+    """The EKF estimator's outcome (`run`).
+
+    filter, smoother : one row per measurement (several per stamp), the state in metres with
+        its std and covariance columns; the filter's also `kind`, `nis`, `accepted` (and
+        `nees` with a truth). dead_reckoning : the wheel-only pose, one row per stamp.
+    config : the resolved configuration (mode, geometry, noise figures).
+    events : measurements processed. rejected_by_gate : sensor -> count the NIS gate rejected.
+    nis : sensor -> the NIS statistic. final_state : state name -> its last filtered value.
+    nees_components, nees : the components the NEES covers and its (filter, smoother)
+        statistics; () and None without a ground truth.
+    trajectory : ATE and drift of the filter, smoother and dead reckoning against the ground
+        truth (`metrics.compare_trajectories`); None without one.
+    """
+
+    skipped: str | None = None
+    warnings: tuple[str, ...] = ()
+    filter: pd.DataFrame | None = None
+    smoother: pd.DataFrame | None = None
+    dead_reckoning: pd.DataFrame | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+    events: int = 0
+    rejected_by_gate: dict[str, int] = field(default_factory=dict)
+    nis: dict[str, ChiSquareStat] = field(default_factory=dict)
+    final_state: dict[str, float] = field(default_factory=dict)
+    nees_components: tuple[State, ...] = ()
+    nees: tuple[ChiSquareStat, ChiSquareStat] | None = None
+    trajectory: dict[str, Any] | None = None
+
+    @property
+    def name(self) -> str:
+        return NAME
+
+    def motion(self, *, causal: bool = False) -> Motion:
+        """The motion other estimators take: the smoother's, or with `causal` the filter's
+        (what an online filter had at each stamp). Needs the tables (`run`'s result)."""
+        table = self.filter if causal else self.smoother
+        if table is None:
+            raise ValueError("the EKF result holds no tables (skipped, or let go of)")
+        return Motion.from_frame(motion_frame(table))
+
+    def to_metrics(self) -> dict[str, Any]:
+        if self.skipped is not None:
+            return {}
+        m: dict[str, Any] = {
+            "config": self.config,
+            "events": self.events,
+            "rejected_by_gate": self.rejected_by_gate,
+            "nis": {sensor: stat.to_dict() for sensor, stat in self.nis.items()},
+            "final_state": self.final_state,
+        }
+        if self.nees is not None:
+            m["nees"] = {
+                "components": [c.name.lower() for c in self.nees_components],
+                "filter": self.nees[0].to_dict(),
+                "smoother": self.nees[1].to_dict(),
+            }
+        if self.trajectory is not None:
+            m["trajectory"] = self.trajectory
+        return m
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        named = {
+            "filter": self.filter,
+            "smoother": self.smoother,
+            "dead_reckoning": self.dead_reckoning,
+        }
+        return {name: df for name, df in named.items() if df is not None}
+
+    def without_tables(self) -> EkfResult:
+        return replace(self, filter=None, smoother=None, dead_reckoning=None)

@@ -9,13 +9,38 @@ metadata records.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from typing import Any
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import Log, TopicData
 from amr_tool.datasets.robot import WHEELS, Robot, parse_robot
-from amr_tool.errors import LogReadError
+from amr_tool.errors import LogReadError, UsageError
 from amr_tool.estimators.base import AnalysisInputs
+
+# Fields no estimator and no recording panel reads: left out by the reader (an hour's
+# Odometry and Imu covariances are 0.7 GB of memory; the IMU's orientation, the out-of-plane
+# rates and accelerations and the odometry's out-of-plane components another ~75 MB). The
+# robot is planar: yaw comes from the odometry's quaternion, rates about z, accelerations in x-y.
+UNREAD_FIELDS = (
+    "pose.covariance",
+    "twist.covariance",
+    "orientation_covariance",
+    "angular_velocity_covariance",
+    "linear_acceleration_covariance",
+    "orientation.x",
+    "orientation.y",
+    "orientation.z",
+    "orientation.w",
+    "angular_velocity.x",
+    "angular_velocity.y",
+    "linear_acceleration.z",
+    "pose.pose.position.z",
+    "twist.twist.linear.y",
+    "twist.twist.linear.z",
+    "twist.twist.angular.x",
+    "twist.twist.angular.y",
+)
 
 
 def canonical_topics() -> tuple[str, ...]:
@@ -94,8 +119,6 @@ def parse_topic_map(text: str, origin: str = "<string>") -> topics.TopicMap:
     """
     import tomllib
 
-    from amr_tool.errors import UsageError
-
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -106,16 +129,18 @@ def parse_topic_map(text: str, origin: str = "<string>") -> topics.TopicMap:
             f"Topic map {origin}: unknown table or key '{extra[0]}'; the file holds one [topics] "
             "table of canonical name = actual name."
         )
-    renames = table.get("topics", {})
+    return topic_map_from_table(table.get("topics", {}), f"Topic map {origin}")
+
+
+def topic_map_from_table(renames: Mapping[str, Any], origin: str) -> topics.TopicMap:
+    """A topic map from a parsed `[topics]` table; `origin` begins the error messages."""
     known = set(canonical_topics())
     for canonical, actual in renames.items():
         if canonical not in known:
             raise UsageError(
-                f"Topic map {origin}: '{canonical}' is not a topic amr-tool reads; known: "
+                f"{origin}: '{canonical}' is not a topic amr-tool reads; known: "
                 f"{', '.join(sorted(known))}."
             )
         if not isinstance(actual, str) or not actual:
-            raise UsageError(
-                f"Topic map {origin}: the value for '{canonical}' must be a topic name string."
-            )
+            raise UsageError(f"{origin}: the value for '{canonical}' must be a topic name string.")
     return topics.TopicMap(renames=tuple(sorted(renames.items())))

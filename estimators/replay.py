@@ -18,7 +18,7 @@ an hour at 100 Hz (360 000 steps on a 3.6 M-row physics grid) in well under a se
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numba
@@ -28,7 +28,7 @@ import pandas as pd
 from amr_tool.datasets import topics
 from amr_tool.datasets.robot import WHEELS
 from amr_tool.errors import UsageError
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.base import MOTION_COLUMNS, AnalysisInputs, Motion
 from amr_tool.sim import control
 from amr_tool.sim.control_compiled import (
     controller_arrays,
@@ -40,8 +40,11 @@ from amr_tool.sim.replay_inputs import reference_sample
 from amr_tool.sim.scenarios import Scenario
 
 NAME = "replay"
+# The `AnalysisInputs` fields `run` reads.
+READS = frozenset(
+    {"robot", "controller", "scenario", "run", "true_odom", "joint_states", "mount_wrenches"}
+)
 POSE_SOURCES = ("truth", "ekf")
-MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 _CHUNK = 1 << 16  # physics-grid rows per block of the reference (a few MB of temporaries)
 
 
@@ -515,11 +518,11 @@ def compare(t_s: np.ndarray, logged_nm: np.ndarray, replayed_nm: np.ndarray) -> 
 def run(
     inputs: AnalysisInputs,
     *,
-    motion: pd.DataFrame | None = None,
+    motion: Motion | None = None,
     pose: str = "truth",
     overrides: Mapping[str, Any] | None = None,
     compiled: bool = True,
-) -> EstimatorResult:
+) -> ReplayResult:
     """The replay estimator: metrics reproduced, max_abs_diff_nm, first_divergence_t_s,
     n_steps (and the configuration used); table `torques` (t_ns, logged and replayed
     torques, their difference, and the replay's diagnostics).
@@ -529,20 +532,18 @@ def run(
     """
     logged = inputs.controller
     if logged is None or not is_controller_config(logged):
-        return EstimatorResult(
-            name=NAME,
+        return ReplayResult(
             skipped=f"needs the controller configuration (metadata {topics.META_CONTROLLER}); "
             "the log has none (not a closed-loop amr-tool run)",
         )
     if inputs.robot is None:
-        return EstimatorResult(name=NAME, skipped="needs the robot description")
+        return ReplayResult(skipped="needs the robot description")
     if inputs.true_odom is None or inputs.joint_states is None or inputs.scenario is None:
-        return EstimatorResult(
-            name=NAME,
+        return ReplayResult(
             skipped=f"needs {topics.TRUE_ODOM}, {topics.JOINT_STATES} and the scenario metadata",
         )
     config = controller_config(logged, overrides)
-    ri = replay_inputs(inputs, pose=pose, motion=motion)
+    ri = replay_inputs(inputs, pose=pose, motion=None if motion is None else motion.frame())
     torques, diags = replay(ri, config, ModelParams.from_robot(inputs.robot), compiled=compiled)
     cmp = compare(ri.t_s, ri.torque_nm, torques)
     logged_source = (inputs.run or {}).get("pose_source", "truth")
@@ -569,23 +570,86 @@ def run(
     n_nan = int(np.isnan(ri.mount_force_n).any(axis=(1, 2)).sum())
     if n_nan:
         warnings.append(f"{n_nan} control instants without every mount wrench (NaN forces)")
-    metrics: dict[str, Any] = {
-        "reproduced": cmp.reproduced,
-        "max_abs_diff_nm": cmp.max_abs_diff_nm,
-        "first_divergence_t_s": cmp.first_divergence_t_s,
-        "n_steps": cmp.n_steps,
-        "pose": pose,
-        "logged_pose_source": logged_source,
-        "overrides": dict(overrides or {}),
-        "config": config.to_dict(),
-    }
+    divergence = None
     if cmp.first_index is not None:
         i = cmp.first_index
-        metrics["first_divergence"] = {
-            "t_ns": int(ri.t_ns[i]),
-            "logged_nm": ri.torque_nm[i].tolist(),
-            "replayed_nm": torques[i].tolist(),
-        }
-    return EstimatorResult(
-        name=NAME, tables={"torques": table}, metrics=metrics, warnings=tuple(warnings)
+        divergence = Divergence(
+            t_ns=int(ri.t_ns[i]),
+            logged_nm=ri.torque_nm[i].tolist(),
+            replayed_nm=torques[i].tolist(),
+        )
+    return ReplayResult(
+        torques=table,
+        comparison=cmp,
+        pose=pose,
+        logged_pose_source=logged_source,
+        overrides=dict(overrides or {}),
+        config=config,
+        first_divergence=divergence,
+        warnings=tuple(warnings),
     )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Divergence:
+    """Where the replayed torques first differ from the logged ones: the stamp and both
+    [right, left] torques there, N m."""
+
+    t_ns: int
+    logged_nm: list[float]
+    replayed_nm: list[float]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ReplayResult:
+    """The replay estimator's outcome (`run`).
+
+    torques : per control instant the logged and replayed torques, their difference and the
+        replay's diagnostics. comparison : logged against replayed.
+    pose : the pose source replayed with; logged_pose_source : the one the log's controller
+        saw. overrides, config : the settings changed and the configuration replayed.
+    first_divergence : None when every torque was reproduced.
+    """
+
+    skipped: str | None = None
+    warnings: tuple[str, ...] = ()
+    torques: pd.DataFrame | None = None
+    comparison: Comparison | None = None
+    pose: str = ""
+    logged_pose_source: str = ""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    config: control.ControllerConfig | None = None
+    first_divergence: Divergence | None = None
+
+    @property
+    def name(self) -> str:
+        return NAME
+
+    def to_metrics(self) -> dict[str, Any]:
+        cmp, config = self.comparison, self.config
+        if self.skipped is not None or cmp is None or config is None:
+            return {}
+        metrics: dict[str, Any] = {
+            "reproduced": cmp.reproduced,
+            "max_abs_diff_nm": cmp.max_abs_diff_nm,
+            "first_divergence_t_s": cmp.first_divergence_t_s,
+            "n_steps": cmp.n_steps,
+            "pose": self.pose,
+            "logged_pose_source": self.logged_pose_source,
+            "overrides": self.overrides,
+            "config": config.to_dict(),
+        }
+        if self.first_divergence is not None:
+            d = self.first_divergence
+            metrics["first_divergence"] = {
+                "t_ns": d.t_ns,
+                "logged_nm": d.logged_nm,
+                "replayed_nm": d.replayed_nm,
+            }
+        return metrics
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        return {} if self.torques is None else {"torques": self.torques}
+
+    def without_tables(self) -> ReplayResult:
+        return replace(self, torques=None)

@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from amr_tool.cli.analyze import UNREAD_FIELDS
 from amr_tool.datasets import topics
 from amr_tool.datasets.mcap_log import read_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.datasets.synthetic import SyntheticConfig
 from amr_tool.estimators import replay
-from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+from amr_tool.estimators.inputs import UNREAD_FIELDS, canonical_topics, inputs_from_log
 from amr_tool.sim.replay_inputs import reference_table
 from amr_tool.sim.scenarios import Scenario
 

@@ -1,7 +1,7 @@
 """From a log's topics and the estimators' results to `RecordingInputs` (the rerun recording).
 
 Everything here is plain numpy and pandas; rerun itself is only in datasets/rerun_recording.py.
-What comes from where:
+What comes from where (each estimator's typed result, `estimators.<name>.<Name>Result`):
 
 - log topics: truth (`/ground_truth/odom`), reference, a robot's own odometry, drive-wheel and
   true caster angles, mount-wrench vertical loads, true contact loads, the true CoM, drive
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -41,7 +42,14 @@ from amr_tool.datasets.rerun_recording import (
 )
 from amr_tool.datasets.robot import CASTERS, DRIVE_WHEELS, WHEELS, Robot
 from amr_tool.estimators import metrics
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult, Motion
+from amr_tool.estimators.caster import CasterResult
+from amr_tool.estimators.com import ComResult
+from amr_tool.estimators.dissipative import DissipativeResult
+from amr_tool.estimators.ekf import EkfResult
+
+if TYPE_CHECKING:
+    from amr_tool.estimators.analysis.pipeline import Analysis
 
 NIS_PROBABILITY = 0.95  # two-sided band of the NIS / NEES panels
 SIGMA_BAND = 3.0  # the filter's +-k sigma band around its error
@@ -57,21 +65,36 @@ def recording_inputs_from_log(
 def recording_inputs_from_results(
     inputs: AnalysisInputs,
     results: Mapping[str, EstimatorResult],
-    motion: pd.DataFrame | None = None,
+    motion: Motion | None = None,
     *,
     robot: Robot | None = None,
 ) -> RecordingInputs:
     """The recording of one analysis: the log's topics plus every estimator's tables.
 
     results : estimator name -> its result (skipped ones are ignored).
-    motion : the motion estimate the estimators were given (t_ns, x_m, y_m, yaw_rad, ...);
-        shown as trajectory "motion" when no EKF trajectory is there.
+    motion : the motion the estimators were given; shown as trajectory "motion" when no EKF
+        trajectory is there.
     robot : used when `inputs.robot` is None; one of the two is required.
     """
     builder = RecordingBuilder(inputs, robot=robot)
     for result in results.values():
         builder.add(result)
     return builder.build(motion)
+
+
+def recording_inputs_from_analysis(analysis: Analysis) -> RecordingInputs:
+    """The recording of an `Analysis` that kept its tables (`run`'s): the log is read again
+    for its part; without a robot description the thesis robot's geometry is shown."""
+    from amr_tool.datasets.robot import thesis_robot
+    from amr_tool.estimators.analysis.pipeline import read_inputs
+
+    if analysis.tables_released:
+        raise ValueError("this Analysis let go of its tables (analyze_to_directory wrote them)")
+    inputs, _ = read_inputs(analysis.log, analysis.config)
+    fallback = None if inputs.robot is not None else thesis_robot()
+    return recording_inputs_from_results(
+        inputs, dict(analysis.results), analysis.motion, robot=fallback
+    )
 
 
 class RecordingBuilder:
@@ -142,33 +165,33 @@ class RecordingBuilder:
         if result.skipped is not None:
             return
         name = result.name
-        if name == "ekf":
+        if isinstance(result, EkfResult):
             self.ekf = _ekf_parts(result, self.truth)
-        elif name == "caster":
+        elif isinstance(result, CasterResult):
             self.model_casters = {}
-            if "angles" in result.tables:
-                _add_caster(result.tables["angles"], self.model_casters)
-        elif name == "com":
+            if result.angles is not None:
+                _add_caster(result.angles, self.model_casters)
+        elif isinstance(result, ComResult):
             self.com_parts = _com(result)
             self.com_series = {}
-            if "windows" in result.tables:
-                _com_series(result.tables["windows"], self.com_series)
-        elif name == "dissipative":
+            if result.windows is not None:
+                _com_series(result.windows, self.com_series)
+        elif isinstance(result, DissipativeResult):
             self.dissipative, self.normal_loads, self.dissipative_series = None, None, {}
-            if "samples" in result.tables:
+            if result.samples is not None:
                 self.dissipative, self.normal_loads = _dissipative(
-                    result.tables["samples"], self.dissipative_series
+                    result.samples, self.dissipative_series
                 )
         else:
             series: dict[str, pd.DataFrame] = {}
-            for table, df in result.tables.items():
+            for table, df in result.tables().items():
                 frame = _numeric_series(df)
                 if frame is not None:
                     series[f"{name}/{table}"] = frame
             self.other_series.pop(name, None)
             self.other_series[name] = series
 
-    def build(self, motion: pd.DataFrame | None = None) -> RecordingInputs:
+    def build(self, motion: Motion | None = None) -> RecordingInputs:
         """The recording inputs, in the order `recording_inputs_from_results` always used.
 
         Panels derived from what was added (tracking and EKF errors, chi-square bounds) are
@@ -177,10 +200,8 @@ class RecordingBuilder:
         trajectories = dict(self.trajectories)
         if self.ekf is not None and self.ekf.aligned:
             trajectories.update(self.ekf.aligned)
-        elif motion is not None and {"x_m", "y_m", "yaw_rad"} <= set(motion.columns):
-            trajectories["motion"] = _align_to(
-                motion[["t_ns", "x_m", "y_m", "yaw_rad"]], self.truth
-            )
+        elif motion is not None:
+            trajectories["motion"] = _align_to(motion.frame(), self.truth)
         series: dict[str, pd.DataFrame] = {}
         if self.truth is not None and "reference" in self.trajectories:
             series["controller/tracking_error"] = tracking_error(
@@ -323,18 +344,21 @@ class _EkfParts:
     nees: tuple[np.ndarray, np.ndarray, int] | None
 
 
-def _ekf_parts(result: EstimatorResult, truth: pd.DataFrame | None) -> _EkfParts:
+def _ekf_parts(result: EkfResult, truth: pd.DataFrame | None) -> _EkfParts:
     from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor, last_per_stamp
 
-    names = {"filter": "ekf", "smoother": "smoother", "dead_reckoning": "dead_reckoning"}
+    tables = {
+        "ekf": result.filter,
+        "smoother": result.smoother,
+        "dead_reckoning": result.dead_reckoning,
+    }
     aligned: dict[str, pd.DataFrame] = {}
-    for table, name in names.items():
-        df = result.tables.get(table)
+    for name, df in tables.items():
         if df is not None and len(df) and {"x_m", "y_m", "yaw_rad"} <= set(df.columns):
             # only the pose columns through the row selection (the tables have ~20 more)
             pose = last_per_stamp(df, ["t_ns", "x_m", "y_m", "yaw_rad"])
             aligned[name] = _align_to(pose, truth)
-    filt = result.tables.get("filter")
+    filt = result.filter
     band = None
     if truth is not None and aligned and filt is not None:
         used = [c for c in ("x_m_std", "y_m_std", "yaw_rad_std") if c in filt.columns]
@@ -353,7 +377,7 @@ def _ekf_parts(result: EstimatorResult, truth: pd.DataFrame | None) -> _EkfParts
                         MEASUREMENT_DOF[sensor],
                     )
         if "nees" in filt.columns:
-            dof = len(result.metrics.get("nees", {}).get("components", ("x", "y", "yaw")))
+            dof = len(result.nees_components) or 3  # x, y, yaw when the result does not say
             nees = (
                 filt["t_ns"].to_numpy(np.int64).copy(),
                 filt["nees"].to_numpy(float).copy(),
@@ -436,10 +460,10 @@ def _add_caster(angles: pd.DataFrame, caster_angles: dict[str, pd.DataFrame]) ->
 
 
 def _com(
-    result: EstimatorResult,
+    result: ComResult,
 ) -> tuple[pd.DataFrame | None, tuple[float, float] | None, tuple[float, float, float] | None]:
     """(per-window estimate over time, final (x, y), final covariance (xx, xy, yy))."""
-    windows = result.tables.get("windows")
+    windows = result.windows
     over_time = None
     if (
         windows is not None
@@ -453,10 +477,13 @@ def _com(
                 "y_m": windows["corrected_y_m"].to_numpy(float),
             }
         )
-    com_m, std_m = result.metrics.get("com_m"), result.metrics.get("com_std_m")
-    final = (float(com_m[0]), float(com_m[1])) if com_m is not None else None
+    estimate = result.estimate
+    if estimate is None:
+        return over_time, None, None
+    com_m, std_m = estimate.com_m, estimate.com_std_m
+    final = (float(com_m[0]), float(com_m[1]))
     cov = None
-    if final is not None and std_m is not None and np.isfinite(std_m[:2]).all():
+    if np.isfinite(std_m[:2]).all():
         cov = (float(std_m[0]) ** 2, 0.0, float(std_m[1]) ** 2)
     return over_time, final, cov
 

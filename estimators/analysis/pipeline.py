@@ -1,0 +1,248 @@
+"""One log through the estimator graph: `run(log, config) -> Analysis`, and `Analysis.report`."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from amr_tool.errors import DamagedLogError
+from amr_tool.estimators.analysis.config import AnalysisConfig, EstimatorName
+from amr_tool.estimators.analysis.graph import OnResult, Progress, estimator_graph, run_graph
+from amr_tool.estimators.base import AnalysisInputs, EstimatorResult, Motion
+from amr_tool.estimators.metrics import Planar
+
+if TYPE_CHECKING:
+    from amr_tool.datasets.logdata import Log
+    from amr_tool.datasets.rerun_recording import RecordingSummary
+
+METRICS_NAME = "metrics.json"
+# The topics the run summary reads (`estimators.run_summary`), by their `datasets.topics` names.
+SUMMARY_TOPICS = ("JOINT_STATES", "IMU", "WHEEL_ODOM", "REFERENCE", "TRUE_ODOM", "TRUE_CASTERS")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LogFacts:
+    """What an analysis keeps from the log itself once the estimators let go of it.
+
+    read_s : seconds the read took. warnings : the reader's, then one per topic with gaps.
+    damage : why the log is damaged (the reader's warnings), None when it is whole.
+    robot_name, robot_from_log : the robot the estimators got, and whether the log carried
+    one. truth : the ground-truth trajectory (written as TUM), None without one.
+    """
+
+    read_s: float
+    warnings: tuple[str, ...]
+    damage: str | None
+    robot_name: str | None
+    robot_from_log: bool
+    truth: Planar | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Analysis:
+    """One log's analysis.
+
+    results : the reported estimators' results (`config.only`), `EstimatorName` order; from
+        `analyze_to_directory` without their tables (`tables_released`), which it wrote.
+    motion : the EKF's motion the others took (None when the EKF was skipped).
+    timing_s : seconds per step, and "total".
+    recording : what `analyze_to_directory` wrote to the .rrd, when it was asked for one.
+    """
+
+    log: Path
+    config: AnalysisConfig
+    results: Mapping[EstimatorName, EstimatorResult]
+    facts: LogFacts
+    motion: Motion | None
+    timing_s: Mapping[str, float]
+    tables_released: bool = False
+    recording: RecordingSummary | None = None
+
+    @property
+    def damaged(self) -> bool:
+        return self.facts.damage is not None
+
+    @property
+    def damage(self) -> str | None:
+        """Why the log is damaged (None when it is whole): the results cover its readable part."""
+        return self.facts.damage
+
+    def damaged_log_error(self, out_dir: Path) -> DamagedLogError:
+        """The error analyze raises after writing a damaged log's results to `out_dir`."""
+        return DamagedLogError(
+            f"Log {self.log} is damaged ({self.facts.damage}); the results in {out_dir} cover "
+            "the readable part only. Re-record or repair the log for complete results."
+        )
+
+    def warnings(self) -> dict[str, list[str]]:
+        """Warnings by source: the log's own first (what the data lacks explains what the
+        estimators say), then each estimator's."""
+        out = {"log": list(self.facts.warnings)} if self.facts.warnings else {}
+        out.update({str(n): list(r.warnings) for n, r in self.results.items() if r.warnings})
+        return out
+
+    def report(self) -> dict[str, Any]:
+        """metrics.json's content, as the JSON values the file holds."""
+        from amr_tool import __version__
+
+        config = self.config
+        warnings = self.warnings()
+        if config.robot is not None:
+            robot_from = config.robot_from
+        else:
+            robot_from = "log metadata" if self.facts.robot_from_log else None
+        report = {
+            "tool_version": __version__,
+            "log": {"path": str(self.log), "damaged": self.damaged},
+            "configuration": {
+                "robot": self.facts.robot_name,
+                "robot_from": robot_from,
+                "topic_map": dict(config.topic_map.renames),
+                "only": [str(n) for n in config.only],
+                "ekf_options": dataclasses.asdict(config.ekf_options),
+                "ekf_implementation": "filterpy" if config.reference_ekf else "compiled",
+            },
+            "estimators": {
+                str(n): r.to_metrics() for n, r in self.results.items() if r.skipped is None
+            },
+            "skipped": {
+                str(n): r.skipped for n, r in self.results.items() if r.skipped is not None
+            },
+            "warnings": warnings,
+            "warning_count": sum(len(w) for w in warnings.values()),
+            "timing_s": dict(self.timing_s),
+        }
+        return _plain(report)
+
+
+def _plain(value: Any) -> Any:
+    """`value` as JSON values, as `json` writes it: numpy scalars and arrays as numbers and
+    lists, tuples as lists, enums and paths by their value."""
+    if isinstance(value, dict):
+        return {(str(k) if isinstance(k, str) else k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return float(value)
+    if isinstance(value, str | Path):
+        return str(value)
+    return value
+
+
+def gap_warnings(log: Log) -> list[str]:
+    """One line per read topic with gaps longer than five median periods (a sensor that
+    stopped, a clock jump): the estimators have no data from it there."""
+    from amr_tool.datasets.mcap_log import summarize_times
+
+    lines = []
+    for name, topic in sorted(log.topics.items()):
+        s = summarize_times(name, topic.msgtype, topic.log_time_ns)
+        if s.gaps_over_5x_period:
+            lines.append(
+                f"topic {name}: {s.gaps_over_5x_period} gap(s) longer than five periods, the "
+                f"longest {s.max_gap_s:.3f} s: no data from it there"
+            )
+    return lines
+
+
+def read_inputs(
+    log: Path, config: AnalysisConfig, progress: Progress | None = None
+) -> tuple[AnalysisInputs, LogFacts]:
+    """The log's topics as `AnalysisInputs`, and what the report needs from the log (the log
+    itself is let go)."""
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.estimators.inputs import UNREAD_FIELDS, canonical_topics, inputs_from_log
+
+    say = progress if progress is not None else (lambda _: None)
+    say(f"reading {log} ...")
+    t0 = time.perf_counter()
+    wanted = [config.topic_map.actual(t) for t in canonical_topics()]
+    data = read_log(log, wanted, skip_fields=UNREAD_FIELDS)
+    read_s = time.perf_counter() - t0
+    inputs = inputs_from_log(data, config.robot, config.topic_map)
+    say(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
+    facts = LogFacts(
+        read_s=read_s,
+        warnings=(*data.warnings, *gap_warnings(data)),
+        damage="; ".join(data.warnings) if data.damaged else None,
+        robot_name=inputs.robot.name if inputs.robot is not None else None,
+        robot_from_log=inputs.robot is not None,
+        truth=Planar.from_odometry(inputs.true_odom) if inputs.true_odom is not None else None,
+    )
+    return inputs, facts
+
+
+def analyze(
+    log: Path,
+    config: AnalysisConfig,
+    *,
+    on_start: Callable[[AnalysisInputs, LogFacts], None] | None = None,
+    on_result: OnResult | None = None,
+    progress: Progress | None = None,
+) -> Analysis:
+    """`run` with `run_graph`'s hooks (`analyze_to_directory` writes and records through them);
+    `on_start` also gets the log's facts. The timing has no "total" yet."""
+    box: list[LogFacts] = []
+
+    def load() -> AnalysisInputs:
+        inputs, facts = read_inputs(log, config, progress)
+        box.append(facts)
+        return inputs
+
+    def start(inputs: AnalysisInputs) -> None:
+        if on_start is not None:
+            on_start(inputs, box[0])
+
+    ran = run_graph(
+        load, estimator_graph(config), on_start=start, on_result=on_result, progress=progress
+    )
+    return Analysis(
+        log=log,
+        config=config,
+        results=ran.results,
+        facts=box[0],
+        motion=ran.motion,
+        timing_s={**ran.timing_s, "read_log": box[0].read_s},
+    )
+
+
+def run(log: Path, config: AnalysisConfig, *, progress: Progress | None = None) -> Analysis:
+    """Every estimator of `config` over `log`, the results with their tables (in memory: an
+    hour's are about 1 GB; `analyze_to_directory` streams them to files instead). A damaged
+    log's readable part is analyzed (`Analysis.damaged`)."""
+    started = time.perf_counter()
+    analysis = analyze(log, config, progress=progress)
+    timing = {**analysis.timing_s, "total": time.perf_counter() - started}
+    return dataclasses.replace(analysis, timing_s=timing)
+
+
+def log_run_summary(log: str | Path, config: AnalysisConfig | None = None) -> dict[str, Any]:
+    """`estimators.run_summary.run_summary` of a log (reads only the topics it needs)."""
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.mcap_log import read_log
+    from amr_tool.estimators.inputs import inputs_from_log
+    from amr_tool.estimators.run_summary import run_summary
+
+    config = config if config is not None else AnalysisConfig()
+    wanted = [config.topic_map.actual(getattr(topics, name)) for name in SUMMARY_TOPICS]
+    data = read_log(log, wanted)
+    return run_summary(inputs_from_log(data, config.robot, config.topic_map))
+
+
+def topic_rates_hz(log: str | Path) -> dict[str, float]:
+    """Message rate of every topic (from a scan that decodes nothing), by topic name."""
+    from amr_tool.datasets.mcap_log import scan_log
+
+    return {t.topic: t.rate_hz for t in scan_log(log).topics}
