@@ -133,87 +133,6 @@ def test_output_over_the_input_is_refused(log_path: Path, tmp_path: Path) -> Non
     assert _sha256(copy) == before
 
 
-def test_dissipative_given_the_com_result_equals_computing_it(log_path: Path) -> None:
-    """analyze hands com's result to dissipative; dissipative alone computes the same one."""
-    from amr_tool.cli.analyze import UNREAD_FIELDS
-    from amr_tool.datasets.mcap_log import read_log
-    from amr_tool.estimators import com, dissipative
-    from amr_tool.estimators.inputs import inputs_from_log
-
-    inputs = inputs_from_log(read_log(log_path, skip_fields=UNREAD_FIELDS), None, topics.TopicMap())
-    shared = dissipative.run(inputs, com_result=com.run(inputs))
-    alone = dissipative.run(inputs)
-    assert shared.skipped is None and shared.metrics["com"] == "mount_loads"
-    assert json.dumps(shared.metrics, sort_keys=True) == json.dumps(alone.metrics, sort_keys=True)
-    for name, table in alone.tables.items():
-        pd.testing.assert_frame_equal(shared.tables[name], table)
-
-
-def test_the_caster_reads_only_the_inputs_it_declares() -> None:
-    """analyze empties every AnalysisInputs field outside `caster.READS` before the caster
-    runs (memory): the module may touch no other field, nor hand `inputs` on whole."""
-    import ast
-
-    from amr_tool.estimators import caster
-
-    tree = ast.parse(Path(caster.__file__).read_text(encoding="utf-8"))
-    read = {
-        node.attr
-        for node in ast.walk(tree)
-        if isinstance(node, ast.Attribute)
-        and isinstance(node.value, ast.Name)
-        and node.value.id == "inputs"
-    }
-    handed_on = [
-        ast.unparse(node)
-        for node in ast.walk(tree)
-        if isinstance(node, ast.Call)
-        and any(isinstance(a, ast.Name) and a.id == "inputs" for a in node.args)
-    ]
-    assert read <= caster.READS, read - caster.READS
-    assert not handed_on, handed_on
-
-
-def test_caster_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> None:
-    from amr_tool.cli.analyze import UNREAD_FIELDS, _only_fields
-    from amr_tool.datasets.mcap_log import read_log
-    from amr_tool.datasets.topics import TopicMap
-    from amr_tool.estimators import caster
-    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
-
-    inputs = inputs_from_log(
-        read_log(log_path, list(canonical_topics()), skip_fields=UNREAD_FIELDS), None, TopicMap()
-    )
-    slim = _only_fields(inputs, caster.READS)
-    assert slim.mount_wrenches == {} and slim.imu is None and slim.true_odom is None
-    full, emptied = caster.run(inputs), caster.run(slim)
-    assert json.dumps(full.metrics, sort_keys=True) == json.dumps(emptied.metrics, sort_keys=True)
-    for name, table in full.tables.items():
-        pd.testing.assert_frame_equal(table, emptied.tables[name])
-
-
-def test_dissipative_given_com_on_the_emptied_inputs_equals_the_full_ones(log_path: Path) -> None:
-    from amr_tool.cli.analyze import UNREAD_FIELDS, _only_fields
-    from amr_tool.datasets.mcap_log import read_log
-    from amr_tool.datasets.topics import TopicMap
-    from amr_tool.estimators import com, dissipative
-    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
-
-    inputs = inputs_from_log(
-        read_log(log_path, list(canonical_topics()), skip_fields=UNREAD_FIELDS), None, TopicMap()
-    )
-    slim = _only_fields(inputs, dissipative.READS_GIVEN_COM)
-    assert slim.true_contacts == {} and slim.imu is None and slim.reference is None
-    com_result = com.run(inputs)
-    full = dissipative.run(inputs, com_result=com_result)
-    emptied = dissipative.run(slim, com_result=com_result)
-    assert full.skipped is None
-    # NaN-aware and exact: json writes NaN as NaN and floats by their shortest repr
-    assert json.dumps(full.metrics, sort_keys=True) == json.dumps(emptied.metrics, sort_keys=True)
-    for name, table in full.tables.items():
-        pd.testing.assert_frame_equal(table, emptied.tables[name])
-
-
 def test_a_failed_write_on_the_writer_thread_is_a_clear_error_and_no_metrics(
     log_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
@@ -244,32 +163,52 @@ def test_a_failed_write_on_the_writer_thread_is_a_clear_error_and_no_metrics(
     pd.read_parquet(out / "ekf_filter.parquet")
 
 
-def test_the_writer_throttle_waits_for_the_oldest_until_under_the_limit() -> None:
-    import threading
+def test_a_configuration_file_holds_the_options_and_options_win_over_it(
+    log_path: Path, tmp_path: Path
+) -> None:
+    config = tmp_path / "analysis.toml"
+    config.write_text(
+        'only = ["ekf", "com"]\n[ekf]\nencoder_slip_std_radps = 0.2\ngate_probability = 0.999\n'
+    )
+    main(["analyze", str(log_path), "-o", str(tmp_path / "file"), "--config", str(config)])
+    from_file = json.loads((tmp_path / "file" / "metrics.json").read_text())["configuration"]
+    assert from_file["only"] == ["ekf", "com"]
+    assert from_file["ekf_options"]["encoder_slip_std_radps"] == 0.2
+    main(
+        [
+            "analyze",
+            str(log_path),
+            "-o",
+            str(tmp_path / "both"),
+            "--config",
+            str(config),
+            "--only",
+            "ekf",
+            "--ekf-option",
+            "encoder_slip_std_radps=0.3",
+        ]
+    )
+    both = json.loads((tmp_path / "both" / "metrics.json").read_text())["configuration"]
+    assert both["only"] == ["ekf"]
+    assert both["ekf_options"]["encoder_slip_std_radps"] == 0.3
+    assert both["ekf_options"]["gate_probability"] == 0.999  # the file's, not overridden
 
-    from amr_tool.cli.analyze import _BackgroundWriter
 
-    writer = _BackgroundWriter()
-    gates = [threading.Event() for _ in range(3)]
-    done: list[int] = []
+def test_a_configuration_file_with_an_unknown_key_is_a_usage_error(
+    log_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "analysis.toml"
+    config.write_text("onyl = ['ekf']\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["analyze", str(log_path), "-o", str(tmp_path / "o"), "--config", str(config)])
+    assert exc.value.code == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert "unknown key 'onyl'" in err and str(config) in err
+    assert not (tmp_path / "o").exists()
 
-    def task(i: int) -> None:
-        gates[i].wait(10)
-        done.append(i)
 
-    try:
-        for i in range(3):
-            writer.submit(task, i, nbytes=100)
-        releaser = threading.Timer(0.2, gates[0].set)
-        releaser.start()
-        writer.throttle(max_pending_bytes=200)  # 300 queued: returns once the first is done
-        assert done == [0]
-        gates[1].set()
-        gates[2].set()
-        writer.throttle(max_pending_bytes=0)
-        assert done == [0, 1, 2]
-        writer.drain()
-    finally:
-        for g in gates:
-            g.set()
-        writer.close()
+def test_the_help_names_every_estimator() -> None:
+    from amr_tool.cli.analyze import ESTIMATOR_NAMES
+    from amr_tool.estimators.analysis import EstimatorName
+
+    assert ESTIMATOR_NAMES == ",".join(EstimatorName)

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, thesis_robot
 from amr_tool.estimators import caster
-from amr_tool.estimators.base import AnalysisInputs
+from amr_tool.estimators.base import AnalysisInputs, Motion
 
 ROBOT = thesis_robot()
 GEOMETRY = caster.CasterGeometry.from_robot(ROBOT)
@@ -159,25 +158,23 @@ def test_run_against_closed_form_measurements() -> None:
     t_ns = np.round(t * 1e9).astype(np.int64)
     psi0 = np.array([1.0, -1.0, 0.5, -0.5])
     measured = _straight_closed_form(0.3 * t, psi0)
-    motion = pd.DataFrame(
-        {
-            "t_ns": t_ns,
-            "x_m": 0.3 * t,
-            "y_m": 0 * t,
-            "yaw_rad": 0 * t,
-            "v_mps": np.full_like(t, 0.3),
-            "omega_radps": 0 * t,
-        }
+    motion = Motion(
+        t_ns=t_ns,
+        x_m=0.3 * t,
+        y_m=0 * t,
+        yaw_rad=0 * t,
+        v_mps=np.full_like(t, 0.3),
+        omega_radps=0 * t,
     )
     measured_noisy = measured.copy()
     measured_noisy[290, 0] = np.nan  # where psi is flat, so interpolating over it costs nothing
     inputs = AnalysisInputs(robot=ROBOT, true_casters=_true_casters(t_ns, measured_noisy))
     result = caster.run(inputs, motion=motion)
     assert result.skipped is None
-    assert max(result.metrics["rmse_exact_rad"].values()) < 1e-6
-    assert max(result.metrics["rmse_thesis_rad"].values()) < 1e-6
+    assert max(result.to_metrics()["rmse_exact_rad"].values()) < 1e-6
+    assert max(result.to_metrics()["rmse_thesis_rad"].values()) < 1e-6
     assert any("dropped 1 samples with NaN" in w for w in result.warnings)
-    seg = result.tables["segments"]
+    seg = result.tables()["segments"]
     assert len(seg) == len(CASTERS)  # one straight segment, four casters
 
 
@@ -220,18 +217,16 @@ def sim_inputs(tmp_path_factory: pytest.TempPathFactory) -> AnalysisInputs:
     return inputs_from_log(read_log(path), None, topics.TopicMap())
 
 
-def _true_motion(inputs: AnalysisInputs) -> pd.DataFrame:
+def _true_motion(inputs: AnalysisInputs) -> Motion:
     odom = inputs.true_odom
     assert odom is not None
-    return pd.DataFrame(
-        {
-            "t_ns": odom.stamp_ns,
-            "x_m": odom.column("pose.pose.position.x"),
-            "y_m": odom.column("pose.pose.position.y"),
-            "yaw_rad": 0.0 * odom.column("pose.pose.position.x"),
-            "v_mps": odom.column("twist.twist.linear.x"),
-            "omega_radps": odom.column("twist.twist.angular.z"),
-        }
+    return Motion(
+        t_ns=odom.stamp_ns,
+        x_m=odom.column("pose.pose.position.x"),
+        y_m=odom.column("pose.pose.position.y"),
+        yaw_rad=0.0 * odom.column("pose.pose.position.x"),
+        v_mps=odom.column("twist.twist.linear.x"),
+        omega_radps=odom.column("twist.twist.angular.z"),
     )
 
 
@@ -240,8 +235,8 @@ def _true_motion(inputs: AnalysisInputs) -> pd.DataFrame:
 def test_simulator_swivel_angles(sim_inputs: AnalysisInputs) -> None:
     """Turn about the left drive wheel, then straight: the exact model tracks pybullet."""
     result = caster.run(sim_inputs, motion=_true_motion(sim_inputs))
-    assert result.metrics["rmse_exact_all_rad"] < np.deg2rad(5.0)
-    assert result.metrics["rmse_exact_all_rad"] < result.metrics["rmse_thesis_all_rad"]
+    assert result.to_metrics()["rmse_exact_all_rad"] < np.deg2rad(5.0)
+    assert result.to_metrics()["rmse_exact_all_rad"] < result.to_metrics()["rmse_thesis_all_rad"]
 
 
 def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() -> None:
@@ -258,9 +253,10 @@ def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() ->
     )
     motion = caster.motion_from_joint_states(js, ROBOT)
     g = ROBOT.geometry
-    np.testing.assert_allclose(motion["v_mps"], 5.0 * g.drive_wheel_radius_m)
-    np.testing.assert_allclose(motion["omega_radps"], 2.0 * g.drive_wheel_radius_m / g.track_m)
-    assert motion["y_m"].iloc[-1] > 0  # drifting left
+    np.testing.assert_allclose(motion.v_mps, 5.0 * g.drive_wheel_radius_m)
+    np.testing.assert_allclose(motion.omega_radps, 2.0 * g.drive_wheel_radius_m / g.track_m)
+    assert motion.y_m[-1] > 0  # drifting left
+    assert motion.warnings == ()
 
 
 def _thesis_per_segment(

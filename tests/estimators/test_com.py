@@ -139,7 +139,7 @@ def test_apparent_shift_is_minus_height_times_a_over_g() -> None:
     inputs = synthetic_loads(
         robot, sensed, 60.0, _accel_profile(), rng=np.random.default_rng(4), noise_n=0.0
     )
-    table = com.run(inputs).tables["windows"]
+    table = com.run(inputs).tables()["windows"]
     slope_x = np.polyfit(table["ax_over_g"], table["apparent_x_m"], 1)[0]
     slope_y = np.polyfit(table["ay_over_g"], table["apparent_y_m"], 1)[0]
     assert slope_x == pytest.approx(-0.15, abs=1e-6)
@@ -156,14 +156,14 @@ def test_whole_robot_com_and_payload_mass_match_the_description() -> None:
     sensed = (robot.mass.chassis_kg * chassis + PAYLOAD.mass_kg * payload_com) / m_s
     inputs = synthetic_loads(robot, sensed, m_s, _accel_profile(), rng=np.random.default_rng(5))
     result = com.run(inputs)
-    np.testing.assert_allclose(result.metrics["com_m"], com_in_base_m(robot), atol=1e-3)
-    assert result.metrics["total_mass_kg"] == pytest.approx(total_mass_kg(robot), abs=0.01)
-    assert result.metrics["payload_mass_kg"] == pytest.approx(20.0, abs=0.01)
-    assert result.metrics["from"] == "rest"
-    windows = result.tables["windows"]
+    np.testing.assert_allclose(result.to_metrics()["com_m"], com_in_base_m(robot), atol=1e-3)
+    assert result.to_metrics()["total_mass_kg"] == pytest.approx(total_mass_kg(robot), abs=0.01)
+    assert result.to_metrics()["payload_mass_kg"] == pytest.approx(20.0, abs=0.01)
+    assert result.to_metrics()["from"] == "rest"
+    windows = result.tables()["windows"]
     np.testing.assert_allclose(windows["corrected_x_m"], com_in_base_m(robot)[0], atol=1e-3)
     np.testing.assert_allclose(windows["corrected_y_m"], com_in_base_m(robot)[1], atol=1e-3)
-    assert result.metrics["height_m"] == pytest.approx(com_in_base_m(robot)[2], abs=0.005)
+    assert result.to_metrics()["height_m"] == pytest.approx(com_in_base_m(robot)[2], abs=0.005)
 
 
 def test_rest_windows_come_from_wheel_speeds_and_imu() -> None:
@@ -171,7 +171,7 @@ def test_rest_windows_come_from_wheel_speeds_and_imu() -> None:
     inputs = synthetic_loads(
         robot, np.array([0, 0, 0.05]), 60.0, _accel_profile(), rng=np.random.default_rng(6)
     )
-    kinds = com.run(inputs).tables["windows"]["kind"].tolist()
+    kinds = com.run(inputs).tables()["windows"]["kind"].tolist()
     assert kinds[:4] == ["rest"] * 4
     # The a_x blocks (windows 4 to 11); the a_y blocks that follow slide sideways without wheel
     # speed or yaw rate, which no robot does, so they are not asked about.
@@ -236,11 +236,11 @@ def sim_inputs(tmp_path_factory: pytest.TempPathFactory) -> AnalysisInputs:
 @pytest.mark.slow
 def test_simulator_com_and_payload_mass(sim_inputs: AnalysisInputs) -> None:
     result = com.run(sim_inputs)
-    rest, driving = result.metrics["rest"], result.metrics["driving"]
+    rest, driving = result.to_metrics()["rest"], result.to_metrics()["driving"]
     assert rest["com_error_xy_m"] < 0.005
     assert driving["com_error_xy_m"] < 0.02
     assert abs(rest["payload_mass_error_rel"]) < 0.02
-    assert result.metrics["motor_reaction"] in ("added", "in_sensor")
+    assert result.to_metrics()["motor_reaction"] in ("added", "in_sensor")
 
 
 def test_runs_with_a_gyro_only_imu_and_no_wheel_speeds() -> None:
@@ -261,13 +261,13 @@ def test_runs_with_a_gyro_only_imu_and_no_wheel_speeds() -> None:
         )
     )
     assert result.skipped is None
-    assert result.metrics["from"] == "driving"
+    assert result.to_metrics()["from"] == "driving"
     assert any("lacks gyro or accelerometer" in w for w in result.warnings)
     assert any("has no velocity" in w for w in result.warnings)
     # Whole robot: the sensed body plus every description body but the chassis (unloaded robot).
     parts = [(m, p) for name, m, p in rigid_bodies(robot) if name != "chassis"] + [(60.0, sensed)]
     expected = sum(m * p for m, p in parts) / sum(m for m, _ in parts)
-    np.testing.assert_allclose(result.metrics["driving"]["com_m"], expected, atol=1e-3)
+    np.testing.assert_allclose(result.to_metrics()["driving"]["com_m"], expected, atol=1e-3)
 
 
 def test_height_needs_enough_acceleration() -> None:
@@ -277,9 +277,9 @@ def test_height_needs_enough_acceleration() -> None:
     sensed = np.array([0.02, 0.01, 0.2])
     inputs = synthetic_loads(robot, sensed, 60.0, accel, rng=np.random.default_rng(10))
     result = com.run(inputs)
-    assert result.metrics["height_m"] is None
+    assert result.to_metrics()["height_m"] is None
     assert any("CoM height" in w for w in result.warnings)
     # x and y stay right at rest, where the height does not enter.
     parts = [(m, p) for name, m, p in rigid_bodies(robot) if name != "chassis"] + [(60.0, sensed)]
     expected = sum(m * p for m, p in parts) / sum(m for m, _ in parts)
-    np.testing.assert_allclose(result.metrics["rest"]["com_m"][:2], expected[:2], atol=1e-3)
+    np.testing.assert_allclose(result.to_metrics()["rest"]["com_m"][:2], expected[:2], atol=1e-3)

@@ -160,14 +160,14 @@ def steady_rolling_inputs(
 @pytest.mark.parametrize("with_swivel", [True, False])
 def test_coefficients_recover_the_synthetic_rolling_resistance(with_swivel: bool) -> None:
     result = dissipative.run(steady_rolling_inputs(0.015, 0.03, with_swivel=with_swivel))
-    table = result.tables["coefficients"].set_index("wheel")
+    table = result.tables()["coefficients"].set_index("wheel")
     for wheel in WHEELS:
         row = table.loc[wheel.label]
         truth = 0.03 if wheel.is_caster else 0.015
         assert row["coefficient"] == pytest.approx(truth, abs=5e-4)
         assert row["ci_low"] <= truth <= row["ci_high"]
         assert row["windows"] == 20
-    assert result.metrics["swivel_angles"] == ("measured" if with_swivel else "exact_model")
+    assert result.to_metrics()["swivel_angles"] == ("measured" if with_swivel else "exact_model")
 
 
 def test_speed_fit_separates_viscous_losses() -> None:
@@ -175,7 +175,7 @@ def test_speed_fit_separates_viscous_losses() -> None:
     inputs = steady_rolling_inputs(
         0.01, 0.02, with_swivel=True, speeds_mps=(0.25, 0.5, 0.75, 1.0), viscous_s_per_m=0.05
     )
-    table = dissipative.run(inputs).tables["coefficients"].set_index("wheel")
+    table = dissipative.run(inputs).tables()["coefficients"].set_index("wheel")
     for wheel in WHEELS:
         row = table.loc[wheel.label]
         assert row["at_zero_speed"] == pytest.approx(0.02 if wheel.is_caster else 0.01, abs=1e-3)
@@ -216,7 +216,7 @@ def test_simulator_dissipation_balances_the_motor_effort(sim_inputs: AnalysisInp
     is spent on the six wheels' losses, sum F_D. That ties both sign conventions (drive and
     caster) to the logged effort."""
     result = dissipative.run(sim_inputs)
-    samples = result.tables["samples"]
+    samples = result.tables()["samples"]
     js = sim_inputs.joint_states
     assert js is not None
     t0 = js.stamp_ns[0] + 1_500_000_000  # after the run-in ramp
@@ -239,7 +239,7 @@ def test_simulator_caster_coefficients_match_its_contact_forces(sim_inputs: Anal
     the configured 0.01 and 0.02: pybullet's rollingFriction is a torque limit (PITFALLS.md).
     """
     result = dissipative.run(sim_inputs)
-    table = result.tables["coefficients"].set_index("wheel")
+    table = result.tables()["coefficients"].set_index("wheel")
     js = sim_inputs.joint_states
     assert js is not None
     t0 = js.stamp_ns[0] + 1_500_000_000

@@ -189,19 +189,19 @@ def test_nis_gate_rejects_injected_outliers_and_counts_them(make_run) -> None:
         joint_states=dataclasses.replace(js, columns={"position": pos}),
     )
     result = ekf.run(dirty, options=_matched_options(run))
-    rejected = result.metrics["rejected_by_gate"]
+    rejected = result.to_metrics()["rejected_by_gate"]
     # A few false alarms at p = 0.9999 over ~9000 events are allowed.
     assert 30 <= rejected["gyro"] <= 33
     assert spoiled <= rejected["encoders"] <= spoiled + 3
     assert any("gyro measurements rejected" in w for w in result.warnings)
-    table = result.tables["filter"]
+    table = result.tables()["filter"]
     gyro_rows = table[table["kind"] == Sensor.GYRO]
     imu_t = imu.stamp_ns[bad_gyro]
     assert not gyro_rows.set_index("t_ns").loc[imu_t, "accepted"].any()
     clean = ekf.run(run.inputs, options=_matched_options(run))
     ungated = ekf.run(dirty, options=_matched_options(run, gate_probability=1.0))
     ate = {
-        name: r.metrics["trajectory"]["ekf"]["ate"]["origin"]["rmse_m"]
+        name: r.to_metrics()["trajectory"]["ekf"]["ate"]["origin"]["rmse_m"]
         for name, r in (("clean", clean), ("gated", result), ("ungated", ungated))
     }
     assert ate["gated"] < 1.2 * ate["clean"]
@@ -213,12 +213,12 @@ def test_ekf_beats_dead_reckoning_and_finds_the_track_scale(make_run) -> None:
     drifts, the gyro fixes it, and the track-scale state recovers 1.03."""
     run = _fine_encoders(make_run(21, 60.0, track_error=1.03, accel_psd=5e-4))
     result = ekf.run(run.inputs, options=_matched_options(run, estimate_track_scale=True))
-    traj = result.metrics["trajectory"]
+    traj = result.to_metrics()["trajectory"]
     ekf_ate = traj["ekf"]["ate"]["origin"]["rmse_m"]
     dr_ate = traj["dead_reckoning"]["ate"]["origin"]["rmse_m"]
     assert ekf_ate < 0.2 * dr_ate, (ekf_ate, dr_ate)
     assert traj["smoother"]["ate"]["origin"]["rmse_m"] < ekf_ate
-    final = result.tables["filter"].iloc[-1]
+    final = result.tables()["filter"].iloc[-1]
     assert abs(final["track_scale"] - 1.03) < 3 * final["track_scale_std"]
     assert final["track_scale_std"] < 0.005
 
@@ -226,7 +226,7 @@ def test_ekf_beats_dead_reckoning_and_finds_the_track_scale(make_run) -> None:
 def test_estimate_table_carries_per_step_covariance(make_run) -> None:
     run = _fine_encoders(make_run(2, 5.0))
     result = ekf.run(run.inputs, options=_matched_options(run))
-    table = result.tables["filter"]
+    table = result.tables()["filter"]
     for s in (State.X_M, State.YAW_RAD, State.GYRO_BIAS_RADPS):
         assert f"{s.name.lower()}_std" in table
     # No absolute position measurement: position uncertainty grows from its tiny initial value.
@@ -248,13 +248,13 @@ def test_odometry_twist_mode_on_turtlebot3() -> None:
     assert inputs.joint_states is None and inputs.wheel_odom is not None
     inputs = dataclasses.replace(inputs, true_odom=inputs.wheel_odom)
     result = ekf.run(inputs)
-    assert result.metrics["config"]["mode"] == "odom_twist"
-    assert result.metrics["rejected_by_gate"] == {"gyro": 0, "odom_twist": 0}
-    ate = result.metrics["trajectory"]["ekf"]["ate"]["origin"]
+    assert result.to_metrics()["config"]["mode"] == "odom_twist"
+    assert result.to_metrics()["rejected_by_gate"] == {"gyro": 0, "odom_twist": 0}
+    ate = result.to_metrics()["trajectory"]["ekf"]["ate"]["origin"]
     assert ate["samples"] > 4900
     assert ate["rmse_m"] < 0.03 and ate["rmse_yaw_rad"] < np.deg2rad(1.0)
-    assert abs(result.metrics["final_state"]["gyro_bias_radps"]) < 1e-3
-    motion = ekf.motion_frame(result.tables["smoother"])
+    assert abs(result.to_metrics()["final_state"]["gyro_bias_radps"]) < 1e-3
+    motion = ekf.motion_frame(result.tables()["smoother"])
     assert list(motion.columns) == ["t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]
     assert motion["t_ns"].dtype == np.int64
 
@@ -275,8 +275,8 @@ def test_encoder_mode_on_turtlebot3_beats_wheel_odometry() -> None:
     for slip in (0.02, 1.0):
         options = EkfOptions(wheel_radius_m=0.033, half_track_m=0.1435, encoder_slip_std_radps=slip)
         result = ekf.run(inputs, options=options)
-        assert result.metrics["config"]["mode"] == "encoders"
-        traj = result.metrics["trajectory"]
+        assert result.to_metrics()["config"]["mode"] == "encoders"
+        traj = result.to_metrics()["trajectory"]
         ate[slip] = traj["smoother"]["ate"]["origin"]["rmse_m"]
         dead_reckoning = traj["dead_reckoning"]["ate"]["origin"]["rmse_m"]
     assert ate[0.02] < 0.9 * dead_reckoning

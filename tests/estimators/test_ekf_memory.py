@@ -92,7 +92,7 @@ def test_run_tables_are_the_runs_in_metres(make_run: Any, compiled: bool) -> Non
     f = ekf.run_reference(prep.events, prep.setup)
     s = ekf.rts_smooth_reference(f, prep.setup)
     ik = prep.setup.travel_scale_idx
-    for table, r in ((result.tables["filter"], f), (result.tables["smoother"], s)):
+    for table, r in ((result.tables()["filter"], f), (result.tables()["smoother"], s)):
         xm, Pm = _metres_numpy(r.x, r.P, ik)
         np.testing.assert_allclose(table["v_mps"], xm[:, State.V_MPS], rtol=0, atol=1e-9)
         np.testing.assert_allclose(
@@ -100,7 +100,7 @@ def test_run_tables_are_the_runs_in_metres(make_run: Any, compiled: bool) -> Non
         )
         np.testing.assert_allclose(table["x_m"], xm[:, State.X_M], rtol=0, atol=1e-9)
         assert np.isfinite(table["nees"]).mean() > 0.9
-    final = result.metrics["final_state"]
+    final = result.to_metrics()["final_state"]
     assert final["v_mps"] == pytest.approx(f.x[-1, State.V_MPS] * f.x[-1, ik], abs=1e-9)
 
 

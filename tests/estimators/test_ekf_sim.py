@@ -78,7 +78,7 @@ def test_the_rolling_radius_the_filter_assumes_covers_the_simulated_slip(circles
 
 @pytest.mark.parametrize("name", ["unloaded", "loaded"])
 def test_ekf_is_consistent_on_simulator_circles(circles, name) -> None:
-    m = ekf.run(circles[name]).metrics
+    m = ekf.run(circles[name]).to_metrics()
     assert m["nees"]["components"] == ["x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]
     for which in ("filter", "smoother"):
         stat = m["nees"][which]
@@ -94,7 +94,7 @@ def test_ekf_is_consistent_on_simulator_circles(circles, name) -> None:
 def test_smoother_beats_dead_reckoning_on_simulator_circles(circles) -> None:
     ate = {}
     for name, inputs in circles.items():
-        traj = ekf.run(inputs).metrics["trajectory"]
+        traj = ekf.run(inputs).to_metrics()["trajectory"]
         ate[name] = {k: traj[k]["ate"]["origin"]["rmse_m"] for k in ("smoother", "dead_reckoning")}
     # Unloaded, the wheels' yaw is 1.7 % off (slip): the gyro fixes the heading (measured
     # 0.022 vs 0.038 m over 12 s; 0.021 vs 0.083 m over 20 s).

@@ -34,24 +34,24 @@ def circle_inputs(tmp_path_factory):
 
 def test_replay_reproduces_the_logged_torques_bit_for_bit(circle_inputs):
     result = replay.run(circle_inputs)
-    m = result.metrics
+    m = result.to_metrics()
     assert m["reproduced"] is True
     assert m["max_abs_diff_nm"] == 0.0
     assert m["first_divergence_t_s"] is None
     assert m["n_steps"] == 251  # 2.5 s at 100 Hz, both ends
-    table = result.tables["torques"]
+    table = result.tables()["torques"]
     np.testing.assert_array_equal(table["replayed_tau1_nm"], table["logged_tau1_nm"])
     assert np.abs(table["logged_tau1_nm"]).max() > 0.1  # not a run of zeros
 
 
 def test_force_feedback_flipped_diverges_where_the_sensed_loads_first_enter(circle_inputs):
-    logged = replay.run(circle_inputs).tables["torques"]
+    logged = replay.run(circle_inputs).tables()["torques"]
     # FF enters through the CoM from the vertical mount loads and the dissipative estimate;
     # without FF both are zero. The first instant where the FF model's terms are non-zero:
     ff_terms = logged[["com_x_m", "com_y_m", "q_d1_nm", "q_d2_nm"]].to_numpy()
     first_ff = int(np.argmax(np.any(ff_terms != 0.0, axis=1)))
     result = replay.run(circle_inputs, overrides={"force_feedback": False})
-    m = result.metrics
+    m = result.to_metrics()
     assert m["reproduced"] is False
     first_t = m["first_divergence_t_s"]
     assert first_t == pytest.approx(logged["t_s"].iloc[first_ff], abs=0.0)
@@ -69,7 +69,7 @@ def test_altered_torque_is_caught_at_its_instant(circle_inputs):
     altered = dataclasses.replace(
         circle_inputs, joint_states=dataclasses.replace(js, columns=columns)
     )
-    m = replay.run(altered).metrics
+    m = replay.run(altered).to_metrics()
     assert m["reproduced"] is False
     assert m["first_divergence_t_s"] == pytest.approx(1.37, abs=1e-12)
     assert m["first_divergence"]["t_ns"] == js.stamp_ns[k]
@@ -77,7 +77,7 @@ def test_altered_torque_is_caught_at_its_instant(circle_inputs):
 
 
 def test_gain_override_changes_the_commands_and_unknown_keys_are_refused(circle_inputs):
-    m = replay.run(circle_inputs, overrides={"k4": 5.0}).metrics
+    m = replay.run(circle_inputs, overrides={"k4": 5.0}).to_metrics()
     assert not m["reproduced"] and m["config"]["k4"] == 5.0
     from amr_tool.errors import UsageError
 
@@ -109,13 +109,13 @@ def test_ekf_in_the_loop_replays_exactly_from_the_batch_filter(tmp_path):
     )
     inputs = _inputs(path)
     assert inputs.run is not None and inputs.run["pose_source"] == "ekf"
-    filt = ekf.run(inputs).tables["filter"]
-    assert source.events == len(filt)
-    m = replay.run(inputs, motion=ekf.motion_frame(filt), pose="ekf").metrics
+    estimate = ekf.run(inputs)
+    assert estimate.filter is not None and source.events == len(estimate.filter)
+    m = replay.run(inputs, motion=estimate.motion(causal=True), pose="ekf").to_metrics()
     assert m["reproduced"] is True, m
     # and the true pose is not what that controller saw
     truth = replay.run(inputs)
-    assert truth.metrics["reproduced"] is False
+    assert truth.to_metrics()["reproduced"] is False
     assert any("ekf pose" in w for w in truth.warnings)
 
 
@@ -125,7 +125,7 @@ def test_replay_with_mount_torques_in_the_com_balance(tmp_path):
     config = ControllerConfig(com_from_mount_torques=True)
     simulate(circle(), thesis_robot(), config, duration_s=1.0, seed=7, out_path=path)
     inputs = _inputs(path)
-    assert replay.run(inputs).metrics["reproduced"] is True
+    assert replay.run(inputs).to_metrics()["reproduced"] is True
     # and without them (the forces-only balance) the commands differ
-    m = replay.run(inputs, overrides={"com_from_mount_torques": False}).metrics
+    m = replay.run(inputs, overrides={"com_from_mount_torques": False}).to_metrics()
     assert m["reproduced"] is False

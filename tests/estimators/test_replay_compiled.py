@@ -97,12 +97,14 @@ def test_the_reference_logs_replay_bit_for_bit_compiled_and_in_python(logged):
     fast = replay.run(logged)
     slow = replay.run(logged, compiled=False)
     # the simulator's Python controller wrote these torques: the compiled loop reproduces them
-    assert fast.metrics["reproduced"] is True, fast.metrics
-    assert fast.metrics == slow.metrics
-    pd.testing.assert_frame_equal(fast.tables["torques"], slow.tables["torques"], check_exact=True)
-    for column in fast.tables["torques"].columns:
-        a = fast.tables["torques"][column].to_numpy()
-        b = slow.tables["torques"][column].to_numpy()
+    assert fast.to_metrics()["reproduced"] is True, fast.to_metrics()
+    assert fast.to_metrics() == slow.to_metrics()
+    pd.testing.assert_frame_equal(
+        fast.tables()["torques"], slow.tables()["torques"], check_exact=True
+    )
+    for column in fast.tables()["torques"].columns:
+        a = fast.tables()["torques"][column].to_numpy()
+        b = slow.tables()["torques"][column].to_numpy()
         assert a.dtype == b.dtype and np.array_equal(a.view(np.int64), b.view(np.int64)), column
 
 
@@ -110,7 +112,7 @@ def test_overrides_replay_the_same_compiled_and_in_python(logged):
     for overrides in ({"force_feedback": False}, {"k5": 2.0, "anti_windup": False}):
         fast = replay.run(logged, overrides=overrides)
         slow = replay.run(logged, overrides=overrides, compiled=False)
-        assert fast.metrics == slow.metrics
+        assert fast.to_metrics() == slow.to_metrics()
         pd.testing.assert_frame_equal(
-            fast.tables["torques"], slow.tables["torques"], check_exact=True
+            fast.tables()["torques"], slow.tables()["torques"], check_exact=True
         )

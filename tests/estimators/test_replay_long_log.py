@@ -48,16 +48,16 @@ def long_inputs(make_long_log, tmp_path_factory):
 def test_the_long_log_replays_bit_for_bit(long_inputs):
     result = replay.run(long_inputs)
     assert result.skipped is None
-    m = result.metrics
+    m = result.to_metrics()
     assert m["reproduced"] is True and m["max_abs_diff_nm"] == 0.0, m
     assert m["n_steps"] == 4501
     assert m["config"]["force_feedback"] is True and m["config"]["k5"] == "fuzzy"
     slow = replay.run(long_inputs, compiled=False)
-    assert slow.metrics == m
+    assert slow.to_metrics() == m
 
 
 def test_the_long_log_tracks_its_reference_unsaturated(long_inputs):
-    table = replay.run(long_inputs).tables["torques"]
+    table = replay.run(long_inputs).tables()["torques"]
     assert np.abs(table[["e_x_m", "e_y_m"]].to_numpy()).max() < 1e-4  # m
     assert np.abs(table["e_yaw_rad"]).max() < 1e-4
     tau = table[["logged_tau1_nm", "logged_tau2_nm"]].to_numpy()

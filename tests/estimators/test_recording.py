@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 import pandas as pd
 import pytest
 from scipy.stats import norm
 
-from amr_tool.cli.rerun_export import recording_inputs_from_results, tracking_error
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.rerun_recording import caster_column, dissipative_columns, load_column
 from amr_tool.datasets.robot import CASTERS, WHEELS, Wheel, thesis_robot
-from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.analysis.recording import recording_inputs_from_results, tracking_error
+from amr_tool.estimators.base import AnalysisInputs
+from amr_tool.estimators.caster import CasterResult
+from amr_tool.estimators.com import ComEstimate, ComResult
+from amr_tool.estimators.dissipative import DissipativeResult
+from amr_tool.estimators.ekf import EkfResult
 
 N = 300
 T_NS = 5_000_000_000 + np.arange(N, dtype=np.int64) * 10_000_000
@@ -64,9 +70,7 @@ def test_ekf_in_its_own_odom_frame_lands_on_the_truth() -> None:
     filt["kind"] = np.arange(N) % 2  # encoders, gyro alternating
     filt["nis"] = 1.0 + S
     dr = _se2(x, y, yaw, -0.2, (0.5, 0.5))
-    result = EstimatorResult(
-        name="ekf", tables={"filter": filt, "smoother": filt.copy(), "dead_reckoning": dr}
-    )
+    result = EkfResult(filter=filt, smoother=filt.copy(), dead_reckoning=dr)
     rec = recording_inputs_from_results(_inputs(), {"ekf": result})
     assert set(rec.trajectories) == {"truth", "ekf", "smoother", "dead_reckoning"}
     for name in ("ekf", "dead_reckoning"):
@@ -126,7 +130,7 @@ def test_caster_predictions_keep_the_logs_measured_angles() -> None:
             for m in ("thesis", "exact", "measured")
         }
     )
-    result = EstimatorResult(name="caster", tables={"angles": table})
+    result = CasterResult(angles=table)
     inputs = AnalysisInputs(robot=thesis_robot(), true_casters=measured)
     rec = recording_inputs_from_results(inputs, {"caster": result})
     assert set(rec.caster_angles) == {"measured", "thesis", "exact"}
@@ -150,7 +154,7 @@ def test_dissipative_force_opposes_each_wheels_travel() -> None:
         samples[f"{w.label}_normal_n"] = np.full(N, 100.0 + w)
     for w in CASTERS:
         samples[f"{w.label}_psi_rad"] = psi[w]
-    result = EstimatorResult(name="dissipative", tables={"samples": pd.DataFrame(samples)})
+    result = DissipativeResult(samples=pd.DataFrame(samples))
     rec = recording_inputs_from_results(_inputs(), {"dissipative": result})
     assert rec.dissipative_n is not None and rec.wheel_loads_n is not None
     for w in WHEELS:
@@ -180,11 +184,18 @@ def test_com_windows_over_time_and_the_final_estimate() -> None:
             "corrected_y_m": np.full(10, 0.045),
         }
     )
-    result = EstimatorResult(
-        name="com",
-        tables={"windows": windows},
-        metrics={"com_m": [0.09, 0.045, 0.05], "com_std_m": [0.002, 0.001, float("nan")]},
+    estimate = ComEstimate(
+        com_m=np.array([0.09, 0.045, 0.05]),
+        com_std_m=np.array([0.002, 0.001, float("nan")]),
+        sensed_com_m=np.array([0.09, 0.045, 0.3]),
+        sensed_mass_kg=80.0,
+        sensed_mass_std_kg=0.1,
+        total_mass_kg=90.0,
+        payload_mass_kg=0.0,
+        height_observed=False,
+        n_windows=10,
     )
+    result = ComResult(windows=windows, estimate=estimate, source="rest")
     rec = recording_inputs_from_results(_inputs(), {"com": result})
     assert rec.com_estimate is not None
     np.testing.assert_array_equal(rec.com_estimate["t_ns"], T_NS[1:11])  # stamped at window ends
@@ -194,13 +205,33 @@ def test_com_windows_over_time_and_the_final_estimate() -> None:
     assert list(rec.series["com/sensed_mass"].columns) == ["t_ns", "sensed_mass_kg"]
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _FutureResult:
+    """An estimator the recording does not know: only the result protocol."""
+
+    frames: dict[str, pd.DataFrame] = field(default_factory=dict)
+    skipped: str | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return "future"
+
+    def to_metrics(self) -> dict[str, object]:
+        return {}
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        return dict(self.frames)
+
+    def without_tables(self) -> _FutureResult:
+        return _FutureResult(skipped=self.skipped, warnings=self.warnings)
+
+
 def test_unknown_estimators_become_panels_and_skipped_ones_vanish() -> None:
     table = pd.DataFrame({"t_ns": T_NS, "gain": S, "label": ["a"] * N, "ok": [True] * N})
     results = {
-        "future": EstimatorResult(
-            name="future", tables={"trace": table, "summary": pd.DataFrame({"a": [1]})}
-        ),
-        "ekf": EstimatorResult(name="ekf", skipped="needs /joint_states"),
+        "future": _FutureResult(frames={"trace": table, "summary": pd.DataFrame({"a": [1]})}),
+        "ekf": EkfResult(skipped="needs /joint_states"),
     }
     rec = recording_inputs_from_results(_inputs(), results)
     assert list(rec.series) == ["future/trace"]
