@@ -67,6 +67,18 @@ def table_differences(new: Mapping[str, Any], old: Mapping[str, Any]) -> list[st
     return lines
 
 
+def result_tables(result: Any) -> Mapping[str, Any]:
+    """An estimator result's tables: `tables()` of a typed result, or the `tables` dict of a
+    baseline commit from before the typed results."""
+    tables = result.tables
+    return tables() if callable(tables) else tables
+
+
+def result_metrics(result: Any) -> dict[str, Any]:
+    """An estimator result's metrics: `to_metrics()`, or a baseline commit's `metrics` dict."""
+    return result.to_metrics() if hasattr(result, "to_metrics") else result.metrics
+
+
 def result_differences(
     new: Any,
     old: Any,
@@ -74,12 +86,13 @@ def result_differences(
     tables: Mapping[str, Any] | None = None,
     tables_old: Mapping[str, Any] | None = None,
 ) -> list[str]:
-    """Every difference between two `EstimatorResult`s (empty: equal bitwise): their tables
+    """Every difference between two estimator results (empty: equal bitwise): their tables
     (or `tables` / `tables_old` in their place), metrics and warnings."""
     lines = table_differences(
-        new.tables if tables is None else tables, old.tables if tables_old is None else tables_old
+        result_tables(new) if tables is None else tables,
+        result_tables(old) if tables_old is None else tables_old,
     )
-    lines += metric_differences(new.metrics, old.metrics)
+    lines += metric_differences(result_metrics(new), result_metrics(old))
     if new.warnings != old.warnings:
         lines.append(f"warnings differ: {new.warnings} vs {old.warnings}")
     return lines

@@ -31,10 +31,14 @@ from types import ModuleType
 from typing import Any
 
 import pandas as pd
-from bench_common import result_differences, rss_during  # this folder is sys.path[0] for a script
+from bench_common import (  # this folder is sys.path[0] for a script
+    result_differences,
+    result_tables,
+    rss_during,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
-OWN = ("metrics", "ekf_compiled", "ekf")
+OWN = ("base", "metrics", "ekf_compiled", "ekf")
 
 
 def _inputs(log: Path) -> Any:
@@ -47,7 +51,7 @@ def _inputs(log: Path) -> Any:
 
 
 def _load_commit(commit: str, where: Path) -> ModuleType:
-    """That commit's ekf (with its own ekf_compiled and metrics) as private modules."""
+    """That commit's ekf (with its own ekf_compiled, metrics and base) as private modules."""
     mods: dict[str, ModuleType] = {}
     for name in OWN:
         text = subprocess.run(
@@ -74,7 +78,7 @@ def _load_commit(commit: str, where: Path) -> ModuleType:
 
 def _stage(ekf: ModuleType, inputs: Any) -> tuple[Any, pd.DataFrame]:
     result = ekf.run(inputs, options=ekf.EkfOptions(), compiled=True)
-    return result, ekf.motion_frame(result.tables["smoother"])
+    return result, ekf.motion_frame(result_tables(result)["smoother"])
 
 
 def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
@@ -92,7 +96,10 @@ def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> lis
     """Lines describing every difference (empty: all equal bitwise)."""
     (rn, mn), (ro, mo) = new, old
     return result_differences(
-        rn, ro, tables={**rn.tables, "motion": mn}, tables_old={**ro.tables, "motion": mo}
+        rn,
+        ro,
+        tables={**result_tables(rn), "motion": mn},
+        tables_old={**result_tables(ro), "motion": mo},
     )
 
 

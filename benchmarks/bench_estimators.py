@@ -3,12 +3,12 @@
     .venv/bin/python benchmarks/bench_estimators.py /tmp/perf/long20.mcap [--baseline COMMIT]
     .venv/bin/python benchmarks/bench_estimators.py LOG --motion-cache /tmp/me/long20.pkl
 
-The log is read and the EKF run once (as `cli/analyze.py` does: `read_log` with
+The log is read and the EKF run once (as analyze does, estimators/analysis: `read_log` with
 `UNREAD_FIELDS`, `inputs_from_log`, `ekf.motion_frame(ekf.run(inputs, compiled=True)...)`);
 `--motion-cache` keeps (inputs, motion) in a pickle for the next run. Then, for the working
 tree's modules and for the baseline commit's (`git show COMMIT:estimators/<name>.py` loaded as
 private modules, so both run in this one process on the same inputs), each estimator is called
-as analyze calls it (`com.run(inputs, motion=...)`, `dissipative.run(..., com_result=...)`,
+as analyze calls it (`com.run(inputs)`, `dissipative.run(..., com_result=...)`,
 `caster.run(...)`): best of --repeat wall and CPU (process) time, interleaved old/new, then
 one more call with the RSS sampled every 5 ms (peak above the RSS before the call, and what
 the call's result keeps). Finally every table column and metric of the two versions is
@@ -33,7 +33,7 @@ from typing import Any
 from bench_common import result_differences, rss_during  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parents[1]
-OWN = ("caster", "com", "dissipative")
+OWN = ("base", "caster", "com", "dissipative")
 
 
 def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
@@ -47,7 +47,7 @@ def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
 
     data = read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
     inputs = inputs_from_log(data, None, TopicMap())
-    motion = ekf.motion_frame(ekf.run(inputs, compiled=True).tables["smoother"])
+    motion = ekf.motion_frame(ekf.run(inputs, compiled=True).tables()["smoother"])
     if cache is not None:
         with cache.open("wb") as f:
             pickle.dump((inputs, motion), f, protocol=5)
@@ -55,9 +55,10 @@ def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
 
 
 def _load_commit(commit: str, where: Path) -> dict[str, ModuleType]:
-    """That commit's caster, com and dissipative as private modules importing each other."""
+    """That commit's caster, com and dissipative (and the results they return, base) as
+    private modules importing each other."""
     mods: dict[str, ModuleType] = {}
-    for name in OWN:  # caster first: com and dissipative import it
+    for name in OWN:  # base, then caster: com and dissipative import them
         text = subprocess.run(
             ["git", "show", f"{commit}:estimators/{name}.py"],
             cwd=ROOT,
@@ -69,6 +70,7 @@ def _load_commit(commit: str, where: Path) -> dict[str, ModuleType]:
             "from amr_tool.estimators import caster, com\n",
             "import _old_caster as caster\nimport _old_com as com\n",
         ).replace("from amr_tool.estimators.caster import", "from _old_caster import")
+        text = text.replace("from amr_tool.estimators.base import", "from _old_base import")
         path = where / f"_old_{name}.py"
         path.write_text(text, encoding="utf-8")
         spec = importlib.util.spec_from_file_location(f"_old_{name}", path)
@@ -81,13 +83,15 @@ def _load_commit(commit: str, where: Path) -> dict[str, ModuleType]:
 
 
 def _calls(mods: dict[str, ModuleType], inputs: Any, motion: Any) -> dict[str, Callable[[], Any]]:
-    com_result = mods["com"].run(inputs, motion=motion)
+    from amr_tool.estimators.base import Motion
+
+    # the motion as a `Motion` since the typed results; a baseline before them takes the frame
+    given = Motion.from_frame(motion) if hasattr(mods["caster"], "CasterResult") else motion
+    com_result = mods["com"].run(inputs)
     return {
-        "com": lambda: mods["com"].run(inputs, motion=motion),
-        "dissipative": lambda: mods["dissipative"].run(
-            inputs, motion=motion, com_result=com_result
-        ),
-        "caster": lambda: mods["caster"].run(inputs, motion=motion),
+        "com": lambda: mods["com"].run(inputs),
+        "dissipative": lambda: mods["dissipative"].run(inputs, motion=given, com_result=com_result),
+        "caster": lambda: mods["caster"].run(inputs, motion=given),
     }
 
 
