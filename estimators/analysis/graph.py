@@ -1,9 +1,8 @@
 """The estimator graph and the runner that walks it.
 
-    ekf --motion--> com -> dissipative
-        --motion----------> dissipative
-        --motion----------> caster
-        --motion (only with pose="ekf")--> replay
+    ekf --motion--+--------------------> dissipative <-- com
+                  +--------------------> caster
+                  +--(pose="ekf" only)--> replay
 
 The EKF is the graph's root: its smoothed motion (`Motion`) is what dissipative and the
 caster take, so it runs even when `only` leaves it out. Every other estimator is an object

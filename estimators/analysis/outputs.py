@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from amr_tool.errors import UsageError
 from amr_tool.estimators.analysis.config import AnalysisConfig, EstimatorName
 from amr_tool.estimators.analysis.graph import Progress
-from amr_tool.estimators.analysis.pipeline import METRICS_NAME, Analysis, LogFacts, analyze
+from amr_tool.estimators.analysis.pipeline import METRICS_NAME, Analysis, LogFacts, run_with_hooks
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult, Motion
 from amr_tool.estimators.ekf import EkfResult, motion_frame
 from amr_tool.estimators.metrics import Planar
@@ -204,7 +204,7 @@ def analyze_to_directory(
                 writer.throttle()
                 return result.without_tables()
 
-            analysis = analyze(
+            analysis = run_with_hooks(
                 log, config, on_start=on_start, on_result=on_result, progress=progress
             )
             timing = dict(analysis.timing_s)

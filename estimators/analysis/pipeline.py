@@ -184,7 +184,7 @@ def read_inputs(
     return inputs, facts
 
 
-def analyze(
+def run_with_hooks(
     log: Path,
     config: AnalysisConfig,
     *,
@@ -223,7 +223,7 @@ def run(log: Path, config: AnalysisConfig, *, progress: Progress | None = None) 
     hour's are about 1 GB; `analyze_to_directory` streams them to files instead). A damaged
     log's readable part is analyzed (`Analysis.damaged`)."""
     started = time.perf_counter()
-    analysis = analyze(log, config, progress=progress)
+    analysis = run_with_hooks(log, config, progress=progress)
     timing = {**analysis.timing_s, "total": time.perf_counter() - started}
     return dataclasses.replace(analysis, timing_s=timing)
 
