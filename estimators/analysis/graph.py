@@ -396,6 +396,7 @@ def run_graph(
             )
             result, timing[node.name] = _timed(node.run, inputs, upstream)
         done[node.name] = keep(result)
+        del result  # the full result: its tables go once written, not after the next estimator
     reported = {n: r for n, r in done.items() if n != root.name or graph.report_root}
     return GraphRun(
         results={n: reported[n] for n in EstimatorName if n in reported},
