@@ -5,10 +5,9 @@ Every generator returns a `Trajectory`: `trajectory.evaluate(t_s)` gives a `Refe
 in the world (odom) frame, yaw continuous (unwrapped, rad); twists in base_link (v along x,
 omega about z, counter-clockwise positive). Signed radii: positive turns left.
 
-Generators: `circle`, `straight`, `stop_and_go` (smooth cosine speed ramps), `figure_eight`
-(lemniscate of Gerono), `from_twist_profile` and `from_waypoints` (piecewise-constant twists,
-integrated exactly as circular arcs). Before t = 0 a trajectory is at its start; after
-`duration_s` it holds its final pose with zero twist.
+Generators: `circle`, `straight` (smooth cosine speed ramps) and `figure_eight` (lemniscate of
+Gerono). Before t = 0 a trajectory is at its start; after `duration_s` it holds its final pose
+with zero twist.
 """
 
 from __future__ import annotations
@@ -17,7 +16,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
-import pandas as pd
 
 from amr_tool.errors import UsageError
 
@@ -51,15 +49,9 @@ class ReferencePath:
     v_dot_mps2: np.ndarray
     omega_dot_radps2: np.ndarray
 
-    def __len__(self) -> int:
-        return len(self.t_s)
-
     def sample(self, i: int) -> ReferenceSample:
         """Row i as a `ReferenceSample` of plain floats (for the controller's hot path)."""
         return ReferenceSample(**{f.name: float(getattr(self, f.name)[i]) for f in fields(self)})
-
-    def to_pandas(self) -> pd.DataFrame:
-        return pd.DataFrame({f.name: getattr(self, f.name) for f in fields(self)})
 
 
 _Evaluator = Callable[[np.ndarray], tuple[np.ndarray, ...]]
@@ -92,14 +84,6 @@ class Trajectory:
 
     def at(self, t_s: float) -> ReferenceSample:
         return self.evaluate([t_s]).sample(0)
-
-    def grid(self, rate_hz: float, duration_s: float | None = None) -> ReferencePath:
-        """Evaluate at k / rate_hz for k = 0 .. duration * rate (inclusive)."""
-        duration = self.duration_s if duration_s is None else duration_s
-        if not np.isfinite(duration):
-            raise UsageError(f"trajectory '{self.name}' is endless: pass duration_s to grid()")
-        n = round(duration * rate_hz)
-        return self.evaluate(np.arange(n + 1) / rate_hz)
 
 
 # --- speed profiles along a path ----------------------------------------------------------
@@ -191,50 +175,6 @@ def straight(
     return Trajectory(name="straight", duration_s=duration_s, fn=fn)
 
 
-def stop_and_go(
-    *,
-    speed_mps: float,
-    go_s: float,
-    stop_s: float,
-    cycles: int,
-    ramp_s: float = 0.5,
-    start: Pose = (0.0, 0.0, 0.0),
-) -> Trajectory:
-    """Straight-line stop and go: `cycles` times (go_s moving, stop_s standing).
-
-    Each go phase ramps up over `ramp_s`, cruises, and ramps down over `ramp_s` (cosine
-    ramps, so the speed is C1); distance per cycle = speed (go_s - ramp_s).
-    """
-    if not (0 < 2 * ramp_s <= go_s) or stop_s < 0 or cycles < 1:
-        raise UsageError(
-            f"stop_and_go(): need 0 < 2 ramp_s <= go_s, stop_s >= 0, cycles >= 1 "
-            f"(got ramp_s={ramp_s}, go_s={go_s}, stop_s={stop_s}, cycles={cycles})"
-        )
-    x0, y0, yaw0 = _check_start(start)
-    c, s_ = np.cos(yaw0), np.sin(yaw0)
-    v0 = float(speed_mps)
-    period = go_s + stop_s
-    per_cycle = v0 * (go_s - ramp_s)
-
-    def fn(t: np.ndarray) -> tuple[np.ndarray, ...]:
-        k = np.minimum(np.floor(t / period), cycles - 1)
-        tc = t - k * period
-        s_up, v_up, a_up = _ramp(np.minimum(tc, go_s - ramp_s), v0, ramp_s)
-        td = np.clip(tc - (go_s - ramp_s), 0.0, ramp_s)  # time into the ramp down
-        ph = np.pi * td / ramp_s
-        s_down = v0 / 2 * (td + ramp_s / np.pi * np.sin(ph))
-        down = tc > go_s - ramp_s
-        v = np.where(down, v0 * (1 + np.cos(ph)) / 2, v_up)
-        v = np.where(tc >= go_s, 0.0, v)
-        v_dot = np.where(down, -v0 * np.pi / (2 * ramp_s) * np.sin(ph), a_up)
-        v_dot = np.where(tc >= go_s, 0.0, v_dot)
-        s = k * per_cycle + s_up + s_down
-        zero = np.zeros_like(t)
-        return x0 + c * s, y0 + s_ * s, np.full_like(t, yaw0), v, zero, v_dot, zero
-
-    return Trajectory(name="stop_and_go", duration_s=cycles * period, fn=fn)
-
-
 def figure_eight(
     *,
     size_m: float,
@@ -277,102 +217,3 @@ def figure_eight(
         return x, y, heading + turn, v, w, v_dot, w_dot
 
     return Trajectory(name="figure_eight", duration_s=duration_s, fn=fn)
-
-
-# --- piecewise-constant twists ------------------------------------------------------------
-
-
-def _arc(
-    x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact pose after holding (v, w) for dt: a circular arc (a line when w = 0)."""
-    half = w * dt / 2
-    # chord length v dt sinc(half); np.sinc is sin(pi x) / (pi x)
-    chord = v * dt * np.sinc(half / np.pi)
-    mid = yaw + half
-    return x + chord * np.cos(mid), y + chord * np.sin(mid), yaw + 2 * half
-
-
-def _piecewise(
-    name: str, durations: np.ndarray, v: np.ndarray, w: np.ndarray, start: Pose
-) -> Trajectory:
-    """Twist (v[k], w[k]) held for durations[k], from `start`, integrated exactly."""
-    x0, y0, yaw0 = _check_start(start)
-    n = len(durations)
-    t0 = np.concatenate([[0.0], np.cumsum(durations)])
-    px, py, pyaw = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
-    px[0], py[0], pyaw[0] = x0, y0, yaw0
-    # segment start poses: a sequential scan (one arc per segment, not per query time)
-    for k in range(n):
-        a, b, c = _arc(
-            px[k : k + 1], py[k : k + 1], pyaw[k : k + 1], v[k : k + 1], w[k : k + 1],
-            durations[k : k + 1],
-        )  # fmt: skip
-        px[k + 1], py[k + 1], pyaw[k + 1] = a[0], b[0], c[0]
-
-    def fn(t: np.ndarray) -> tuple[np.ndarray, ...]:
-        k = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, n - 1)
-        x, y, yaw = _arc(px[k], py[k], pyaw[k], v[k], w[k], t - t0[k])
-        zero = np.zeros_like(t)
-        return x, y, yaw, v[k], w[k], zero, zero
-
-    return Trajectory(name=name, duration_s=float(t0[-1]), fn=fn)
-
-
-def from_twist_profile(
-    t_s: np.ndarray, v_mps: np.ndarray, omega_radps: np.ndarray, start: Pose = (0.0, 0.0, 0.0)
-) -> Trajectory:
-    """The trajectory of a sampled twist profile, each sample held until the next (ZOH).
-
-    t_s : (N,) increasing times, the first is the trajectory's t = 0; v_mps, omega_radps :
-    (N,). Integrated exactly (circular arcs); twist rates are zero inside the holds. The
-    trajectory ends at t_s[-1] - t_s[0] (the last sample only marks the end).
-    """
-    t = np.asarray(t_s, dtype=float)
-    v = np.asarray(v_mps, dtype=float)
-    w = np.asarray(omega_radps, dtype=float)
-    if t.ndim != 1 or len(t) < 2 or v.shape != t.shape or w.shape != t.shape:
-        raise UsageError("from_twist_profile(): t_s, v_mps, omega_radps must be (N,), N >= 2")
-    if np.any(np.diff(t) <= 0):
-        raise UsageError("from_twist_profile(): t_s must be strictly increasing")
-    return _piecewise("twist_profile", np.diff(t), v[:-1], w[:-1], start)
-
-
-def from_waypoints(
-    waypoints_xy_m: np.ndarray | Sequence[Sequence[float]],
-    *,
-    speed_mps: float,
-    turn_rate_radps: float,
-    start_yaw_rad: float | None = None,
-) -> Trajectory:
-    """Drive straight between waypoints at `speed_mps`, turning in place at the corners.
-
-    waypoints_xy_m : (N, 2), N >= 2, the first is the start. The robot starts facing the
-    first leg unless `start_yaw_rad` is given, in which case it first turns in place. Turns
-    take the shorter way at `turn_rate_radps`.
-    """
-    pts = np.asarray(waypoints_xy_m, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
-        raise UsageError("from_waypoints(): waypoints_xy_m must be (N, 2) with N >= 2")
-    if speed_mps <= 0 or turn_rate_radps <= 0:
-        raise UsageError("from_waypoints(): speed_mps and turn_rate_radps must be positive")
-    legs = np.diff(pts, axis=0)
-    lengths = np.hypot(legs[:, 0], legs[:, 1])
-    if np.any(lengths == 0):
-        raise UsageError("from_waypoints(): consecutive waypoints must differ")
-    headings = np.arctan2(legs[:, 1], legs[:, 0])
-    yaw = headings[0] if start_yaw_rad is None else float(start_yaw_rad)
-    durations, vs, ws = [], [], []
-    for heading, length in zip(headings, lengths, strict=True):
-        turn = (heading - yaw + np.pi) % (2 * np.pi) - np.pi
-        if turn != 0:
-            durations.append(abs(turn) / turn_rate_radps)
-            vs.append(0.0)
-            ws.append(np.sign(turn) * turn_rate_radps)
-        yaw += turn
-        durations.append(length / speed_mps)
-        vs.append(speed_mps)
-        ws.append(0.0)
-    yaw0 = float(headings[0]) if start_yaw_rad is None else float(start_yaw_rad)
-    start = (float(pts[0, 0]), float(pts[0, 1]), yaw0)
-    return _piecewise("waypoints", np.array(durations), np.array(vs), np.array(ws), start)
