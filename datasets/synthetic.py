@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import quat_xyzw_from_yaw
 from amr_tool.datasets.mcap_log import LogWriter, run_metadata
 from amr_tool.datasets.robot import (
     DRIVE_WHEELS,
@@ -251,15 +252,8 @@ def _yaw_inertia_about_origin_kgm2(robot: Robot) -> float:
     return float(inertia)
 
 
-def _quat_xyzw_from_yaw(yaw: np.ndarray) -> np.ndarray:
-    q = np.zeros((len(yaw), 4))
-    q[:, 2] = np.sin(yaw / 2)
-    q[:, 3] = np.cos(yaw / 2)
-    return q
-
-
 def _odometry(topic: str, frame: str, traj: Trajectory, start_ns: int) -> TopicColumns:
-    q = _quat_xyzw_from_yaw(traj.yaw_rad)
+    q = quat_xyzw_from_yaw(traj.yaw_rad)
     zeros = np.zeros_like(traj.t_s)
     return TopicColumns(
         topic=topic,

@@ -21,7 +21,7 @@ every comparison uses wrapped differences, `wrap_rad(a - b)` in [-pi, pi).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 
 import numba
@@ -29,32 +29,17 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.signals import CleanSeries, clean_series, interp_angles
 
 NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
 # (tests/cli/test_analyze.py checks the list against the code).
 READS = frozenset({"robot", "joint_states", "true_casters"})
 MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
-
-
-def wrap_rad(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles into [-pi, pi)."""
-    a = np.asarray(angle_rad, dtype=float)
-    if a.size < 1 << 15:
-        return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    out = np.empty(a.shape)
-    _wrap_into(np.ascontiguousarray(a).reshape(-1), out.reshape(-1))
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _wrap_into(angle_rad: np.ndarray, out: np.ndarray) -> None:
-    # np.mod's own steps (fmod, then the sign fix-up), so the same bits at twice the speed
-    for i in range(angle_rad.size):
-        out[i] = np.mod(angle_rad[i] + np.pi, 2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -771,50 +756,6 @@ def caster_scenario_table(
 # --- inputs ------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class CleanSeries:
-    """Samples kept after dropping NaNs and non-increasing stamps, with the counts dropped."""
-
-    t_ns: np.ndarray
-    values: np.ndarray
-    dropped_nan: int = 0
-    dropped_order: int = 0
-    warnings: tuple[str, ...] = field(default=())
-
-
-def clean_series(topic: str, t_ns: np.ndarray, values: np.ndarray) -> CleanSeries:
-    """Drop rows with NaN values, then rows whose stamp does not increase; count both.
-
-    When nothing is dropped the arrays are the inputs themselves (as int64 / float): do not
-    write into them.
-    """
-    t = np.asarray(t_ns, dtype=np.int64)
-    vals = np.asarray(values, dtype=float)
-    n_nan = n_order = 0
-    # Only index (copy) when something is dropped: an hour's log has none to drop.
-    if not np.isfinite(vals).all():
-        finite = np.isfinite(vals).reshape(vals.shape[0], -1).all(axis=1)
-        t, vals = t[finite], vals[finite]
-        n_nan = int((~finite).sum())
-    if t.size > 1 and not (t[1:] > t[:-1]).all():
-        keep = np.ones(t.size, dtype=bool)
-        keep[1:] = t[1:] > np.maximum.accumulate(t)[:-1]
-        t, vals = t[keep], vals[keep]
-        n_order = int((~keep).sum())
-    words = []
-    if n_nan:
-        words.append(f"{topic}: dropped {n_nan} samples with NaN")
-    if n_order:
-        words.append(f"{topic}: dropped {n_order} samples with non-increasing stamps")
-    return CleanSeries(
-        t_ns=t,
-        values=vals,
-        dropped_nan=n_nan,
-        dropped_order=n_order,
-        warnings=tuple(words),
-    )
-
-
 def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> pd.DataFrame:
     """Platform motion from the drive-wheel speeds (dead reckoning), motion-DataFrame columns."""
     right = joint_states.joint("velocity", topics.drive_joint(Wheel.RIGHT_DRIVE))
@@ -838,22 +779,6 @@ def measured_angles(true_casters: TopicData) -> CleanSeries:
     """Swivel angles (N, 4) in `CASTERS` order from a JointState topic, cleaned."""
     cols = np.stack([true_casters.joint("position", name) for name in topics.SWIVEL_JOINTS], 1)
     return clean_series(true_casters.topic, true_casters.stamp_ns, cols)
-
-
-def interp_angles(t_ns: np.ndarray, src_t_ns: np.ndarray, src_rad: np.ndarray) -> np.ndarray:
-    """Interpolate angles (N, k) through their unwrapped form; NaN outside the source span."""
-    t = np.asarray(t_ns)
-    out = np.empty((t.size, src_rad.shape[1]))
-    same = np.array_equal(t, src_t_ns)
-    x = (t - src_t_ns[0]).astype(float)
-    xs = x if same else (src_t_ns - src_t_ns[0]).astype(float)
-    # Column by column (np.unwrap along axis 0 works per column; so does np.interp): the same
-    # values with an (N,) rather than (N, k) set of temporaries. At the source's own stamps
-    # np.interp returns the knots' values, so it is skipped there.
-    for j in range(src_rad.shape[1]):
-        unwrapped = np.unwrap(src_rad[:, j])
-        out[:, j] = unwrapped if same else np.interp(x, xs, unwrapped, left=np.nan, right=np.nan)
-    return np.asarray(wrap_rad(out))
 
 
 def predict_angles(

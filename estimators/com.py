@@ -42,30 +42,13 @@ from amr_tool.datasets.robot import (
     total_mass_kg,
 )
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
-from amr_tool.estimators.caster import clean_series
+from amr_tool.estimators.signals import clean_series, interp_columns
 
 NAME = "com"
 SENSED_BODIES = ("chassis", "payload")  # above the mount sensors; every other body hangs below
 
 
 # --- mount wrenches on one time base -----------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class MountSamples:
-    """The six mount wrenches on one time base.
-
-    t_ns : (N,) int64 stamps.  force_n, torque_nm : (N, 6, 3), `Wheel` order, base_link axes.
-    has_torque : False when the log's wrenches carry no torque columns (zeros were used).
-    """
-
-    t_ns: np.ndarray
-    force_n: np.ndarray
-    torque_nm: np.ndarray
-    has_torque: bool
-    motor_reaction: str = "unknown"
-    warnings: tuple[str, ...] = ()
-
 
 _FORCE = ("wrench.force.x", "wrench.force.y", "wrench.force.z")
 _TORQUE = ("wrench.torque.x", "wrench.torque.y", "wrench.torque.z")
@@ -79,29 +62,15 @@ def missing_mounts(inputs: AnalysisInputs) -> str | None:
     return None
 
 
-def interp_columns(t_ns: np.ndarray, src_t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Linear interpolation of (M, k) columns onto t_ns, NaN outside the source span."""
-    if np.array_equal(t_ns, src_t_ns):
-        # the same stamps (a simulated log's six mount topics): interpolation at the knots
-        # returns the values themselves, so skip it (an hour: 36 np.interp calls of 360 k)
-        return np.array(values, dtype=float, copy=True).reshape(len(src_t_ns), -1)
-    x = (np.asarray(t_ns) - src_t_ns[0]).astype(float)
-    xs = (src_t_ns - src_t_ns[0]).astype(float)
-    cols = [
-        np.interp(x, xs, values[:, j], left=np.nan, right=np.nan) for j in range(values.shape[1])
-    ]
-    return np.stack(cols, axis=1) if cols else np.empty((x.size, 0))
-
-
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MountColumns:
-    """The six mount wrenches on one time base, as columns (what `MountSamples` holds).
+    """The six mount wrenches on one time base, as columns.
 
     t_ns : (N,) int64.  force_n[i][a], torque_nm[i][a] : (N,) arrays, mount i in `Wheel`
-    order, axis a (x, y, z) of base_link; zeros when the log has no torque columns. Views of
-    the log's own columns when the six topics share increasing stamps and are finite (a
-    simulated log: nothing to interpolate or drop), else columns of the interpolated arrays:
-    read only.
+    order, axis a (x, y, z) of base_link; zeros when the log has no torque columns
+    (has_torque False). Views of the log's own columns when the six topics share increasing
+    stamps and are finite (a simulated log: nothing to interpolate or drop), else columns of
+    the interpolated arrays: read only. motor_reaction: see `mount_columns`.
     """
 
     t_ns: np.ndarray
@@ -128,10 +97,16 @@ def mount_columns(
     *,
     with_torque: bool = True,
 ) -> MountColumns:
-    """`align_mounts` as columns, without copies when nothing needs interpolating.
+    """Interpolate all six wrenches onto the first one's stamps; count what was dropped.
 
-    with_torque False: the torque columns are not read (zeros) unless they must be aligned;
-    NaN torques still drop their samples, as in `align_mounts`.
+    Without copies when nothing needs interpolating. with_torque False: the torque columns
+    are not read (zeros) unless they must be aligned; NaN torques still drop their samples.
+
+    The drive motors push back on the chassis with -tau about y. A sensor between the chassis
+    and a wheel assembly that includes the motor reports that in T_y; one that only sees the
+    axle does not. With `joint_states` (effort = commanded torque) the slope of the drive
+    mounts' T_y on the effort tells which: about -1 means included, about 0 means missing, and
+    then -tau is added here (`MountColumns.motor_reaction`).
     """
     warnings: list[str] = []
     has_torque = all(all(c in mounts[w].columns for c in _TORQUE) for w in WHEELS)
@@ -212,35 +187,6 @@ def _aligned_array(
     return t_ns, out
 
 
-def align_mounts(
-    mounts: dict[Wheel, TopicData], joint_states: TopicData | None = None
-) -> MountSamples:
-    """Interpolate all six wrenches onto the first one's stamps; count what was dropped.
-
-    The drive motors push back on the chassis with -tau about y. A sensor between the chassis
-    and a wheel assembly that includes the motor reports that in T_y; one that only sees the
-    axle does not. With `joint_states` (effort = commanded torque) the slope of the drive
-    mounts' T_y on the effort tells which: about -1 means included, about 0 means missing, and
-    then -tau is added here (`MountSamples.motor_reaction`).
-    """
-    cols = mount_columns(mounts, joint_states)
-    n = cols.t_ns.size
-    force = np.empty((n, len(WHEELS), 3))
-    torque = np.empty((n, len(WHEELS), 3))
-    for i in range(len(WHEELS)):
-        for a in range(3):
-            force[:, i, a] = cols.force_n[i][a]
-            torque[:, i, a] = cols.torque_nm[i][a]
-    return MountSamples(
-        t_ns=cols.t_ns,
-        force_n=force,
-        torque_nm=torque,
-        has_torque=cols.has_torque,
-        motor_reaction=cols.motor_reaction,
-        warnings=cols.warnings,
-    )
-
-
 def _motor_reaction(t_y_nm: np.ndarray, tau_nm: np.ndarray) -> str:
     """'in_sensor' when T_y ~ -tau, 'added' when T_y does not follow tau, else 'unknown'."""
     x = tau_nm.ravel() - tau_nm.mean()
@@ -256,25 +202,14 @@ def _motor_reaction(t_y_nm: np.ndarray, tau_nm: np.ndarray) -> str:
     return "unknown"
 
 
-def net_wrench(samples: MountSamples, mounts_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(S, M): summed force (N, 3) and moment about o' (N, 3) of the six mounts."""
-    n_m = samples.force_n.shape[1]
-    force = tuple(tuple(samples.force_n[:, i, a] for a in range(3)) for i in range(n_m))
-    torque = tuple(tuple(samples.torque_nm[:, i, a] for a in range(3)) for i in range(n_m))
-    s, m = _net_wrench_columns(force, torque, mounts_m)
-    return np.stack(s, axis=1), np.stack(m, axis=1)
-
-
 def _net_wrench_columns(
     force: tuple[tuple[np.ndarray, ...], ...],
     torque: tuple[tuple[np.ndarray, ...], ...],
     mounts_m: np.ndarray,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """(S, M) as three (N,) columns each: sum_i F_i and sum_i (p_i x F_i) + sum_i T_i.
-
-    The mounts are summed in order, the cross product as np.cross writes it, so the columns
-    are those of the (N, 6, 3) form bit for bit.
-    """
+    """(S, M) as three (N,) columns each: sum_i F_i and sum_i (p_i x F_i) + sum_i T_i, the
+    net force and its moment about o' of mounts at mounts_m (6, 3). The mounts are summed in
+    `Wheel` order, the cross product term by term as np.cross writes it."""
     s: list[np.ndarray] = []
     for a in range(3):
         acc = force[0][a] + force[1][a]
@@ -549,22 +484,11 @@ class WindowSums:
     warnings: tuple[str, ...] = ()
 
 
-def window_sums(
-    inputs: AnalysisInputs, robot: Robot, params: ComParams, samples: MountSamples | None = None
-) -> WindowSums:
+def window_sums(inputs: AnalysisInputs, robot: Robot, params: ComParams) -> WindowSums:
     """Average the net mount wrench over fixed windows and classify them."""
-    if samples is None:
-        cols = mount_columns(inputs.mount_wrenches, inputs.joint_states)
-        t_ns, motor_reaction, mount_warnings = cols.t_ns, cols.motor_reaction, cols.warnings
-        s, m = _net_wrench_columns(cols.force_n, cols.torque_nm, mount_positions_m(robot))
-    else:
-        t_ns, motor_reaction, mount_warnings = (
-            samples.t_ns,
-            samples.motor_reaction,
-            samples.warnings,
-        )
-        s_arr, m_arr = net_wrench(samples, mount_positions_m(robot))
-        s, m = [s_arr[:, a] for a in range(3)], [m_arr[:, a] for a in range(3)]
+    cols = mount_columns(inputs.mount_wrenches, inputs.joint_states)
+    t_ns, motor_reaction, mount_warnings = cols.t_ns, cols.motor_reaction, cols.warnings
+    s, m = _net_wrench_columns(cols.force_n, cols.torque_nm, mount_positions_m(robot))
     window_ns = round(params.window_s * 1e9)
     t0 = int(t_ns[0]) if t_ns.size else 0
     idx = _bins(t_ns, t0, window_ns)

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
@@ -42,6 +43,7 @@ from amr_tool.datasets.robot import (
 )
 from amr_tool.estimators import caster, com
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
+from amr_tool.estimators.signals import clean_series, interp_angles, interp_columns
 
 NAME = "dissipative"
 # The `AnalysisInputs` fields `run` reads when it is given `com_result` (without it, it runs
@@ -204,13 +206,6 @@ def _configured(robot: Robot, wheel: Wheel, normal_n: float) -> tuple[float, flo
     return cc.rolling_resistance, cc.rolling_resistance + axle
 
 
-def _on_stamps(t_ns: np.ndarray, src_t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """`com.interp_columns`, without its copy when the stamps are the same."""
-    if np.array_equal(t_ns, src_t_ns):
-        return np.asarray(values, dtype=float).reshape(len(src_t_ns), -1)
-    return com.interp_columns(t_ns, src_t_ns, values)
-
-
 def _sample_columns() -> list[str]:
     """The float columns of the samples table, in order (t_ns comes first)."""
     names = []
@@ -272,9 +267,9 @@ def run(
         ],
         axis=1,
     )
-    js_clean = caster.clean_series(js.topic, js.stamp_ns, js_vals)
+    js_clean = clean_series(js.topic, js.stamp_ns, js_vals)
     warnings.extend(js_clean.warnings)
-    js_on = _on_stamps(t_ns, js_clean.t_ns, js_clean.values)
+    js_on = interp_columns(t_ns, js_clean.t_ns, js_clean.values)
     del js_vals
 
     # Platform motion on the mount stamps.
@@ -300,13 +295,13 @@ def run(
     if inputs.true_casters is not None:
         meas = caster.measured_angles(inputs.true_casters)
         warnings.extend(meas.warnings)
-        psi = caster.interp_angles(t_ns, meas.t_ns, meas.values)
+        psi = interp_angles(t_ns, meas.t_ns, meas.values)
         del meas
         psi_source = "measured"
     else:
         ok = np.isfinite(v) & np.isfinite(w)
         psi = np.full((n, len(CASTERS)), np.nan)
-        psi[ok] = caster.wrap_rad(
+        psi[ok] = wrap_rad(
             caster.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
         )
         psi_source = "exact_model"

@@ -19,21 +19,22 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from amr_tool.datasets.frames import (
+    apply_se2,
+    rotate_into_heading,
+    se2_onto,
+    wrap_rad,
+    yaw_from_quat_xyzw,
+)
 from amr_tool.datasets.logdata import TopicData
 
 ALIGNMENTS = ("none", "origin", "se2")
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap to [-pi, pi)."""
+    """Wrap to [-pi, pi): `frames.wrap_rad`'s numpy branch, for the EKF modules and cli/ (they
+    switch to `frames.wrap_rad`, and this goes)."""
     return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
-
-
-def yaw_from_quat_xyzw(
-    qx: np.ndarray, qy: np.ndarray, qz: np.ndarray, qw: np.ndarray
-) -> np.ndarray:
-    """Yaw (rotation about z, ZYX convention) of quaternions in xyzw order, radians."""
-    return np.asarray(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -138,30 +139,17 @@ def align_se2(est_xy: np.ndarray, ref_xy: np.ndarray) -> tuple[float, np.ndarray
     return yaw, mr - R @ me
 
 
-def apply_se2(xyyaw: np.ndarray, yaw: float, t: np.ndarray) -> np.ndarray:
-    """Transform poses (N, 3) by the SE(2) element (yaw, t)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.empty_like(xyyaw)
-    out[:, 0] = c * xyyaw[:, 0] - s * xyyaw[:, 1] + t[0]
-    out[:, 1] = s * xyyaw[:, 0] + c * xyyaw[:, 1] + t[1]
-    out[:, 2] = xyyaw[:, 2] + yaw
-    return out
-
-
 def aligned(assoc: Associated, alignment: str) -> np.ndarray:
     """The estimate (N, 3) expressed in the truth's frame under `alignment`."""
     if alignment == "none":
         return assoc.est
     if alignment == "origin":
-        # est_from_ref at the first stamp: move the estimate so its first pose is the truth's.
-        e0, r0 = assoc.est[0], assoc.ref[0]
-        yaw = float(r0[2] - e0[2])
-        c, s = np.cos(yaw), np.sin(yaw)
-        t = r0[:2] - np.array([c * e0[0] - s * e0[1], s * e0[0] + c * e0[1]])
-        return apply_se2(assoc.est, yaw, t)
+        # move the estimate so that its pose at the first stamp is the truth's
+        truth_from_est = se2_onto(assoc.est[0], assoc.ref[0])
+        return apply_se2(assoc.est, *truth_from_est)
     if alignment == "se2":
-        yaw, t = align_se2(assoc.est[:, :2], assoc.ref[:, :2])
-        return apply_se2(assoc.est, yaw, t)
+        truth_from_est = align_se2(assoc.est[:, :2], assoc.ref[:, :2])
+        return apply_se2(assoc.est, *truth_from_est)
     raise ValueError(f"unknown alignment {alignment!r}; known: {ALIGNMENTS}")
 
 
@@ -169,7 +157,7 @@ def absolute_error(assoc: Associated, alignment: str) -> dict[str, Any]:
     """ATE: translation RMSE and max, RMSE per axis (x, y in the truth frame) and yaw (wrapped)."""
     e = aligned(assoc, alignment)
     d = e - assoc.ref
-    dyaw = wrap_angle(d[:, 2])
+    dyaw = wrap_rad(d[:, 2])
     dist = np.hypot(d[:, 0], d[:, 1])
     return {
         "alignment": alignment,
@@ -216,9 +204,8 @@ def _segments(ref: np.ndarray, segment_m: float) -> _Segments:
 
 def _rel(p: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The poses j relative to the poses i (x, y in pose i's frame, yaw)."""
-    dx, dy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
-    c, sn = np.cos(p[i, 2]), np.sin(p[i, 2])
-    return c * dx + sn * dy, -sn * dx + c * dy, p[j, 2] - p[i, 2]
+    along, left = rotate_into_heading(p[i, 2], p[j, 0] - p[i, 0], p[j, 1] - p[i, 1])
+    return along, left, p[j, 2] - p[i, 2]
 
 
 def _relative(est: np.ndarray, seg: _Segments) -> dict[str, Any]:
@@ -226,7 +213,7 @@ def _relative(est: np.ndarray, seg: _Segments) -> dict[str, Any]:
         return {"segment_m": seg.segment_m, "segments": 0}
     r, e = seg.rel_ref, _rel(est, seg.i, seg.j)
     trans = np.hypot(e[0] - r[0], e[1] - r[1]) / seg.length
-    yaw = np.abs(wrap_angle(e[2] - r[2])) / seg.length
+    yaw = np.abs(wrap_rad(e[2] - r[2])) / seg.length
     return {
         "segment_m": seg.segment_m,
         "segments": int(seg.i.size),

@@ -26,15 +26,12 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import yaw_from_quat_xyzw
 from amr_tool.datasets.robot import WHEELS
 from amr_tool.errors import UsageError
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 from amr_tool.sim import control
-from amr_tool.sim.control_compiled import (
-    controller_arrays,
-    replay_torques,
-    yaw_from_quat_xyzw_many,
-)
+from amr_tool.sim.control_compiled import controller_arrays, replay_torques
 from amr_tool.sim.model import ModelParams
 from amr_tool.sim.replay_inputs import reference_sample
 from amr_tool.sim.scenarios import Scenario
@@ -377,12 +374,13 @@ def replay_inputs(
     t0 = int(t_ns[0])  # the loop's t = 0 is its first control instant
     t_s = (t_ns - t0) * 1e-9
     if pose == "truth":
-        q = np.column_stack([odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"])
+        # the simulator's yaw of the same quaternion (`sim.replay_inputs.yaw_from_quat_xyzw`)
+        q = [odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"]
         pose_xy_yaw = np.column_stack(
             [
                 odom.column("pose.pose.position.x"),
                 odom.column("pose.pose.position.y"),
-                yaw_from_quat_xyzw_many(q),
+                yaw_from_quat_xyzw(*q),
             ]
         )
         twist = np.column_stack(

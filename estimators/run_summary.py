@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from amr_tool.datasets.frames import rotate_into_heading, yaw_from_quat_xyzw
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.estimators.base import AnalysisInputs
 
@@ -20,8 +21,7 @@ FLIP_SWING_RAD = np.deg2rad(150.0)
 
 
 def _yaw(odom: TopicData) -> np.ndarray:
-    x, y, z, w = (odom.column(f"pose.pose.orientation.{a}") for a in "xyzw")
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return yaw_from_quat_xyzw(*(odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"))
 
 
 def _path_length_m(odom: TopicData) -> float:
@@ -51,8 +51,7 @@ def tracking_errors(reference: TopicData, pose: TopicData) -> dict[str, Any] | N
     ry = reference.column("pose.pose.position.y")[keep]
     ryaw = _yaw(reference)[keep]
     dx, dy = px - rx, py - ry
-    along = np.cos(ryaw) * dx + np.sin(ryaw) * dy
-    across = -np.sin(ryaw) * dx + np.cos(ryaw) * dy
+    along, across = rotate_into_heading(ryaw, dx, dy)
     dyaw = np.angle(np.exp(1j * (pyaw - ryaw)))
     dist = np.hypot(dx, dy)
     return {

@@ -10,8 +10,7 @@ own algorithm over `fmod` (both exact). Where the Python step raises (`math.cos`
 infinite yaw, the fuzzy table's `int(nan)` on a NaN velocity error), the loop stops and
 `replay_torques` raises ValueError naming the step.
 
-`controller_arrays` flattens a `ControllerConfig` and `ModelParams` into the kernel's arrays;
-`yaw_from_quat_xyzw_many` is the vectorised twin of `sim.replay_inputs.yaw_from_quat_xyzw`.
+`controller_arrays` flattens a `ControllerConfig` and `ModelParams` into the kernel's arrays.
 
 tests/sim/test_control_compiled.py checks the loop against `controller_step` for random
 configurations and inputs with exact (bitwise) equality.
@@ -432,15 +431,3 @@ def replay_torques(
     if code != _OK:
         raise ValueError(f"controller step {index} (t = {t_s[index]!r} s): {_ERRORS[code]}")
     return torques, diags.T
-
-
-def yaw_from_quat_xyzw_many(q_xyzw: np.ndarray) -> np.ndarray:
-    """Yaw (n,) of quaternions (n, 4) xyzw: `yaw_from_quat_xyzw` row by row, bit for bit.
-
-    The same elementwise products and sums, then numpy's arctan2 over the array: numpy's
-    arctan2 is not libm's (it rounds differently in about 7 % of random inputs), and the
-    per-row function calls it, so this one must too (tests check array == per row).
-    """
-    q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.asarray(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import Log
 from amr_tool.datasets.robot import Payload, Robot, parse_robot, thesis_robot
 from amr_tool.errors import UsageError
@@ -34,7 +35,6 @@ THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 
 THESIS_GROWTH_PCT = {"noff": {"x": 60.0, "y": 48.0}, "ff": {"x": 12.8, "y": 7.0}}
 CONTROLLERS = ("ff", "noff")
 STABLE_MAX_POSITION_M = 0.25
-LOADS = ("unloaded", "loaded")
 
 PoseSourceFactory = Callable[[Robot], PoseSource | None]
 
@@ -64,7 +64,7 @@ class TrackingErrors:
 def tracking_errors(pose_xy_yaw: np.ndarray, ref_xy_yaw: np.ndarray) -> TrackingErrors:
     """Errors of poses (n, 3) against the reference (n, >= 3: x, y, yaw)."""
     e = np.asarray(ref_xy_yaw)[:, :3] - np.asarray(pose_xy_yaw)[:, :3]
-    e[:, 2] = (e[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    e[:, 2] = wrap_rad(e[:, 2])
     rms = np.sqrt(np.mean(e**2, axis=0))
     mx = np.max(np.abs(e), axis=0)
     return TrackingErrors(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from amr_tool.datasets import frames
 from amr_tool.sim.reference import ReferenceSample
 from amr_tool.sim.scenarios import Scenario
 
@@ -24,9 +25,10 @@ REFERENCE_COLUMNS = (
 
 
 def yaw_from_quat_xyzw(q: np.ndarray) -> float:
-    """Yaw of a quaternion; the controller's pose uses exactly this on the logged quaternion."""
+    """The controller's yaw of one quaternion q (4,) xyzw: `datasets.frames.yaw_from_quat_xyzw`
+    of its components, as a float (replay takes the same function over the logged columns)."""
     x, y, z, w = (float(v) for v in q)
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    return float(frames.yaw_from_quat_xyzw(x, y, z, w))
 
 
 def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray:

@@ -19,9 +19,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from amr_tool.datasets import frames
 from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
 from amr_tool.sim import sensors
-from amr_tool.sim.replay_inputs import (  # re-exported: sim.run API
+from amr_tool.sim.replay_inputs import (
     REFERENCE_COLUMNS,
     reference_sample,
     reference_table,
@@ -93,8 +94,7 @@ class SimRecord:
     @property
     def yaw_rad(self) -> np.ndarray:
         q = self.base_quat_xyzw
-        x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return frames.yaw_from_quat_xyzw(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
 
     @property
     def tracking_rmse_m(self) -> float:
@@ -583,12 +583,6 @@ def _ns(t_s: np.ndarray) -> np.ndarray:
     return EPOCH_NS + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
 
 
-def _yaw_quat_xyzw(yaw_rad: np.ndarray) -> np.ndarray:
-    q = np.zeros((yaw_rad.shape[0], 4))
-    q[:, 2], q[:, 3] = np.sin(yaw_rad / 2), np.cos(yaw_rad / 2)
-    return q
-
-
 def _odom_columns(
     position: np.ndarray, quat: np.ndarray, linear: np.ndarray, angular: np.ndarray
 ) -> dict[str, np.ndarray]:
@@ -677,7 +671,7 @@ def _write_block(log: Any, r: SimRecord) -> int:
             tp.REFERENCE,
             tp.ODOM_TYPE,
             t_c,
-            _odom_columns(ref_pos, _yaw_quat_xyzw(r.ref[:, 2]), ref_lin, ref_ang),
+            _odom_columns(ref_pos, frames.quat_xyzw_from_yaw(r.ref[:, 2]), ref_lin, ref_ang),
             frame_id=tp.ODOM_FRAME,
             child_frame_id=tp.BASE_FRAME,
         )

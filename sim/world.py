@@ -25,6 +25,7 @@ import numba
 import numpy as np
 from numba.extending import intrinsic
 
+from amr_tool.datasets.frames import matrix_from_quat_xyzw
 from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
@@ -33,7 +34,7 @@ from amr_tool.datasets.robot import (
     Robot,
     mount_positions_m,
 )
-from amr_tool.datasets.topics import BASE_FRAME, caster_wheel_joint, drive_joint, swivel_joint
+from amr_tool.datasets.topics import caster_wheel_joint, drive_joint, swivel_joint
 from amr_tool.sim.urdf import caster_wheel_link, drive_link, robot_urdf
 
 
@@ -98,14 +99,9 @@ class BaseState(NamedTuple):
     angular_velocity_world_radps: np.ndarray
 
     @property
-    def yaw_rad(self) -> float:
-        x, y, z, w = self.quat_xyzw
-        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-    @property
     def map_from_base(self) -> np.ndarray:
         """Rotation matrix (3, 3)."""
-        return quat_xyzw_to_matrix(self.quat_xyzw)
+        return matrix_from_quat_xyzw(self.quat_xyzw)
 
 
 class JointReadout(NamedTuple):
@@ -139,25 +135,6 @@ class Contacts(NamedTuple):
     force_n: np.ndarray
     point_m: np.ndarray
     n_points: np.ndarray
-
-
-def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a unit quaternion in xyzw order."""
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors; np.cross costs 15 us a call, this 1 us."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -231,7 +208,8 @@ _fma = cast(Callable[[float, float, float], float], _fma_intrinsic)
 def _rotation(
     x: float, y: float, z: float, w: float
 ) -> tuple[float, float, float, float, float, float, float, float, float]:  # pragma: no cover
-    """`quat_xyzw_to_matrix` as nine scalars, row-major."""
+    """`datasets.frames.matrix_from_quat_xyzw` as nine scalars, row-major: the same
+    operations in the same order."""
     return (
         1 - 2 * (y * y + z * z),
         2 * (x * y - z * w),
@@ -503,7 +481,7 @@ class _ReadBaseState(BaseState):
     def map_from_base(self) -> np.ndarray:
         rot: np.ndarray | None = self.__dict__.get("_rot")
         if rot is None:
-            rot = quat_xyzw_to_matrix(self.quat_xyzw)
+            rot = matrix_from_quat_xyzw(self.quat_xyzw)
             rot.setflags(write=False)
             self.__dict__["_rot"] = rot
         return rot
@@ -566,7 +544,6 @@ class World:
         links = {
             c.getJointInfo(self._body, j)[12].decode(): j for j in range(c.getNumJoints(self._body))
         }
-        self._links = links
         self._drive_joints = [joints[drive_joint(w)] for w in DRIVE_WHEELS]
         self._swivel_joints = [joints[swivel_joint(w)] for w in CASTERS]
         self._caster_wheel_joints = [joints[caster_wheel_joint(w)] for w in CASTERS]
@@ -799,19 +776,6 @@ class World:
         self._servo_torque_sum = [0.0, 0.0]
         self._servo_steps = 0
         return mean
-
-    def release_drives(self) -> None:
-        """Back from `step_velocity` to torque control: the drive axles get their bearing
-        friction motor again."""
-        c = self._client
-        for j in self._drive_joints:
-            c.setJointMotorControl2(
-                self._body,
-                j,
-                pybullet.VELOCITY_CONTROL,
-                targetVelocity=0.0,
-                force=self.robot.drive_contact.axle_friction_nm,
-            )
 
     def applied_drive_torque_nm(self) -> np.ndarray:
         """Torque the velocity servo applied in the last step, [right, left] (0 in torque mode)."""
@@ -1075,10 +1039,6 @@ class World:
     def mount_positions_m(self) -> np.ndarray:
         """Mount points in base_link, (6, 3), `Wheel` order."""
         return self._mount_pos_m.copy()
-
-    @property
-    def link_names(self) -> tuple[str, ...]:
-        return (BASE_FRAME, *self._links)
 
     def close(self) -> None:
         self._client.disconnect()

@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, thesis_robot
 from amr_tool.estimators import caster
@@ -36,8 +37,8 @@ def test_ode_reversing_flips_towards_pi() -> None:
     psi0 = np.array([0.05, -0.05, 0.05, -0.05])
     psi = caster.integrate_exact(t, np.full_like(t, -0.3), np.zeros_like(t), GEOMETRY, psi0)
     closed = _straight_closed_form(-0.3 * t, psi0)
-    np.testing.assert_allclose(caster.wrap_rad(psi - closed), 0.0, atol=1e-6)
-    assert np.all(np.abs(caster.wrap_rad(psi[-1])) > np.pi - 1e-3)
+    np.testing.assert_allclose(wrap_rad(psi - closed), 0.0, atol=1e-6)
+    assert np.all(np.abs(wrap_rad(psi[-1])) > np.pi - 1e-3)
 
 
 @pytest.mark.parametrize("icr_m", [0.0, 0.344, 1.5, -0.8])
@@ -45,14 +46,14 @@ def test_ode_steady_turn_rolls_perpendicular_to_icr_contact_line(icr_m: float) -
     w = 0.5
     t = np.arange(0, 20.0, 0.01)
     psi = caster.integrate_exact(t, np.full_like(t, w * icr_m), np.full_like(t, w), GEOMETRY)
-    final = caster.wrap_rad(psi[-1])
+    final = wrap_rad(psi[-1])
     # Independent check of the fixed point: contact point C = P - e u, (C - ICR) . u = 0.
     u = np.column_stack([np.cos(final), np.sin(final)])
     contact = GEOMETRY.pivots_m - E * u
     radial = contact - np.array([0.0, icr_m])
     np.testing.assert_allclose(np.sum(radial * u, axis=1), 0.0, atol=1e-6)
     closed = [caster.final_angle_exact_rad(w * icr_m, w, p, E) for p in GEOMETRY.pivots_m]
-    np.testing.assert_allclose(caster.wrap_rad(final - np.array(closed)), 0.0, atol=1e-6)
+    np.testing.assert_allclose(wrap_rad(final - np.array(closed)), 0.0, atol=1e-6)
 
 
 def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg() -> None:
@@ -67,7 +68,7 @@ def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg(
         # Eqs. 3.23 and 3.25 as printed for the front casters, phi = 0: pi/2 - atan((s +- f)/h1).
         np.testing.assert_allclose(thesis[0], np.pi / 2 - np.arctan((s + f) / h1), atol=1e-12)
         np.testing.assert_allclose(thesis[1], np.pi / 2 - np.arctan((s - f) / h1), atol=1e-12)
-        found.append(np.rad2deg(caster.wrap_rad(thesis - exact)))
+        found.append(np.rad2deg(wrap_rad(thesis - exact)))
     diff = np.concatenate(found)
     # Measured: s = 0: 2.87 (front), 3.17 (rear); s = 344 mm: 2.25, 3.06, 2.38, 3.42 deg.
     assert np.all((diff > 2.2) & (diff < 3.5)), diff
@@ -110,7 +111,7 @@ def test_thesis_straight_stage_equals_the_ode() -> None:
     psi0 = np.array([0.8, -1.1, 2.0, -2.5])
     thesis = caster.predict_thesis(t, v, np.zeros_like(t), GEOMETRY, psi0)
     exact = caster.integrate_exact(t, v, np.zeros_like(t), GEOMETRY, psi0)
-    np.testing.assert_allclose(caster.wrap_rad(thesis - exact), 0.0, atol=1e-6)
+    np.testing.assert_allclose(wrap_rad(thesis - exact), 0.0, atol=1e-6)
 
 
 def test_segments_follow_manoeuvres() -> None:
@@ -287,7 +288,7 @@ def _thesis_per_segment(
                     yaw[a:b] - yaw[a], v_seg, w_seg, GEOMETRY.pivots_m[j], E, psi[j]
                 )
         psi = out[b - 1].copy()
-    return caster.wrap_rad(out)
+    return wrap_rad(out)
 
 
 # straight forward, reverse, turns left and right about several radii, spins, stops
@@ -328,22 +329,6 @@ def test_whole_log_thesis_pass_equals_the_per_segment_formulas(seed: int) -> Non
         expected = _thesis_per_segment(t, v, w, psi0, seg)
         got = caster.predict_thesis(t, v, w, GEOMETRY, psi0, segments=seg)
         np.testing.assert_array_equal(got, expected)
-
-
-def test_wrap_rad_of_long_arrays_is_numpys_mod_formula() -> None:
-    """Long arrays go through a compiled loop; it must give np.mod's bits, signed zeros and
-    non-finite values included, and land in [-pi, pi)."""
-    rng = np.random.default_rng(3)
-    special = [np.nan, np.inf, -np.inf, 0.0, -0.0, np.pi, -np.pi, 3 * np.pi, 1e300, -5e-324]
-    x = np.concatenate([rng.normal(0.0, 20.0, 100_000), special]).reshape(-1, 2)
-    got = caster.wrap_rad(x)
-    with np.errstate(invalid="ignore"):
-        expected = np.mod(x + np.pi, 2.0 * np.pi) - np.pi
-    assert got.shape == x.shape
-    np.testing.assert_array_equal(got, expected)
-    np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))
-    finite = np.isfinite(got)
-    assert np.all((got[finite] >= -np.pi) & (got[finite] < np.pi))
 
 
 def test_segment_means_are_numpys_means() -> None:

@@ -185,10 +185,10 @@ def test_missing_motor_reaction_is_detected_and_added() -> None:
     accel = _accel_profile()
     with_reaction = synthetic_loads(robot, sensed, 60.0, accel, motor_reaction=True, **kwargs)
     without = synthetic_loads(robot, sensed, 60.0, accel, motor_reaction=False, **kwargs)
-    a = com.align_mounts(with_reaction.mount_wrenches, with_reaction.joint_states)
-    b = com.align_mounts(without.mount_wrenches, without.joint_states)
+    a = com.mount_columns(with_reaction.mount_wrenches, with_reaction.joint_states)
+    b = com.mount_columns(without.mount_wrenches, without.joint_states)
     assert (a.motor_reaction, b.motor_reaction) == ("in_sensor", "added")
-    np.testing.assert_allclose(a.torque_nm, b.torque_nm, atol=1e-12)
+    np.testing.assert_allclose(np.array(a.torque_nm), np.array(b.torque_nm), atol=1e-12)
 
 
 def test_skips_without_a_mount_topic_and_counts_nans() -> None:

@@ -18,10 +18,9 @@ from amr_tool.sim.control_compiled import (
     N_DIAGNOSTICS,
     controller_arrays,
     replay_torques,
-    yaw_from_quat_xyzw_many,
 )
 from amr_tool.sim.model import ModelParams
-from amr_tool.sim.replay_inputs import reference_sample, yaw_from_quat_xyzw
+from amr_tool.sim.replay_inputs import reference_sample
 
 ROBOT = thesis_robot()
 UNLOADED = ModelParams.from_robot(ROBOT)
@@ -214,17 +213,6 @@ def test_non_finite_pose_and_twist_raise_or_propagate_as_in_python(k5):
             assert_bitwise(tau, want_tau)
             assert_bitwise(diag, want_diag)
             assert np.isnan(tau[40]).all() and np.isfinite(tau[:40]).all()
-
-
-def test_yaw_of_many_quaternions_equals_the_per_row_function():
-    rng = np.random.default_rng(5)
-    q = rng.normal(size=(5000, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[:1000, :2] = 0.0  # planar ones, as the logs hold
-    q[1000:1010] = [0.0, 0.0, 0.0, -1.0]  # yaw +-pi
-    q[1010] = np.nan
-    want = np.array([yaw_from_quat_xyzw(row) for row in q])
-    assert_bitwise(yaw_from_quat_xyzw_many(q), want)
 
 
 def test_force_feedback_without_mount_positions_is_refused():

@@ -31,6 +31,7 @@ import numba
 import numpy as np
 import pytest
 
+from amr_tool.datasets.frames import matrix_from_quat_xyzw
 from amr_tool.sim import world as w
 
 pytestmark = pytest.mark.sim
@@ -58,6 +59,13 @@ class _Ref:
 
     def __mul__(self, other: _Ref) -> _Ref:
         return _rounded(self.x * other.x, _product_err(self, other))
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of 3-vectors, term by term (floats, or `_Ref` objects for the exact side)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def _product_err(a: _Ref, b: _Ref) -> Fraction:
@@ -168,14 +176,14 @@ def test_base_state_kernel_against_exact_arithmetic():
         raw = np.concatenate([com, q, v, om])
         out = np.empty(21)
         w._base_state_kernel(raw, offset, out)
-        rot = w.quat_xyzw_to_matrix(q)
+        rot = matrix_from_quat_xyzw(q)
         assert np.array_equal(out[0:9].reshape(3, 3), rot)  # elementwise
         offset_world = rot @ offset
-        v_world = v - w.cross3(om, offset_world)
+        v_world = v - _cross3(om, offset_world)
         numpy = np.concatenate([com - offset_world, v_world, rot.T @ v_world, rot.T @ om])
         rot_x, om_x = _exact(rot), _exact(om)
         offset_world_x = _dots(rot_x, _exact(offset))
-        v_world_x = _exact(v) - w.cross3(om_x, offset_world_x)
+        v_world_x = _exact(v) - _cross3(om_x, offset_world_x)
         ref = np.concatenate(
             [
                 _exact(com) - offset_world_x,
@@ -223,7 +231,7 @@ def test_assembly_motion_kernel_against_exact_arithmetic():
         sel = links[index]
         assert np.array_equal(com, sel[:, 0:3])  # elementwise
         assert np.array_equal(momentum, mass[:, None] * sel[:, 7:10])
-        rot = np.array([w.quat_xyzw_to_matrix(q) for q in sel[:, 3:7]])
+        rot = np.array([matrix_from_quat_xyzw(q) for q in sel[:, 3:7]])
         omega = np.ascontiguousarray(sel[:, 10:13])
         local_w = np.einsum("nji,nj->ni", rot, omega)
         numpy_spin = np.einsum("nij,nj->ni", rot, inertia * local_w)
@@ -260,7 +268,7 @@ def test_window_kernel_sums_every_point_about_its_steps_mount():
         force, moment = np.zeros((6, 3)), np.zeros((6, 3))
         w._window_sums_kernel(data, counts, poses, offset, mount_pos, row_of_link, force, moment)
         # numpy: the expressions the kernel replaced
-        rot = np.array([w.quat_xyzw_to_matrix(q) for q in poses[:, 3:7]])
+        rot = np.array([matrix_from_quat_xyzw(q) for q in poses[:, 3:7]])
         origin = poses[:, 0:3] - rot @ offset
         mounts = origin[:, None, :] + np.einsum("kij,mj->kmi", rot, mount_pos)
         rows = row_of_link[data[:, 0].astype(np.int64) + 1]
@@ -388,8 +396,8 @@ def test_point_velocity_kernel_against_exact_arithmetic():
         out = om.copy()
         w._point_velocity_kernel(base, point, out)
         rot = base[0:9].reshape(3, 3)
-        numpy = base[12:15] + w.cross3(om, rot @ point)
-        ref = _exact(base[12:15]) + w.cross3(_exact(om), _dots(_exact(rot), _exact(point)))
+        numpy = base[12:15] + _cross3(om, rot @ point)
+        ref = _exact(base[12:15]) + _cross3(_exact(om), _dots(_exact(rot), _exact(point)))
         _assert_bounded(out, numpy, ref)
         if np.array_equal(rot @ point, _in_order(rot, point, _FMA_ROW)):
             assert np.array_equal(out, numpy)
