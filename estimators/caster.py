@@ -34,6 +34,7 @@ from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 from amr_tool.estimators.signals import CleanSeries, clean_series, interp_angles
+from amr_tool.sim.scenarios import CASTER_CASES
 
 NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
@@ -592,15 +593,9 @@ def _rms(squares: np.ndarray) -> float:
         return float(np.sqrt(np.nanmean(squares, axis=0)))
 
 
-def _segment_rmse_rad(
-    predicted_rad: np.ndarray, measured_rad: np.ndarray, seg: Segments
-) -> np.ndarray:
-    """`rmse_rad` over each segment's rows [start, stop), shape (n_segments, k), NaNs ignored."""
-    return _segment_rms(wrap_rad(np.asarray(predicted_rad) - np.asarray(measured_rad)) ** 2, seg)
-
-
 def _segment_rms(d2: np.ndarray, seg: Segments) -> np.ndarray:
-    """`_segment_rmse_rad` from the squared wrapped differences (N, k)."""
+    """RMS over each segment's rows [start, stop) of squared wrapped differences d2 (N, k),
+    shape (n_segments, k), NaNs ignored."""
     finite = np.isfinite(d2)
     sums = np.add.reduceat(np.where(finite, d2, 0.0), seg.start, axis=0)
     counts = np.add.reduceat(finite.astype(np.int64), seg.start, axis=0)
@@ -643,11 +638,9 @@ class CasterScenario:
     turn_first: bool
 
 
-SCENARIOS: tuple[CasterScenario, ...] = (
-    CasterScenario(name="1a_turn_s0", icr_m=0.0, turn_first=False),
-    CasterScenario(name="1b_turn_s344", icr_m=0.344, turn_first=False),
-    CasterScenario(name="2c_straight_after_s0", icr_m=0.0, turn_first=True),
-    CasterScenario(name="2d_straight_after_s344", icr_m=0.344, turn_first=True),
+SCENARIOS: tuple[CasterScenario, ...] = tuple(
+    CasterScenario(name=name, icr_m=icr_m, turn_first=turn_first)
+    for name, icr_m, turn_first in CASTER_CASES
 )
 
 
@@ -662,39 +655,6 @@ class ScenarioRun:
     motion: pd.DataFrame
     t_change_ns: int
     measured_rad: np.ndarray | None = None
-
-
-def scenario_motion(
-    scenario: CasterScenario,
-    *,
-    speed_mps: float = 0.3,
-    yaw_rate_radps: float = 0.5,
-    lead_in_s: float = 4.0,
-    duration_s: float = 4.0,
-    rate_hz: float = 100.0,
-) -> ScenarioRun:
-    """The platform motion of a scenario: lead-in phase, then the phase under study.
-
-    Turns run at `yaw_rate_radps` about the ICR (v = omega * icr_m); straight phases at
-    `speed_mps`. Velocity steps are instantaneous (the ideal the thesis's model assumes).
-    """
-    n_lead = round(lead_in_s * rate_hz)
-    n = n_lead + round(duration_s * rate_hz) + 1
-    t_s = np.arange(n) / rate_hz
-    turn_v, turn_w = yaw_rate_radps * scenario.icr_m, yaw_rate_radps
-    in_lead = np.arange(n) < n_lead
-    turning = in_lead if scenario.turn_first else ~in_lead
-    v = np.where(turning, turn_v, speed_mps)
-    w = np.where(turning, turn_w, 0.0)
-    yaw = _cumulative(t_s, w)
-    speed_world = v
-    x = _cumulative(t_s, speed_world * np.cos(yaw))
-    y = _cumulative(t_s, speed_world * np.sin(yaw))
-    t_ns = np.round(t_s * 1e9).astype(np.int64)
-    motion = pd.DataFrame(
-        {"t_ns": t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
-    )
-    return ScenarioRun(scenario=scenario, motion=motion, t_change_ns=int(t_ns[n_lead]))
 
 
 def caster_scenario_table(
@@ -871,7 +831,7 @@ def run(inputs: AnalysisInputs, *, motion: pd.DataFrame | None = None) -> Estima
     }
     if measured is not None:
         # squared wrapped differences once per model, shared by every RMSE below (the same
-        # values `rmse_rad` and `_segment_rmse_rad` compute from the angles)
+        # values `rmse_rad` computes from the angles)
         d2 = {
             "thesis": wrap_rad(thesis - measured) ** 2,
             "exact": wrap_rad(exact - measured) ** 2,

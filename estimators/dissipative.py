@@ -75,44 +75,6 @@ def drive_dissipative_n(
     return np.asarray(out)
 
 
-def caster_force_components(
-    force_xy_n: np.ndarray, psi_rad: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(along u, across n) components of horizontal forces (N, k, 2) at swivel angles (N, k)."""
-    c, s = np.cos(psi_rad), np.sin(psi_rad)
-    along = force_xy_n[..., 0] * c + force_xy_n[..., 1] * s
-    across = -force_xy_n[..., 0] * s + force_xy_n[..., 1] * c
-    return along, across
-
-
-def caster_rolling_speed_mps(
-    v_mps: np.ndarray, omega_radps: np.ndarray, psi_rad: np.ndarray, pivots_m: np.ndarray
-) -> np.ndarray:
-    """Contact-point speed along each caster's rolling direction, (N, k): v_P . u(psi)."""
-    vp_x = v_mps[:, None] - omega_radps[:, None] * pivots_m[None, :, 1]
-    vp_y = omega_radps[:, None] * pivots_m[None, :, 0]
-    return np.asarray(vp_x * np.cos(psi_rad) + vp_y * np.sin(psi_rad))
-
-
-def yaw_moment_nm(force_n: np.ndarray, points_m: np.ndarray, com_xy_m: np.ndarray) -> np.ndarray:
-    """Yaw moment about the CoM of forces (N, k, >=2) at points (k, >=2): sum of r x F, (N,)."""
-    rx = points_m[None, :, 0] - com_xy_m[0]
-    ry = points_m[None, :, 1] - com_xy_m[1]
-    return np.asarray((rx * force_n[..., 1] - ry * force_n[..., 0]).sum(axis=1))
-
-
-def yaw_moment_eq_4_12(
-    f_h: np.ndarray, f_l: np.ndarray, *, a: float, b: float, f: float, h1: float, h2: float
-) -> np.ndarray:
-    """Eq. 4.12 as printed; f_h, f_l (N, 4) for sensors 3..6, a lateral and b longitudinal CoM."""
-    return np.asarray(
-        (f_h[:, 0] + f_h[:, 2]) * (f + a)
-        + (f_l[:, 0] + f_l[:, 1]) * (h2 - b)
-        - (f_h[:, 1] + f_h[:, 3]) * (f - a)
-        - (f_l[:, 2] + f_l[:, 3]) * (h1 + b)
-    )
-
-
 @dataclass(frozen=True, slots=True, kw_only=True)
 class DissipativeParams:
     """Steady windows: moving (|rolling speed| >= min_speed_mps), wheel acceleration and
@@ -338,11 +300,11 @@ def run(
         c, s = np.cos(psi_j), np.sin(psi_j)
         fx, fy = force[k][0], force[k][1]
         along, across = col[f"{wheel.label}_along_n"], col[f"{wheel.label}_across_n"]
-        along[:] = fx * c + fy * s  # `caster_force_components`
-        across[:] = -fx * s + fy * c
+        along[:] = fx * c + fy * s  # F . u(psi)
+        across[:] = -fx * s + fy * c  # F . n(psi)
         px, py = geometry.pivots_m[j]
         roll = col[f"{wheel.label}_rolling_speed_mps"]
-        roll[:] = (v - w * py) * c + (w * px) * s  # `caster_rolling_speed_mps`
+        roll[:] = (v - w * py) * c + (w * px) * s  # v_P . u(psi)
         f_d = col[f"{wheel.label}_dissipative_n"]
         np.negative(along, out=f_d)
         f_d *= np.sign(roll)
@@ -365,7 +327,7 @@ def run(
         for i, wheel in enumerate(group):
             k = WHEELS.index(wheel)
             rx, ry = points[k, 0] - com_xy[0], points[k, 1] - com_xy[1]
-            term = rx * force[k][1] - ry * force[k][0]  # `yaw_moment_nm`, summed in order
+            term = rx * force[k][1] - ry * force[k][0]  # ((p - c) x F)_z, summed in order
             if i == 0:
                 moment[:] = term
             else:

@@ -274,8 +274,7 @@ def controller_step(
         i_v = state.integral_v_m + e_v * dt
         i_w = state.integral_omega_rad + e_w * dt
     s_v, s_w = e_v + k4 * i_v, e_w + k4 * i_w
-    table = config._k5_table
-    k5 = table(e_v) if table is not None else float(config.k5)
+    k5 = config.k5_of(e_v)
 
     # desired twist acceleration: equivalent control (5.9) plus switching (5.10-5.12)
     acc_v = a_v + k4 * e_v + k5 * config.sigma1 * _sign(s_v)

@@ -27,7 +27,7 @@ from amr_tool.datasets.robot import Payload, Robot, parse_robot, thesis_robot
 from amr_tool.errors import UsageError
 from amr_tool.sim.control import ControllerConfig
 from amr_tool.sim.run import PoseSource, Progress, SimRecord, run_world
-from amr_tool.sim.scenarios import Scenario, caster_turn, thesis_circle
+from amr_tool.sim.scenarios import CASTER_CASES, Scenario, caster_turn, thesis_circle
 
 # Section 5.2: 20 kg, 400 mm ahead of and 200 mm beside o' (left: +y; the text gives no side).
 THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
@@ -270,21 +270,13 @@ def growth_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CasterRun:
-    """One open-loop caster scenario: name as `estimators.caster.SCENARIOS`, its record."""
+    """One open-loop caster scenario (`sim.scenarios.CASTER_CASES`) and its record."""
 
     name: str
     icr_m: float
     turn_first: bool
     t_change_s: float
     record: SimRecord
-
-
-CASTER_CASES = (
-    ("1a_turn_s0", 0.0, False),
-    ("1b_turn_s344", 0.344, False),
-    ("2c_straight_after_s0", 0.0, True),
-    ("2d_straight_after_s344", 0.344, True),
-)
 
 
 def caster_runs(*, seed: int = 0, progress: Callable[[str], None] | None = None) -> list[CasterRun]:

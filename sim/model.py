@@ -25,7 +25,6 @@ force and yaw moment about o' of the dissipative forces.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -114,10 +113,6 @@ class ModelParams:
             + 2.0 * (self.wheel_yaw_inertia_kgm2 + self.wheel_mass_kg * c * c)
         )
 
-    def with_com(self, com_xy_m: tuple[float, float]) -> ModelParams:
-        """The same robot with the platform CoM at `com_xy_m`; yaw inertia about the CoM kept."""
-        return dataclasses.replace(self, com_x_m=float(com_xy_m[0]), com_y_m=float(com_xy_m[1]))
-
     @classmethod
     def from_robot(cls, robot: Robot, com_offset_m: np.ndarray | None = None) -> ModelParams:
         """Model parameters of a robot description.
@@ -176,45 +171,6 @@ def twist_map(params: ModelParams) -> np.ndarray:
     return np.array([[r / 2, r / 2], [r / d, -r / d]])
 
 
-def body_jacobian(params: ModelParams) -> np.ndarray:
-    """K, shape (3, 2): body twist (v_x, v_y, omega) of o' from theta_dot (eq. 3.9)."""
-    r, d = params.wheel_radius_m, params.track_m
-    return np.array([[r / 2, r / 2], [0.0, 0.0], [r / d, -r / d]])
-
-
-def com_body_jacobian(
-    params: ModelParams, com_xy_m: tuple[float, float] | None = None
-) -> np.ndarray:
-    """K_c, shape (3, 2): body twist of the CoM (eq. 3.17; a lateral, b longitudinal).
-
-    The CoM velocity is v_o' + omega z x (b, a) = (v - a omega, b omega). Eq. 3.15 prints
-    `br/2`; it is `br/d`.
-    """
-    r, d = params.wheel_radius_m, params.track_m
-    b, a = (params.com_x_m, params.com_y_m) if com_xy_m is None else com_xy_m
-    return np.array(
-        [[r / 2 - a * r / d, r / 2 + a * r / d], [b * r / d, -b * r / d], [r / d, -r / d]]
-    )
-
-
-def rotation(yaw_rad: float) -> np.ndarray:
-    """R(phi), shape (3, 3): world from base_link for planar twists (eq. 3.10)."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def world_jacobian(yaw_rad: float, params: ModelParams) -> np.ndarray:
-    """J = R(phi) K, shape (3, 2): world twist (x_dot, y_dot, yaw_dot) of o' (eq. 3.11)."""
-    return rotation(yaw_rad) @ body_jacobian(params)
-
-
-def com_world_jacobian(
-    yaw_rad: float, params: ModelParams, com_xy_m: tuple[float, float] | None = None
-) -> np.ndarray:
-    """J_c = R(phi) K_c, shape (3, 2): world twist of the CoM (eq. 3.19)."""
-    return rotation(yaw_rad) @ com_body_jacobian(params, com_xy_m)
-
-
 # --- dynamics (chapter 4) -----------------------------------------------------------------
 
 
@@ -244,14 +200,6 @@ def convective_torque_nm(theta_dot_radps: np.ndarray, params: ModelParams) -> np
     v, w = twist_map(params) @ np.asarray(theta_dot_radps, dtype=float)
     k = params.platform_mass_kg * params.com_x_m * w
     return twist_map(params).T @ np.array([-k * w, k * v])
-
-
-def convective_matrix(theta_dot_radps: np.ndarray, params: ModelParams) -> np.ndarray:
-    """C(theta_dot), shape (2, 2), with C theta_dot = -S^T h (eq. 4.8's sign convention)."""
-    s = twist_map(params)
-    v_w = s @ np.asarray(theta_dot_radps, dtype=float)
-    k = params.platform_mass_kg * params.com_x_m * v_w[1]
-    return -s.T @ (k * np.array([[0.0, -1.0], [1.0, 0.0]])) @ s
 
 
 def generalized_force_nm(
@@ -298,58 +246,3 @@ def state_derivative(t_s: float, x: np.ndarray, u: np.ndarray, params: ModelPara
     out[State.THETA1_RAD : State.THETA1_DOT_RADPS] = theta_dot
     out[State.THETA1_DOT_RADPS :] = wheel_acceleration_radps2(theta_dot, u, params)
     return out
-
-
-def state_jacobians(
-    t_s: float, x: np.ndarray, u: np.ndarray, params: ModelParams
-) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) = (d f / d x, d f / d u), shapes (7, 7) and (7, 2), of `state_derivative`."""
-    x = np.asarray(x, dtype=float)
-    s = twist_map(params)
-    inv_i = np.linalg.inv(generalized_inertia(params))
-    theta_dot = x[State.THETA1_DOT_RADPS :]
-    v, w = s @ theta_dot
-    yaw = x[State.YAW_RAD]
-    k = params.platform_mass_kg * params.com_x_m
-    # d h / d (v, omega) for h = k omega (-omega, v)
-    dh_dvw = np.array([[0.0, -2.0 * k * w], [k * w, k * v]])
-    a = np.zeros((N_STATE, N_STATE))
-    a[State.X_M, State.YAW_RAD] = -v * np.sin(yaw)
-    a[State.Y_M, State.YAW_RAD] = v * np.cos(yaw)
-    rates = slice(State.THETA1_DOT_RADPS, N_STATE)
-    a[State.X_M, rates] = np.cos(yaw) * s[0]
-    a[State.Y_M, rates] = np.sin(yaw) * s[0]
-    a[State.YAW_RAD, rates] = s[1]
-    a[State.THETA1_RAD, State.THETA1_DOT_RADPS] = 1.0
-    a[State.THETA2_RAD, State.THETA2_DOT_RADPS] = 1.0
-    a[rates, rates] = -inv_i @ s.T @ dh_dvw @ s
-    b = np.zeros((N_STATE, 2))
-    b[rates, :] = inv_i
-    return a, b
-
-
-def kinetic_energy_j(theta_dot_radps: np.ndarray, params: ModelParams) -> float:
-    """Total kinetic energy 1/2 theta_dot^T I theta_dot, joules."""
-    td = np.asarray(theta_dot_radps, dtype=float)
-    return float(0.5 * td @ generalized_inertia(params) @ td)
-
-
-def com_from_loads_m(
-    loads_z_n: np.ndarray, mount_xy_m: np.ndarray, drive_torque_sum_nm: float = 0.0
-) -> tuple[float, float, float]:
-    """(x, y, weight_n) of the sprung mass from the six vertical mount loads (static balance).
-
-    loads_z_n : (6,) vertical force each wheel applies to the chassis (up positive), Wheel
-    order; mount_xy_m : (6, 2). Moments about o' (all mounts at z = 0 in base_link): roll
-    gives y W = sum y_j F_j; pitch also carries the motors' reaction torque on the chassis,
-    -(tau1 + tau2) about +y, so x W = sum x_j F_j + (tau1 + tau2). Vectorised twin of the
-    controller's per-step float code (`sim.control`).
-    """
-    f = np.asarray(loads_z_n, dtype=float)
-    p = np.asarray(mount_xy_m, dtype=float)
-    w = float(np.sum(f))
-    return (
-        (float(p[:, 0] @ f) + drive_torque_sum_nm) / w,
-        float(p[:, 1] @ f) / w,
-        w,
-    )

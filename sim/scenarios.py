@@ -243,6 +243,16 @@ def reverse(speed_mps: float = 0.4) -> Scenario:
     )
 
 
+# The thesis's four caster cases of section 3.3.3 (Fig. 3.5): name, ICR distance left of o'
+# (m), and whether the turn comes first (scenario 2: turn to steady state, then straight).
+CASTER_CASES: tuple[tuple[str, float, bool], ...] = (
+    ("1a_turn_s0", 0.0, False),
+    ("1b_turn_s344", 0.344, False),
+    ("2c_straight_after_s0", 0.0, True),
+    ("2d_straight_after_s344", 0.344, True),
+)
+
+
 def caster_turn(icr_m: float, *, straight_after: bool, yaw_rate_radps: float = 0.5) -> Scenario:
     """Thesis section 3.3.3, open loop: run in straight, turn about an ICR at icr_m to the left.
 

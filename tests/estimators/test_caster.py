@@ -131,8 +131,45 @@ def test_rmse_uses_wrapped_differences() -> None:
     assert caster.rmse_rad(a, b) == pytest.approx(np.sqrt((0.02**2 + 0.04**2) / 2))
 
 
+def _trapezoid(t_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """Running trapezoidal integral from the first sample."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t_s))])
+
+
+def _scenario_motion(
+    scenario: caster.CasterScenario,
+    *,
+    speed_mps: float = 0.3,
+    yaw_rate_radps: float = 0.5,
+    lead_in_s: float = 4.0,
+    duration_s: float = 4.0,
+    rate_hz: float = 100.0,
+) -> caster.ScenarioRun:
+    """The platform motion of a scenario: lead-in phase, then the phase under study.
+
+    Turns run at `yaw_rate_radps` about the ICR (v = omega * icr_m); straight phases at
+    `speed_mps`. Velocity steps are instantaneous (the ideal the thesis's model assumes).
+    """
+    n_lead = round(lead_in_s * rate_hz)
+    n = n_lead + round(duration_s * rate_hz) + 1
+    t_s = np.arange(n) / rate_hz
+    turn_v, turn_w = yaw_rate_radps * scenario.icr_m, yaw_rate_radps
+    in_lead = np.arange(n) < n_lead
+    turning = in_lead if scenario.turn_first else ~in_lead
+    v = np.where(turning, turn_v, speed_mps)
+    w = np.where(turning, turn_w, 0.0)
+    yaw = _trapezoid(t_s, w)
+    x = _trapezoid(t_s, v * np.cos(yaw))
+    y = _trapezoid(t_s, v * np.sin(yaw))
+    t_ns = np.round(t_s * 1e9).astype(np.int64)
+    motion = pd.DataFrame(
+        {"t_ns": t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
+    )
+    return caster.ScenarioRun(scenario=scenario, motion=motion, t_change_ns=int(t_ns[n_lead]))
+
+
 def test_scenario_table_final_angles_and_settling() -> None:
-    runs = [caster.scenario_motion(s) for s in caster.SCENARIOS]
+    runs = [_scenario_motion(s) for s in caster.SCENARIOS]
     table = caster.caster_scenario_table(ROBOT, runs).set_index(["scenario", "caster"])
     turn = table.loc["1a_turn_s0"]
     np.testing.assert_allclose(turn["final_exact_rad"], turn["final_closed_exact_rad"], atol=1e-6)

@@ -4,6 +4,7 @@ product, coefficients on synthetic steady rolling, and the simulator against its
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from amr_tool.datasets import topics
@@ -12,11 +13,17 @@ from amr_tool.datasets.robot import (
     CASTERS,
     GRAVITY_MPS2,
     WHEELS,
-    mount_positions_m,
+    Payload,
+    com_in_base_m,
     thesis_robot,
 )
 from amr_tool.estimators import caster, dissipative
 from amr_tool.estimators.base import AnalysisInputs
+
+# a payload off the centre line, so that the CoM has both a lateral and a longitudinal offset
+ROBOT = thesis_robot().with_payload(
+    Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
+)
 
 
 def test_eq_4_15_sign_convention_on_wheel_dynamics() -> None:
@@ -41,49 +48,109 @@ def test_eq_4_15_sign_convention_on_wheel_dynamics() -> None:
     np.testing.assert_allclose(raw[:, 0], loss_nm / r + (spin_inertia / r + m_w * r) * theta_ddot)
 
 
-def test_caster_force_components_and_rolling_speed() -> None:
-    psi = np.deg2rad(np.array([[30.0, 180.0]]))
-    u = np.stack([np.cos(psi), np.sin(psi)], -1)
-    n = np.stack([-np.sin(psi), np.cos(psi)], -1)
-    force = -4.0 * u + 2.0 * n
-    along, across = dissipative.caster_force_components(force, psi)
-    np.testing.assert_allclose(along, -4.0)
-    np.testing.assert_allclose(across, 2.0)
+def _one_window_inputs(force_n: np.ndarray, psi_rad: np.ndarray) -> AnalysisInputs:
+    """Mount forces (n, 6, 3) and swivel angles (n, 4) at 100 Hz, the drive wheels idle.
+
+    Under one 0.5 s window, so com has too few windows and the CoM is the description's.
+    """
+    n = force_n.shape[0]
+    assert n < 50
+    t_ns = np.arange(n, dtype=np.int64) * 10_000_000
+    mounts = {
+        w: _td(
+            topics.mount_wrench_topic(w),
+            t_ns,
+            {f"wrench.force.{ax}": force_n[:, i, k] for k, ax in enumerate("xyz")},
+        )
+        for i, w in enumerate(WHEELS)
+    }
+    idle = {q: np.zeros((n, 2)) for q in ("position", "velocity", "effort")}
+    js = _td(topics.JOINT_STATES, t_ns, idle, topics.DRIVE_JOINTS)
+    casters = _td(topics.TRUE_CASTERS, t_ns, {"position": psi_rad}, topics.SWIVEL_JOINTS)
+    return AnalysisInputs(robot=ROBOT, joint_states=js, mount_wrenches=mounts, true_casters=casters)
+
+
+def _motion(n: int, v_mps: float, omega_radps: float) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "t_ns": np.arange(n, dtype=np.int64) * 10_000_000,
+            "v_mps": np.full(n, v_mps),
+            "omega_radps": np.full(n, omega_radps),
+        }
+    )
+
+
+def test_caster_force_components_along_and_across_the_rolling_direction() -> None:
+    rng = np.random.default_rng(1)
+    n = 30
+    psi = rng.uniform(-np.pi, np.pi, (n, 4))
+    psi[0] = np.deg2rad([30.0, 180.0, -90.0, 0.0])
+    force = rng.normal(0.0, 5.0, (n, 6, 3))
+    samples = dissipative.run(_one_window_inputs(force, psi), motion=_motion(n, 0.3, 0.1))
+    samples = samples.tables["samples"]
+    for j, wheel in enumerate(CASTERS):
+        u = np.stack([np.cos(psi[:, j]), np.sin(psi[:, j])], -1)
+        normal = np.stack([-np.sin(psi[:, j]), np.cos(psi[:, j])], -1)
+        f = force[:, WHEELS.index(wheel), :2]
+        np.testing.assert_allclose(samples[f"{wheel.label}_along_n"], (f * u).sum(1), atol=1e-12)
+        np.testing.assert_allclose(
+            samples[f"{wheel.label}_across_n"], (f * normal).sum(1), atol=1e-12
+        )
 
 
 def test_rolling_speed_in_steady_turn_is_omega_times_icr_to_contact() -> None:
     """In the steady turn the contact point moves on a circle about the ICR, along u(psi)."""
-    robot = thesis_robot()
-    geometry = caster.CasterGeometry.from_robot(robot)
+    geometry = caster.CasterGeometry.from_robot(ROBOT)
     e = geometry.trail_m
+    n = 10
     for icr in (0.0, 0.344, -1.2):
         w = 0.5
         v = w * icr
-        psi = np.array(
-            [[float(caster.final_angle_exact_rad(v, w, p, e)) for p in geometry.pivots_m]]
+        psi = np.array([float(caster.final_angle_exact_rad(v, w, p, e)) for p in geometry.pivots_m])
+        force = np.zeros((n, 6, 3))
+        force[..., 2] = 100.0
+        result = dissipative.run(
+            _one_window_inputs(force, np.tile(psi, (n, 1))), motion=_motion(n, v, w)
         )
-        speed = dissipative.caster_rolling_speed_mps(
-            np.array([v]), np.array([w]), psi, geometry.pivots_m
-        )
-        contact = geometry.pivots_m - e * np.column_stack([np.cos(psi[0]), np.sin(psi[0])])
+        contact = geometry.pivots_m - e * np.column_stack([np.cos(psi), np.sin(psi)])
         radius = np.hypot(contact[:, 0], contact[:, 1] - icr)
-        np.testing.assert_allclose(speed[0], w * radius, rtol=1e-12)
+        for j, wheel in enumerate(CASTERS):
+            speed = result.tables["samples"][f"{wheel.label}_rolling_speed_mps"]
+            np.testing.assert_allclose(speed, w * radius[j], rtol=1e-12)
+
+
+def _eq_4_12(
+    f_h: np.ndarray, f_l: np.ndarray, *, a: float, b: float, f: float, h1: float, h2: float
+) -> np.ndarray:
+    """Eq. 4.12 as printed; f_h, f_l (N, 4) for sensors 3..6, a lateral and b longitudinal CoM."""
+    return (
+        (f_h[:, 0] + f_h[:, 2]) * (f + a)
+        + (f_l[:, 0] + f_l[:, 1]) * (h2 - b)
+        - (f_h[:, 1] + f_h[:, 3]) * (f - a)
+        - (f_l[:, 2] + f_l[:, 3]) * (h1 + b)
+    )
 
 
 def test_yaw_moment_is_eq_4_12_with_front_and_rear_distances_swapped() -> None:
     """Cross product = eq. 4.12 only with h2 = the front distance (the print has h1 = 631 front)."""
-    robot = thesis_robot()
-    g = robot.geometry
+    g = ROBOT.geometry
     rng = np.random.default_rng(2)
-    f = rng.normal(0, 5, (50, 4, 2))
-    a, b = 0.08, 0.15  # a lateral (y), b longitudinal (x)
-    mounts = mount_positions_m(robot)[[WHEELS.index(w) for w in CASTERS]]
-    ours = dissipative.yaw_moment_nm(f, mounts, np.array([b, a]))
+    n = 40
+    force = rng.normal(0, 5, (n, 6, 3))
+    force[..., 2] += 120.0
+    result = dissipative.run(
+        _one_window_inputs(force, np.zeros((n, 4))), motion=_motion(n, 0.3, 0.0)
+    )
+    assert result.metrics["com"] == "description"
+    b, a = com_in_base_m(ROBOT)[:2]  # a lateral (y), b longitudinal (x)
+    assert abs(a) > 0.01 and abs(b) > 0.01
+    ours = result.tables["samples"]["yaw_moment_casters_nm"].to_numpy()
+    f = force[:, [WHEELS.index(w) for w in CASTERS], :2]
     common = {"a": a, "b": b, "f": g.caster_lateral_m}
-    swapped = dissipative.yaw_moment_eq_4_12(
+    swapped = _eq_4_12(
         f[..., 0], f[..., 1], h1=g.rear_caster_behind_m, h2=g.front_caster_ahead_m, **common
     )
-    as_printed = dissipative.yaw_moment_eq_4_12(
+    as_printed = _eq_4_12(
         f[..., 0], f[..., 1], h1=g.front_caster_ahead_m, h2=g.rear_caster_behind_m, **common
     )
     np.testing.assert_allclose(ours, swapped, atol=1e-12)

@@ -3,6 +3,7 @@ model (zero-order hold at the controller rate), FF vs no-FF, chattering, determi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -365,3 +366,46 @@ def test_drive_dissipation_estimate_is_bounded_by_grip() -> None:
     bound = params.wheel_radius_m * params.drive_friction * params.wheel_mass_kg * GRAVITY_MPS2
     assert abs(diag.q_d1_nm) <= bound + 1e-12
     assert abs(diag.q_d2_nm) <= bound + 1e-12
+
+
+def _ff_com(params: ModelParams, loads_z_n: np.ndarray, tau_prev_nm=(0.0, 0.0)):
+    """The CoM (b, a) the FF controller takes from six vertical mount loads (Wheel order),
+    after a step that sent the torques `tau_prev_nm`."""
+    config = ControllerConfig()
+    forces = np.zeros((6, 3))
+    forces[:, 2] = loads_z_n
+    state = initial_state(config)._replace(tau1_nm=tau_prev_nm[0], tau2_nm=tau_prev_nm[1])
+    sample = ref.straight(speed_mps=0.0).at(0.0)
+    _, _, d = controller_step(
+        0.0, (0.0, 0.0, 0.0), (0.0, 0.0), forces, sample, state, config, params
+    )
+    return d.com_x_m, d.com_y_m
+
+
+def test_com_from_loads_recovers_the_balance_point():
+    mounts = np.array(UNLOADED.mount_xy_m)
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        weight, com = rng.uniform(400, 900), rng.uniform(-0.3, 0.3, 2)
+        # any load set satisfying force and moment balance (here the minimum-norm one)
+        a = np.vstack([np.ones(6), mounts[:, 0], mounts[:, 1]])
+        loads = np.linalg.lstsq(a, weight * np.array([1.0, com[0], com[1]]), rcond=None)[0]
+        assert _ff_com(UNLOADED, loads) == pytest.approx((com[0], com[1]), rel=1e-10)
+
+
+def test_com_from_loads_accounts_for_the_motor_reaction():
+    # a tricycle: axle at x = 0, one caster at x = L. Moments about the caster contact point,
+    # a different point from the model's o'. About +y there: the axle load gives +L F_axle,
+    # the weight (x_c - L) W, the motors' reaction on the chassis -tau (nose-up: it unloads
+    # the caster). Sum zero: F_axle = (W (L - x_c) + tau) / L.
+    length, weight, x_c, tau = 0.6, 500.0, 0.15, 12.0
+    f_axle = (weight * (length - x_c) + tau) / length
+    f_caster = weight - f_axle
+    loads = np.array([f_axle / 2, f_axle / 2, f_caster, 0.0, 0.0, 0.0])
+    mounts = ((0.0, -0.3), (0.0, 0.3), (length, 0.0), (1.0, 1.0), (1.0, -1.0), (-1.0, 1.0))
+    tricycle = dataclasses.replace(UNLOADED, mount_xy_m=mounts)
+    x, y = _ff_com(tricycle, loads, tau_prev_nm=(tau / 2, tau / 2))
+    assert x == pytest.approx(x_c, rel=1e-12)
+    assert y == pytest.approx(0.0, abs=1e-12)
+    x_naive, _ = _ff_com(tricycle, loads)
+    assert x_naive < x_c - 0.01

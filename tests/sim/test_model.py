@@ -63,36 +63,6 @@ def body_kinetic_energy(theta_dot, p: ModelParams) -> float:
     )
 
 
-def test_k_c_reduces_to_k_at_zero_offset():
-    p = offset_params(com=(0.0, 0.0))
-    np.testing.assert_array_equal(model.com_body_jacobian(p), model.body_jacobian(p))
-    np.testing.assert_array_equal(model.com_world_jacobian(0.7, p), model.world_jacobian(0.7, p))
-
-
-def test_offset_point_velocity_is_the_rigid_body_velocity():
-    rng = np.random.default_rng(1)
-    p = offset_params()
-    r, c = p.wheel_radius_m, p.half_track_m
-    for _ in range(20):
-        yaw = rng.uniform(-np.pi, np.pi)
-        theta_dot = rng.normal(0, 10, 2)
-        # independent: each wheel centre moves at r theta_dot along h; o' is their midpoint,
-        # omega from their difference over the track; then v_c = v_o' + omega x r
-        v_right, v_left = r * theta_dot
-        w = (v_right - v_left) / (2 * c)
-        rot = model.rotation(yaw)
-        v_o = rot @ np.array([(v_right + v_left) / 2, 0.0, 0.0])
-        r_world = rot @ np.array([p.com_x_m, p.com_y_m, 0.0])
-        expected = v_o + np.cross([0.0, 0.0, w], r_world)
-        got = model.com_world_jacobian(yaw, p) @ theta_dot
-        np.testing.assert_allclose(got[:2], expected[:2], rtol=1e-12, atol=1e-12)
-        assert got[2] == pytest.approx(w, rel=1e-12)
-        # eq. 3.11: o' itself
-        np.testing.assert_allclose(
-            (model.world_jacobian(yaw, p) @ theta_dot)[:2], v_o[:2], atol=1e-12
-        )
-
-
 def test_positive_yaw_when_the_right_wheel_is_faster():
     p = offset_params()
     v, w = model.twist_map(p) @ np.array([2.0, 1.0])
@@ -136,7 +106,8 @@ def test_generalized_inertia_is_the_kinetic_energy_hessian():
     rng = np.random.default_rng(3)
     for _ in range(10):
         td = rng.normal(0, 5, 2)
-        assert model.kinetic_energy_j(td, p) == pytest.approx(body_kinetic_energy(td, p), rel=1e-12)
+        energy = 0.5 * td @ model.generalized_inertia(p) @ td
+        assert energy == pytest.approx(body_kinetic_energy(td, p), rel=1e-12)
 
 
 def test_convective_term_does_no_work():
@@ -146,7 +117,6 @@ def test_convective_term_does_no_work():
         td = rng.normal(0, 5, 2)
         h = model.convective_torque_nm(td, p)
         assert abs(td @ h) < 1e-10 * (1 + np.abs(h).max() * np.abs(td).max())
-        np.testing.assert_allclose(model.convective_matrix(td, p) @ td, -h, atol=1e-12)
 
 
 def test_free_motion_conserves_kinetic_energy():
@@ -195,29 +165,6 @@ def test_power_in_equals_rate_of_kinetic_energy():
         assert abs(work[k]) > 10.0
 
 
-def test_state_jacobians_match_finite_differences():
-    p = offset_params()
-    rng = np.random.default_rng(5)
-    x = rng.normal(0, 1, model.N_STATE)
-    u = rng.normal(0, 10, 2)
-    a, b = model.state_jacobians(0.0, x, u, p)
-    eps = 1e-6
-    for i in range(model.N_STATE):
-        dx = np.zeros(model.N_STATE)
-        dx[i] = eps
-        fd = (model.state_derivative(0, x + dx, u, p) - model.state_derivative(0, x - dx, u, p)) / (
-            2 * eps
-        )
-        np.testing.assert_allclose(a[:, i], fd, rtol=1e-6, atol=1e-7)
-    for i in range(2):
-        du = np.zeros(2)
-        du[i] = eps
-        fd = (model.state_derivative(0, x, u + du, p) - model.state_derivative(0, x, u - du, p)) / (
-            2 * eps
-        )
-        np.testing.assert_allclose(b[:, i], fd, rtol=1e-6, atol=1e-7)
-
-
 def test_from_robot_masses_and_payload_inertia():
     robot = thesis_robot()
     p0 = ModelParams.from_robot(robot)
@@ -235,33 +182,3 @@ def test_from_robot_masses_and_payload_inertia():
     )
     assert p0.max_torque_nm == robot.motors.max_torque_nm
     assert ModelParams.from_robot(robot, com_offset_m=np.array([0.1, -0.05, 0.2])).com_y_m == -0.05
-
-
-def test_com_from_loads_recovers_the_balance_point():
-    robot = thesis_robot()
-    mounts = np.array(ModelParams.from_robot(robot).mount_xy_m)
-    rng = np.random.default_rng(6)
-    for _ in range(10):
-        weight, com = rng.uniform(400, 900), rng.uniform(-0.3, 0.3, 2)
-        # any load set satisfying force and moment balance (here the minimum-norm one)
-        a = np.vstack([np.ones(6), mounts[:, 0], mounts[:, 1]])
-        loads = np.linalg.lstsq(a, weight * np.array([1.0, com[0], com[1]]), rcond=None)[0]
-        x, y, w = model.com_from_loads_m(loads, mounts)
-        assert (x, y, w) == pytest.approx((com[0], com[1], weight), rel=1e-10)
-
-
-def test_com_from_loads_accounts_for_the_motor_reaction():
-    # a tricycle: axle at x = 0, one caster at x = L. Moments about the caster contact point,
-    # a different point from the model's o'. About +y there: the axle load gives +L F_axle,
-    # the weight (x_c - L) W, the motors' reaction on the chassis -tau (nose-up: it unloads
-    # the caster). Sum zero: F_axle = (W (L - x_c) + tau) / L.
-    length, weight, x_c, tau = 0.6, 500.0, 0.15, 12.0
-    f_axle = (weight * (length - x_c) + tau) / length
-    f_caster = weight - f_axle
-    loads = np.array([f_axle / 2, f_axle / 2, f_caster, 0.0, 0.0, 0.0])
-    mounts = np.array([[0, -0.3], [0, 0.3], [length, 0], [1, 1], [1, -1], [-1, 1]], dtype=float)
-    x, y, _ = model.com_from_loads_m(loads, mounts, drive_torque_sum_nm=tau)
-    assert x == pytest.approx(x_c, rel=1e-12)
-    assert y == pytest.approx(0.0, abs=1e-12)
-    x_naive, _, _ = model.com_from_loads_m(loads, mounts)
-    assert x_naive < x_c - 0.01
