@@ -149,10 +149,9 @@ class OutputDirectory:
         table = pa.Table.from_pandas(df, preserve_index=False)
         # Dictionary encoding only where values repeat (labels, kinds): on float columns it
         # is wasted work, and LZ4 compresses about as well as snappy at under half the CPU
-        # (an hour's ekf_filter: 1.05 -> 0.28 s, 169 MB either way).
+        # (docs/PERFORMANCE.md).
         repeated = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
-        # Streamed into the file: no in-memory copy of the encoded file (an hour's ekf_filter
-        # is 169 MB, and `to_pybytes` made it twice).
+        # Streamed into the file: no in-memory copy of the encoded file.
         parquet = self.write_with(
             f"{stem}.parquet",
             lambda f: pq.write_table(table, f, use_dictionary=repeated, compression="lz4"),
@@ -192,8 +191,8 @@ class OutputDirectory:
             pacsv.write_csv(rows, buf, write_options=options)
             return bytes(buf.getvalue())
 
-        # Formatting floats is the cost (an hour's 200 Hz trajectory: ~1 s CPU) and pyarrow's
-        # writer releases the GIL: row slices on every core, joined in order (the same bytes).
+        # Formatting floats is the cost and pyarrow's writer releases the GIL: row slices on
+        # every core, joined in order, give the bytes one slice would.
         n_parts = min(os.cpu_count() or 1, 4) if table.num_rows >= _TUM_SPLIT_ROWS else 1
         bounds = np.linspace(0, table.num_rows, n_parts + 1).astype(int)
         slices = [table.slice(a, b - a) for a, b in itertools.pairwise(bounds)]

@@ -8,8 +8,9 @@ is u(psi) = (cos psi, sin psi); the ground contact point sits at pivot - trail *
 Models, both driven by the platform motion (forward speed v of o' and yaw rate omega):
 
 - exact: lateral no-slip at the contact point. With beta = yaw + psi the caster heading in the
-  world and n(beta) = (-sin beta, cos beta), beta_dot = (v_P . n(beta)) / e (NOTES.md). In base_link
-  that is psi_dot = (v_P_base . n(psi)) / e - omega, with v_P_base = (v - omega p_y, omega p_x).
+  world and n(beta) = (-sin beta, cos beta), beta_dot = (v_P . n(beta)) / e
+  (docs/PHYSICS_NOTES.md, "Caster kinematics"). In base_link that is
+  psi_dot = (v_P_base . n(psi)) / e - omega, with v_P_base = (v - omega p_y, omega p_x).
 - thesis: per manoeuvre segment, eq. 3.23 (final angle: the wheel rolls along the pivot's
   velocity, i.e. perpendicular to the line ICR -> pivot), eq. 3.26 (transition from the angle at
   the start of a turn), eq. 3.31 (straight motion: tan(psi/2) = tan(psi_0/2) exp(-s/e)).
@@ -528,7 +529,7 @@ def predict_thesis(
         if turn_len.size:
             done_after, arg_after = turn_end(usin_f[:-1], slice(1, None))
             all_done_after = np.asarray(done_after.all(axis=1))
-        on_final = False  # the angle is the previous turn's psi_f (bit for bit)
+        on_final = False  # the angle is exactly the previous turn's psi_f
         i_str = i_turn = 0
         for i in range(n_seg):
             psi_start[i] = psi

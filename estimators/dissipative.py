@@ -36,6 +36,8 @@ from amr_tool.datasets.robot import (
     DRIVE_WHEELS,
     GRAVITY_MPS2,
     WHEELS,
+    CasterContact,
+    DriveContact,
     Robot,
     Wheel,
     com_in_base_m,
@@ -160,6 +162,9 @@ def _window_slope(idx: np.ndarray, n: int, t_s: np.ndarray, x: np.ndarray) -> np
 
 
 def _configured(robot: Robot, wheel: Wheel, normal_n: float) -> tuple[float, float]:
+    """The description's rolling-resistance coefficient of a wheel, without and with its axle
+    friction as a force at the contact for the normal load normal_n."""
+    cc: DriveContact | CasterContact
     if wheel.is_caster:
         cc, radius = robot.caster_contact, robot.geometry.caster_wheel_radius_m
     else:

@@ -5,14 +5,15 @@ reference (rebuilt from the logged scenario, as the simulator built it), the pos
 (the ground-truth odometry samples logged at the control instants, or an EKF's estimate
 sampled causally at them), and the measured mount wrenches. Its torques are compared with the
 logged commands (`/joint_states` effort at the same stamps). For amr-tool's own logs, with the
-logged configuration, they agree bit for bit; any difference is reported with the first time
-it appears. With another configuration (force feedback flipped, other gains) the same replay
-shows what that controller would have commanded on the same inputs (open loop: the inputs do
-not react to the other commands; `amr-tool replay --resimulate` closes the loop).
+logged configuration, they are the same floats (tests/estimators/test_replay.py); any
+difference is reported with the first time it appears. With another configuration (force
+feedback flipped, other gains) the same replay shows what that controller would have commanded
+on the same inputs (open loop: the inputs do not react to the other commands; `amr-tool
+replay --resimulate` closes the loop).
 
-The loop runs compiled (`sim.control_compiled`, bit for bit the Python step's arithmetic;
-`compiled=False` runs `controller_step` itself), and the inputs are built over whole arrays:
-an hour at 100 Hz (360 000 steps on a 3.6 M-row physics grid) in well under a second.
+The loop runs compiled (`sim.control_compiled`, the Python step's arithmetic;
+`compiled=False` runs `controller_step` itself), and the inputs are built over whole arrays,
+so a long log's replay costs little more than reading it.
 """
 
 from __future__ import annotations
@@ -173,9 +174,9 @@ class _Segments:
 
 
 def _twist_on(segs: _Segments, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`Scenario.twist(t)` for sorted t, bit for bit, in O(len(t)) instead of one pass over
-    all of t per segment: each t takes the formula of the last segment started at or before
-    it (the one whose `np.where` wins there), with the same scalar operands."""
+    """`Scenario.twist(t)` for sorted t (the same floats), in O(len(t)) instead of one pass
+    over all of t per segment: each t takes the formula of the last segment started at or
+    before it (the one whose `np.where` wins there), with the same scalar operands."""
     v = np.zeros_like(t)
     w = np.zeros_like(t)
     bounds = np.append(np.searchsorted(t, segs.start, side="left"), t.shape[0])
@@ -276,10 +277,11 @@ def _xy_pass(
 def reference_rows(
     scenario: Scenario, n_steps: int, dt_s: float, steps: np.ndarray, *, chunk: int = _CHUNK
 ) -> np.ndarray:
-    """`sim.replay_inputs.reference_table(scenario, n_steps, dt_s)[steps]`, bit for bit.
+    """`sim.replay_inputs.reference_table(scenario, n_steps, dt_s)[steps]`, the same floats
+    (tests/estimators/test_replay_compiled.py).
 
-    The table's pose is a running sum over the whole 1 ms grid (an hour: 3.6 M rows), so it
-    is computed over the grid, but in blocks of `chunk` rows that carry the sums across
+    The table's pose is a running sum over the whole 1 ms grid (millions of rows for a long
+    log), so it is computed over the grid, but in blocks of `chunk` rows that carry the sums across
     (`np.cumsum` adds left to right, so a block's sums started from the carry are the whole
     run's), keeping only the rows at `steps` (0 <= steps <= n_steps): no (n_steps, 7) table
     and no pass over the grid per scenario segment. The rates are the table's central
@@ -399,7 +401,7 @@ def replay_inputs(
         pose_xy_yaw = np.column_stack([cols["x_m"], cols["y_m"], cols["yaw_rad"]])
         twist = np.column_stack([cols["v_mps"], cols["omega_radps"]])
     # filled as (wheel, axis, n), each column one contiguous write, and handed on as its
-    # (n, wheel, axis) view: strided writes into an (n, 6, 3) array cost 0.2 s an hour
+    # (n, wheel, axis) view: strided writes into an (n, 6, 3) array are slower
     forces_t = np.empty((len(WHEELS), 3, t_ns.shape[0]))
     torques_t = np.empty_like(forces_t)
     for i, wheel in enumerate(WHEELS):
@@ -444,8 +446,8 @@ def replay(
     """Run the controller over the inputs: torques (n, 2) and its diagnostics per step.
 
     compiled : the loop of `sim.control_compiled` (the default); False loops the Python
-        `controller_step` itself, one call (~17 us) per instant, as the simulator ran it: the
-        reference the compiled loop equals bit for bit (tests/estimators/test_replay_compiled.py).
+        `controller_step` itself, one call per instant, as the simulator ran it: the
+        reference the compiled loop equals (tests/estimators/test_replay_compiled.py).
     """
     # the loop hands the mount torques over only when the configuration reads them
     use_torques = bool(getattr(config, "com_from_mount_torques", False))

@@ -28,13 +28,13 @@ as eq. 4.12 does about the CoM; drive wheels: F_D = tau / r - F_h, eq. 4.15 corr
 the previous step's torque, less the wheel's own inertial force, which the model already
 holds), low-pass filtered with time constant
 `dissipative_filter_s`: unfiltered, the estimate closes a one-step loop through the last
-torque and the compliant contacts (with pybullet's joint-sensor readouts, since replaced,
-a 20 kg off-centre payload made the robot unstable without it). No-FF: CoM at o',
+torque and the compliant contacts (docs/MODEL.md, the FF dissipative wrench). No-FF: CoM at o',
 Q_D = 0. Non-finite sensor readings fall back to the params' CoM and Q_D = 0 for that step.
 Torques are clipped to the motor limit.
 
-The hot path is plain Python floats (no numpy): about 10 us a step. The same function runs
-online and in replay, so identical inputs give bit-identical torques.
+The hot path is plain Python floats (no numpy): numpy's per-call overhead exceeds the
+arithmetic at this size. The same function runs online and in replay, so identical inputs
+give identical torques (tests/sim/test_control.py::test_replay_reproduces_the_commands_bit_for_bit).
 """
 
 from __future__ import annotations
@@ -148,7 +148,7 @@ class ControllerState(NamedTuple):
     saturated: whether they were clipped.
 
     Immutable. A NamedTuple rather than a frozen dataclass: building a frozen dataclass
-    costs one object.__setattr__ per field, which was a third of the 20 us step budget.
+    costs one object.__setattr__ per field, a large share of the step's time budget.
     """
 
     t_s: float = math.nan
@@ -195,7 +195,7 @@ DIAGNOSTIC_COLUMNS: tuple[str, ...] = ControllerDiagnostics._fields
 
 def initial_state(config: ControllerConfig) -> ControllerState:
     """The state before the first step: no history, zero integrals and torques."""
-    del config  # same for every configuration today; kept so callers need not change
+    del config  # every configuration starts from the same state
     return ControllerState()
 
 

@@ -1,8 +1,8 @@
 """`sim.control.controller_step` looped over whole arrays, compiled with numba.
 
-The offline replay runs the controller once per control step; in Python that is ~17 us a
-step (6 s of CPU per hour at 100 Hz). `replay_torques` runs the same arithmetic in one
-compiled loop, bit for bit: every expression keeps `controller_step`'s operation order,
+The offline replay runs the controller once per control step, which in Python costs more
+than the rest of the replay. `replay_torques` runs the same arithmetic in one compiled loop,
+with the same floats: every expression keeps `controller_step`'s operation order,
 `math.sin/cos/atan2` go to the same libm as CPython's `math`, no fastmath (no reassociation,
 no fused multiply-add), Python's `min`/`max` are spelled out as the comparisons CPython makes
 (so NaN and signed zeros pass through them the same way), and `math.remainder` is CPython's
@@ -382,8 +382,8 @@ def replay_torques(
     ref: np.ndarray,
     arrays: ControllerArrays,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The controller from `initial_state` over n control steps, as a loop of
-    `controller_step` gives them (bit for bit).
+    """The controller from `initial_state` over n control steps: the torques and diagnostics
+    a loop of `controller_step` gives (the same floats; tests/sim/test_control_compiled.py).
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
 """The controller's inputs as pure functions, shared by the simulate loop and offline replay.
 
 `sim/run.py` (which imports the pybullet world) and `estimators/replay.py` (which must not)
-both build the controller's reference and yaw with these, so a replay sees the same floats the
-loop did, bit for bit.
+both build the controller's reference and yaw with these, so a replay sees the floats the loop
+saw (tests/sim/test_simulate.py::test_logged_inputs_replay_the_controller_bit_for_bit).
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray
     """The reference on the physics grid, (n_steps + 1, 7) in `REFERENCE_COLUMNS` order.
 
     Twist rates by central differences of the (smooth) ramps on the 1 ms grid. Pure and
-    deterministic, so a replay rebuilds it bit for bit from the logged scenario.
+    deterministic: a replay rebuilds it from the logged scenario (`estimators.replay`
+    takes its rows in blocks; tests/estimators/test_replay_compiled.py compares the two).
     """
     t = np.arange(n_steps + 1) * dt_s
     ref = scenario.reference(t)

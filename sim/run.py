@@ -211,7 +211,7 @@ def run_world(
         )
     else:
         # Drawn up front in the order one call over the whole run draws it, so the readings
-        # of a run cut into blocks are bit for bit those of the whole run.
+        # of a run cut into blocks are those of the whole run (tests/sim/test_streaming.py).
         block_noise = sensors.imu_noise(imu_rng, n_imu, s.imu)
 
     out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
@@ -403,7 +403,8 @@ class _Blocks:
     Each `cut` takes the samples appended since the last one and applies the sensor models
     with what they carry across a block boundary (the last encoder angle for the velocity,
     the last IMU-point velocity for the acceleration, the IMU noise row), so the blocks
-    concatenate to what one pass over the whole run computes, bit for bit.
+    concatenate to what one pass over the whole run computes
+    (tests/sim/test_streaming.py::test_blocks_concatenate_to_the_returned_record).
     """
 
     def __init__(

@@ -201,9 +201,9 @@ def figure_eight(radius_m: float = 1.0, speed_mps: float = 0.5) -> Scenario:
         name="figure_eight",
         description=f"figure eight of two {radius_m} m circles at {speed_mps} m/s",
         segments=(_seg(2.0, speed_mps, 0.0), _seg(lap_s, speed_mps, w), _seg(lap_s, speed_mps, -w)),
-        # The reversal from +w to -w in 0.5 s asked for 3.1 rad/s^2 of yaw acceleration: the
-        # loaded robot's wheels spun up to the 100 rad/s limit (38 mm RMSE, FF and no-FF).
-        # 1.5 s ramps: 1.05 rad/s^2 peak, FF 0.7 mm, no-FF 14.8 mm with 20 kg at (0.4, 0.2).
+        # 1.5 s ramps: the reversal from +w to -w peaks at 1.05 rad/s^2 of yaw acceleration.
+        # The default 0.5 s would ask for 3.1 rad/s^2, more than the loaded robot's wheels can
+        # give without spinning up to their speed limit.
         ramp_s=1.5,
         params={"radius_m": radius_m, "speed_mps": speed_mps},
     )
@@ -227,8 +227,8 @@ def stop_and_go(speed_mps: float = 1.0, go_s: float = 3.0, stop_s: float = 3.0) 
         description=f"{go_s} s at {speed_mps} m/s then {stop_s} s standing, four times",
         segments=segs,
         # 1.5 s ramps: a peak acceleration of pi v / (2 ramp) = 1.05 m/s^2 at 1 m/s, within the
-        # drive wheels' grip (about 1.6 m/s^2 unloaded). The default 0.5 s asked for 3.1 m/s^2:
-        # the wheels spun at the torque limit.
+        # drive wheels' grip (about 1.6 m/s^2 unloaded). The default 0.5 s would ask for
+        # 3.1 m/s^2, and the wheels would spin at the torque limit.
         ramp_s=1.5,
         params={"speed_mps": speed_mps, "go_s": go_s, "stop_s": stop_s},
     )

@@ -104,7 +104,8 @@ def imu_with_noise(
     angular_velocity_radps: np.ndarray, specific_force_true_mps2: np.ndarray, noise: ImuNoise
 ) -> ImuReadout:
     """True signals (n, 3) plus rows of pre-drawn noise (n, 3): the same sums as `imu`, so a
-    run processed in blocks reads bit for bit what one call over the whole run reads."""
+    run processed in blocks reads what one call over the whole run reads
+    (tests/sim/test_streaming.py)."""
     gyro = angular_velocity_radps + noise.gyro_bias_radps + noise.gyro_white_radps
     accel = specific_force_true_mps2 + noise.accel_bias_mps2 + noise.accel_white_mps2
     return ImuReadout(

@@ -12,7 +12,8 @@ Link tree (names from `datasets/topics.py` and `Wheel.label`)::
     └── payload_joint (fixed)                  only when the robot carries a payload
         └── payload                            box of size_m, CoM at payload_com_m
 
-Cylinders, not spheres, for every wheel: sphere casters hover in pybullet (PITFALLS.md).
+Cylinders, not spheres, for every wheel: sphere casters hover in pybullet
+(docs/PHYSICS_NOTES.md, "pybullet").
 """
 
 from __future__ import annotations

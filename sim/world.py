@@ -563,7 +563,8 @@ class World:
         self._masses = np.array(
             [c.getDynamicsInfo(self._body, j)[0] for j in [-1, *range(c.getNumJoints(self._body))]]
         )
-        # pybullet's base frame is the base link's inertial frame: base_link = com - R @ offset.
+        # pybullet's base frame is the base link's inertial frame: base_link = com - R @ offset
+        # (docs/PHYSICS_NOTES.md, "pybullet").
         self._base_inertial_offset_m = np.array(c.getDynamicsInfo(self._body, -1)[3])
         # pybullet's default linearDamping/angularDamping of 0.04 is a drag on every link that
         # acts outside the mounts and contacts (about 2 N at 0.5 m/s): a robot has no such drag.
@@ -638,7 +639,8 @@ class World:
                 # pybullet has one Coulomb coefficient: the static one bounds sticking.
                 lateralFriction=contact.static_friction,
                 # Bullet's rolling friction is a torque limit per unit normal force (a length):
-                # rolling-resistance coefficient F/N times the wheel radius.
+                # rolling-resistance coefficient F/N times the wheel radius
+                # (docs/PHYSICS_NOTES.md, "pybullet").
                 rollingFriction=contact.rolling_resistance * radius,
                 spinningFriction=0.0,
                 contactStiffness=contact.stiffness_n_per_m,
@@ -648,7 +650,8 @@ class World:
 
     def _set_joint_friction(self) -> None:
         """Bearing friction as a zero-velocity motor of limited torque; this also replaces
-        the default velocity motors, which would lock the passive joints."""
+        the default velocity motors, which would lock the passive joints
+        (docs/PHYSICS_NOTES.md, "pybullet")."""
         c, r = self._client, self.robot
         frictions = (
             [(j, r.drive_contact.axle_friction_nm) for j in self._drive_joints]

@@ -60,7 +60,8 @@ def _circle(t_ns: np.ndarray, phase: float = 0.0) -> pd.DataFrame:
 
 
 def _straight_caster_rad(t_ns: np.ndarray, psi0_rad: float, speed_mps: float) -> np.ndarray:
-    """Caster swivel angle in straight motion (NOTES.md): tan(psi/2) = tan(psi0/2) exp(-s/e)."""
+    """Caster swivel angle in straight motion: tan(psi/2) = tan(psi0/2) exp(-s/e)
+    (docs/PHYSICS_NOTES.md, "Caster kinematics")."""
     s_m = speed_mps * _s(t_ns)
     e_m = thesis_robot().geometry.caster_trail_m
     return 2 * np.arctan(np.tan(psi0_rad / 2) * np.exp(-s_m / e_m))

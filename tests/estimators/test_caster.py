@@ -19,7 +19,7 @@ E = GEOMETRY.trail_m
 
 
 def _straight_closed_form(s_m: np.ndarray, psi0: np.ndarray) -> np.ndarray:
-    """tan(psi/2) = tan(psi0/2) exp(-s/e) (NOTES.md), written directly."""
+    """tan(psi/2) = tan(psi0/2) exp(-s/e) (docs/PHYSICS_NOTES.md, "Caster kinematics")."""
     return 2.0 * np.arctan(np.tan(psi0[None, :] / 2.0) * np.exp(-s_m[:, None] / E))
 
 
@@ -57,7 +57,8 @@ def test_ode_steady_turn_rolls_perpendicular_to_icr_contact_line(icr_m: float) -
 
 
 def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg() -> None:
-    """NOTES.md: 3.23 uses the pivot, not the contact point: 2-3.5 deg off for s = 0 and 344 mm."""
+    """3.23 uses the pivot, not the contact point: 2-3.5 deg off for s = 0 and 344 mm
+    (docs/PHYSICS_NOTES.md, "Caster kinematics")."""
     g = ROBOT.geometry
     h1, f = g.front_caster_ahead_m, g.caster_lateral_m
     found = []
@@ -283,7 +284,8 @@ def test_simulator_swivel_angles(sim_inputs: AnalysisInputs) -> None:
 
 
 def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() -> None:
-    """NOTES.md: positive yaw when the right wheel turns faster; omega = r (w_R - w_L) / track."""
+    """Positive yaw when the right wheel turns faster; omega = r (w_R - w_L) / track
+    (docs/PHYSICS_NOTES.md, "Conventions")."""
     t_ns = np.arange(100, dtype=np.int64) * 10_000_000
     wheel = np.column_stack([np.full(100, 6.0), np.full(100, 4.0)])  # right, left (rad/s)
     js = TopicData(

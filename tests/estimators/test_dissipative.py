@@ -303,7 +303,8 @@ def test_simulator_caster_coefficients_match_its_contact_forces(sim_inputs: Anal
     Not for the drive wheels: there pybullet's mount F_x exceeds the contact F_x by about 0.5 N
     at steady speed (a wheel cannot be in equilibrium with both), which is the whole loss signal
     (about 0.5 N of 4 N push). Measured here at 0.5 m/s: drive 0.003, casters 0.014, against
-    the configured 0.01 and 0.02: pybullet's rollingFriction is a torque limit (PITFALLS.md).
+    the configured 0.01 and 0.02: pybullet's rollingFriction is a torque limit
+    (docs/PHYSICS_NOTES.md, "pybullet").
     """
     result = dissipative.run(sim_inputs)
     table = result.tables["coefficients"].set_index("wheel")

@@ -106,9 +106,10 @@ def test_two_worlds_in_one_process_are_independent():
 
 
 def _no_slip_caster_angles(robot, twist_xyw: np.ndarray) -> np.ndarray:
-    """Exact steady swivel angle of each caster (NOTES.md): the wheel rolls perpendicular to
-    the line from the ICR to its contact point. With h = (cos psi, sin psi) the rolling
-    direction and C = P - e h the contact, h . (P - ICR) = e; pick the root that rolls forward.
+    """Exact steady swivel angle of each caster (docs/PHYSICS_NOTES.md, "Caster kinematics"):
+    the wheel rolls perpendicular to the line from the ICR to its contact point. With
+    h = (cos psi, sin psi) the rolling direction and C = P - e h the contact,
+    h . (P - ICR) = e; pick the root that rolls forward.
     """
     vx, vy, w = twist_xyw
     icr = np.array([-vy / w, vx / w])
