@@ -114,19 +114,6 @@ def final_angle_exact_rad(
     return np.asarray(wrap_rad(np.where(turning, psi, straight)))
 
 
-def straight_return_rad(
-    distance_m: np.ndarray, psi_start_rad: float | np.ndarray, trail_m: float
-) -> np.ndarray:
-    """Eq. 3.31 (exact for straight motion): tan(psi/2) = tan(psi_start/2) exp(-s/e).
-
-    `distance_m` is signed (negative while reversing, when the caster swings towards pi).
-    Written with atan2 so that psi_start = pi is handled.
-    """
-    k = np.clip(np.asarray(distance_m, dtype=float) / (2.0 * trail_m), -300.0, 300.0)
-    half = 0.5 * np.asarray(psi_start_rad, dtype=float)
-    return np.asarray(2.0 * np.arctan2(np.sin(half) * np.exp(-k), np.cos(half) * np.exp(k)))
-
-
 def _unfolded_sin(psi_rad: np.ndarray | float) -> np.ndarray:
     """sin psi, continued monotonically past +-90 deg: 2 sign(psi) - sin psi there, in (-2, 2)."""
     psi = wrap_rad(psi_rad)
@@ -150,41 +137,6 @@ def _unfolded_asin(value: np.ndarray) -> np.ndarray:
             np.where(s < -1.0, -np.pi + np.arcsin(_clip(2.0 + s, -1.0, 1.0)), inner),
         )
     )
-
-
-def turn_transition_thesis_rad(
-    yaw_turned_rad: np.ndarray,
-    v_mps: float,
-    omega_radps: float,
-    pivot_m: np.ndarray,
-    trail_m: float,
-    psi_init_rad: float,
-) -> np.ndarray:
-    """Eq. 3.26, generalised to a turn starting at psi_init, ending at the eq. 3.23 angle.
-
-    e (sin psi - sin psi_init) = |l| (sin(gamma + phi) - sin gamma): the lateral displacement of
-    the pivot turning about the ICR by phi (gamma: angle of ICR -> pivot from the x axis; the
-    thesis's alpha_i - phi with its sign conventions). Final angles beyond 90 deg (the inner
-    casters when spinning in place) cannot be reached through sin psi, which turns back at 90 deg;
-    there sin psi is continued monotonically (2 - sin psi), so psi passes 90 deg and goes on. psi
-    holds the final angle from the first sample that reaches it, and from the start when the
-    turn moves it away from the final angle (a case the thesis, starting at neutral, omits).
-    """
-    phi = np.asarray(yaw_turned_rad, dtype=float)
-    psi_f = float(final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
-    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
-    dx, dy = float(pivot_m[0]), float(pivot_m[1] - icr_y)
-    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
-    s0 = float(_unfolded_sin(psi_init_rad))
-    arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
-    span = float(_unfolded_sin(psi_f)) - s0
-    # Where the turn starts to move it: towards the final angle, or away (the caster is already
-    # past it, e.g. after a small change of turning radius); away, the final angle holds at once.
-    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
-    if abs(span) < 1e-12 or not towards:
-        return np.full(phi.shape, psi_f)
-    reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
-    return np.asarray(np.where(reached, psi_f, _unfolded_asin(arg)))
 
 
 # --- exact ODE ---------------------------------------------------------------------------------
@@ -449,8 +401,9 @@ def predict_thesis(
 
     Evaluated as whole-log numpy passes (the angle-independent terms of every segment, then
     every sample) around a short chain over the segments that carries only each segment's end
-    angle; the operations are those of `straight_return_rad` and `turn_transition_thesis_rad`,
-    element by element, so the angles are the same bits (tests/estimators/test_caster.py).
+    angle; the operations are those of eqs. 3.31 and 3.26 evaluated segment by segment,
+    element by element, so the angles are the same floats
+    (tests/estimators/test_caster.py::test_whole_log_thesis_pass_equals_the_per_segment_formulas).
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(v_mps, dtype=float)

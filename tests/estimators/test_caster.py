@@ -76,6 +76,12 @@ def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg(
     np.testing.assert_allclose(found[0], [2.871, 2.871, 3.169, 3.169], atol=1e-3)
 
 
+def _spin(phi_rad: np.ndarray, omega_radps: float = 0.5) -> np.ndarray:
+    """The thesis model's angles (N, 4) spinning on the spot from neutral, at yaw phi_rad (N,)."""
+    t = phi_rad / omega_radps
+    return caster.predict_thesis(t, np.zeros_like(t), np.full_like(t, omega_radps), GEOMETRY)
+
+
 def test_eq_3_26_transition_as_printed_for_small_turns() -> None:
     """sin psi = (|l|/e)(sin alpha - sin(alpha - phi)) for the front-right caster, s = 0.
 
@@ -86,19 +92,17 @@ def test_eq_3_26_transition_as_printed_for_small_turns() -> None:
     alpha = np.arctan(f / h1)
     length = np.hypot(h1, f)
     phi = np.linspace(0, 0.04, 9)
-    psi = caster.turn_transition_thesis_rad(phi, 0.0, 0.5, GEOMETRY.pivots_m[0], E, 0.0)
+    psi = _spin(phi)[:, 0]
     expected = np.arcsin(length / E * (np.sin(alpha) - np.sin(alpha - phi)))
     np.testing.assert_allclose(psi, expected, atol=1e-12)
-    held = caster.turn_transition_thesis_rad(
-        np.array([0.1, 0.5]), 0.0, 0.5, GEOMETRY.pivots_m[0], E, 0.0
-    )
+    phi = np.linspace(0, 0.5, 51)
+    held = _spin(phi)[:, 0][phi >= 0.1]
     np.testing.assert_allclose(held, np.pi / 2 - alpha)
 
 
 def test_thesis_model_reaches_angles_beyond_90_deg() -> None:
     """Spinning on the spot, the inner casters end at about 112 deg: 3.26 continued past 90."""
-    phi = np.linspace(0, 0.3, 301)
-    out = caster.turn_transition_thesis_rad(phi, 0.0, 0.5, GEOMETRY.pivots_m[1], E, 0.0)
+    out = _spin(np.linspace(0, 0.3, 301))[:, 1]
     assert np.all(np.diff(out) >= -1e-12)
     assert out[-1] == pytest.approx(
         float(caster.final_angle_thesis_rad(0.0, 0.5, GEOMETRY.pivots_m[1]))
@@ -303,10 +307,62 @@ def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() ->
     assert motion["y_m"].iloc[-1] > 0  # drifting left
 
 
+# The thesis's per-segment formulas, written as the equations read: the reference for
+# `caster.predict_thesis`, which evaluates the same operations over whole logs.
+
+
+def _straight_return_rad(
+    distance_m: np.ndarray, psi_start_rad: float | np.ndarray, trail_m: float
+) -> np.ndarray:
+    """Eq. 3.31 (exact for straight motion): tan(psi/2) = tan(psi_start/2) exp(-s/e).
+
+    `distance_m` is signed (negative while reversing, when the caster swings towards pi).
+    Written with atan2 so that psi_start = pi is handled.
+    """
+    k = np.clip(np.asarray(distance_m, dtype=float) / (2.0 * trail_m), -300.0, 300.0)
+    half = 0.5 * np.asarray(psi_start_rad, dtype=float)
+    return np.asarray(2.0 * np.arctan2(np.sin(half) * np.exp(-k), np.cos(half) * np.exp(k)))
+
+
+def _turn_transition_thesis_rad(
+    yaw_turned_rad: np.ndarray,
+    v_mps: float,
+    omega_radps: float,
+    pivot_m: np.ndarray,
+    trail_m: float,
+    psi_init_rad: float,
+) -> np.ndarray:
+    """Eq. 3.26, generalised to a turn starting at psi_init, ending at the eq. 3.23 angle.
+
+    e (sin psi - sin psi_init) = |l| (sin(gamma + phi) - sin gamma): the lateral displacement of
+    the pivot turning about the ICR by phi (gamma: angle of ICR -> pivot from the x axis; the
+    thesis's alpha_i - phi with its sign conventions). Final angles beyond 90 deg (the inner
+    casters when spinning in place) cannot be reached through sin psi, which turns back at 90 deg;
+    there sin psi is continued monotonically (2 - sin psi), so psi passes 90 deg and goes on. psi
+    holds the final angle from the first sample that reaches it, and from the start when the
+    turn moves it away from the final angle (a case the thesis, starting at neutral, omits).
+    """
+    phi = np.asarray(yaw_turned_rad, dtype=float)
+    psi_f = float(caster.final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
+    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
+    dx, dy = float(pivot_m[0]), float(pivot_m[1] - icr_y)
+    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
+    s0 = float(caster._unfolded_sin(psi_init_rad))
+    arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
+    span = float(caster._unfolded_sin(psi_f)) - s0
+    # Where the turn starts to move it: towards the final angle, or away (the caster is already
+    # past it, e.g. after a small change of turning radius); away, the final angle holds at once.
+    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
+    if abs(span) < 1e-12 or not towards:
+        return np.full(phi.shape, psi_f)
+    reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
+    return np.asarray(np.where(reached, psi_f, caster._unfolded_asin(arg)))
+
+
 def _thesis_per_segment(
     t: np.ndarray, v: np.ndarray, w: np.ndarray, psi0: np.ndarray, seg: caster.Segments
 ) -> np.ndarray:
-    """The thesis model segment by segment and caster by caster, from the module's per-segment
+    """The thesis model segment by segment and caster by caster, from the per-segment
     formulas (eqs. 3.31 and 3.26 to 3.23); an empty segment passes the angle on."""
     distance = caster._cumulative(t, v)
     yaw = caster._cumulative(t, w)
@@ -321,9 +377,9 @@ def _thesis_per_segment(
             if kind is caster.SegmentKind.STOP:
                 out[a:b, j] = psi[j]
             elif kind is caster.SegmentKind.STRAIGHT:
-                out[a:b, j] = caster.straight_return_rad(distance[a:b] - distance[a], psi[j], E)
+                out[a:b, j] = _straight_return_rad(distance[a:b] - distance[a], psi[j], E)
             else:
-                out[a:b, j] = caster.turn_transition_thesis_rad(
+                out[a:b, j] = _turn_transition_thesis_rad(
                     yaw[a:b] - yaw[a], v_seg, w_seg, GEOMETRY.pivots_m[j], E, psi[j]
                 )
         psi = out[b - 1].copy()
