@@ -8,8 +8,9 @@ is u(psi) = (cos psi, sin psi); the ground contact point sits at pivot - trail *
 Models, both driven by the platform motion (forward speed v of o' and yaw rate omega):
 
 - exact: lateral no-slip at the contact point. With beta = yaw + psi the caster heading in the
-  world and n(beta) = (-sin beta, cos beta), beta_dot = (v_P . n(beta)) / e (NOTES.md). In base_link
-  that is psi_dot = (v_P_base . n(psi)) / e - omega, with v_P_base = (v - omega p_y, omega p_x).
+  world and n(beta) = (-sin beta, cos beta), beta_dot = (v_P . n(beta)) / e
+  (docs/PHYSICS_NOTES.md, "Caster kinematics"). In base_link that is
+  psi_dot = (v_P_base . n(psi)) / e - omega, with v_P_base = (v - omega p_y, omega p_x).
 - thesis: per manoeuvre segment, eq. 3.23 (final angle: the wheel rolls along the pivot's
   velocity, i.e. perpendicular to the line ICR -> pivot), eq. 3.26 (transition from the angle at
   the start of a turn), eq. 3.31 (straight motion: tan(psi/2) = tan(psi_0/2) exp(-s/e)).
@@ -21,7 +22,7 @@ every comparison uses wrapped differences, `wrap_rad(a - b)` in [-pi, pi).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numba
@@ -29,31 +30,17 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
 from amr_tool.estimators.base import AnalysisInputs, Motion
+from amr_tool.estimators.signals import CleanSeries, clean_series, interp_angles
+from amr_tool.sim.scenarios import CASTER_CASES
 
 NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
 # (tests/estimators/test_analysis_graph.py checks the list against the code).
 READS = frozenset({"robot", "joint_states", "true_casters"})
-
-
-def wrap_rad(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles into [-pi, pi)."""
-    a = np.asarray(angle_rad, dtype=float)
-    if a.size < 1 << 15:
-        return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    out = np.empty(a.shape)
-    _wrap_into(np.ascontiguousarray(a).reshape(-1), out.reshape(-1))
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _wrap_into(angle_rad: np.ndarray, out: np.ndarray) -> None:
-    # np.mod's own steps (fmod, then the sign fix-up), so the same bits at twice the speed
-    for i in range(angle_rad.size):
-        out[i] = np.mod(angle_rad[i] + np.pi, 2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -126,19 +113,6 @@ def final_angle_exact_rad(
     return np.asarray(wrap_rad(np.where(turning, psi, straight)))
 
 
-def straight_return_rad(
-    distance_m: np.ndarray, psi_start_rad: float | np.ndarray, trail_m: float
-) -> np.ndarray:
-    """Eq. 3.31 (exact for straight motion): tan(psi/2) = tan(psi_start/2) exp(-s/e).
-
-    `distance_m` is signed (negative while reversing, when the caster swings towards pi).
-    Written with atan2 so that psi_start = pi is handled.
-    """
-    k = np.clip(np.asarray(distance_m, dtype=float) / (2.0 * trail_m), -300.0, 300.0)
-    half = 0.5 * np.asarray(psi_start_rad, dtype=float)
-    return np.asarray(2.0 * np.arctan2(np.sin(half) * np.exp(-k), np.cos(half) * np.exp(k)))
-
-
 def _unfolded_sin(psi_rad: np.ndarray | float) -> np.ndarray:
     """sin psi, continued monotonically past +-90 deg: 2 sign(psi) - sin psi there, in (-2, 2)."""
     psi = wrap_rad(psi_rad)
@@ -162,41 +136,6 @@ def _unfolded_asin(value: np.ndarray) -> np.ndarray:
             np.where(s < -1.0, -np.pi + np.arcsin(_clip(2.0 + s, -1.0, 1.0)), inner),
         )
     )
-
-
-def turn_transition_thesis_rad(
-    yaw_turned_rad: np.ndarray,
-    v_mps: float,
-    omega_radps: float,
-    pivot_m: np.ndarray,
-    trail_m: float,
-    psi_init_rad: float,
-) -> np.ndarray:
-    """Eq. 3.26, generalised to a turn starting at psi_init, ending at the eq. 3.23 angle.
-
-    e (sin psi - sin psi_init) = |l| (sin(gamma + phi) - sin gamma): the lateral displacement of
-    the pivot turning about the ICR by phi (gamma: angle of ICR -> pivot from the x axis; the
-    thesis's alpha_i - phi with its sign conventions). Final angles beyond 90 deg (the inner
-    casters when spinning in place) cannot be reached through sin psi, which turns back at 90 deg;
-    there sin psi is continued monotonically (2 - sin psi), so psi passes 90 deg and goes on. psi
-    holds the final angle from the first sample that reaches it, and from the start when the
-    turn moves it away from the final angle (a case the thesis, starting at neutral, omits).
-    """
-    phi = np.asarray(yaw_turned_rad, dtype=float)
-    psi_f = float(final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
-    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
-    dx, dy = float(pivot_m[0]), float(pivot_m[1] - icr_y)
-    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
-    s0 = float(_unfolded_sin(psi_init_rad))
-    arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
-    span = float(_unfolded_sin(psi_f)) - s0
-    # Where the turn starts to move it: towards the final angle, or away (the caster is already
-    # past it, e.g. after a small change of turning radius); away, the final angle holds at once.
-    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
-    if abs(span) < 1e-12 or not towards:
-        return np.full(phi.shape, psi_f)
-    reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
-    return np.asarray(np.where(reached, psi_f, _unfolded_asin(arg)))
 
 
 # --- exact ODE ---------------------------------------------------------------------------------
@@ -461,8 +400,9 @@ def predict_thesis(
 
     Evaluated as whole-log numpy passes (the angle-independent terms of every segment, then
     every sample) around a short chain over the segments that carries only each segment's end
-    angle; the operations are those of `straight_return_rad` and `turn_transition_thesis_rad`,
-    element by element, so the angles are the same bits (tests/estimators/test_caster.py).
+    angle; the operations are those of eqs. 3.31 and 3.26 evaluated segment by segment,
+    element by element, so the angles are the same floats
+    (tests/estimators/test_caster.py::test_whole_log_thesis_pass_equals_the_per_segment_formulas).
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(v_mps, dtype=float)
@@ -541,7 +481,7 @@ def predict_thesis(
         if turn_len.size:
             done_after, arg_after = turn_end(usin_f[:-1], slice(1, None))
             all_done_after = np.asarray(done_after.all(axis=1))
-        on_final = False  # the angle is the previous turn's psi_f (bit for bit)
+        on_final = False  # the angle is exactly the previous turn's psi_f
         i_str = i_turn = 0
         for i in range(n_seg):
             psi_start[i] = psi
@@ -606,15 +546,9 @@ def _rms(squares: np.ndarray) -> float:
         return float(np.sqrt(np.nanmean(squares, axis=0)))
 
 
-def _segment_rmse_rad(
-    predicted_rad: np.ndarray, measured_rad: np.ndarray, seg: Segments
-) -> np.ndarray:
-    """`rmse_rad` over each segment's rows [start, stop), shape (n_segments, k), NaNs ignored."""
-    return _segment_rms(wrap_rad(np.asarray(predicted_rad) - np.asarray(measured_rad)) ** 2, seg)
-
-
 def _segment_rms(d2: np.ndarray, seg: Segments) -> np.ndarray:
-    """`_segment_rmse_rad` from the squared wrapped differences (N, k)."""
+    """RMS over each segment's rows [start, stop) of squared wrapped differences d2 (N, k),
+    shape (n_segments, k), NaNs ignored."""
     finite = np.isfinite(d2)
     sums = np.add.reduceat(np.where(finite, d2, 0.0), seg.start, axis=0)
     counts = np.add.reduceat(finite.astype(np.int64), seg.start, axis=0)
@@ -657,11 +591,9 @@ class CasterScenario:
     turn_first: bool
 
 
-SCENARIOS: tuple[CasterScenario, ...] = (
-    CasterScenario(name="1a_turn_s0", icr_m=0.0, turn_first=False),
-    CasterScenario(name="1b_turn_s344", icr_m=0.344, turn_first=False),
-    CasterScenario(name="2c_straight_after_s0", icr_m=0.0, turn_first=True),
-    CasterScenario(name="2d_straight_after_s344", icr_m=0.344, turn_first=True),
+SCENARIOS: tuple[CasterScenario, ...] = tuple(
+    CasterScenario(name=name, icr_m=icr_m, turn_first=turn_first)
+    for name, icr_m, turn_first in CASTER_CASES
 )
 
 
@@ -676,39 +608,6 @@ class ScenarioRun:
     motion: pd.DataFrame
     t_change_ns: int
     measured_rad: np.ndarray | None = None
-
-
-def scenario_motion(
-    scenario: CasterScenario,
-    *,
-    speed_mps: float = 0.3,
-    yaw_rate_radps: float = 0.5,
-    lead_in_s: float = 4.0,
-    duration_s: float = 4.0,
-    rate_hz: float = 100.0,
-) -> ScenarioRun:
-    """The platform motion of a scenario: lead-in phase, then the phase under study.
-
-    Turns run at `yaw_rate_radps` about the ICR (v = omega * icr_m); straight phases at
-    `speed_mps`. Velocity steps are instantaneous (the ideal the thesis's model assumes).
-    """
-    n_lead = round(lead_in_s * rate_hz)
-    n = n_lead + round(duration_s * rate_hz) + 1
-    t_s = np.arange(n) / rate_hz
-    turn_v, turn_w = yaw_rate_radps * scenario.icr_m, yaw_rate_radps
-    in_lead = np.arange(n) < n_lead
-    turning = in_lead if scenario.turn_first else ~in_lead
-    v = np.where(turning, turn_v, speed_mps)
-    w = np.where(turning, turn_w, 0.0)
-    yaw = _cumulative(t_s, w)
-    speed_world = v
-    x = _cumulative(t_s, speed_world * np.cos(yaw))
-    y = _cumulative(t_s, speed_world * np.sin(yaw))
-    t_ns = np.round(t_s * 1e9).astype(np.int64)
-    motion = pd.DataFrame(
-        {"t_ns": t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
-    )
-    return ScenarioRun(scenario=scenario, motion=motion, t_change_ns=int(t_ns[n_lead]))
 
 
 def caster_scenario_table(
@@ -770,50 +669,6 @@ def caster_scenario_table(
 # --- inputs ------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class CleanSeries:
-    """Samples kept after dropping NaNs and non-increasing stamps, with the counts dropped."""
-
-    t_ns: np.ndarray
-    values: np.ndarray
-    dropped_nan: int = 0
-    dropped_order: int = 0
-    warnings: tuple[str, ...] = field(default=())
-
-
-def clean_series(topic: str, t_ns: np.ndarray, values: np.ndarray) -> CleanSeries:
-    """Drop rows with NaN values, then rows whose stamp does not increase; count both.
-
-    When nothing is dropped the arrays are the inputs themselves (as int64 / float): do not
-    write into them.
-    """
-    t = np.asarray(t_ns, dtype=np.int64)
-    vals = np.asarray(values, dtype=float)
-    n_nan = n_order = 0
-    # Only index (copy) when something is dropped: an hour's log has none to drop.
-    if not np.isfinite(vals).all():
-        finite = np.isfinite(vals).reshape(vals.shape[0], -1).all(axis=1)
-        t, vals = t[finite], vals[finite]
-        n_nan = int((~finite).sum())
-    if t.size > 1 and not (t[1:] > t[:-1]).all():
-        keep = np.ones(t.size, dtype=bool)
-        keep[1:] = t[1:] > np.maximum.accumulate(t)[:-1]
-        t, vals = t[keep], vals[keep]
-        n_order = int((~keep).sum())
-    words = []
-    if n_nan:
-        words.append(f"{topic}: dropped {n_nan} samples with NaN")
-    if n_order:
-        words.append(f"{topic}: dropped {n_order} samples with non-increasing stamps")
-    return CleanSeries(
-        t_ns=t,
-        values=vals,
-        dropped_nan=n_nan,
-        dropped_order=n_order,
-        warnings=tuple(words),
-    )
-
-
 def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> Motion:
     """Platform motion from the drive-wheel speeds (dead reckoning); its warnings say what the
     cleaning dropped."""
@@ -842,22 +697,6 @@ def measured_angles(true_casters: TopicData) -> CleanSeries:
     """Swivel angles (N, 4) in `CASTERS` order from a JointState topic, cleaned."""
     cols = np.stack([true_casters.joint("position", name) for name in topics.SWIVEL_JOINTS], 1)
     return clean_series(true_casters.topic, true_casters.stamp_ns, cols)
-
-
-def interp_angles(t_ns: np.ndarray, src_t_ns: np.ndarray, src_rad: np.ndarray) -> np.ndarray:
-    """Interpolate angles (N, k) through their unwrapped form; NaN outside the source span."""
-    t = np.asarray(t_ns)
-    out = np.empty((t.size, src_rad.shape[1]))
-    same = np.array_equal(t, src_t_ns)
-    x = (t - src_t_ns[0]).astype(float)
-    xs = x if same else (src_t_ns - src_t_ns[0]).astype(float)
-    # Column by column (np.unwrap along axis 0 works per column; so does np.interp): the same
-    # values with an (N,) rather than (N, k) set of temporaries. At the source's own stamps
-    # np.interp returns the knots' values, so it is skipped there.
-    for j in range(src_rad.shape[1]):
-        unwrapped = np.unwrap(src_rad[:, j])
-        out[:, j] = unwrapped if same else np.interp(x, xs, unwrapped, left=np.nan, right=np.nan)
-    return np.asarray(wrap_rad(out))
 
 
 def predict_angles(
@@ -949,7 +788,7 @@ def run(inputs: AnalysisInputs, *, motion: Motion | None = None) -> CasterResult
     rmse_all_rad = None
     if measured is not None:
         # squared wrapped differences once per model, shared by every RMSE below (the same
-        # values `rmse_rad` and `_segment_rmse_rad` compute from the angles)
+        # values `rmse_rad` computes from the angles)
         d2 = {
             "thesis": wrap_rad(thesis - measured) ** 2,
             "exact": wrap_rad(exact - measured) ** 2,

@@ -30,11 +30,14 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
     GRAVITY_MPS2,
     WHEELS,
+    CasterContact,
+    DriveContact,
     Robot,
     Wheel,
     com_in_base_m,
@@ -42,6 +45,7 @@ from amr_tool.datasets.robot import (
 )
 from amr_tool.estimators import caster, com
 from amr_tool.estimators.base import AnalysisInputs, Motion
+from amr_tool.estimators.signals import clean_series, interp_angles, interp_columns
 
 NAME = "dissipative"
 # The `AnalysisInputs` fields `run` reads when it is given `com_result` (without it, it runs
@@ -71,44 +75,6 @@ def drive_dissipative_n(
         spin_inertia = robot.mass.drive_wheel_inertia_kgm2[1]
         out = out - (spin_inertia / r + robot.mass.drive_wheel_kg * r) * wheel_accel_radps2
     return np.asarray(out)
-
-
-def caster_force_components(
-    force_xy_n: np.ndarray, psi_rad: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(along u, across n) components of horizontal forces (N, k, 2) at swivel angles (N, k)."""
-    c, s = np.cos(psi_rad), np.sin(psi_rad)
-    along = force_xy_n[..., 0] * c + force_xy_n[..., 1] * s
-    across = -force_xy_n[..., 0] * s + force_xy_n[..., 1] * c
-    return along, across
-
-
-def caster_rolling_speed_mps(
-    v_mps: np.ndarray, omega_radps: np.ndarray, psi_rad: np.ndarray, pivots_m: np.ndarray
-) -> np.ndarray:
-    """Contact-point speed along each caster's rolling direction, (N, k): v_P . u(psi)."""
-    vp_x = v_mps[:, None] - omega_radps[:, None] * pivots_m[None, :, 1]
-    vp_y = omega_radps[:, None] * pivots_m[None, :, 0]
-    return np.asarray(vp_x * np.cos(psi_rad) + vp_y * np.sin(psi_rad))
-
-
-def yaw_moment_nm(force_n: np.ndarray, points_m: np.ndarray, com_xy_m: np.ndarray) -> np.ndarray:
-    """Yaw moment about the CoM of forces (N, k, >=2) at points (k, >=2): sum of r x F, (N,)."""
-    rx = points_m[None, :, 0] - com_xy_m[0]
-    ry = points_m[None, :, 1] - com_xy_m[1]
-    return np.asarray((rx * force_n[..., 1] - ry * force_n[..., 0]).sum(axis=1))
-
-
-def yaw_moment_eq_4_12(
-    f_h: np.ndarray, f_l: np.ndarray, *, a: float, b: float, f: float, h1: float, h2: float
-) -> np.ndarray:
-    """Eq. 4.12 as printed; f_h, f_l (N, 4) for sensors 3..6, a lateral and b longitudinal CoM."""
-    return np.asarray(
-        (f_h[:, 0] + f_h[:, 2]) * (f + a)
-        + (f_l[:, 0] + f_l[:, 1]) * (h2 - b)
-        - (f_h[:, 1] + f_h[:, 3]) * (f - a)
-        - (f_l[:, 2] + f_l[:, 3]) * (h1 + b)
-    )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -196,19 +162,15 @@ def _window_slope(idx: np.ndarray, n: int, t_s: np.ndarray, x: np.ndarray) -> np
 
 
 def _configured(robot: Robot, wheel: Wheel, normal_n: float) -> tuple[float, float]:
+    """The description's rolling-resistance coefficient of a wheel, without and with its axle
+    friction as a force at the contact for the normal load normal_n."""
+    cc: DriveContact | CasterContact
     if wheel.is_caster:
         cc, radius = robot.caster_contact, robot.geometry.caster_wheel_radius_m
     else:
         cc, radius = robot.drive_contact, robot.geometry.drive_wheel_radius_m
     axle = cc.axle_friction_nm / (radius * normal_n) if normal_n > 0 else float("nan")
     return cc.rolling_resistance, cc.rolling_resistance + axle
-
-
-def _on_stamps(t_ns: np.ndarray, src_t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """`com.interp_columns`, without its copy when the stamps are the same."""
-    if np.array_equal(t_ns, src_t_ns):
-        return np.asarray(values, dtype=float).reshape(len(src_t_ns), -1)
-    return com.interp_columns(t_ns, src_t_ns, values)
 
 
 def _sample_columns() -> list[str]:
@@ -270,9 +232,9 @@ def run(
         ],
         axis=1,
     )
-    js_clean = caster.clean_series(js.topic, js.stamp_ns, js_vals)
+    js_clean = clean_series(js.topic, js.stamp_ns, js_vals)
     warnings.extend(js_clean.warnings)
-    js_on = _on_stamps(t_ns, js_clean.t_ns, js_clean.values)
+    js_on = interp_columns(t_ns, js_clean.t_ns, js_clean.values)
     del js_vals
 
     # Platform motion on the mount stamps.
@@ -298,13 +260,13 @@ def run(
     if inputs.true_casters is not None:
         meas = caster.measured_angles(inputs.true_casters)
         warnings.extend(meas.warnings)
-        psi = caster.interp_angles(t_ns, meas.t_ns, meas.values)
+        psi = interp_angles(t_ns, meas.t_ns, meas.values)
         del meas
         psi_source = "measured"
     else:
         ok = np.isfinite(v) & np.isfinite(w)
         psi = np.full((n, len(CASTERS)), np.nan)
-        psi[ok] = caster.wrap_rad(
+        psi[ok] = wrap_rad(
             caster.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
         )
         psi_source = "exact_model"
@@ -341,11 +303,11 @@ def run(
         c, s = np.cos(psi_j), np.sin(psi_j)
         fx, fy = force[k][0], force[k][1]
         along, across = col[f"{wheel.label}_along_n"], col[f"{wheel.label}_across_n"]
-        along[:] = fx * c + fy * s  # `caster_force_components`
-        across[:] = -fx * s + fy * c
+        along[:] = fx * c + fy * s  # F . u(psi)
+        across[:] = -fx * s + fy * c  # F . n(psi)
         px, py = geometry.pivots_m[j]
         roll = col[f"{wheel.label}_rolling_speed_mps"]
-        roll[:] = (v - w * py) * c + (w * px) * s  # `caster_rolling_speed_mps`
+        roll[:] = (v - w * py) * c + (w * px) * s  # v_P . u(psi)
         f_d = col[f"{wheel.label}_dissipative_n"]
         np.negative(along, out=f_d)
         f_d *= np.sign(roll)
@@ -368,7 +330,7 @@ def run(
         for i, wheel in enumerate(group):
             k = WHEELS.index(wheel)
             rx, ry = points[k, 0] - com_xy[0], points[k, 1] - com_xy[1]
-            term = rx * force[k][1] - ry * force[k][0]  # `yaw_moment_nm`, summed in order
+            term = rx * force[k][1] - ry * force[k][0]  # ((p - c) x F)_z, summed in order
             if i == 0:
                 moment[:] = term
             else:

@@ -21,12 +21,13 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import Log
 from amr_tool.datasets.robot import Payload, Robot, parse_robot, thesis_robot
 from amr_tool.errors import UsageError
 from amr_tool.sim.control import ControllerConfig
 from amr_tool.sim.run import PoseSource, Progress, SimRecord, run_world
-from amr_tool.sim.scenarios import Scenario, caster_turn, thesis_circle
+from amr_tool.sim.scenarios import CASTER_CASES, Scenario, caster_turn, thesis_circle
 
 # Section 5.2: 20 kg, 400 mm ahead of and 200 mm beside o' (left: +y; the text gives no side).
 THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
@@ -34,7 +35,6 @@ THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 
 THESIS_GROWTH_PCT = {"noff": {"x": 60.0, "y": 48.0}, "ff": {"x": 12.8, "y": 7.0}}
 CONTROLLERS = ("ff", "noff")
 STABLE_MAX_POSITION_M = 0.25
-LOADS = ("unloaded", "loaded")
 
 PoseSourceFactory = Callable[[Robot], PoseSource | None]
 
@@ -64,7 +64,7 @@ class TrackingErrors:
 def tracking_errors(pose_xy_yaw: np.ndarray, ref_xy_yaw: np.ndarray) -> TrackingErrors:
     """Errors of poses (n, 3) against the reference (n, >= 3: x, y, yaw)."""
     e = np.asarray(ref_xy_yaw)[:, :3] - np.asarray(pose_xy_yaw)[:, :3]
-    e[:, 2] = (e[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    e[:, 2] = wrap_rad(e[:, 2])
     rms = np.sqrt(np.mean(e**2, axis=0))
     mx = np.max(np.abs(e), axis=0)
     return TrackingErrors(
@@ -270,21 +270,13 @@ def growth_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CasterRun:
-    """One open-loop caster scenario: name as `estimators.caster.SCENARIOS`, its record."""
+    """One open-loop caster scenario (`sim.scenarios.CASTER_CASES`) and its record."""
 
     name: str
     icr_m: float
     turn_first: bool
     t_change_s: float
     record: SimRecord
-
-
-CASTER_CASES = (
-    ("1a_turn_s0", 0.0, False),
-    ("1b_turn_s344", 0.344, False),
-    ("2c_straight_after_s0", 0.0, True),
-    ("2d_straight_after_s344", 0.344, True),
-)
 
 
 def caster_runs(*, seed: int = 0, progress: Callable[[str], None] | None = None) -> list[CasterRun]:

@@ -1,14 +1,15 @@
 """The controller's inputs as pure functions, shared by the simulate loop and offline replay.
 
 `sim/run.py` (which imports the pybullet world) and `estimators/replay.py` (which must not)
-both build the controller's reference and yaw with these, so a replay sees the same floats the
-loop did, bit for bit.
+both build the controller's reference and yaw with these, so a replay sees the floats the loop
+saw (tests/sim/test_simulate.py::test_logged_inputs_replay_the_controller_bit_for_bit).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from amr_tool.datasets import frames
 from amr_tool.sim.reference import ReferenceSample
 from amr_tool.sim.scenarios import Scenario
 
@@ -24,16 +25,18 @@ REFERENCE_COLUMNS = (
 
 
 def yaw_from_quat_xyzw(q: np.ndarray) -> float:
-    """Yaw of a quaternion; the controller's pose uses exactly this on the logged quaternion."""
+    """The controller's yaw of one quaternion q (4,) xyzw: `datasets.frames.yaw_from_quat_xyzw`
+    of its components, as a float (replay takes the same function over the logged columns)."""
     x, y, z, w = (float(v) for v in q)
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    return float(frames.yaw_from_quat_xyzw(x, y, z, w))
 
 
 def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray:
     """The reference on the physics grid, (n_steps + 1, 7) in `REFERENCE_COLUMNS` order.
 
     Twist rates by central differences of the (smooth) ramps on the 1 ms grid. Pure and
-    deterministic, so a replay rebuilds it bit for bit from the logged scenario.
+    deterministic: a replay rebuilds it from the logged scenario (`estimators.replay`
+    takes its rows in blocks; tests/estimators/test_replay_compiled.py compares the two).
     """
     t = np.arange(n_steps + 1) * dt_s
     ref = scenario.reference(t)

@@ -19,9 +19,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from amr_tool.datasets import frames
 from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
 from amr_tool.sim import sensors
-from amr_tool.sim.replay_inputs import (  # re-exported: sim.run API
+from amr_tool.sim.replay_inputs import (
     REFERENCE_COLUMNS,
     reference_sample,
     reference_table,
@@ -93,8 +94,7 @@ class SimRecord:
     @property
     def yaw_rad(self) -> np.ndarray:
         q = self.base_quat_xyzw
-        x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return frames.yaw_from_quat_xyzw(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
 
     @property
     def tracking_rmse_m(self) -> float:
@@ -211,7 +211,7 @@ def run_world(
         )
     else:
         # Drawn up front in the order one call over the whole run draws it, so the readings
-        # of a run cut into blocks are bit for bit those of the whole run.
+        # of a run cut into blocks are those of the whole run (tests/sim/test_streaming.py).
         block_noise = sensors.imu_noise(imu_rng, n_imu, s.imu)
 
     out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
@@ -403,7 +403,8 @@ class _Blocks:
     Each `cut` takes the samples appended since the last one and applies the sensor models
     with what they carry across a block boundary (the last encoder angle for the velocity,
     the last IMU-point velocity for the acceleration, the IMU noise row), so the blocks
-    concatenate to what one pass over the whole run computes, bit for bit.
+    concatenate to what one pass over the whole run computes
+    (tests/sim/test_streaming.py::test_blocks_concatenate_to_the_returned_record).
     """
 
     def __init__(
@@ -583,12 +584,6 @@ def _ns(t_s: np.ndarray) -> np.ndarray:
     return EPOCH_NS + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
 
 
-def _yaw_quat_xyzw(yaw_rad: np.ndarray) -> np.ndarray:
-    q = np.zeros((yaw_rad.shape[0], 4))
-    q[:, 2], q[:, 3] = np.sin(yaw_rad / 2), np.cos(yaw_rad / 2)
-    return q
-
-
 def _odom_columns(
     position: np.ndarray, quat: np.ndarray, linear: np.ndarray, angular: np.ndarray
 ) -> dict[str, np.ndarray]:
@@ -677,7 +672,7 @@ def _write_block(log: Any, r: SimRecord) -> int:
             tp.REFERENCE,
             tp.ODOM_TYPE,
             t_c,
-            _odom_columns(ref_pos, _yaw_quat_xyzw(r.ref[:, 2]), ref_lin, ref_ang),
+            _odom_columns(ref_pos, frames.quat_xyzw_from_yaw(r.ref[:, 2]), ref_lin, ref_ang),
             frame_id=tp.ODOM_FRAME,
             child_frame_id=tp.BASE_FRAME,
         )

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, thesis_robot
 from amr_tool.estimators import caster
@@ -17,7 +19,7 @@ E = GEOMETRY.trail_m
 
 
 def _straight_closed_form(s_m: np.ndarray, psi0: np.ndarray) -> np.ndarray:
-    """tan(psi/2) = tan(psi0/2) exp(-s/e) (NOTES.md), written directly."""
+    """tan(psi/2) = tan(psi0/2) exp(-s/e) (docs/PHYSICS_NOTES.md, "Caster kinematics")."""
     return 2.0 * np.arctan(np.tan(psi0[None, :] / 2.0) * np.exp(-s_m[:, None] / E))
 
 
@@ -35,8 +37,8 @@ def test_ode_reversing_flips_towards_pi() -> None:
     psi0 = np.array([0.05, -0.05, 0.05, -0.05])
     psi = caster.integrate_exact(t, np.full_like(t, -0.3), np.zeros_like(t), GEOMETRY, psi0)
     closed = _straight_closed_form(-0.3 * t, psi0)
-    np.testing.assert_allclose(caster.wrap_rad(psi - closed), 0.0, atol=1e-6)
-    assert np.all(np.abs(caster.wrap_rad(psi[-1])) > np.pi - 1e-3)
+    np.testing.assert_allclose(wrap_rad(psi - closed), 0.0, atol=1e-6)
+    assert np.all(np.abs(wrap_rad(psi[-1])) > np.pi - 1e-3)
 
 
 @pytest.mark.parametrize("icr_m", [0.0, 0.344, 1.5, -0.8])
@@ -44,18 +46,19 @@ def test_ode_steady_turn_rolls_perpendicular_to_icr_contact_line(icr_m: float) -
     w = 0.5
     t = np.arange(0, 20.0, 0.01)
     psi = caster.integrate_exact(t, np.full_like(t, w * icr_m), np.full_like(t, w), GEOMETRY)
-    final = caster.wrap_rad(psi[-1])
+    final = wrap_rad(psi[-1])
     # Independent check of the fixed point: contact point C = P - e u, (C - ICR) . u = 0.
     u = np.column_stack([np.cos(final), np.sin(final)])
     contact = GEOMETRY.pivots_m - E * u
     radial = contact - np.array([0.0, icr_m])
     np.testing.assert_allclose(np.sum(radial * u, axis=1), 0.0, atol=1e-6)
     closed = [caster.final_angle_exact_rad(w * icr_m, w, p, E) for p in GEOMETRY.pivots_m]
-    np.testing.assert_allclose(caster.wrap_rad(final - np.array(closed)), 0.0, atol=1e-6)
+    np.testing.assert_allclose(wrap_rad(final - np.array(closed)), 0.0, atol=1e-6)
 
 
 def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg() -> None:
-    """NOTES.md: 3.23 uses the pivot, not the contact point: 2-3.5 deg off for s = 0 and 344 mm."""
+    """3.23 uses the pivot, not the contact point: 2-3.5 deg off for s = 0 and 344 mm
+    (docs/PHYSICS_NOTES.md, "Caster kinematics")."""
     g = ROBOT.geometry
     h1, f = g.front_caster_ahead_m, g.caster_lateral_m
     found = []
@@ -66,11 +69,17 @@ def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg(
         # Eqs. 3.23 and 3.25 as printed for the front casters, phi = 0: pi/2 - atan((s +- f)/h1).
         np.testing.assert_allclose(thesis[0], np.pi / 2 - np.arctan((s + f) / h1), atol=1e-12)
         np.testing.assert_allclose(thesis[1], np.pi / 2 - np.arctan((s - f) / h1), atol=1e-12)
-        found.append(np.rad2deg(caster.wrap_rad(thesis - exact)))
+        found.append(np.rad2deg(wrap_rad(thesis - exact)))
     diff = np.concatenate(found)
     # Measured: s = 0: 2.87 (front), 3.17 (rear); s = 344 mm: 2.25, 3.06, 2.38, 3.42 deg.
     assert np.all((diff > 2.2) & (diff < 3.5)), diff
     np.testing.assert_allclose(found[0], [2.871, 2.871, 3.169, 3.169], atol=1e-3)
+
+
+def _spin(phi_rad: np.ndarray, omega_radps: float = 0.5) -> np.ndarray:
+    """The thesis model's angles (N, 4) spinning on the spot from neutral, at yaw phi_rad (N,)."""
+    t = phi_rad / omega_radps
+    return caster.predict_thesis(t, np.zeros_like(t), np.full_like(t, omega_radps), GEOMETRY)
 
 
 def test_eq_3_26_transition_as_printed_for_small_turns() -> None:
@@ -83,19 +92,17 @@ def test_eq_3_26_transition_as_printed_for_small_turns() -> None:
     alpha = np.arctan(f / h1)
     length = np.hypot(h1, f)
     phi = np.linspace(0, 0.04, 9)
-    psi = caster.turn_transition_thesis_rad(phi, 0.0, 0.5, GEOMETRY.pivots_m[0], E, 0.0)
+    psi = _spin(phi)[:, 0]
     expected = np.arcsin(length / E * (np.sin(alpha) - np.sin(alpha - phi)))
     np.testing.assert_allclose(psi, expected, atol=1e-12)
-    held = caster.turn_transition_thesis_rad(
-        np.array([0.1, 0.5]), 0.0, 0.5, GEOMETRY.pivots_m[0], E, 0.0
-    )
+    phi = np.linspace(0, 0.5, 51)
+    held = _spin(phi)[:, 0][phi >= 0.1]
     np.testing.assert_allclose(held, np.pi / 2 - alpha)
 
 
 def test_thesis_model_reaches_angles_beyond_90_deg() -> None:
     """Spinning on the spot, the inner casters end at about 112 deg: 3.26 continued past 90."""
-    phi = np.linspace(0, 0.3, 301)
-    out = caster.turn_transition_thesis_rad(phi, 0.0, 0.5, GEOMETRY.pivots_m[1], E, 0.0)
+    out = _spin(np.linspace(0, 0.3, 301))[:, 1]
     assert np.all(np.diff(out) >= -1e-12)
     assert out[-1] == pytest.approx(
         float(caster.final_angle_thesis_rad(0.0, 0.5, GEOMETRY.pivots_m[1]))
@@ -109,7 +116,7 @@ def test_thesis_straight_stage_equals_the_ode() -> None:
     psi0 = np.array([0.8, -1.1, 2.0, -2.5])
     thesis = caster.predict_thesis(t, v, np.zeros_like(t), GEOMETRY, psi0)
     exact = caster.integrate_exact(t, v, np.zeros_like(t), GEOMETRY, psi0)
-    np.testing.assert_allclose(caster.wrap_rad(thesis - exact), 0.0, atol=1e-6)
+    np.testing.assert_allclose(wrap_rad(thesis - exact), 0.0, atol=1e-6)
 
 
 def test_segments_follow_manoeuvres() -> None:
@@ -129,8 +136,45 @@ def test_rmse_uses_wrapped_differences() -> None:
     assert caster.rmse_rad(a, b) == pytest.approx(np.sqrt((0.02**2 + 0.04**2) / 2))
 
 
+def _trapezoid(t_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """Running trapezoidal integral from the first sample."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t_s))])
+
+
+def _scenario_motion(
+    scenario: caster.CasterScenario,
+    *,
+    speed_mps: float = 0.3,
+    yaw_rate_radps: float = 0.5,
+    lead_in_s: float = 4.0,
+    duration_s: float = 4.0,
+    rate_hz: float = 100.0,
+) -> caster.ScenarioRun:
+    """The platform motion of a scenario: lead-in phase, then the phase under study.
+
+    Turns run at `yaw_rate_radps` about the ICR (v = omega * icr_m); straight phases at
+    `speed_mps`. Velocity steps are instantaneous (the ideal the thesis's model assumes).
+    """
+    n_lead = round(lead_in_s * rate_hz)
+    n = n_lead + round(duration_s * rate_hz) + 1
+    t_s = np.arange(n) / rate_hz
+    turn_v, turn_w = yaw_rate_radps * scenario.icr_m, yaw_rate_radps
+    in_lead = np.arange(n) < n_lead
+    turning = in_lead if scenario.turn_first else ~in_lead
+    v = np.where(turning, turn_v, speed_mps)
+    w = np.where(turning, turn_w, 0.0)
+    yaw = _trapezoid(t_s, w)
+    x = _trapezoid(t_s, v * np.cos(yaw))
+    y = _trapezoid(t_s, v * np.sin(yaw))
+    t_ns = np.round(t_s * 1e9).astype(np.int64)
+    motion = pd.DataFrame(
+        {"t_ns": t_ns, "x_m": x, "y_m": y, "yaw_rad": yaw, "v_mps": v, "omega_radps": w}
+    )
+    return caster.ScenarioRun(scenario=scenario, motion=motion, t_change_ns=int(t_ns[n_lead]))
+
+
 def test_scenario_table_final_angles_and_settling() -> None:
-    runs = [caster.scenario_motion(s) for s in caster.SCENARIOS]
+    runs = [_scenario_motion(s) for s in caster.SCENARIOS]
     table = caster.caster_scenario_table(ROBOT, runs).set_index(["scenario", "caster"])
     turn = table.loc["1a_turn_s0"]
     np.testing.assert_allclose(turn["final_exact_rad"], turn["final_closed_exact_rad"], atol=1e-6)
@@ -240,7 +284,8 @@ def test_simulator_swivel_angles(sim_inputs: AnalysisInputs) -> None:
 
 
 def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() -> None:
-    """NOTES.md: positive yaw when the right wheel turns faster; omega = r (w_R - w_L) / track."""
+    """Positive yaw when the right wheel turns faster; omega = r (w_R - w_L) / track
+    (docs/PHYSICS_NOTES.md, "Conventions")."""
     t_ns = np.arange(100, dtype=np.int64) * 10_000_000
     wheel = np.column_stack([np.full(100, 6.0), np.full(100, 4.0)])  # right, left (rad/s)
     js = TopicData(
@@ -259,10 +304,62 @@ def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() ->
     assert motion.warnings == ()
 
 
+# The thesis's per-segment formulas, written as the equations read: the reference for
+# `caster.predict_thesis`, which evaluates the same operations over whole logs.
+
+
+def _straight_return_rad(
+    distance_m: np.ndarray, psi_start_rad: float | np.ndarray, trail_m: float
+) -> np.ndarray:
+    """Eq. 3.31 (exact for straight motion): tan(psi/2) = tan(psi_start/2) exp(-s/e).
+
+    `distance_m` is signed (negative while reversing, when the caster swings towards pi).
+    Written with atan2 so that psi_start = pi is handled.
+    """
+    k = np.clip(np.asarray(distance_m, dtype=float) / (2.0 * trail_m), -300.0, 300.0)
+    half = 0.5 * np.asarray(psi_start_rad, dtype=float)
+    return np.asarray(2.0 * np.arctan2(np.sin(half) * np.exp(-k), np.cos(half) * np.exp(k)))
+
+
+def _turn_transition_thesis_rad(
+    yaw_turned_rad: np.ndarray,
+    v_mps: float,
+    omega_radps: float,
+    pivot_m: np.ndarray,
+    trail_m: float,
+    psi_init_rad: float,
+) -> np.ndarray:
+    """Eq. 3.26, generalised to a turn starting at psi_init, ending at the eq. 3.23 angle.
+
+    e (sin psi - sin psi_init) = |l| (sin(gamma + phi) - sin gamma): the lateral displacement of
+    the pivot turning about the ICR by phi (gamma: angle of ICR -> pivot from the x axis; the
+    thesis's alpha_i - phi with its sign conventions). Final angles beyond 90 deg (the inner
+    casters when spinning in place) cannot be reached through sin psi, which turns back at 90 deg;
+    there sin psi is continued monotonically (2 - sin psi), so psi passes 90 deg and goes on. psi
+    holds the final angle from the first sample that reaches it, and from the start when the
+    turn moves it away from the final angle (a case the thesis, starting at neutral, omits).
+    """
+    phi = np.asarray(yaw_turned_rad, dtype=float)
+    psi_f = float(caster.final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
+    icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
+    dx, dy = float(pivot_m[0]), float(pivot_m[1] - icr_y)
+    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
+    s0 = float(caster._unfolded_sin(psi_init_rad))
+    arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
+    span = float(caster._unfolded_sin(psi_f)) - s0
+    # Where the turn starts to move it: towards the final angle, or away (the caster is already
+    # past it, e.g. after a small change of turning radius); away, the final angle holds at once.
+    towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
+    if abs(span) < 1e-12 or not towards:
+        return np.full(phi.shape, psi_f)
+    reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
+    return np.asarray(np.where(reached, psi_f, caster._unfolded_asin(arg)))
+
+
 def _thesis_per_segment(
     t: np.ndarray, v: np.ndarray, w: np.ndarray, psi0: np.ndarray, seg: caster.Segments
 ) -> np.ndarray:
-    """The thesis model segment by segment and caster by caster, from the module's per-segment
+    """The thesis model segment by segment and caster by caster, from the per-segment
     formulas (eqs. 3.31 and 3.26 to 3.23); an empty segment passes the angle on."""
     distance = caster._cumulative(t, v)
     yaw = caster._cumulative(t, w)
@@ -277,13 +374,13 @@ def _thesis_per_segment(
             if kind is caster.SegmentKind.STOP:
                 out[a:b, j] = psi[j]
             elif kind is caster.SegmentKind.STRAIGHT:
-                out[a:b, j] = caster.straight_return_rad(distance[a:b] - distance[a], psi[j], E)
+                out[a:b, j] = _straight_return_rad(distance[a:b] - distance[a], psi[j], E)
             else:
-                out[a:b, j] = caster.turn_transition_thesis_rad(
+                out[a:b, j] = _turn_transition_thesis_rad(
                     yaw[a:b] - yaw[a], v_seg, w_seg, GEOMETRY.pivots_m[j], E, psi[j]
                 )
         psi = out[b - 1].copy()
-    return caster.wrap_rad(out)
+    return wrap_rad(out)
 
 
 # straight forward, reverse, turns left and right about several radii, spins, stops
@@ -324,22 +421,6 @@ def test_whole_log_thesis_pass_equals_the_per_segment_formulas(seed: int) -> Non
         expected = _thesis_per_segment(t, v, w, psi0, seg)
         got = caster.predict_thesis(t, v, w, GEOMETRY, psi0, segments=seg)
         np.testing.assert_array_equal(got, expected)
-
-
-def test_wrap_rad_of_long_arrays_is_numpys_mod_formula() -> None:
-    """Long arrays go through a compiled loop; it must give np.mod's bits, signed zeros and
-    non-finite values included, and land in [-pi, pi)."""
-    rng = np.random.default_rng(3)
-    special = [np.nan, np.inf, -np.inf, 0.0, -0.0, np.pi, -np.pi, 3 * np.pi, 1e300, -5e-324]
-    x = np.concatenate([rng.normal(0.0, 20.0, 100_000), special]).reshape(-1, 2)
-    got = caster.wrap_rad(x)
-    with np.errstate(invalid="ignore"):
-        expected = np.mod(x + np.pi, 2.0 * np.pi) - np.pi
-    assert got.shape == x.shape
-    np.testing.assert_array_equal(got, expected)
-    np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))
-    finite = np.isfinite(got)
-    assert np.all((got[finite] >= -np.pi) & (got[finite] < np.pi))
 
 
 def test_segment_means_are_numpys_means() -> None:
