@@ -87,7 +87,7 @@ def test_caster_force_components_along_and_across_the_rolling_direction() -> Non
     psi[0] = np.deg2rad([30.0, 180.0, -90.0, 0.0])
     force = rng.normal(0.0, 5.0, (n, 6, 3))
     samples = dissipative.run(_one_window_inputs(force, psi), motion=_motion(n, 0.3, 0.1))
-    samples = samples.tables["samples"]
+    samples = samples.tables()["samples"]
     for j, wheel in enumerate(CASTERS):
         u = np.stack([np.cos(psi[:, j]), np.sin(psi[:, j])], -1)
         normal = np.stack([-np.sin(psi[:, j]), np.cos(psi[:, j])], -1)
@@ -115,7 +115,7 @@ def test_rolling_speed_in_steady_turn_is_omega_times_icr_to_contact() -> None:
         contact = geometry.pivots_m - e * np.column_stack([np.cos(psi), np.sin(psi)])
         radius = np.hypot(contact[:, 0], contact[:, 1] - icr)
         for j, wheel in enumerate(CASTERS):
-            speed = result.tables["samples"][f"{wheel.label}_rolling_speed_mps"]
+            speed = result.tables()["samples"][f"{wheel.label}_rolling_speed_mps"]
             np.testing.assert_allclose(speed, w * radius[j], rtol=1e-12)
 
 
@@ -141,10 +141,10 @@ def test_yaw_moment_is_eq_4_12_with_front_and_rear_distances_swapped() -> None:
     result = dissipative.run(
         _one_window_inputs(force, np.zeros((n, 4))), motion=_motion(n, 0.3, 0.0)
     )
-    assert result.metrics["com"] == "description"
+    assert result.to_metrics()["com"] == "description"
     b, a = com_in_base_m(ROBOT)[:2]  # a lateral (y), b longitudinal (x)
     assert abs(a) > 0.01 and abs(b) > 0.01
-    ours = result.tables["samples"]["yaw_moment_casters_nm"].to_numpy()
+    ours = result.tables()["samples"]["yaw_moment_casters_nm"].to_numpy()
     f = force[:, [WHEELS.index(w) for w in CASTERS], :2]
     common = {"a": a, "b": b, "f": g.caster_lateral_m}
     swapped = _eq_4_12(
