@@ -74,7 +74,7 @@ def _load_commit(commit: str, where: Path) -> ModuleType:
 
 
 def _stage(ekf: ModuleType, inputs: Any) -> tuple[Any, pd.DataFrame]:
-    result = ekf.run(inputs, options=ekf.EkfOptions(), compiled=True)
+    result = ekf.run(inputs, options=ekf.EkfOptions())
     return result, ekf.motion_frame(result.tables["smoother"])
 
 

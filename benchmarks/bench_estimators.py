@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/bench_estimators.py LOG --motion-cache /tmp/me/long20.pkl
 
 The log is read and the EKF run once (as `cli/analyze.py` does: `read_log` with
-`UNREAD_FIELDS`, `inputs_from_log`, `ekf.motion_frame(ekf.run(inputs, compiled=True)...)`);
+`UNREAD_FIELDS`, `inputs_from_log`, `ekf.motion_frame(ekf.run(inputs)...)`);
 `--motion-cache` keeps (inputs, motion) in a pickle for the next run. Then, for the working
 tree's modules and for the baseline commit's (`git show COMMIT:estimators/<name>.py` loaded as
 private modules, so both run in this one process on the same inputs), each estimator is called
@@ -48,7 +48,7 @@ def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
 
     data = read_log(log, list(canonical_topics()), skip_fields=UNREAD_FIELDS)
     inputs = inputs_from_log(data, None, TopicMap())
-    motion = ekf.motion_frame(ekf.run(inputs, compiled=True).tables["smoother"])
+    motion = ekf.motion_frame(ekf.run(inputs).tables["smoother"])
     if cache is not None:
         with cache.open("wb") as f:
             pickle.dump((inputs, motion), f, protocol=5)

@@ -281,7 +281,12 @@ def _run_estimators(
 
     _progress("ekf: filter, smoother, dead reckoning (on a worker thread) ...")
     with ThreadPoolExecutor(1, thread_name_prefix="amr-tool-ekf") as pool:
-        ekf_future = pool.submit(_timed, ekf.run, inputs, options=ekf_options, compiled=compiled)
+        implementation = (
+            ekf.EkfImplementation.COMPILED if compiled else ekf.EkfImplementation.FILTERPY
+        )
+        ekf_future = pool.submit(
+            _timed, ekf.run, inputs, options=ekf_options, implementation=implementation
+        )
         if on_start is not None:
             on_start(inputs)
         ekf_result, timing["ekf"] = ekf_future.result()

@@ -20,11 +20,14 @@ integrating a_x (noise ~0.03 m/s^2 per sample, an unestimated bias of ~0.02 m/s^
 tilt terms) adds no information the encoders lack while biasing v if its model is off.
 
 Every measurement is gated on its NIS (chi-square, `EkfOptions.gate_probability`) and rejected
-ones are counted. The filter stores its posteriors; `rts_smooth` runs the backward
-Rauch-Tung-Striebel pass over the linearisations recomputed from them. `run_reference` is the
-filterpy implementation (the tested reference); `run_compiled` is the numba path. `run` (analyze)
-uses `run_lean`: the same compiled filter and smoother in checkpointed blocks, so no per-event
-covariance history is kept (an hour of P is 0.55 GB).
+ones are counted. The backward Rauch-Tung-Striebel pass smooths the filter's posteriors over
+the linearisations recomputed from them.
+
+Two implementations of the filter and smoother (`EkfImplementation`): `run_lean`, the compiled
+kernels of `ekf_compiled.py` (the product, what `run` uses), and `run_reference` +
+`rts_smooth_reference` on filterpy and numpy (the tested reference, `--reference-ekf`).
+`run_lean` runs in checkpointed blocks and keeps no per-event covariance history, which would
+grow with the log (n^2 floats per event).
 """
 
 from __future__ import annotations
@@ -32,8 +35,8 @@ from __future__ import annotations
 import math
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, fields
-from enum import IntEnum
-from typing import Any
+from enum import StrEnum
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -42,6 +45,7 @@ from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot
 from amr_tool.errors import UsageError
+from amr_tool.estimators import ekf_compiled
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult
 from amr_tool.estimators.consistency import chi2_ppf, chi_square_stat
 from amr_tool.estimators.deadreckoning import (
@@ -50,31 +54,48 @@ from amr_tool.estimators.deadreckoning import (
     twist_dead_reckoning,
     wheel_increments,
 )
+from amr_tool.estimators.ekf_compiled import CORE_STATES, Param, Sensor, State
 from amr_tool.estimators.metrics import wrap_angle
 
-
-class State(IntEnum):
-    """EKF state layout; names (lower case) are the output columns. Scales only when enabled."""
-
-    X_M = 0
-    Y_M = 1
-    YAW_RAD = 2
-    V_MPS = 3
-    OMEGA_RADPS = 4
-    GYRO_BIAS_RADPS = 5
-    RADIUS_SCALE = 6
-    TRACK_SCALE = 7
-
-
-class Sensor(IntEnum):
-    """Measurement kinds, in the `Events.kind` column."""
-
-    ENCODERS = 0
-    GYRO = 1
-    ODOM_TWIST = 2
-
-
 MEASUREMENT_DOF = {Sensor.ENCODERS: 2, Sensor.GYRO: 1, Sensor.ODOM_TWIST: 2}
+
+_F = TypeVar("_F", float, np.ndarray)
+
+
+class RadiusScale(StrEnum):
+    """How the wheel-radius (travel) scale enters the filter (`EkfOptions.radius_scale`)."""
+
+    OFF = "off"
+    UNOBSERVED = "unobserved"
+    ESTIMATE = "estimate"
+
+
+class OdomTwistUse(StrEnum):
+    """When the odometry twist is fused (`EkfOptions.use_odom_twist`)."""
+
+    AUTO = "auto"  # only when the encoders cannot be used
+    NEVER = "never"
+    ALWAYS = "always"
+
+
+class FusionMode(StrEnum):
+    """What measures the wheel motion: the encoders or the odometry twist."""
+
+    ENCODERS = "encoders"
+    ODOM_TWIST = "odom_twist"
+
+
+class EkfImplementation(StrEnum):
+    """Which filter and smoother `run` uses: the compiled kernels (the product) or filterpy and
+    numpy (the reference, analyze's `--reference-ekf`)."""
+
+    COMPILED = "compiled"
+    FILTERPY = "filterpy"
+
+
+def _one_of(mode: type[StrEnum]) -> str:
+    values = [m.value for m in mode]
+    return f"{', '.join(values[:-1])} or {values[-1]}"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -110,7 +131,7 @@ class EkfOptions:
 
     wheel_radius_m: float | None = None
     half_track_m: float | None = None
-    radius_scale: str = "unobserved"
+    radius_scale: RadiusScale = RadiusScale.UNOBSERVED
     estimate_radius_scale: bool = False
     estimate_track_scale: bool = True
     accel_psd_m2ps3: float = 0.5
@@ -128,7 +149,7 @@ class EkfOptions:
     scale_initial_std: float = 0.05
     gate_probability: float = 0.9999
     gyro_gate_probability: float | None = 1.0 - 1e-9
-    use_odom_twist: str = "auto"
+    use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None
     left_joint: str | None = None
 
@@ -155,20 +176,21 @@ class EkfOptions:
                 f"EKF gyro_gate_probability must be in (0, 1] or none (got "
                 f"{self.gyro_gate_probability}); 1.0 switches the gyro's gate off."
             )
-        if self.radius_scale not in ("off", "unobserved", "estimate"):
-            raise UsageError(
-                f"EKF radius_scale must be off, unobserved or estimate (got {self.radius_scale!r})."
-            )
-        if self.use_odom_twist not in ("auto", "never", "always"):
-            raise UsageError(
-                f"EKF use_odom_twist must be auto, never or always (got {self.use_odom_twist!r})."
-            )
+        # A mode given by its value (as options_from_strings does) becomes the enum member.
+        mode: type[StrEnum]
+        for name, mode in (("radius_scale", RadiusScale), ("use_odom_twist", OdomTwistUse)):
+            value = getattr(self, name)
+            try:
+                object.__setattr__(self, name, mode(value))
+            except ValueError:
+                raise UsageError(f"EKF {name} must be {_one_of(mode)} (got {value!r}).") from None
 
 
 def options_from_strings(pairs: dict[str, str], base: EkfOptions | None = None) -> EkfOptions:
     """EkfOptions from KEY=VALUE text (the CLI's --ekf-option); unknown keys are errors.
 
-    Numbers as written, booleans true/false, tuples comma separated, "none" for None.
+    Numbers as written, booleans true/false, tuples comma separated, "none" for None, modes
+    by their value (radius_scale=estimate).
     """
     import dataclasses
     import typing
@@ -222,10 +244,8 @@ class Events:
 class FilterSetup:
     """Everything both filter implementations need, as plain arrays and numbers.
 
-    params : float64 [wheel_radius_m, half_track_m, accel_psd, yaw_accel_psd, bias_psd,
-        track_scale_psd, gate_1dof, gate_2dof, radius_unobserved (1.0: the radius scale
-        scales the travel, not the encoder model), radius_scale_psd];
-    idx_radius, idx_track : state indices or -1.
+    x0 (n,), P0 (n, n) : the prior; params : float64 (len(Param),), laid out as `Param`;
+    idx_radius, idx_track : state indices of the radius and track scales or -1.
     """
 
     x0: np.ndarray
@@ -241,11 +261,12 @@ class FilterSetup:
     @property
     def travel_scale_idx(self) -> int:
         """The radius-scale index in "unobserved" mode (it scales the travel), else -1."""
-        return self.idx_radius if self.idx_radius >= 0 and self.params[8] > 0.0 else -1
+        unobserved = self.params[Param.RADIUS_UNOBSERVED] > 0.0
+        return self.idx_radius if self.idx_radius >= 0 and unobserved else -1
 
     @property
     def states(self) -> list[State]:
-        return [State(i) for i in range(self.n) if i < 6] + [
+        return [State(i) for i in range(self.n) if i < CORE_STATES] + [
             s
             for s, idx in (
                 (State.RADIUS_SCALE, self.idx_radius),
@@ -325,13 +346,13 @@ def process_noise(setup: FilterSetup, dt_s: float) -> np.ndarray:
     """Q for an interval dt: random walks of v, omega, bias and the scales, shape (n, n)."""
     p = setup.params
     Q = np.zeros((setup.n, setup.n))
-    Q[State.V_MPS, State.V_MPS] = p[2] * dt_s
-    Q[State.OMEGA_RADPS, State.OMEGA_RADPS] = p[3] * dt_s
-    Q[State.GYRO_BIAS_RADPS, State.GYRO_BIAS_RADPS] = p[4] * dt_s
+    Q[State.V_MPS, State.V_MPS] = p[Param.ACCEL_PSD_M2PS3] * dt_s
+    Q[State.OMEGA_RADPS, State.OMEGA_RADPS] = p[Param.YAW_ACCEL_PSD_RAD2PS3] * dt_s
+    Q[State.GYRO_BIAS_RADPS, State.GYRO_BIAS_RADPS] = p[Param.GYRO_BIAS_PSD_RAD2PS3] * dt_s
     if setup.idx_radius >= 0:
-        Q[setup.idx_radius, setup.idx_radius] = p[9] * dt_s
+        Q[setup.idx_radius, setup.idx_radius] = p[Param.RADIUS_SCALE_PSD_1PS] * dt_s
     if setup.idx_track >= 0:
-        Q[setup.idx_track, setup.idx_track] = p[5] * dt_s
+        Q[setup.idx_track, setup.idx_track] = p[Param.TRACK_SCALE_PSD_1PS] * dt_s
     return Q
 
 
@@ -348,14 +369,15 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
         H[0, State.V_MPS] = 1.0
         H[1, State.OMEGA_RADPS] = 1.0
         return np.array([x[State.V_MPS], x[State.OMEGA_RADPS]]), H
-    r0, c0 = setup.params[0], setup.params[1]
+    r0, c0 = setup.params[Param.WHEEL_RADIUS_M], setup.params[Param.HALF_TRACK_M]
     # Unobserved radius scale: the encoders measure the nominal-radius speed v (the state).
     observed = setup.idx_radius >= 0 and setup.travel_scale_idx < 0
     kr = x[setup.idx_radius] if observed else 1.0
     kt = x[setup.idx_track] if setup.idx_track >= 0 else 1.0
     r, c = r0 * kr, c0 * kt
     v, w = x[State.V_MPS], x[State.OMEGA_RADPS]
-    # Right wheel faster -> positive yaw (NOTES.md conventions; eq. 3.6 corrected).
+    # Right wheel faster -> positive yaw (docs/MODEL.md: wheel 1 right, the thesis's eq. 3.6
+    # with its yaw terms restored).
     h = np.array([(v + w * c) / r, (v - w * c) / r])
     H = np.zeros((2, n))
     H[0, State.V_MPS] = 1.0 / r
@@ -374,6 +396,14 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
 # --- building the measurement stream -----------------------------------------------------------
 
 
+def encoder_rate_var(dt_s: _F, counts_per_rev: int, slip_std_radps: float) -> _F:
+    """Variance of a wheel rate from two encoder readings dt_s apart (float or array): the
+    difference of two uniform rounding errors of one count, (2 pi / counts / dt)^2 / 6, plus
+    the slip noise."""
+    q = 2.0 * np.pi / counts_per_rev
+    return (q / dt_s) ** 2 / 6.0 + slip_std_radps**2
+
+
 def _median_period_s(t_ns: np.ndarray) -> float:
     d = np.diff(t_ns)
     d = d[d > 0]
@@ -386,7 +416,7 @@ class PreparedInputs:
 
     events: Events
     setup: FilterSetup
-    mode: str  # "encoders" or "odom_twist"
+    mode: FusionMode
     increments: WheelIncrements | None
     dropped: dict[str, int]
     resolved: dict[str, Any]
@@ -411,17 +441,13 @@ def prepare(
         radius = radius if radius is not None else robot.geometry.drive_wheel_radius_m
         half_track = half_track if half_track is not None else robot.geometry.half_track_m
     geometry_known = radius is not None and half_track is not None
-    use_enc = joint_states is not None and options.use_odom_twist != "always"
+    twist_use = options.use_odom_twist
+    use_enc = joint_states is not None and twist_use != OdomTwistUse.ALWAYS
     # auto: encoders when they can be used (geometry known), else the odometry twist.
-    if (
-        use_enc
-        and not geometry_known
-        and options.use_odom_twist == "auto"
-        and wheel_odom is not None
-    ):
+    if use_enc and not geometry_known and twist_use == OdomTwistUse.AUTO and wheel_odom is not None:
         use_enc = False
     use_twist = wheel_odom is not None and (
-        options.use_odom_twist == "always" or (options.use_odom_twist == "auto" and not use_enc)
+        twist_use == OdomTwistUse.ALWAYS or (twist_use == OdomTwistUse.AUTO and not use_enc)
     )
     if use_enc and not geometry_known:
         raise UsageError(
@@ -444,8 +470,7 @@ def prepare(
         dt = (inc.t1_ns - inc.t0_ns) * 1e-9
         z = np.column_stack([inc.dtheta_right_rad / dt, inc.dtheta_left_rad / dt])
         counts = robot.sensors.encoders.counts_per_rev if robot is not None else 4096
-        q = 2.0 * np.pi / counts
-        var = (q / dt) ** 2 / 6.0 + options.encoder_slip_std_radps**2
+        var = encoder_rate_var(dt, counts, options.encoder_slip_std_radps)
         parts_t.append(inc.t0_ns + (inc.t1_ns - inc.t0_ns) // 2)
         parts_k.append(np.full(len(dt), Sensor.ENCODERS, dtype=np.int64))
         parts_z.append(z)
@@ -493,10 +518,10 @@ def prepare(
     bias0 = options.gyro_bias_initial_std_radps
     if bias0 is None:
         bias0 = robot.sensors.imu.gyro_bias_initial_std_radps if robot else 5e-3
-    n = 6
+    n = CORE_STATES
     idx_r = idx_t = -1
-    radius_mode = "estimate" if options.estimate_radius_scale else options.radius_scale
-    if radius_mode != "off" and use_enc:
+    radius_mode = RadiusScale.ESTIMATE if options.estimate_radius_scale else options.radius_scale
+    if radius_mode != RadiusScale.OFF and use_enc:
         idx_r, n = n, n + 1
     if options.estimate_track_scale and use_enc:
         idx_t, n = n, n + 1
@@ -515,25 +540,25 @@ def prepare(
     p_gyro = options.gyro_gate_probability
     if p_gyro is not None:  # the 1-dof gate is the gyro's (the only 1-dof measurement)
         gate[0] = float(chi2_ppf(p_gyro, 1)) if p_gyro < 1.0 else np.inf
-    params = np.array(
-        [
-            radius if radius is not None else 1.0,
-            half_track if half_track is not None else 1.0,
-            options.accel_psd_m2ps3,
-            options.yaw_accel_psd_rad2ps3,
-            bias_psd,
-            options.scale_psd_1ps,
-            gate[0],
-            gate[1],
-            1.0 if radius_mode == "unobserved" else 0.0,
-            options.radius_scale_psd_1ps,
-        ]
-    )
+    values = {
+        Param.WHEEL_RADIUS_M: radius if radius is not None else 1.0,
+        Param.HALF_TRACK_M: half_track if half_track is not None else 1.0,
+        Param.ACCEL_PSD_M2PS3: options.accel_psd_m2ps3,
+        Param.YAW_ACCEL_PSD_RAD2PS3: options.yaw_accel_psd_rad2ps3,
+        Param.GYRO_BIAS_PSD_RAD2PS3: bias_psd,
+        Param.TRACK_SCALE_PSD_1PS: options.scale_psd_1ps,
+        Param.GATE_1DOF: gate[0],
+        Param.GATE_2DOF: gate[1],
+        Param.RADIUS_UNOBSERVED: 1.0 if radius_mode == RadiusScale.UNOBSERVED else 0.0,
+        Param.RADIUS_SCALE_PSD_1PS: options.radius_scale_psd_1ps,
+    }
+    params = np.array([values[p] for p in Param])
     setup = FilterSetup(
         x0=x0, P0=np.diag(np.square(std0)), params=params, idx_radius=idx_r, idx_track=idx_t
     )
+    mode = FusionMode.ENCODERS if use_enc else FusionMode.ODOM_TWIST
     resolved = {
-        "mode": "encoders" if use_enc else "odom_twist",
+        "mode": mode,
         "uses_gyro": imu is not None,
         "wheel_radius_m": radius,
         "half_track_m": half_track,
@@ -541,13 +566,13 @@ def prepare(
         "gyro_bias_psd_rad2ps3": bias_psd,
         "gate_probability": options.gate_probability,
         "gyro_gate_probability": options.gyro_gate_probability,
-        "radius_scale": radius_mode if idx_r >= 0 else "off",
+        "radius_scale": radius_mode if idx_r >= 0 else RadiusScale.OFF,
         "states": [s.name.lower() for s in setup.states],
     }
     return PreparedInputs(
         events=events,
         setup=setup,
-        mode="encoders" if use_enc else "odom_twist",
+        mode=mode,
         increments=increments,
         dropped=dropped,
         resolved=resolved,
@@ -596,7 +621,7 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         y = z - h[:, None]
         S = H @ ekf.P @ H.T + R
         nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
-        if nis[k] > setup.params[6 if m == 1 else 7]:
+        if nis[k] > setup.params[Param.GATE_1DOF if m == 1 else Param.GATE_2DOF]:
             accepted[k] = False
         else:
             ekf.dim_z = m
@@ -631,64 +656,24 @@ def rts_smooth_reference(run: FilterRun, setup: FilterSetup) -> SmootherRun:
     return SmootherRun(t_ns=run.t_ns, x=xs, P=Ps)
 
 
-def run_compiled(events: Events, setup: FilterSetup) -> FilterRun:
-    """The same filter, compiled with numba (explicit loops); equal to `run_reference`."""
-    from amr_tool.estimators import ekf_compiled
-
-    x, P, dts, nis, acc = ekf_compiled.filter_loop(
-        events.t_ns.astype(np.int64),
-        events.kind.astype(np.int64),
-        np.ascontiguousarray(events.z, dtype=np.float64),
-        np.ascontiguousarray(events.r_var, dtype=np.float64),
-        setup.x0.astype(np.float64),
-        setup.P0.astype(np.float64),
-        setup.params.astype(np.float64),
-        setup.idx_radius,
-        setup.idx_track,
-    )
-    return FilterRun(t_ns=events.t_ns, kind=events.kind, x=x, P=P, dt_s=dts, nis=nis, accepted=acc)
-
-
-def rts_smooth(run: FilterRun, setup: FilterSetup, *, overwrite: bool = False) -> SmootherRun:
-    """Compiled backward RTS pass; equal to `rts_smooth_reference`.
-
-    overwrite : smooth in place: run.x and run.P become the smoother's (an hour's P is 0.4 GB;
-        take what is needed of the filter's first).
-    """
-    from amr_tool.estimators import ekf_compiled
-
-    params = setup.params.astype(np.float64)
-    if not overwrite:
-        x, P = ekf_compiled.smoother_loop(
-            run.x, run.P, run.dt_s, params, setup.idx_radius, setup.idx_track
-        )
-        return SmootherRun(t_ns=run.t_ns, x=x, P=P)
-    if not (run.x.flags.c_contiguous and run.P.flags.c_contiguous and run.x.flags.writeable):
-        raise ValueError("rts_smooth(overwrite=True) needs the run's own contiguous x and P")
-    ekf_compiled.smoother_inplace(run.x, run.P, run.dt_s, params, setup.idx_radius, setup.idx_track)
-    return SmootherRun(t_ns=run.t_ns, x=run.x, P=run.P)
-
-
-def in_metres(
-    x: np.ndarray, P: np.ndarray, setup: FilterSetup, *, overwrite: bool = False
-) -> tuple[np.ndarray, np.ndarray]:
-    """States (N, n) and covariances (N, n, n) with V_MPS the speed over ground, k v.
+def in_metres(x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> tuple[np.ndarray, np.ndarray]:
+    """States (N, n) and covariances (N, n, n) with V_MPS the speed over ground, k v (copies).
 
     Only changes anything with an unobserved radius scale k (`FilterSetup.travel_scale_idx`),
     whose state v is the nominal-radius encoder speed: first order, var(k v) adds v^2 var(k).
-    overwrite : convert x and P in place (an hour's P is 0.4 GB) instead of copies.
+    The tables and NEES apply the same transform on the fly (`ekf_compiled.block_summary_into`).
     """
     ik = setup.travel_scale_idx
     if ik < 0:
         return x, P
     v, k = x[:, State.V_MPS].copy(), x[:, ik].copy()
-    xo = x if overwrite else x.copy()
+    xo = x.copy()
     xo[:, State.V_MPS] = k * v
     # J P J^T with J the identity but row V = (.., k at V, .., v at ik, ..): only row and
-    # column V change (a general 3-operand einsum took 7 s per hour of log).
+    # column V change.
     iv = int(State.V_MPS)
     k3, v3 = k[:, None], v[:, None]
-    Po = P if overwrite else P.copy()
+    Po = P.copy()
     Po[:, iv, :] = k3 * Po[:, iv, :] + v3 * Po[:, ik, :]
     Po[:, :, iv] = k3 * Po[:, :, iv] + v3 * Po[:, :, ik]
     return xo, Po
@@ -733,67 +718,30 @@ def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
     return out
 
 
-def nees(
-    x: np.ndarray, P: np.ndarray, truth_xyyvw: np.ndarray, components: tuple[State, ...]
-) -> np.ndarray:
-    """Per-step NEES over `components` (yaw error wrapped), shape (N,); NaN where no truth."""
-    cols = {State.X_M: 0, State.Y_M: 1, State.YAW_RAD: 2, State.V_MPS: 3, State.OMEGA_RADPS: 4}
-    idx = [int(c) for c in components]
-    err = x[:, idx] - truth_xyyvw[:, [cols[c] for c in components]]
-    for j, c in enumerate(components):
-        if c == State.YAW_RAD:
-            err[:, j] = wrap_angle(err[:, j])
-    from amr_tool.estimators import ekf_compiled
-
-    return np.asarray(
-        ekf_compiled.nees_loop(
-            np.ascontiguousarray(err), np.ascontiguousarray(P), np.asarray(idx, dtype=np.int64)
-        )
-    )
-
-
-def nees_in_metres(
-    x: np.ndarray,
-    P: np.ndarray,
-    truth_xyyvw: np.ndarray,
-    components: tuple[State, ...],
-    setup: FilterSetup,
-) -> np.ndarray:
-    """`nees` of `in_metres(x, P, setup)`, reading the raw x and P without converting them."""
-    out = np.empty(x.shape[0])
-    _nees_in_metres_into(x, P, truth_xyyvw, components, setup, out)
-    return out
-
-
 _TRUTH_COLUMN = {State.X_M: 0, State.Y_M: 1, State.YAW_RAD: 2, State.V_MPS: 3, State.OMEGA_RADPS: 4}
 
 
-def _nees_in_metres_into(
-    x: np.ndarray,
-    P: np.ndarray,
-    truth_xyyvw: np.ndarray,
-    components: tuple[State, ...],
-    setup: FilterSetup,
-    out: np.ndarray,
-) -> None:
-    from amr_tool.estimators import ekf_compiled
-
-    ekf_compiled.nees_metres_into(
-        np.ascontiguousarray(x, dtype=np.float64),
-        np.ascontiguousarray(P, dtype=np.float64),
-        np.ascontiguousarray(truth_xyyvw, dtype=np.float64),
-        np.asarray([int(c) for c in components], dtype=np.int64),
-        np.asarray([_TRUTH_COLUMN[c] for c in components], dtype=np.int64),
-        setup.travel_scale_idx,
-        out,
-    )
+def _nees_inputs(
+    truth_xyyvw: np.ndarray | None, components: tuple[State, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`ekf_compiled.block_summary_into`'s truth (N, 5), idx and truth_col: the states whose
+    NEES is taken and their `truth_on` columns. Without truth: empty arrays (no NEES)."""
+    with_truth = truth_xyyvw is not None and len(components) > 0
+    truth = np.ascontiguousarray(truth_xyyvw if with_truth else np.empty((0, 5)), dtype=float)
+    idx = np.asarray([int(c) for c in components] if with_truth else [], dtype=np.int64)
+    truth_col = np.asarray([_TRUTH_COLUMN[c] for c in components] if with_truth else [], np.int64)
+    return truth, idx, truth_col
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class LeanRuns:
-    """`run_lean`'s output: the filter's and smoother's tables as (2 n + 3, N) blocks
-    (`ekf_compiled.metres_summary`, speed over ground), per-event NEES (None without truth),
-    the filter's dt_s, nis, accepted (N,) and its final state in metres (n,)."""
+class EkfRuns:
+    """The filter and smoother as `run` uses them (`run_lean`, `reference_runs`).
+
+    filter_block, smoother_block : (2 n + 3, N) blocks of `ekf_compiled.block_summary_into`
+    (states with the speed over ground, their std, the pose cross covariances); nees_filter,
+    nees_smoother : (N,) per-event NEES (None without truth); the filter's dt_s, nis,
+    accepted (N,) and its final state in metres (n,).
+    """
 
     filter_block: np.ndarray
     smoother_block: np.ndarray
@@ -813,14 +761,15 @@ def run_lean(
     *,
     block: int = 8192,
     threads: int = 2,
-) -> LeanRuns:
-    """`run_compiled` + `rts_smooth` + `metres_frame`/`nees_in_metres` without keeping P.
+) -> EkfRuns:
+    """The compiled filter and smoother, summarised as they go, without keeping P.
 
     The filter runs in blocks of `block` events, keeping only each block's starting x, P; the
-    backward pass re-runs the filter over each block from that checkpoint (the same code on
-    the same inputs: bit for bit the same posteriors) and smooths it in place. Memory is
-    O(block) for the covariances instead of N n^2 (0.55 GB per hour at n = 8), for one more
-    filter pass of CPU.
+    backward pass re-runs the filter over each block from that checkpoint (the same kernel on
+    the same inputs, so the same posteriors as the forward pass) and smooths it in place.
+    Memory is O(block) for the covariances instead of N n^2 (n^2 floats per event: 0.55 GB
+    for an hour at n = 8), for one more filter pass of CPU. Every output is the same in blocks
+    as in one block holding the whole log (tests/estimators/test_ekf_memory.py).
 
     threads : 2 moves work off the recursion's path onto a second thread (the compiled
         kernels release the GIL): the tables and NEES of block k while the filter runs over
@@ -828,8 +777,6 @@ def run_lean(
         block k + 1 while block k is smoothed. Each block's arithmetic is the same either
         way, so the results do not depend on it; 1 runs everything on the calling thread.
     """
-    from amr_tool.estimators import ekf_compiled
-
     N, n = len(events), setup.n
     ik = setup.travel_scale_idx
     t = events.t_ns.astype(np.int64)
@@ -850,9 +797,9 @@ def run_lean(
     runs_P = [np.empty((n, n)) for _ in range(slots)]
     dts, nis, acc = np.zeros(N), np.zeros(N), np.ones(N, dtype=bool)
     fblock, sblock = np.empty((2 * n + 3, N)), np.empty((2 * n + 3, N))
-    with_truth = truth_xyyvw is not None and len(components) > 0
-    nees_f = np.empty(N) if with_truth else None
-    nees_s = np.empty(N) if with_truth else None
+    truth, idx, truth_col = _nees_inputs(truth_xyyvw, components)
+    nees_f = np.empty(N) if idx.size else None
+    nees_s = np.empty(N) if idx.size else None
 
     def bounds(bi: int) -> tuple[int, int]:
         k0 = int(starts[bi])
@@ -866,10 +813,6 @@ def run_lean(
             xbs[slot], Pbs[slot], dts, nis, acc,
         )  # fmt: skip
 
-    # Without truth: empty arrays (block_summary_into then skips the NEES).
-    truth = np.ascontiguousarray(truth_xyyvw if with_truth else np.empty((0, 5)), dtype=float)
-    idx = np.asarray([int(c) for c in components] if with_truth else [], dtype=np.int64)
-    truth_col = np.asarray([_TRUTH_COLUMN[c] for c in components] if with_truth else [], np.int64)
     no_nees = np.empty(0)
 
     def summarise(bi: int, slot: int, out: np.ndarray, nees_out: np.ndarray | None) -> None:
@@ -933,7 +876,7 @@ def run_lean(
             busy[slot] = pool.submit(summarise, bi, slot, sblock, nees_s)
         for slot in range(slots):
             free(slot)
-    return LeanRuns(
+    return EkfRuns(
         filter_block=fblock,
         smoother_block=sblock,
         nees_filter=nees_f,
@@ -960,39 +903,51 @@ class _Inline:
         return future
 
 
+def reference_runs(
+    events: Events,
+    setup: FilterSetup,
+    truth_xyyvw: np.ndarray | None = None,
+    components: tuple[State, ...] = (),
+) -> EkfRuns:
+    """`run_lean`'s output from the reference: `run_reference` + `rts_smooth_reference` over
+    the whole log (every posterior kept), summarised by the kernel `run_lean` uses per block."""
+    frun = run_reference(events, setup)
+    srun = rts_smooth_reference(frun, setup)
+    N, n = len(events), setup.n
+    truth, idx, truth_col = _nees_inputs(truth_xyyvw, components)
+
+    def summary(x: np.ndarray, P: np.ndarray, nees_out: np.ndarray | None) -> np.ndarray:
+        out = np.empty((2 * n + 3, N))
+        ekf_compiled.block_summary_into(
+            x, P, setup.travel_scale_idx, out, truth, idx, truth_col,
+            np.empty(0) if nees_out is None else nees_out,
+        )  # fmt: skip
+        return out
+
+    nees_f = np.empty(N) if idx.size else None
+    nees_s = np.empty(N) if idx.size else None
+    return EkfRuns(
+        filter_block=summary(frun.x, frun.P, nees_f),
+        smoother_block=summary(srun.x, srun.P, nees_s),
+        nees_filter=nees_f,
+        nees_smoother=nees_s,
+        dt_s=frun.dt_s,
+        nis=frun.nis,
+        accepted=frun.accepted,
+        final_x=in_metres(frun.x[-1:], frun.P[-1:], setup)[0][0],
+    )
+
+
 # --- tables and the estimator entry point ------------------------------------------------------
 
 
-def to_frame(t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
-    """Estimate table: t_ns, one column per state (yaw wrapped), <state>_std per state, and the
-    pose covariances cov_x_m_y_m, cov_x_m_yaw_rad, cov_y_m_yaw_rad. x, P as given (no
-    `in_metres`); `metres_frame` converts on the fly."""
-    return _frame(t_ns, x, P, setup, -1)
-
-
-def metres_frame(
-    t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup
-) -> pd.DataFrame:
-    """`to_frame` of `in_metres(x, P, setup)`, without converting or copying x and P."""
-    return _frame(t_ns, x, P, setup, setup.travel_scale_idx)
-
-
-def _frame(
-    t_ns: np.ndarray, x: np.ndarray, P: np.ndarray, setup: FilterSetup, ik: int
-) -> pd.DataFrame:
-    from amr_tool.estimators import ekf_compiled
-
-    block = ekf_compiled.metres_summary(
-        np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(P, dtype=np.float64), ik
-    )
-    return _block_frame(t_ns, block, setup)
-
-
 def _block_frame(t_ns: np.ndarray, block: np.ndarray, setup: FilterSetup) -> pd.DataFrame:
-    """The estimate table from `ekf_compiled.metres_summary`'s (2 n + 3, N) block (kept)."""
+    """The estimate table from a (2 n + 3, N) block of `ekf_compiled.block_summary_into`
+    (kept, not copied): t_ns, one column per state (yaw wrapped), <state>_std per state, and
+    the pose covariances cov_x_m_y_m, cov_x_m_yaw_rad, cov_y_m_yaw_rad."""
     names = [s.name.lower() for s in setup.states]
     pose = ((State.X_M, State.Y_M), (State.X_M, State.YAW_RAD), (State.Y_M, State.YAW_RAD))
-    # The pose block's cross terms, for error ellipses (the full P stays in FilterRun).
+    # The pose block's cross terms, for error ellipses.
     cov_names = [f"cov_{a.name.lower()}_{b.name.lower()}" for a, b in pose]
     # One (columns, N) block, which pandas keeps as it is (a dict of columns is copied).
     block[State.YAW_RAD] = wrap_angle(block[State.YAW_RAD])
@@ -1027,14 +982,14 @@ def run(
     *,
     motion: pd.DataFrame | None = None,
     options: EkfOptions | None = None,
-    compiled: bool = True,
+    implementation: EkfImplementation = EkfImplementation.COMPILED,
     threads: int = 2,
 ) -> EstimatorResult:
     """The EKF estimator for analyze: filter, smoother, dead reckoning, NEES/NIS, ATE.
 
     Tables: `filter`, `smoother`, `dead_reckoning` (time series; smoother is what other
     estimators get as motion). `motion` is ignored (the EKF produces it). threads: the
-    compiled path's `run_lean` threads (1 or 2; the results are the same).
+    compiled implementation's `run_lean` threads (1 or 2; the results are the same).
     """
     from amr_tool.estimators import metrics
 
@@ -1071,26 +1026,15 @@ def run(
             comps = (*comps, State.V_MPS, State.OMEGA_RADPS)
     # Tables, NEES and the motion handed on carry the speed over ground (`in_metres`, applied
     # on the fly).
-    nees_f: np.ndarray | None = None
-    nees_s: np.ndarray | None = None
-    if compiled:  # blocked: no per-event covariance history (run_lean)
-        lean = run_lean(ev, setup, truth, comps, threads=threads)
-        filt = _block_frame(ev.t_ns, lean.filter_block, setup)
-        smooth = _block_frame(ev.t_ns, lean.smoother_block, setup)
-        nis_all, accepted, x_end = lean.nis, lean.accepted, lean.final_x
-        nees_f, nees_s = lean.nees_filter, lean.nees_smoother
-        del lean
+    if implementation == EkfImplementation.COMPILED:
+        runs = run_lean(ev, setup, truth, comps, threads=threads)
     else:
-        frun = run_reference(ev, setup)
-        srun = rts_smooth_reference(frun, setup)
-        filt = metres_frame(frun.t_ns, frun.x, frun.P, setup)
-        smooth = metres_frame(srun.t_ns, srun.x, srun.P, setup)
-        nis_all, accepted = frun.nis, frun.accepted
-        x_end = in_metres(frun.x[-1:], frun.P[-1:], setup)[0][0]
-        if truth is not None:
-            nees_f = nees_in_metres(frun.x, frun.P, truth, comps, setup)
-            nees_s = nees_in_metres(srun.x, srun.P, truth, comps, setup)
-        del frun, srun
+        runs = reference_runs(ev, setup, truth, comps)
+    filt = _block_frame(ev.t_ns, runs.filter_block, setup)
+    smooth = _block_frame(ev.t_ns, runs.smoother_block, setup)
+    nis_all, accepted, x_end = runs.nis, runs.accepted, runs.final_x
+    nees_f, nees_s = runs.nees_filter, runs.nees_smoother
+    del runs
     has_truth, truth = truth is not None, None  # (N, 5): not needed past the NEES
     kinds = ev.kind
     filt["kind"] = kinds
@@ -1102,7 +1046,9 @@ def run(
         filt["nees"], smooth["nees"] = nees_f, nees_s
     if prep.increments is not None:
         p = prep.setup.params
-        dr = dead_reckoning(prep.increments, float(p[0]), float(p[1]))
+        dr = dead_reckoning(
+            prep.increments, float(p[Param.WHEEL_RADIUS_M]), float(p[Param.HALF_TRACK_M])
+        )
     else:
         assert inputs.wheel_odom is not None
         dr = twist_dead_reckoning(inputs.wheel_odom)

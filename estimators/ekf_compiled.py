@@ -1,18 +1,76 @@
-"""Compiled (numba) kernels of the EKF in `ekf.py`: the same maths with explicit loops.
+"""The EKF's layouts and its compiled (numba) kernels: the maths of `ekf.py` with explicit loops.
 
-numba's `@` on small matrices goes through BLAS and is ~36x slower than loops (PITFALLS.md),
-so every product here is written out. State indices follow `ekf.State`; `params` and the
-measurement kinds follow `ekf.FilterSetup` and `ekf.Sensor`. Equality with the filterpy
-reference is tested to 1e-9 (tests/estimators/test_ekf.py).
+numba's `@` on small matrices goes through BLAS, far slower than loops at n <= 8, so every
+product here is written out. Equality with the filterpy reference (`ekf.run_reference`,
+`ekf.rts_smooth_reference`) is tested to 1e-9 for every state layout
+(tests/estimators/test_ekf.py).
+
+The layouts (`State`, `Sensor`, `Param`) are defined here, next to the kernels, because numba
+freezes a kernel's globals into the cached machine code and keys that cache on the kernel's
+own source file: a layout defined in another module could change while the cached kernels
+kept the old indices.
 """
 
 from __future__ import annotations
 
+from enum import IntEnum
+
 import numpy as np
 from numba import njit
 
-X, Y, YAW, V, W, B = 0, 1, 2, 3, 4, 5
-ENCODERS, GYRO, ODOM_TWIST = 0, 1, 2
+
+class State(IntEnum):
+    """EKF state layout; names (lower case) are the output columns.
+
+    The first `CORE_STATES` are always present; the scales follow only when enabled, in this
+    order (their indices: `ekf.FilterSetup.idx_radius`, `idx_track`).
+    """
+
+    X_M = 0
+    Y_M = 1
+    YAW_RAD = 2
+    V_MPS = 3
+    OMEGA_RADPS = 4
+    GYRO_BIAS_RADPS = 5
+    RADIUS_SCALE = 6
+    TRACK_SCALE = 7
+
+
+CORE_STATES = int(State.GYRO_BIAS_RADPS) + 1
+
+
+class Sensor(IntEnum):
+    """Measurement kinds, in the `ekf.Events.kind` column."""
+
+    ENCODERS = 0
+    GYRO = 1
+    ODOM_TWIST = 2
+
+
+class Param(IntEnum):
+    """Layout of `ekf.FilterSetup.params`, the numbers the filter and smoother read."""
+
+    WHEEL_RADIUS_M = 0
+    HALF_TRACK_M = 1
+    ACCEL_PSD_M2PS3 = 2  # random walk of v
+    YAW_ACCEL_PSD_RAD2PS3 = 3  # random walk of omega
+    GYRO_BIAS_PSD_RAD2PS3 = 4
+    TRACK_SCALE_PSD_1PS = 5
+    GATE_1DOF = 6  # NIS gate of a 1-dof measurement (the gyro's), inf: no gate
+    GATE_2DOF = 7  # NIS gate of a 2-dof measurement (encoders, odometry twist)
+    RADIUS_UNOBSERVED = 8  # 1.0: the radius scale scales the travel, not the encoder model
+    RADIUS_SCALE_PSD_1PS = 9
+
+
+# The layouts as plain ints: compile-time constants in the kernels.
+X, Y, YAW = int(State.X_M), int(State.Y_M), int(State.YAW_RAD)
+V, W, B = int(State.V_MPS), int(State.OMEGA_RADPS), int(State.GYRO_BIAS_RADPS)
+GYRO, ODOM_TWIST = int(Sensor.GYRO), int(Sensor.ODOM_TWIST)
+_RADIUS, _HALF_TRACK = int(Param.WHEEL_RADIUS_M), int(Param.HALF_TRACK_M)
+_ACCEL_PSD, _YAW_ACCEL_PSD = int(Param.ACCEL_PSD_M2PS3), int(Param.YAW_ACCEL_PSD_RAD2PS3)
+_BIAS_PSD, _TRACK_PSD = int(Param.GYRO_BIAS_PSD_RAD2PS3), int(Param.TRACK_SCALE_PSD_1PS)
+_GATE_1DOF, _GATE_2DOF = int(Param.GATE_1DOF), int(Param.GATE_2DOF)
+_UNOBSERVED, _RADIUS_PSD = int(Param.RADIUS_UNOBSERVED), int(Param.RADIUS_SCALE_PSD_1PS)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -64,7 +122,7 @@ def _fpft_q(
     """
     n = P.shape[0]
     ik = -1
-    for c in range(6, n):
+    for c in range(CORE_STATES, n):
         if F[X, c] != 0.0 or F[Y, c] != 0.0:
             ik = c
     for i in range(n):
@@ -86,13 +144,13 @@ def _fpft_q(
                 a += F[r, ik] * out[i, ik]
             out[i, r] = a
         out[i, YAW] = fy + F[YAW, W] * fw
-    out[V, V] += params[2] * dt
-    out[W, W] += params[3] * dt
-    out[B, B] += params[4] * dt
+    out[V, V] += params[_ACCEL_PSD] * dt
+    out[W, W] += params[_YAW_ACCEL_PSD] * dt
+    out[B, B] += params[_BIAS_PSD] * dt
     if ir >= 0:
-        out[ir, ir] += params[9] * dt
+        out[ir, ir] += params[_RADIUS_PSD] * dt
     if it >= 0:
-        out[it, it] += params[5] * dt
+        out[it, it] += params[_TRACK_PSD] * dt
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -100,7 +158,7 @@ def _pft(P: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:
     """out = P F^T over F's non-zeros (see `_fpft_q`): only columns X, Y, YAW differ from P."""
     n = P.shape[0]
     ik = -1
-    for c in range(6, n):
+    for c in range(CORE_STATES, n):
         if F[X, c] != 0.0 or F[Y, c] != 0.0:
             ik = c
     for i in range(n):
@@ -135,11 +193,11 @@ def _measure(
         H[0, V] = 1.0
         H[1, W] = 1.0
         return 2
-    unobserved = ir >= 0 and params[8] > 0.0
+    unobserved = ir >= 0 and params[_UNOBSERVED] > 0.0
     kr = x[ir] if ir >= 0 and not unobserved else 1.0
     kt = x[it] if it >= 0 else 1.0
-    r = params[0] * kr
-    c = params[1] * kt
+    r = params[_RADIUS] * kr
+    c = params[_HALF_TRACK] * kt
     v, w = x[V], x[W]
     h[0] = (v + w * c) / r
     h[1] = (v - w * c) / r
@@ -151,8 +209,8 @@ def _measure(
         H[0, ir] = -h[0] / kr
         H[1, ir] = -h[1] / kr
     if it >= 0:
-        H[0, it] = w * params[1] / r
-        H[1, it] = -w * params[1] / r
+        H[0, it] = w * params[_HALF_TRACK] / r
+        H[1, it] = -w * params[_HALF_TRACK] / r
     return 2
 
 
@@ -175,8 +233,8 @@ def _inv(A: np.ndarray, M: np.ndarray, inv: np.ndarray, g: np.ndarray) -> None:
     The dense elimination's operations, less those that cannot change a value: M's columns up
     to the pivot are never read again, and a row of inv is zero outside the columns of the
     rows pivoted so far (g[:col + 1], the original row indices), so only those columns are
-    divided, swapped and eliminated. The inverse is the dense one's bit for bit (for finite
-    A; an entry that is exactly zero may differ in sign), in about half the operations.
+    divided, swapped and eliminated. Every value it computes is the dense elimination's (for
+    finite A; an entry that is exactly zero may differ in sign), in about half the operations.
     """
     n = A.shape[0]
     for i in range(n):
@@ -279,7 +337,7 @@ def filter_range(
     TH = np.zeros((n, 2))
     T = np.empty((n, n))
     hc = np.empty(n, dtype=np.int64)
-    ik = ir if ir >= 0 and params[8] > 0.0 else -1
+    ik = ir if ir >= 0 and params[_UNOBSERVED] > 0.0 else -1
     t_prev = t_ns[k0 - 1] if k0 > 0 else t_ns[0]
     for k in range(k0, k1):
         dt = (t_ns[k] - t_prev) * 1e-9
@@ -293,8 +351,8 @@ def filter_range(
             P[:, :] = Pn
         m = _measure(kind[k], x, params, ir, it, h, H)
         # H's non-zero columns (2 to 4 of n): the products below skip its exact zeros, whose
-        # terms add nothing (+-0.0 to a sum that starts at +0.0), so the sums are the dense
-        # ones bit for bit, in the same order.
+        # terms add nothing (+-0.0 to a sum that starts at +0.0), so the sums equal the dense
+        # ones, added in the same order.
         nh = 0
         for c in range(n):
             if H[0, c] != 0.0 or H[1, c] != 0.0:
@@ -320,7 +378,7 @@ def filter_range(
             for j in range(m):
                 q += y[i] * SI[i, j] * y[j]
         nis[k] = q
-        if q > params[6 if m == 1 else 7]:
+        if q > params[_GATE_1DOF if m == 1 else _GATE_2DOF]:
             acc[k] = False
         else:
             for i in range(n):
@@ -367,32 +425,10 @@ def filter_range(
 
 
 @njit(cache=True, nogil=True)
-def smoother_loop(
-    x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Backward RTS pass; linearisations recomputed from the posteriors x (N, n), P (N, n, n)."""
-    xs = x.copy()
-    Ps = P.copy()
-    _smooth_into(x, P, dt_s, params, ir, it, xs, Ps)
-    return xs, Ps
-
-
-@njit(cache=True, nogil=True)
-def smoother_inplace(
-    x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
-) -> None:
-    """`smoother_loop` overwriting x and P with the smoothed ones (no 0.4 GB/hour copy).
-
-    Safe because step k reads the filter's x[k], P[k] and the already smoothed k + 1 only,
-    and writes x[k], P[k] last.
-    """
-    _smooth_into(x, P, dt_s, params, ir, it, x, P)
-
-
-@njit(cache=True, nogil=True)
 def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
     """out = A B (n x n). Each element is summed over l in order from 0.0, as a dot product
-    written `a = 0.0; a += A[i, l] B[l, j]` is (the same bits), with the j loop innermost."""
+    written `a = 0.0; a += A[i, l] B[l, j]` is (the same additions in the same order), with
+    the j loop innermost."""
     n = A.shape[0]
     for i in range(n):
         for j in range(n):
@@ -404,17 +440,15 @@ def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True, nogil=True)
-def _smooth_into(
-    x: np.ndarray,
-    P: np.ndarray,
-    dt_s: np.ndarray,
-    params: np.ndarray,
-    ir: int,
-    it: int,
-    xs: np.ndarray,
-    Ps: np.ndarray,
+def smoother_inplace(
+    x: np.ndarray, P: np.ndarray, dt_s: np.ndarray, params: np.ndarray, ir: int, it: int
 ) -> None:
-    """The RTS recursion; xs, Ps hold the filter's values at entry (may be x, P themselves)."""
+    """The backward RTS pass over the filter's posteriors x (N, n), P (N, n, n), overwriting
+    them with the smoothed ones; the linearisations are recomputed from the posteriors.
+
+    In place is safe: step k reads the filter's x[k], P[k] and the already smoothed k + 1
+    only, and writes x[k], P[k] after its last read of them.
+    """
     N, n = x.shape
     F = np.empty((n, n))
     xp = np.empty(n)
@@ -428,7 +462,7 @@ def _smooth_into(
     Pinv = np.empty((n, n))
     scratch = np.empty((n, n))
     g = np.empty(n, dtype=np.int64)
-    ik = ir if ir >= 0 and params[8] > 0.0 else -1
+    ik = ir if ir >= 0 and params[_UNOBSERVED] > 0.0 else -1
     for k in range(N - 2, -1, -1):
         dt = dt_s[k + 1]
         xk, Pk = x[k], P[k]
@@ -438,52 +472,22 @@ def _smooth_into(
         _inv(Pp, scratch, Pinv, g)
         _pft(Pk, F, PFt)
         _matmul(PFt, Pinv, C)
-        xn = xs[k + 1]
+        xn = x[k + 1]
         for i in range(n):
             a = 0.0
             for l in range(n):
                 a += C[i, l] * (xn[l] - xp[l])
-            xs[k, i] = xk[i] + a
-        Pn = Ps[k + 1]
+            xk[i] = xk[i] + a
+        Pn = P[k + 1]
         for i in range(n):
             for j in range(n):
                 D[i, j] = Pn[i, j] - Pp[i, j]
                 Ct[j, i] = C[i, j]
         _matmul(C, D, CD)
         _matmul(CD, Ct, CDCt)
-        Po = Ps[k]
         for i in range(n):
             for j in range(n):
-                Po[i, j] = Pk[i, j] + CDCt[i, j]
-
-
-@njit(cache=True, nogil=True)
-def nees_loop(err: np.ndarray, P: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """err (N, m) @ inv(P[:, idx][:, :, idx]) @ err per row, NaN where err has a NaN."""
-    N, m = err.shape
-    out = np.empty(N)
-    sub = np.empty((m, m))
-    M = np.empty((m, m))
-    inv = np.empty((m, m))
-    g = np.empty(m, dtype=np.int64)
-    for k in range(N):
-        bad = False
-        for i in range(m):
-            if not np.isfinite(err[k, i]):
-                bad = True
-        if bad:
-            out[k] = np.nan
-            continue
-        for i in range(m):
-            for j in range(m):
-                sub[i, j] = P[k, idx[i], idx[j]]
-        _inv(sub, M, inv, g)
-        q = 0.0
-        for i in range(m):
-            for j in range(m):
-                q += err[k, i] * inv[i, j] * err[k, j]
-        out[k] = q
-    return out
+                Pk[i, j] = Pk[i, j] + CDCt[i, j]
 
 
 @njit(cache=True, nogil=True)
@@ -498,21 +502,13 @@ def _p_metres(P: np.ndarray, k: int, a: int, b: int, kv: float, vv: float, ik: i
 
 
 @njit(cache=True, nogil=True)
-def metres_summary(x: np.ndarray, P: np.ndarray, ik: int) -> np.ndarray:
+def metres_summary_into(x: np.ndarray, P: np.ndarray, ik: int, out: np.ndarray) -> None:
     """What the estimate table keeps of x (N, n), P (N, n, n), with V the speed over ground.
 
-    Returns one (2 n + 3, N) block: the states (V = k v when ik >= 0, as `ekf.in_metres`),
-    their std, and the pose cross covariances (x, y), (x, yaw), (y, yaw). Reads P only.
+    Writes out (2 n + 3, >= N), e.g. a column slice of a larger block: the states (V = k v
+    when ik >= 0, as `ekf.in_metres`), their std, and the pose cross covariances (x, y),
+    (x, yaw), (y, yaw). Reads x and P only.
     """
-    N, n = x.shape
-    out = np.empty((2 * n + 3, N))
-    metres_summary_into(x, P, ik, out)
-    return out
-
-
-@njit(cache=True, nogil=True)
-def metres_summary_into(x: np.ndarray, P: np.ndarray, ik: int, out: np.ndarray) -> None:
-    """`metres_summary` written into out (2 n + 3, >= N), e.g. a column slice of a larger block."""
     N, n = x.shape
     for k in range(N):
         kv = x[k, ik] if ik >= 0 else 1.0
@@ -547,24 +543,6 @@ def block_summary_into(
 
 
 @njit(cache=True, nogil=True)
-def nees_metres_loop(
-    err: np.ndarray, x: np.ndarray, P: np.ndarray, idx: np.ndarray, ik: int
-) -> np.ndarray:
-    """`nees_loop` on the covariance of the states in metres (`ekf.in_metres`), read from the
-    raw P (N, n, n) and x (N, n) without converting them; NaN where err has a NaN."""
-    N, m = err.shape
-    out = np.empty(N)
-    sub = np.empty((m, m))
-    M = np.empty((m, m))
-    inv = np.empty((m, m))
-    g = np.empty(m, dtype=np.int64)
-    y = np.empty(m)
-    for k in range(N):
-        out[k] = _nees_metres_row(err[k], x, P, k, idx, ik, sub, M, inv, g, y)
-    return out
-
-
-@njit(cache=True, nogil=True)
 def nees_metres_into(
     x: np.ndarray,
     P: np.ndarray,
@@ -574,9 +552,12 @@ def nees_metres_into(
     ik: int,
     out: np.ndarray,
 ) -> None:
-    """`nees_metres_loop` with the error taken here: est - truth[:, truth_col] per component
-    (the speed as k v when ik >= 0, the yaw error wrapped to [-pi, pi) as `metrics.
-    wrap_angle` does: the same operations), written into out (N,)."""
+    """Per-step NEES over the states idx of x (N, n) in metres (`ekf.in_metres`), from the raw
+    x and P without converting them, into out (N,); NaN where an error is not finite.
+
+    The error is est - truth[:, truth_col] per component: the speed as k v when ik >= 0, the
+    yaw error wrapped to [-pi, pi) with the operations of `metrics.wrap_angle`.
+    """
     N, m = x.shape[0], idx.shape[0]
     e = np.empty(m)
     sub = np.empty((m, m))

@@ -3,9 +3,11 @@
 `OnlineEkf` has the `sim.run.PoseSource` shape: the simulator feeds it each encoder and gyro
 sample as it arrives and asks for the pose and twist before every control step. It builds the
 same measurement events as `estimators.ekf.prepare` does from a log (encoder rates at the
-interval midpoints, gyro z) and runs them through the same compiled filter
-(`ekf_compiled.filter_loop`), so the online estimate at a control instant equals, bit for bit,
-the batch filter's state after the last event at or before that instant on the written log.
+interval midpoints, gyro z, the same noise) and runs them through the filter kernel the batch
+filter runs (`ekf_compiled.filter_range`, here through `filter_loop`), so the online estimate
+at a control instant is the batch filter's state after the last event at or before that
+instant on the written log. tests/estimators/test_replay.py checks it: the replay of an
+EKF-in-the-loop run from the batch filter's table reproduces the logged torques exactly.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot
 from amr_tool.errors import UsageError
 from amr_tool.estimators import ekf, ekf_compiled
+from amr_tool.estimators.ekf_compiled import Param
 from amr_tool.estimators.metrics import wrap_angle
 
 # A measurement far outside any gate: `filter_loop` predicts from its first event's stamp, so
@@ -61,14 +64,14 @@ class OnlineEkf:
             options=options,
         )
         self.setup = prep.setup
-        if not np.isfinite(self.setup.params[6]):  # the 1-dof gate rejects the batch marker
+        if not np.isfinite(self.setup.params[Param.GATE_1DOF]):  # it rejects the batch marker
             raise UsageError(
                 "The online EKF needs a finite gyro NIS gate: set gyro_gate_probability (or "
                 "gate_probability) below 1."
             )
         self.gyro_var = float(prep.events.r_var[prep.events.kind == ekf.Sensor.GYRO][0, 0])
-        self._q = 2.0 * np.pi / s.encoders.counts_per_rev
-        self._slip_var = options.encoder_slip_std_radps**2
+        self._counts_per_rev = s.encoders.counts_per_rev
+        self._slip_std = options.encoder_slip_std_radps
         self.x = self.setup.x0.copy()
         self.P = self.setup.P0.copy()
         self._last_ns: int | None = None
@@ -90,7 +93,7 @@ class OnlineEkf:
             t0, p0 = self._prev_enc
             dt = (t_ns - t0) * 1e-9
             d = pos - p0
-            var = (self._q / dt) ** 2 / 6.0 + self._slip_var
+            var = ekf.encoder_rate_var(dt, self._counts_per_rev, self._slip_std)
             # prepare() sorts encoders before the gyro at equal stamps (stable, enc first)
             self._add(
                 t0 + (t_ns - t0) // 2, 0, ekf.Sensor.ENCODERS, (d[0] / dt, d[1] / dt), (var, var)

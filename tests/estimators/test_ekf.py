@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from amr_tool.estimators import ekf
-from amr_tool.estimators.ekf import EkfOptions, Sensor, State
+from amr_tool.estimators import ekf, ekf_compiled
+from amr_tool.estimators.ekf import EkfOptions, OdomTwistUse, Param, RadiusScale, Sensor, State
 
 SyntheticRun = Any  # conftest.SyntheticRun (conftest modules are not importable by name)
 
@@ -34,7 +34,7 @@ def _matched_options(run: SyntheticRun, **kw: object) -> EkfOptions:
     """Options that model the synthetic run exactly (its noise levels and process PSDs, and
     its geometry: the synthetic wheels roll at the nominal radius and track, so no scales)."""
     base: dict[str, object] = {
-        "radius_scale": "off",
+        "radius_scale": RadiusScale.OFF,
         "estimate_track_scale": False,
         "accel_psd_m2ps3": run.accel_psd,
         "yaw_accel_psd_rad2ps3": run.yaw_accel_psd,
@@ -58,6 +58,34 @@ def _prepare(run: SyntheticRun, options: EkfOptions) -> ekf.PreparedInputs:
     )
 
 
+def _compiled_runs(prep: ekf.PreparedInputs) -> tuple[ekf.FilterRun, ekf.SmootherRun]:
+    """The compiled kernels over the whole log, every posterior kept (`run_lean` keeps none):
+    `filter_loop`, then `smoother_inplace` on a copy of its posteriors."""
+    ev, setup = prep.events, prep.setup
+    x, P, dts, nis, acc = ekf_compiled.filter_loop(
+        ev.t_ns, ev.kind, ev.z, ev.r_var, setup.x0, setup.P0, setup.params,
+        setup.idx_radius, setup.idx_track,
+    )  # fmt: skip
+    f = ekf.FilterRun(t_ns=ev.t_ns, kind=ev.kind, x=x, P=P, dt_s=dts, nis=nis, accepted=acc)
+    xs, Ps = x.copy(), P.copy()
+    ekf_compiled.smoother_inplace(xs, Ps, dts, setup.params, setup.idx_radius, setup.idx_track)
+    return f, ekf.SmootherRun(t_ns=ev.t_ns, x=xs, P=Ps)
+
+
+def _nees(
+    x: np.ndarray, P: np.ndarray, truth: np.ndarray, components: tuple[State, ...]
+) -> np.ndarray:
+    """Per-row NEES over `components` with numpy's solve; truth as `ekf.truth_on` gives it
+    (columns x, y, yaw, v, omega: the first five states' indices)."""
+    idx = [int(c) for c in components]
+    err = x[:, idx] - truth[:, idx]
+    for j, c in enumerate(components):
+        if c == State.YAW_RAD:
+            err[:, j] = (err[:, j] + np.pi) % (2.0 * np.pi) - np.pi
+    sub = P[:, idx][:, :, idx]
+    return np.einsum("ni,ni->n", err, np.linalg.solve(sub, err[:, :, None])[:, :, 0])
+
+
 def _twist_topic(run: SyntheticRun):  # the truth's twist as a robot's /odom
     from amr_tool.datasets import topics
 
@@ -75,22 +103,24 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
     run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu))
     for options, odom in (
         (_matched_options(run, estimate_radius_scale=True, estimate_track_scale=True), None),
-        (_matched_options(run, radius_scale="unobserved", estimate_track_scale=True), None),
-        (_matched_options(run, use_odom_twist="always"), _twist_topic(run)),
+        (
+            _matched_options(run, radius_scale=RadiusScale.UNOBSERVED, estimate_track_scale=True),
+            None,
+        ),
+        (_matched_options(run, use_odom_twist=OdomTwistUse.ALWAYS), _twist_topic(run)),
     ):
         i = run.inputs
         prep = ekf.prepare(
             robot=i.robot, joint_states=i.joint_states, imu=imu, wheel_odom=odom, options=options
         )
         ref = ekf.run_reference(prep.events, prep.setup)
-        fast = ekf.run_compiled(prep.events, prep.setup)
+        fast, s_fast = _compiled_runs(prep)
         assert (~ref.accepted).sum() >= 10
         np.testing.assert_array_equal(fast.accepted, ref.accepted)
         np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-9)
         np.testing.assert_allclose(fast.nis, ref.nis, rtol=1e-9, atol=1e-9)
         s_ref = ekf.rts_smooth_reference(ref, prep.setup)
-        s_fast = ekf.rts_smooth(fast, prep.setup)
         np.testing.assert_allclose(s_fast.x, s_ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(s_fast.P, s_ref.P, rtol=0, atol=1e-9)
 
@@ -104,13 +134,12 @@ def _monte_carlo(make_run, runs: int, duration_s: float, psd: float):
     for m in range(runs):
         run = _fine_encoders(make_run(300 + m, duration_s, accel_psd=psd, yaw_accel_psd=psd))
         prep = _prepare(run, _matched_options(run))
-        f = ekf.run_compiled(prep.events, prep.setup)
-        s = ekf.rts_smooth(f, prep.setup)
+        f, s = _compiled_runs(prep)
         assert run.inputs.true_odom is not None
         truth = ekf.truth_on(f.t_ns, run.inputs.true_odom)
         k = np.searchsorted(f.t_ns, checkpoints_s * 1e9, "right") - 1
-        nees_f[m] = ekf.nees(f.x[k], f.P[k], truth[k], POSE)
-        nees_s[m] = ekf.nees(s.x[k], s.P[k], truth[k], POSE)
+        nees_f[m] = _nees(f.x[k], f.P[k], truth[k], POSE)
+        nees_s[m] = _nees(s.x[k], s.P[k], truth[k], POSE)
         late = f.t_ns > 2e9  # after the start-up transient, whose errors are smaller than P0
         for kind in nis:
             nis[kind].append(f.nis[(f.kind == kind) & late])
@@ -163,8 +192,11 @@ def test_smoother_beats_filter(monte_carlo) -> None:
 def test_gyro_bias_converges_to_truth(make_run) -> None:
     run = _fine_encoders(make_run(7, 60.0, gyro_bias_radps=-0.012, accel_psd=5e-4))
     prep = _prepare(run, _matched_options(run))
-    f = ekf.run_compiled(prep.events, prep.setup)
-    b, sd = f.x[-1, State.GYRO_BIAS_RADPS], np.sqrt(f.P[-1, State.GYRO_BIAS_RADPS, 5])
+    f, _ = _compiled_runs(prep)
+    b, sd = (
+        f.x[-1, State.GYRO_BIAS_RADPS],
+        np.sqrt(f.P[-1, State.GYRO_BIAS_RADPS, State.GYRO_BIAS_RADPS]),
+    )
     assert sd < 2e-4
     assert abs(b - run.gyro_bias_radps) < 3 * sd
 
@@ -291,27 +323,30 @@ def test_speed_in_metres_is_the_first_order_transform_of_the_state() -> None:
         joint_states=None,
         imu=None,
         wheel_odom=_odom_stub(),
-        options=EkfOptions(use_odom_twist="always"),
+        options=EkfOptions(use_odom_twist=OdomTwistUse.ALWAYS),
     ).setup
     n = 8
+    params = setup.params.copy()
+    params[Param.RADIUS_UNOBSERVED] = 1.0  # the radius scale scales the travel
     setup = dataclasses.replace(
         setup,
         x0=np.zeros(n),
         P0=np.eye(n),
-        idx_radius=6,
-        idx_track=7,
-        params=np.concatenate([setup.params[:8], [1.0, 1e-5]]),
+        idx_radius=State.RADIUS_SCALE,
+        idx_track=State.TRACK_SCALE,
+        params=params,
     )
     x = rng.normal(size=(4, n))
     A = rng.normal(size=(4, n, n))
     P = A @ A.transpose(0, 2, 1)
     xo, Po = ekf.in_metres(x, P, setup)
+    k = State.RADIUS_SCALE
     for i in range(4):
         J = np.eye(n)
-        J[State.V_MPS, State.V_MPS] = x[i, 6]
-        J[State.V_MPS, 6] = x[i, State.V_MPS]
+        J[State.V_MPS, State.V_MPS] = x[i, k]
+        J[State.V_MPS, k] = x[i, State.V_MPS]
         np.testing.assert_allclose(Po[i], J @ P[i] @ J.T, rtol=1e-12, atol=1e-12)
-        assert xo[i, State.V_MPS] == x[i, 6] * x[i, State.V_MPS]
+        assert xo[i, State.V_MPS] == x[i, k] * x[i, State.V_MPS]
 
 
 def _odom_stub():
@@ -337,17 +372,17 @@ def test_unobserved_radius_scale_makes_the_pose_covariance_honest(make_run) -> N
     run = _fine_encoders(make_run(31, 30.0, radius_error=1.02, accel_psd=5e-4))
     assert run.inputs.true_odom is not None
     end = {}
-    for mode in ("off", "unobserved"):
+    for mode in (RadiusScale.OFF, RadiusScale.UNOBSERVED):
         # The track scale takes the 2 % the wheels' yaw is off (ratio track / radius).
         options = _matched_options(
             run, radius_scale=mode, estimate_track_scale=True, radius_scale_initial_std=0.03
         )
         prep = _prepare(run, options)
-        f = ekf.run_compiled(prep.events, prep.setup)
+        f, _ = _compiled_runs(prep)
         x, P = ekf.in_metres(f.x, f.P, prep.setup)
         truth = ekf.truth_on(f.t_ns, run.inputs.true_odom)
-        end[mode] = ekf.nees(x[-1:], P[-1:], truth[-1:], (State.X_M, State.Y_M))[0]
-        if mode == "unobserved":
+        end[mode] = _nees(x[-1:], P[-1:], truth[-1:], (State.X_M, State.Y_M))[0]
+        if mode == RadiusScale.UNOBSERVED:
             ik = prep.setup.idx_radius
             assert (f.x[:, ik] == 1.0).all()
             others = [
@@ -362,5 +397,5 @@ def test_unobserved_radius_scale_makes_the_pose_covariance_honest(make_run) -> N
             v_err = x[:, State.V_MPS] - truth[:, 3]
             late = f.t_ns > f.t_ns[0] + 5e9
             assert np.all(np.abs(v_err[late]) < 3.0 * np.sqrt(P[late, State.V_MPS, 3]))
-    assert end["off"] > 100.0, end
-    assert end["unobserved"] < chi2.ppf(0.99, 2), end
+    assert end[RadiusScale.OFF] > 100.0, end
+    assert end[RadiusScale.UNOBSERVED] < chi2.ppf(0.99, 2), end
