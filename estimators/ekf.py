@@ -412,11 +412,14 @@ def _median_period_s(t_ns: np.ndarray) -> float:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class PreparedInputs:
-    """The merged measurement stream, the filter setup, and counts of what was dropped."""
+    """The merged measurement stream, the filter setup, and counts of what was dropped.
+
+    increments : the encoder increments (dead reckoning's input), None when the twist is used;
+    resolved : the configuration as metrics.json reports it (`estimators.ekf.config`).
+    """
 
     events: Events
     setup: FilterSetup
-    mode: FusionMode
     increments: WheelIncrements | None
     dropped: dict[str, int]
     resolved: dict[str, Any]
@@ -556,9 +559,8 @@ def prepare(
     setup = FilterSetup(
         x0=x0, P0=np.diag(np.square(std0)), params=params, idx_radius=idx_r, idx_track=idx_t
     )
-    mode = FusionMode.ENCODERS if use_enc else FusionMode.ODOM_TWIST
     resolved = {
-        "mode": mode,
+        "mode": FusionMode.ENCODERS if use_enc else FusionMode.ODOM_TWIST,
         "uses_gyro": imu is not None,
         "wheel_radius_m": radius,
         "half_track_m": half_track,
@@ -572,7 +574,6 @@ def prepare(
     return PreparedInputs(
         events=events,
         setup=setup,
-        mode=mode,
         increments=increments,
         dropped=dropped,
         resolved=resolved,
