@@ -8,18 +8,20 @@
 Reads the log once as analyze does, then times the stage `--repeat` times (best of, wall and
 CPU: `time.process_time`, all threads). With `--against COMMIT` the same process also loads
 that commit's `estimators/ekf.py`, `ekf_compiled.py` and `metrics.py` as private modules
-(`git show`, their imports of each other rewritten), times them the same way, and checks that
-every table column and every metric equal the current code's: bitwise, or the largest relative
-difference when not. `--overlap` times `ekf.run` on a worker thread while the main thread runs
-`com.run` on the same inputs, against the two run one after the other. `--memory` samples the
-process RSS on a thread while the stage runs (peak over the stage's start, and what is still
-held after it returns).
+(`git show`, their imports of each other rewritten), times the two alternately (old, new, then
+new, old, ...: a change in the machine's load hits both), prints the best of each and the
+median of the per-round ratios new / old, and checks that every table column and every metric
+equal the current code's: bitwise, or the largest relative difference when not. `--overlap`
+times `ekf.run` on a worker thread while the main thread runs `com.run` on the same inputs,
+against the two run one after the other. `--memory` samples the process RSS on a thread while
+the stage runs (peak over the stage's start, and what is still held after it returns).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -87,6 +89,22 @@ def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
     return min(walls), min(cpus), out
+
+
+def _alternating(
+    old: Callable[[], Any], new: Callable[[], Any], repeat: int
+) -> tuple[list[tuple[float, float]], list[tuple[float, float]], Any, Any]:
+    """(wall, CPU) of each of `repeat` rounds of old and new, alternating which goes first."""
+    times: dict[str, list[tuple[float, float]]] = {"old": [], "new": []}
+    outs: dict[str, Any] = {}
+    for i in range(repeat):
+        order = (("old", old), ("new", new)) if i % 2 == 0 else (("new", new), ("old", old))
+        for name, fn in order:
+            outs[name] = None
+            t0, c0 = time.perf_counter(), time.process_time()
+            outs[name] = fn()
+            times[name].append((time.perf_counter() - t0, time.process_time() - c0))
+    return times["old"], times["new"], outs["old"], outs["new"]
 
 
 def compare(new: tuple[Any, pd.DataFrame], old: tuple[Any, pd.DataFrame]) -> list[str]:
@@ -165,10 +183,17 @@ def main() -> None:
             sys.path.insert(0, tmp)
             old = _load_commit(args.against, Path(tmp))
             _stage(old, inputs)
-            w_o, c_o, out_old = _best(lambda: _stage(old, inputs), args.repeat)
-            w_n, c_n, out_new = _best(lambda: _stage(ekf, inputs), args.repeat)
-            print(f"{args.against}: {w_o:.3f} s wall, {c_o:.3f} s CPU (best of {args.repeat})")
-            print(f"current: {w_n:.3f} s wall, {c_n:.3f} s CPU (best of {args.repeat})")
+            t_old, t_new, out_old, out_new = _alternating(
+                lambda: _stage(old, inputs), lambda: _stage(ekf, inputs), args.repeat
+            )
+            for label, t in ((args.against, t_old), ("current", t_new)):
+                w, c = min(w for w, _ in t), min(c for _, c in t)
+                print(f"{label}: {w:.3f} s wall, {c:.3f} s CPU (best of {args.repeat})")
+            ratio_w = statistics.median(n[0] / o[0] for o, n in zip(t_old, t_new, strict=True))
+            ratio_c = statistics.median(n[1] / o[1] for o, n in zip(t_old, t_new, strict=True))
+            print(
+                f"current / {args.against}, median of rounds: {ratio_w:.3f} wall, {ratio_c:.3f} CPU"
+            )
             diffs = compare(out_new, out_old)
             print("\n".join(diffs) if diffs else "tables and metrics: bitwise equal")
             if args.memory:
