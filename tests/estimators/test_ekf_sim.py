@@ -82,11 +82,11 @@ def test_ekf_is_consistent_on_simulator_circles(circles, name) -> None:
     assert m["nees"]["components"] == ["x_m", "y_m", "yaw_rad", "v_mps", "omega_radps"]
     for which in ("filter", "smoother"):
         stat = m["nees"][which]
-        # 5 dof: a consistent filter has mean 5. Before the unobserved radius scale and the
-        # measured encoder slip noise: 111 on the loaded circle.
+        # 5 dof: a consistent filter has mean 5 (without the unobserved radius scale and the
+        # measured encoder slip noise the loaded circle gives 111).
         assert 2.0 < stat["mean"] < 9.0, (which, stat)
         assert stat["fraction_inside_step_bounds_95"] > 0.7, (which, stat)
-    # Good gyro samples are not gated (0.9999 gate; before: 5 to 48 per run).
+    # Good gyro samples are not gated (a 0.9999 gyro gate rejects 5 to 48 per run).
     assert m["rejected_by_gate"]["gyro"] <= 3, m["rejected_by_gate"]
     assert m["rejected_by_gate"]["encoders"] == 0
 
