@@ -182,6 +182,8 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             sys.path.insert(0, tmp)
             old = _load_commit(args.against, Path(tmp))
+            if args.threads is not None:
+                old.run.__kwdefaults__["threads"] = args.threads
             _stage(old, inputs)
             t_old, t_new, out_old, out_new = _alternating(
                 lambda: _stage(old, inputs), lambda: _stage(ekf, inputs), args.repeat
