@@ -29,7 +29,7 @@ from typing import Any
 from amr_tool.datasets.robot import Robot, load_robot
 from amr_tool.datasets.topics import TopicMap
 from amr_tool.errors import UsageError
-from amr_tool.estimators.ekf import EkfOptions, options_from_strings
+from amr_tool.estimators.ekf import EkfImplementation, EkfOptions, options_from_strings
 
 FILE_KEYS = ("robot", "only", "reference_ekf", "topics", "ekf")
 
@@ -86,6 +86,11 @@ class AnalysisConfig:
     def __post_init__(self) -> None:
         # canonical order and type: metrics.json lists `only` in `EstimatorName` order
         object.__setattr__(self, "only", parse_only(tuple(self.only), "only"))
+
+    @property
+    def ekf_implementation(self) -> EkfImplementation:
+        """The EKF `reference_ekf` selects."""
+        return EkfImplementation.FILTERPY if self.reference_ekf else EkfImplementation.COMPILED
 
     @classmethod
     def from_options(

@@ -128,7 +128,7 @@ class EkfEstimator:
     """Filter, smoother and dead reckoning (`estimators.ekf`); the smoother's motion goes on."""
 
     options: ekf.EkfOptions = field(default_factory=ekf.EkfOptions)
-    compiled: bool = True
+    implementation: ekf.EkfImplementation = ekf.EkfImplementation.COMPILED
 
     @property
     def name(self) -> EstimatorName:
@@ -155,7 +155,7 @@ class EkfEstimator:
 
     def run(self, inputs: AnalysisInputs, upstream: Upstream) -> ekf.EkfResult:
         del upstream
-        return ekf.run(inputs, options=self.options, compiled=self.compiled)
+        return ekf.run(inputs, options=self.options, implementation=self.implementation)
 
     def skip(self, reason: str) -> ekf.EkfResult:
         return ekf.EkfResult(skipped=reason)
@@ -314,7 +314,7 @@ def estimator_graph(config: AnalysisConfig) -> Graph:
         EstimatorName.CASTER: CasterEstimator(),
     }
     return Graph(
-        root=EkfEstimator(options=config.ekf_options, compiled=not config.reference_ekf),
+        root=EkfEstimator(options=config.ekf_options, implementation=config.ekf_implementation),
         estimators=tuple(nodes[name] for name in ORDER if name in selected),
         report_root=EstimatorName.EKF in selected,
     )

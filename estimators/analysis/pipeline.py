@@ -106,7 +106,7 @@ class Analysis:
                 "topic_map": dict(config.topic_map.renames),
                 "only": [str(n) for n in config.only],
                 "ekf_options": dataclasses.asdict(config.ekf_options),
-                "ekf_implementation": "filterpy" if config.reference_ekf else "compiled",
+                "ekf_implementation": str(config.ekf_implementation),
             },
             "estimators": {
                 str(n): r.to_metrics() for n, r in self.results.items() if r.skipped is None
