@@ -12,34 +12,16 @@ from typing import Any
 
 import click
 
+from amr_tool.cli.options import (
+    cluster_options,
+    ekf_option_option,
+    only_option,
+    output_dir_option,
+    robot_option,
+    topics_option,
+)
 from amr_tool.cli.pipeline import AnalyzeOptions
 from amr_tool.errors import AmrToolError, ExitCode
-
-_cluster_options = [
-    click.option(
-        "--scheduler",
-        default=None,
-        metavar="tcp://HOST:PORT",
-        help="Use this dask scheduler [default: a local cluster sized to the machine].",
-    ),
-    click.option(
-        "--workers",
-        type=click.IntRange(min=1),
-        default=None,
-        help="Worker processes of the local cluster [default: one per CPU].",
-    ),
-    click.option(
-        "--no-resume",
-        is_flag=True,
-        help="Redo every log, even those whose outputs are complete.",
-    ),
-]
-
-
-def _with_cluster_options(fn: Any) -> Any:
-    for option in reversed(_cluster_options):
-        fn = option(fn)
-    return fn
 
 
 def _echo_row(row: dict[str, Any]) -> None:
@@ -88,14 +70,10 @@ def batch() -> None:
 
 @batch.command("analyze")
 @click.argument("logs", metavar="DIR_OR_GLOB")
-@click.option(
-    "-o",
-    "--output",
+@output_dir_option(
     "out",
-    type=click.Path(file_okay=False, path_type=Path),
+    "Output directory: one analysis directory per log and fleet.parquet.",
     default=Path("batch_out"),
-    show_default=True,
-    help="Output directory: one analysis directory per log and fleet.parquet.",
 )
 @click.option(
     "--expect",
@@ -103,25 +81,11 @@ def batch() -> None:
     default=None,
     help="Expectation file for every log [default: X.expect.toml beside X.mcap, if any].",
 )
-@click.option(
-    "--robot",
-    "robot_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Robot description TOML for every log (as `analyze --robot`).",
-)
-@click.option(
-    "--topics",
-    "topics_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Topic map TOML for every log (as `analyze --topics`).",
-)
-@click.option("--only", default=None, help="Estimators to run (as `analyze --only`).")
-@click.option(
-    "--ekf-option", "ekf_option", multiple=True, metavar="KEY=VALUE", help="As `analyze`."
-)
-@_with_cluster_options
+@robot_option("Robot description TOML for every log (as `analyze --robot`).")
+@topics_option("Topic map TOML for every log (as `analyze --topics`).")
+@only_option("Estimators to run (as `analyze --only`).")
+@ekf_option_option("As `analyze`.")
+@cluster_options
 def batch_analyze(
     logs: str,
     out: Path,
@@ -170,16 +134,12 @@ def batch_analyze(
     required=True,
     help="Sweep TOML: [sweep] scenario/duration/mode and [axes] (docs/SCALING.md).",
 )
-@click.option(
-    "-o",
-    "--output",
+@output_dir_option(
     "out",
-    type=click.Path(file_okay=False, path_type=Path),
+    "Output directory: runs/ (logs and analyses), sweep.parquet, sweep_tracking.png.",
     default=Path("sweep_out"),
-    show_default=True,
-    help="Output directory: runs/ (logs and analyses), sweep.parquet, sweep_tracking.png.",
 )
-@_with_cluster_options
+@cluster_options
 def batch_simulate(
     sweep_file: Path, out: Path, scheduler: str | None, workers: int | None, no_resume: bool
 ) -> None:

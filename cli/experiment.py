@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from amr_tool.cli.options import gains_option, output_dir_option, parse_gains, seed_option
 from amr_tool.errors import UsageError
 
 
@@ -21,15 +22,7 @@ def experiment() -> None:
 
 
 @experiment.command("thesis")
-@click.option(
-    "-o",
-    "--output",
-    "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("experiment_thesis"),
-    show_default=True,
-    help="Output directory.",
-)
+@output_dir_option("output_dir", "Output directory.", default=Path("experiment_thesis"))
 @click.option(
     "--duration",
     "duration_s",
@@ -37,7 +30,7 @@ def experiment() -> None:
     default=None,
     help="Seconds per run [default: the whole thesis_circle scenario, 17.7 s].",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
+@seed_option()
 @click.option(
     "--pose",
     "poses",
@@ -48,12 +41,7 @@ def experiment() -> None:
     help="Pose in the loop (repeatable): the simulator's true pose (as the thesis) and/or an "
     "online encoder + gyro EKF (the real-world case).",
 )
-@click.option(
-    "--gains",
-    default=None,
-    metavar="K=V,...",
-    help="Controller settings other than Table 5.2's for all runs, e.g. k5=0 (no switching).",
-)
+@gains_option("Controller settings other than Table 5.2's for all runs, e.g. k5=0 (no switching).")
 def thesis(
     output_dir: Path, duration_s: float | None, seed: int, poses: tuple[str, ...], gains: str | None
 ) -> None:
@@ -65,7 +53,6 @@ def thesis(
     and metrics.json.
     """
     from amr_tool.cli import experiment_lib as lib
-    from amr_tool.cli.replay import parse_gains
     from amr_tool.datasets.outputs import OutputDirectory
     from amr_tool.sim import experiments as ex
     from amr_tool.sim.scenarios import thesis_circle
@@ -110,16 +97,8 @@ def thesis(
 
 
 @experiment.command("casters")
-@click.option(
-    "-o",
-    "--output",
-    "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("experiment_casters"),
-    show_default=True,
-    help="Output directory.",
-)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
+@output_dir_option("output_dir", "Output directory.", default=Path("experiment_casters"))
+@seed_option()
 def casters(output_dir: Path, seed: int) -> None:
     """Section 3.3.3: the four caster scenarios, thesis model and exact model vs simulation.
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from amr_tool.cli.options import gains_option, output_dir_option, parse_gains
 from amr_tool.errors import AmrToolError, DamagedLogError, ExitCode, LogReadError, UsageError
 
 
@@ -16,23 +17,6 @@ class ReplayMismatch(AmrToolError):
     """The replayed commands differ from the logged ones (a failed CI check)."""
 
     exit_code = ExitCode.CHECK_FAILED
-
-
-def parse_gains(text: str | None) -> dict[str, Any]:
-    """'k1=0.5,k4=10,k5=fuzzy' -> {"k1": 0.5, "k4": 10.0, "k5": "fuzzy"}."""
-    out: dict[str, Any] = {}
-    for item in (text or "").split(","):
-        if not item.strip():
-            continue
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise UsageError(f"--gains {text!r}: write KEY=VALUE pairs, e.g. k1=0.5,k4=10.")
-        value = value.strip()
-        try:
-            out[key.strip()] = float(value)
-        except ValueError:
-            out[key.strip()] = value
-    return out
 
 
 def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> dict[str, Any]:
@@ -60,12 +44,7 @@ def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> di
     default=None,
     help="Force feedback on or off [default: as logged].",
 )
-@click.option(
-    "--gains",
-    default=None,
-    metavar="K=V,...",
-    help="Controller settings to override, e.g. k1=0.5,k4=10 (keys of ControllerConfig).",
-)
+@gains_option("Controller settings to override, e.g. k1=0.5,k4=10 (keys of ControllerConfig).")
 @click.option(
     "--resimulate",
     is_flag=True,
@@ -78,13 +57,9 @@ def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> di
     default=None,
     help="Controller variant (same as --ff/--no-ff).",
 )
-@click.option(
-    "-o",
-    "--output",
+@output_dir_option(
     "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Write replay_torques.parquet/.csv and replay.json (and, with --resimulate, "
+    "Write replay_torques.parquet/.csv and replay.json (and, with --resimulate, "
     "counterfactual.json and the re-simulated log) to this directory.",
 )
 def replay(

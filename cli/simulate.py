@@ -9,25 +9,15 @@ from pathlib import Path
 
 import click
 
-from amr_tool.datasets.robot import (
-    Payload,
-    load_robot,
-    parse_robot,
-    thesis_robot,
+from amr_tool.cli.options import (
+    output_file_option,
+    payload_options,
+    robot_option,
+    seed_option,
+    with_payload,
 )
-from amr_tool.errors import RobotDescriptionError, UsageError
-
-DEFAULT_PAYLOAD_SIZE_M = (0.30, 0.30, 0.20)
-
-
-def _payload_at(text: str) -> tuple[float, float]:
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise UsageError(
-            f"--payload-at {text!r} is not X,Y in metres (for example --payload-at 0.4,0.2)."
-        ) from None
-    return x, y
+from amr_tool.datasets.robot import load_robot, thesis_robot
+from amr_tool.errors import UsageError
 
 
 @click.command("simulate")
@@ -44,17 +34,7 @@ def _payload_at(text: str) -> tuple[float, float]:
     default=None,
     help="Seconds to simulate [default: the scenario's length].",
 )
-@click.option(
-    "--payload-kg",
-    type=float,
-    default=None,
-    help="Payload mass in kg (replaces the robot file's payload).",
-)
-@click.option(
-    "--payload-at",
-    default=None,
-    help="Payload centre X,Y in base_link, metres (needs --payload-kg).",
-)
+@payload_options
 @click.option(
     "--controller",
     "controller_kind",
@@ -63,22 +43,11 @@ def _payload_at(text: str) -> tuple[float, float]:
     show_default=True,
     help="With (ff) or without (noff) force feedback.",
 )
-@click.option(
-    "--robot",
-    "robot_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Robot description TOML [default: the thesis robot].",
+@robot_option(
+    "Robot description TOML [default: the thesis robot].", dest="robot_path", exists=False
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
-@click.option(
-    "-o",
-    "--output",
-    "out_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    required=True,
-    help="Output MCAP log.",
-)
+@seed_option()
+@output_file_option("out_path", "Output MCAP log.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 def simulate(
     scenario_name: str,
@@ -96,17 +65,20 @@ def simulate(
     Built-in scenarios: circle, thesis_circle, figure_eight, straight, stop_and_go, reverse,
     caster_turn_s0, caster_turn_s344, caster_straight_after_s0, caster_straight_after_s344.
     """
+    from amr_tool.sim.control import ControllerConfig
     from amr_tool.sim.run import simulate as run_simulation
     from amr_tool.sim.scenarios import scenario as make_scenario
 
     scenario = make_scenario(scenario_name)
     robot = load_robot(robot_path) if robot_path is not None else thesis_robot()
-    robot = _with_payload(robot, payload_kg, payload_at)
+    robot = with_payload(robot, payload_kg, payload_at)
     if duration_s is None:
         duration_s = scenario.duration_s
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise UsageError(f"--duration must be positive, finite seconds (got {duration_s}).")
-    controller_config = None if scenario.open_loop else _controller_config(controller_kind)
+    controller_config = None
+    if not scenario.open_loop:
+        controller_config = ControllerConfig(force_feedback=(controller_kind == "ff"))
 
     started = time.perf_counter()
     total_ms = round(duration_s * 1000)
@@ -153,33 +125,3 @@ def simulate(
         f"{summary.messages} messages, {summary.distance_m:.2f} m driven, "
         f"tracking RMSE {summary.tracking_rmse_m * 1000:.1f} mm"
     )
-
-
-def _with_payload(robot, payload_kg: float | None, payload_at: str | None):  # type: ignore[no-untyped-def]
-    if payload_at is not None and payload_kg is None:
-        raise UsageError(
-            "--payload-at was given without --payload-kg; give the payload's mass too "
-            "(for example --payload-kg 20 --payload-at 0.4,0.2)."
-        )
-    if payload_kg is None:
-        return robot
-    if payload_kg == 0:
-        return robot.with_payload(None)
-    if not payload_kg > 0:
-        raise UsageError(f"--payload-kg must be positive (got {payload_kg}); 0 means unloaded.")
-    at = _payload_at(payload_at) if payload_at is not None else (0.0, 0.0)
-    size = robot.payload.size_m if robot.payload is not None else DEFAULT_PAYLOAD_SIZE_M
-    loaded = robot.with_payload(Payload(mass_kg=payload_kg, position_m=at, size_m=size))
-    try:
-        # Re-parse the rendered description so every consistency check applies.
-        return parse_robot(loaded.source, "--payload-kg/--payload-at")
-    except RobotDescriptionError as exc:
-        raise UsageError(
-            f"--payload-at {at[0]},{at[1]}: {exc.problem}. Choose a point over the tray."
-        ) from None
-
-
-def _controller_config(kind: str):  # type: ignore[no-untyped-def]
-    from amr_tool.sim.control import ControllerConfig
-
-    return ControllerConfig(force_feedback=(kind == "ff"))

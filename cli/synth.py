@@ -6,22 +6,17 @@ from pathlib import Path
 
 import click
 
+from amr_tool.cli.options import output_file_option, robot_option, seed_option
 from amr_tool.datasets.robot import load_robot, thesis_robot
 from amr_tool.datasets.synthetic import PROFILES, SyntheticConfig, write_synthetic_log
 
 
 @click.command("demo-log")
-@click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="The .mcap file to write.",
-)
+@output_file_option("output", "The .mcap file to write.")
 @click.option(
     "--duration", "duration_s", type=float, default=10.0, show_default=True, help="Seconds."
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
+@seed_option("Seed of the sensor noise.")
 @click.option(
     "--profile",
     type=click.Choice(PROFILES),
@@ -30,12 +25,8 @@ from amr_tool.datasets.synthetic import PROFILES, SyntheticConfig, write_synthet
     help="Body twist profile, from rest back to rest.",
 )
 @click.option("--speed", "speed_mps", type=float, default=0.5, show_default=True, help="m/s.")
-@click.option(
-    "--robot",
-    "robot_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Robot description TOML (default: the thesis robot).",
+@robot_option(
+    "Robot description TOML (default: the thesis robot).", dest="robot_path", exists=False
 )
 @click.option("--overwrite", is_flag=True, help="Replace OUTPUT if it exists.")
 def demo_log(
