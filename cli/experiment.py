@@ -52,8 +52,8 @@ def thesis(
     FF), and writes report.md, thesis_errors/thesis_growth tables, PNG figures, thesis.rrd
     and metrics.json.
     """
-    from amr_tool.cli import experiment_lib as lib
     from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.estimators import experiment_report as report
     from amr_tool.sim import experiments as ex
     from amr_tool.sim.scenarios import thesis_circle
 
@@ -83,13 +83,13 @@ def thesis(
             overrides=overrides,
         )
         text = scen.description + (f"; controller overrides {overrides}" if overrides else "")
-        metrics = lib.write_thesis_report(
+        metrics = report.write_thesis_report(
             directory, runs, duration_s=duration, seed=seed, scenario_text=text
         )
         metrics["overrides"] = overrides
         metrics["wall_s"] = time.perf_counter() - started
         directory.write_json("metrics.json", metrics)
-    shown, growth = lib.thesis_tables(runs)
+    shown, growth = report.thesis_tables(runs)
     click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
     click.echo("")
     click.echo(growth.to_string(index=False, float_format=lambda v: f"{v:+.1f}"))
@@ -105,14 +105,14 @@ def casters(output_dir: Path, seed: int) -> None:
     Writes report.md, the caster_scenarios table, casters.png, one .rrd per scenario and
     metrics.json.
     """
-    from amr_tool.cli import experiment_lib as lib
     from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.estimators import experiment_report as report
     from amr_tool.sim import experiments as ex
 
     started = time.perf_counter()
     with OutputDirectory(output_dir) as directory:
         runs = ex.caster_runs(seed=seed, progress=_progress)
-        metrics = lib.write_caster_report(directory, runs)
+        metrics = report.write_caster_report(directory, runs)
         metrics["wall_s"] = time.perf_counter() - started
         directory.write_json("metrics.json", metrics)
     import pandas as pd

@@ -176,7 +176,7 @@ def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Pat
         err=True,
     )
     record = ex.resimulate(setup, config, pose_source=pose_source)
-    logged = _logged_errors(data)
+    logged = ex.logged_errors(data)
     new = ex.record_errors(record)
     rows = [
         ("rmse_x_mm", logged.rmse_x_m * 1e3, new.rmse_x_m * 1e3),
@@ -205,35 +205,3 @@ def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Pat
                 },
             )
             write_log(record, out.path / "counterfactual.mcap", overwrite=True)
-
-
-def _logged_errors(data: Any) -> Any:
-    """Tracking errors of the logged run from its ground truth and reference topics."""
-    import numpy as np
-
-    from amr_tool.datasets import topics as tp
-    from amr_tool.sim.experiments import tracking_errors
-    from amr_tool.sim.replay_inputs import yaw_from_quat_xyzw
-
-    odom, ref = data.topics[tp.TRUE_ODOM], data.topics[tp.REFERENCE]
-    pose = np.column_stack(
-        [
-            odom.column("pose.pose.position.x"),
-            odom.column("pose.pose.position.y"),
-            [
-                yaw_from_quat_xyzw(q)
-                for q in np.column_stack(
-                    [odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"]
-                )
-            ],
-        ]
-    )
-    qz, qw = ref.column("pose.pose.orientation.z"), ref.column("pose.pose.orientation.w")
-    ref_pose = np.column_stack(
-        [
-            ref.column("pose.pose.position.x"),
-            ref.column("pose.pose.position.y"),
-            2.0 * np.arctan2(qz, qw),
-        ]
-    )
-    return tracking_errors(pose, ref_pose)

@@ -1,6 +1,6 @@
 """The pose-fusion EKF run online, one control step at a time, for the EKF-in-the-loop runs.
 
-`OnlineEkf` has the `sim.run.PoseSource` shape: the simulator feeds it each encoder and gyro
+`OnlineEkf` has the `sim.record.PoseSource` shape: the simulator feeds it each encoder and gyro
 sample as it arrives and asks for the pose and twist before every control step. It builds the
 same measurement events as `estimators.ekf.prepare` does from a log (encoder rates at the
 interval midpoints, gyro z) and runs them through the same compiled filter

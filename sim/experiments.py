@@ -8,6 +8,10 @@ the RMSE and the maximum absolute value over the whole run (t >= 0). The thesis 
 its definition; world-frame x and y match its figures' axes. A run counts as `stable` while its
 position error stays below `STABLE_MAX_POSITION_M` (a diverged run's RMSE says nothing about
 the controller's accuracy, so growth figures are flagged when either run diverged).
+
+The runs, their errors and tables need no world: only the functions that simulate import
+`sim.run` (and so pybullet), when called. The reports (`estimators/experiment_report.py`) read
+runs without loading the simulator.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from amr_tool.datasets.logdata import Log
 from amr_tool.datasets.robot import Payload, Robot, parse_robot, thesis_robot
 from amr_tool.errors import UsageError
 from amr_tool.sim.control import ControllerConfig
-from amr_tool.sim.run import PoseSource, Progress, SimRecord, run_world
+from amr_tool.sim.record import PoseSource, Progress, SimRecord
+from amr_tool.sim.replay_inputs import yaw_from_quat_xyzw
 from amr_tool.sim.scenarios import Scenario, caster_turn, thesis_circle
 
 # Section 5.2: 20 kg, 400 mm ahead of and 200 mm beside o' (left: +y; the text gives no side).
@@ -89,6 +94,32 @@ def record_errors(record: SimRecord) -> TrackingErrors:
     return tracking_errors(record_pose_xy_yaw(record), record.ref)
 
 
+def logged_errors(log: Log) -> TrackingErrors:
+    """Tracking errors of a logged run from its ground-truth and reference topics."""
+    odom, ref = log.topics[topics.TRUE_ODOM], log.topics[topics.REFERENCE]
+    pose = np.column_stack(
+        [
+            odom.column("pose.pose.position.x"),
+            odom.column("pose.pose.position.y"),
+            [
+                yaw_from_quat_xyzw(q)
+                for q in np.column_stack(
+                    [odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"]
+                )
+            ],
+        ]
+    )
+    qz, qw = ref.column("pose.pose.orientation.z"), ref.column("pose.pose.orientation.w")
+    ref_pose = np.column_stack(
+        [
+            ref.column("pose.pose.position.x"),
+            ref.column("pose.pose.position.y"),
+            2.0 * np.arctan2(qz, qw),
+        ]
+    )
+    return tracking_errors(pose, ref_pose)
+
+
 # --- the log's run, and re-simulating it ----------------------------------------------------
 
 
@@ -141,7 +172,7 @@ def resimulate(
     progress: Progress | None = None,
 ) -> SimRecord:
     """The logged scenario, robot and seed again, with `config` as the controller."""
-    from amr_tool.sim.run import ClosedLoop
+    from amr_tool.sim.run import ClosedLoop, run_world
 
     if setup.scenario.open_loop:
         raise UsageError(
@@ -199,7 +230,7 @@ def thesis_runs(
     scenario : default `scenarios.thesis_circle()` (5 m at 2 m/s; see its notes).
     overrides : `ControllerConfig` settings other than Table 5.2's (e.g. {"k5": 0.0}).
     """
-    from amr_tool.sim.run import ClosedLoop
+    from amr_tool.sim.run import ClosedLoop, run_world
 
     scen = scenario or thesis_circle()
     duration = duration_s if duration_s is not None else scen.duration_s
@@ -289,6 +320,8 @@ CASTER_CASES = (
 
 def caster_runs(*, seed: int = 0, progress: Callable[[str], None] | None = None) -> list[CasterRun]:
     """Simulate the four scenarios (wheel-speed servo, no pose feedback), full length."""
+    from amr_tool.sim.run import run_world
+
     robot = thesis_robot().with_payload(None)
     out = []
     for name, icr, turn_first in CASTER_CASES:

@@ -9,10 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from amr_tool.cli import experiment_lib as lib
 from amr_tool.cli.main import main
 from amr_tool.datasets.outputs import OutputDirectory
 from amr_tool.datasets.robot import thesis_robot
+from amr_tool.estimators import experiment_report as report
 from amr_tool.sim import experiments as ex
 from amr_tool.sim.run import run_world
 from amr_tool.sim.scenarios import caster_turn
@@ -64,7 +64,7 @@ def test_caster_report_from_a_short_turn_matches_the_exact_model(tmp_path):
         name="1a_turn_s0", icr_m=0.0, turn_first=False, t_change_s=2.0, record=record
     )
     with OutputDirectory(tmp_path / "casters") as directory:
-        metrics = lib.write_caster_report(directory, [run])
+        metrics = report.write_caster_report(directory, [run])
     summary = metrics["summary"][0]
     assert summary["rmse_exact_deg"] < 1.0
     assert summary["rmse_thesis_deg"] > 2 * summary["rmse_exact_deg"]

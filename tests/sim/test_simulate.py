@@ -11,7 +11,8 @@ import pytest
 from amr_tool.datasets import topics as tp
 from amr_tool.datasets.mcap_log import read_log
 from amr_tool.datasets.robot import GRAVITY_MPS2, Payload, parse_robot, thesis_robot
-from amr_tool.sim.run import EPOCH_NS, simulate
+from amr_tool.sim.record import EPOCH_NS
+from amr_tool.sim.run import simulate
 from amr_tool.sim.scenarios import SCENARIOS, Scenario, scenario, stop_and_go
 from amr_tool.sim.urdf import robot_urdf
 

@@ -17,7 +17,8 @@ from amr_tool.datasets.mcap_log import read_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.errors import ExitCode
 from amr_tool.sim.control import ControllerConfig
-from amr_tool.sim.run import EPOCH_NS, ClosedLoop, SimRecord, run_world, simulate, write_log
+from amr_tool.sim.record import EPOCH_NS, SimRecord
+from amr_tool.sim.run import ClosedLoop, run_world, simulate, write_log
 from amr_tool.sim.scenarios import scenario
 
 pytestmark = pytest.mark.sim

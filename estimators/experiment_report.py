@@ -1,6 +1,6 @@
 """Reports of `amr-tool experiment`: tables, matplotlib figures (Agg) and rerun recordings
-from the runs of `sim.experiments`. No click here; the command in `cli/experiment.py` parses
-options and calls these."""
+from the runs of `sim.experiments` (their records, read without loading the simulator); the
+caster report sets the runs beside `estimators.caster`'s models."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pandas as pd
 from amr_tool.datasets.outputs import OutputDirectory
 from amr_tool.datasets.robot import CASTERS, Robot, thesis_robot
 from amr_tool.sim import experiments as ex
-from amr_tool.sim.run import EPOCH_NS, SimRecord
+from amr_tool.sim.record import EPOCH_NS, SimRecord
 
 
 def _figure() -> Any:
