@@ -189,7 +189,7 @@ def check_mutant(path: Path, data: bytes) -> Callable[[], None]:
     path.write_bytes(data)
 
     def run() -> None:
-        from amr_tool.cli.info import info_report
+        from amr_tool.datasets.log_info import info_report
         from amr_tool.datasets.mcap_log import read_log, scan_log
         from amr_tool.errors import AmrToolError
 

@@ -1,0 +1,71 @@
+"""What `amr-tool info` shows about a log, from its scan (nothing decoded): format, time span,
+the robot, scenario, controller and run metadata, and per topic its count, rate and gaps."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from typing import Any
+
+from amr_tool.datasets import topics
+from amr_tool.datasets.mcap_log import LogScan
+
+
+def _json_record(scan: LogScan, name: str) -> Any:
+    text = scan.metadata.get(name, {}).get("json")
+    if text is None:
+        return None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return {"unparsed": text}
+
+
+def _robot(scan: LogScan) -> dict[str, str] | None:
+    text = scan.metadata.get(topics.META_ROBOT, {}).get("toml")
+    if text is None:
+        return None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        return {"name": "(unreadable robot description)", "description": ""}
+    return {"name": str(table.get("name", "")), "description": str(table.get("description", ""))}
+
+
+def info_report(scan: LogScan) -> dict[str, Any]:
+    """Everything `info` shows, as JSON-serialisable values (times in ns and s)."""
+    spans = [(t.first_ns, t.last_ns) for t in scan.topics if t.message_count]
+    start = min((a for a, _ in spans), default=0)
+    end = max((b for _, b in spans), default=0)
+    return {
+        "path": scan.path,
+        "profile": scan.profile,
+        "library": scan.library,
+        "message_count": scan.message_count,
+        "chunk_count": scan.chunk_count,
+        "start_ns": start,
+        "end_ns": end,
+        "duration_s": (end - start) * 1e-9,
+        "robot": _robot(scan),
+        "scenario": _json_record(scan, topics.META_SCENARIO),
+        "controller": _json_record(scan, topics.META_CONTROLLER),
+        "run": scan.metadata.get(topics.META_RUN),
+        "metadata_records": sorted(scan.metadata),
+        "attachments": dict(scan.attachments),
+        "topics": [
+            {
+                "topic": t.topic,
+                "msgtype": t.msgtype,
+                "message_count": t.message_count,
+                "first_ns": t.first_ns,
+                "last_ns": t.last_ns,
+                "span_s": (t.last_ns - t.first_ns) * 1e-9,
+                "rate_hz": t.rate_hz,
+                "max_gap_s": t.max_gap_s,
+                "gaps_over_5x_period": t.gaps_over_5x_period,
+            }
+            for t in scan.topics
+        ],
+        "warnings": list(scan.warnings),
+        "damaged": scan.damaged,
+    }
