@@ -9,19 +9,22 @@ from pathlib import Path
 
 import pytest
 
-from amr_tool.cli.reference import (
-    MAX_LOG_BYTES,
-    MAX_TOTAL_BYTES,
-    REFERENCE_DIR,
-    decoded_differences,
-    load_manifest,
-    log_path,
-    results_differences,
-    simulate_run,
-)
 from amr_tool.datasets import topics
 from amr_tool.datasets.mcap_log import read_log, scan_log
 from amr_tool.estimators.checks import parse_expectations
+from amr_tool.estimators.reference_results import (
+    decoded_differences,
+    expect_toml,
+    results_differences,
+)
+from amr_tool.sim.reference_logs import (
+    MAX_LOG_BYTES,
+    MAX_TOTAL_BYTES,
+    REFERENCE_DIR,
+    load_manifest,
+    log_path,
+    simulate_run,
+)
 
 RUNS = load_manifest()
 
@@ -89,6 +92,15 @@ def test_expectations_parse_and_agree_with_expected_results(name: str) -> None:
     for c in exp.checks:
         if c.value is not None:
             assert lookup(context, c.metric or "") == c.value, c.name
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_expect_toml_is_written_from_the_expected_results(name: str) -> None:
+    """`make reference` writes NAME.expect.toml from NAME.expected.json and the manifest
+    entry alone: the stored pair agrees, so --check need not compare the .toml."""
+    expected = json.loads((REFERENCE_DIR / f"{name}.expected.json").read_text())
+    stored = (REFERENCE_DIR / f"{name}.expect.toml").read_text()
+    assert expect_toml(name, expected, RUNS[name].description) == stored
 
 
 def test_reverse_flips_casters_and_circles_do_not() -> None:

@@ -1,0 +1,233 @@
+"""The expected results of the reference logs (datasets/reference/NAME.expected.json), the
+differences between two of them or between two logs' decoded content, and the expectation file
+(NAME.expect.toml) written from them. Used by `make reference` (cli/reference.py)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+
+def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            out.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+    elif isinstance(obj, list) and obj and all(isinstance(v, int | float) for v in obj):
+        for i, value in enumerate(obj):
+            out[f"{prefix}[{i}]"] = value
+    else:
+        out[prefix] = obj
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
+
+
+def results_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """One line per changed, added or removed value of two expected-results dictionaries."""
+    a, b = _flatten(old), _flatten(new)
+    lines = []
+    for key in sorted(set(a) | set(b)):
+        if key not in b:
+            lines.append(f"  - {key} = {a[key]!r}")
+        elif key not in a:
+            lines.append(f"  + {key} = {b[key]!r}")
+        elif not _same(a[key], b[key]):
+            change = ""
+            if isinstance(a[key], int | float) and isinstance(b[key], int | float):
+                change = f"  (change {b[key] - a[key]:+.3g})"
+            lines.append(f"  ~ {key}: {a[key]!r} -> {b[key]!r}{change}")
+    return lines
+
+
+def decoded_differences(old_path: Path, new_path: Path) -> list[str]:
+    """Differences in decoded content (topics, stamps, fields, metadata, attachments)."""
+    import numpy as np
+
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.mcap_log import read_log
+
+    old, new = read_log(old_path), read_log(new_path)
+    lines = []
+    for name in sorted(set(old.metadata) | set(new.metadata)):
+        a, b = dict(old.metadata.get(name, {})), dict(new.metadata.get(name, {}))
+        if name == topics.META_RUN:  # the tool version is allowed to change
+            a.pop("tool_version", None)
+            b.pop("tool_version", None)
+        if a != b:
+            keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+            lines.append(f"  metadata {name}: {', '.join(keys)} differ")
+    for name in sorted(set(old.attachments) | set(new.attachments)):
+        if old.attachments.get(name) != new.attachments.get(name):
+            lines.append(f"  attachment {name} differs")
+    for topic in sorted(set(old.topics) | set(new.topics)):
+        if topic not in new.topics or topic not in old.topics:
+            lines.append(f"  topic {topic}: only in the {'old' if topic in old.topics else 'new'}")
+            continue
+        a, b = old.topics[topic], new.topics[topic]
+        if len(a) != len(b):
+            lines.append(f"  topic {topic}: {len(a)} -> {len(b)} messages")
+            continue
+        if not np.array_equal(a.stamp_ns, b.stamp_ns) or not np.array_equal(
+            a.log_time_ns, b.log_time_ns
+        ):
+            lines.append(f"  topic {topic}: stamps differ")
+        if (a.frame_id, a.child_frame_id, a.names) != (b.frame_id, b.child_frame_id, b.names):
+            lines.append(f"  topic {topic}: frame ids or joint names differ")
+        changed = []
+        for col in sorted(set(a.columns) | set(b.columns)):
+            if col not in a.columns or col not in b.columns:
+                lines.append(f"  topic {topic}: field {col} only in one log")
+                continue
+            x, y = np.asarray(a.columns[col]), np.asarray(b.columns[col])
+            if x.shape != y.shape:
+                lines.append(f"  topic {topic}: field {col} shape {x.shape} -> {y.shape}")
+            elif not np.array_equal(x, y, equal_nan=True):
+                diff = np.abs(x - y)
+                changed.append(f"{col} ({np.count_nonzero(diff > 0)}, max {np.nanmax(diff):.3g})")
+        if changed:
+            lines.append(
+                f"  topic {topic}: {len(changed)} fields differ (values, max |diff|): "
+                + ", ".join(changed)
+            )
+    return lines
+
+
+def expect_toml(name: str, expected: dict[str, Any], description: str) -> str:
+    """The reference log's expectation file: its expected values with their tolerances.
+
+    description : what the log is (scenario, duration, controller, seed, payload), for the
+        file's first comment line.
+
+    Tolerances are physical (what a change in behaviour would move), not numerical noise: the
+    analysis of a stored log is deterministic, so any failure means the code changed it.
+    """
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.robot import WHEELS, thesis_robot
+    from amr_tool.estimators.checks import MISSING, lookup
+
+    lines = [
+        f"# Expectations for {name}.mcap ({description}).",
+        "# Written by `make reference` from the analysis of the log; values are in",
+        f"# {name}.expected.json. Format: docs/CHECKS.md.",
+        "format_version = 1",
+        "",
+    ]
+
+    def metric(
+        path: str,
+        *,
+        tol: float | None = None,
+        rel: float | None = None,
+        max_factor: float | None = None,
+        floor: float = 0.0,
+        equals: bool = False,
+        note: str = "",
+    ) -> None:
+        context = {**expected, **expected.get("estimators", {})}
+        value = lookup(context, path)
+        if value is None or value is MISSING or isinstance(value, str):
+            return
+        if isinstance(value, float) and not math.isfinite(value):
+            return
+        lines.append("[[check]]")
+        if note:
+            lines.append(f"description = {_toml_str(note)}")
+        lines.append(f"metric = {_toml_str(path)}")
+        if equals:
+            lines.append(f"equals = {_toml_value(value)}")
+        elif max_factor is not None:
+            lines.append(f"max = {max(value * max_factor, floor):.6g}")
+        else:
+            lines.append(f"value = {value!r}")
+            if tol is not None:
+                lines.append(f"tolerance = {tol!r}")
+            else:
+                lines.append(f"tolerance_rel = {rel!r}")
+        lines.append("")
+
+    metric(
+        "run.tracking.rmse_m",
+        max_factor=1.5,
+        floor=0.005,
+        note="controller tracking error (true pose vs reference) at most 1.5x today's",
+    )
+    metric("run.distance_m", rel=0.02, note="distance driven within 2 %")
+    metric("run.caster_flips", equals=True, note="caster flips (150 deg swings)")
+    for est in ("ekf", "smoother", "dead_reckoning"):
+        metric(
+            f"ekf.trajectory.{est}.ate.se2.rmse_m",
+            max_factor=1.5,
+            floor=0.005,
+            note=f"{est} ATE (SE(2)-aligned) at most 1.5x today's",
+        )
+    metric(
+        "ekf.nees.smoother.mean",
+        max_factor=1.5,
+        floor=10.0,
+        note="smoother NEES mean at most 1.5x today's (not more overconfident)",
+    )
+    for i, axis in enumerate("xy"):
+        metric(f"com.com_m[{i}]", tol=0.01, note=f"centre of mass {axis} within 1 cm")
+    metric("com.total_mass_kg", tol=2.0, note="total mass within 2 kg")
+    for wheel in ("right_drive", "left_drive", "front_right_caster", "rear_left_caster"):
+        metric(
+            f"dissipative.coefficients.{wheel}.mean",
+            tol=0.005,
+            note=f"{wheel} rolling-resistance coefficient within 0.005",
+        )
+    metric(
+        "caster.rmse_exact_all_rad",
+        max_factor=1.5,
+        floor=0.01,
+        note="exact caster model error at most 1.5x today's",
+    )
+    metric(
+        "caster.rmse_thesis_all_rad",
+        max_factor=1.5,
+        floor=0.01,
+        note="thesis caster model error at most 1.5x today's",
+    )
+    replay = expected.get("estimators", {}).get("replay")
+    if isinstance(replay, dict):
+        metric("replay.reproduced", equals=True, note="the replay reproduces the logged commands")
+        metric(
+            "replay.max_abs_diff_nm",
+            max_factor=10.0,
+            floor=1e-9,
+            note="replayed torques within 10x today's largest difference (N m)",
+        )
+    metric("warning_count", max_factor=1.0, note="no more warnings than today")
+    s = thesis_robot().sensors
+    for topic, hz in (
+        (topics.JOINT_STATES, s.encoders.rate_hz),
+        (topics.IMU, s.imu.rate_hz),
+        (topics.mount_wrench_topic(WHEELS[0]), s.force.rate_hz),
+        (topics.TRUE_ODOM, s.ground_truth.rate_hz),
+    ):
+        lines += [
+            "[[check]]",
+            'kind = "rate"',
+            f"topic = {_toml_str(topic)}",
+            f"expected_hz = {hz!r}",
+            "tolerance_rel = 0.02",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def _toml_str(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return _toml_str(value)
+    return repr(value)
