@@ -6,6 +6,7 @@ The click layer only: parsing, progress and the closing summary. The work is in
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 from typing import Any
@@ -151,16 +152,19 @@ def batch_simulate(
     values as sweep.<axis> columns, then the fleet columns); OUT/sweep_tracking.png plots the
     tracking RMSE against the payload offset for FF and no-FF.
     """
-    from amr_tool.cli.batch_lib import SWEEP_TABLE, ClusterSpec, parse_sweep, run_sweep
+    from amr_tool.cli.batch_lib import SWEEP_TABLE, ClusterSpec, run_sweep
+    from amr_tool.sim.sweep import SWEEP_PLOT, parse_sweep, plot_sweep, simulate_run
 
     sweep = parse_sweep(sweep_file.read_text(encoding="utf-8"), str(sweep_file))
     click.echo(f"batch: {len(sweep.runs)} runs of {sweep.scenario}", err=True)
     table = run_sweep(
-        sweep,
+        sweep.runs,
         out,
         AnalyzeOptions(),
         ClusterSpec(scheduler=scheduler, workers=workers),
+        make_log=functools.partial(simulate_run, sweep),
         resume=not no_resume,
         on_row=_echo_row,
     )
+    plot_sweep(table, out / SWEEP_PLOT)
     _closing(table, out / SWEEP_TABLE)

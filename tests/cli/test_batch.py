@@ -20,15 +20,14 @@ from amr_tool.cli.batch_lib import (
     completed_row,
     import_distributed,
     output_names,
-    parse_sweep,
     run_analyze_batch,
-    sweep_robot_and_controller,
 )
 from amr_tool.cli.main import main
 from amr_tool.cli.pipeline import AnalyzeOptions, analyze_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
 from amr_tool.errors import UsageError
+from amr_tool.sim.sweep import parse_sweep, sweep_robot_and_controller
 
 # The four estimators of the first wave; the replay estimator needs a simulated controller.
 OPTIONS = AnalyzeOptions(only="ekf,com,dissipative,caster")
