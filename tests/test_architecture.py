@@ -1,8 +1,12 @@
-"""The dependency rules of docs/ARCHITECTURE.md, checked on the source (AST, no imports)."""
+"""The dependency rules of docs/ARCHITECTURE.md, checked on the source (AST) and, for the
+world, on what importing a module loads."""
 
 from __future__ import annotations
 
 import ast
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -62,3 +66,89 @@ def test_no_generic_top_level_modules_are_installed() -> None:
     import amr_tool.datasets
 
     assert Path(amr_tool.datasets.__file__).parent == ROOT / "datasets"
+
+
+# --- the world stays out of the estimators and of sim's pure model and controller ----------
+
+WORLD = ("amr_tool.sim.world", "amr_tool.sim.run", "amr_tool.sim.sensors", "amr_tool.sim.urdf")
+WORLD_LIBRARIES = ("pybullet", "pybullet_utils")
+# sim modules that estimators build on: the model, the controller and what they read.
+PURE_SIM = ("model", "control", "control_compiled", "fuzzy", "reference", "replay_inputs")
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every module an `import` names, at any depth of the file (lazy imports too); for
+    `from package import name` both the package and package.name (name may be a module)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def _loads_world(name: str) -> bool:
+    return name in WORLD or name.split(".")[0] in WORLD_LIBRARIES
+
+
+def _dotted(path: Path) -> str:
+    return "amr_tool." + ".".join(path.relative_to(ROOT).with_suffix("").parts)
+
+
+def _pure_modules() -> list[Path]:
+    estimators = sorted((ROOT / "estimators").rglob("*.py"))
+    return estimators + [ROOT / "sim" / f"{name}.py" for name in PURE_SIM]
+
+
+@pytest.mark.parametrize("path", _pure_modules(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_estimators_and_pure_sim_never_import_the_world(path: Path) -> None:
+    found = sorted(n for n in _imported_modules(path) if _loads_world(n))
+    assert not found, f"{path.relative_to(ROOT)} imports {found}"
+
+
+def test_estimators_and_pure_sim_load_no_world_transitively() -> None:
+    """Import every estimators module and sim's pure modules in a fresh interpreter: none
+    may bring in the world (through another module), not even pybullet's import."""
+    modules = [_dotted(p) for p in _pure_modules() if p.name != "__init__.py"]
+    script = f"""
+import importlib, json, sys
+world = {list(WORLD)!r}
+libraries = {list(WORLD_LIBRARIES)!r}
+offenders = {{}}
+for name in {modules!r}:
+    importlib.import_module(name)
+    loaded = [m for m in sys.modules if m in world or m.split(".")[0] in libraries]
+    if loaded:
+        offenders[name] = sorted(loaded)
+        break
+print(json.dumps(offenders))
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=300
+    )
+    offenders = json.loads(done.stdout.strip().splitlines()[-1])
+    assert offenders == {}, f"importing these loads the world: {offenders}"
+
+
+# --- commands ------------------------------------------------------------------------------
+
+
+def _command_modules() -> set[str]:
+    """cli modules holding a command: those of `amr-tool`'s subcommands and the maintainer's
+    `python -m amr_tool.cli.reference`. The other cli modules (main, options, ...) are not
+    commands."""
+    from amr_tool.cli.main import COMMANDS
+
+    return {module for module, _, _ in COMMANDS.values()} | {"amr_tool.cli.reference"}
+
+
+@pytest.mark.parametrize("module", sorted(_command_modules()))
+def test_no_command_module_imports_another(module: str) -> None:
+    path = ROOT / Path(*module.split(".")[1:]).with_suffix(".py")
+    others = _command_modules() - {module}
+    found = sorted(_imported_modules(path) & others)
+    assert not found, f"{module} imports the command module(s) {found}; share code below cli "
+    "or in a non-command cli module (cli/options.py for options)"
