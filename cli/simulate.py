@@ -87,7 +87,7 @@ def simulate(
         label="simulating",
         file=sys.stderr,
         show_eta=True,
-        item_show_func=lambda s: s,
+        item_show_func=_shown,
     ) as bar:
         done = [0]
         # Off a terminal the bar draws nothing until the end: print a line per simulated
@@ -125,3 +125,8 @@ def simulate(
         f"{summary.messages} messages, {summary.distance_m:.2f} m driven, "
         f"tracking RMSE {summary.tracking_rmse_m * 1000:.1f} mm"
     )
+
+
+def _shown(text: str | None) -> str | None:
+    """The progress bar's item text: the line `progress` hands it."""
+    return text
