@@ -22,12 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from amr_tool.cli.batch_lib import Cluster, ClusterSpec, analyze_task, output_names
-from amr_tool.cli.pipeline import AnalyzeOptions, analyze_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
+from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory
+from amr_tool.estimators.batch import Cluster, ClusterSpec, analyze_task, output_names
 
-OPTIONS = AnalyzeOptions(only="ekf,com,dissipative,caster")
+CONFIG = AnalysisConfig.from_options(only="ekf,com,dissipative,caster")
 
 
 def _noop(i: int) -> dict[str, int]:
@@ -37,7 +37,7 @@ def _noop(i: int) -> dict[str, int]:
 def _warm(log: str, out: str) -> float:
     """One analysis in a worker: its imports, numba cache loads and first calls."""
     t0 = time.perf_counter()
-    analyze_log(log, f"{out}/{os.getpid()}", OPTIONS)
+    analyze_to_directory(Path(log), Path(f"{out}/{os.getpid()}"), CONFIG)
     return time.perf_counter() - t0
 
 
@@ -49,7 +49,7 @@ def _batch(logs: list[Path], out: Path, workers: int, resume: bool) -> dict[str,
         warm_s = time.perf_counter() - t_warm
         started = time.perf_counter()
         calls = [
-            (str(log), str(out / name), OPTIONS, None, resume)
+            (str(log), str(out / name), CONFIG, None, resume)
             for log, name in zip(logs, output_names(logs), strict=True)
         ]
         rows = list(cluster.map_unordered(analyze_task, calls))
@@ -87,12 +87,12 @@ def main() -> None:
             cfg = SyntheticConfig(duration_s=args.duration, seed=i, profile="figure_eight")
             write_synthetic_log(path, thesis_robot(), cfg)
             logs.append(path)
-        analyze_log(logs[0], root / "warmup", OPTIONS)
+        analyze_to_directory(logs[0], root / "warmup", CONFIG)
         # Serial: the very task a worker runs (analysis, run summary, metadata, fingerprint).
         load_before = os.getloadavg()
         t0, c0 = time.perf_counter(), time.process_time()
         for log in logs:
-            row = analyze_task(str(log), str(root / "serial" / log.stem), OPTIONS, None, False)
+            row = analyze_task(str(log), str(root / "serial" / log.stem), CONFIG, None, False)
             assert row["status"] == "ok", row
         serial_s = time.perf_counter() - t0
         serial_cpu_s = time.process_time() - c0

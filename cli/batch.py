@@ -1,7 +1,7 @@
 """`amr-tool batch analyze|simulate`: fleets of logs and parameter sweeps on dask.distributed.
 
 The click layer only: parsing, progress and the closing summary. The work is in
-`cli.batch_lib` (see docs/SCALING.md).
+`estimators.batch` and, for sweeps, `sim.sweep` (see docs/SCALING.md).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from amr_tool.cli.options import (
     robot_option,
     topics_option,
 )
-from amr_tool.cli.pipeline import AnalyzeOptions
 from amr_tool.errors import AmrToolError, ExitCode
 
 
@@ -108,17 +107,18 @@ def batch_analyze(
     reported and the batch goes on. Logs whose outputs are complete are skipped. Exit 4 if a
     log could not be analyzed, else 3 if one was damaged, else 1 if a check failed, else 0.
     """
-    from amr_tool.cli.batch_lib import FLEET_NAME, ClusterSpec, discover_logs, run_analyze_batch
+    from amr_tool.estimators.analysis import AnalysisConfig
+    from amr_tool.estimators.batch import FLEET_NAME, ClusterSpec, discover_logs, run_analyze_batch
 
     found = discover_logs(logs)
     click.echo(f"batch: {len(found)} logs", err=True)
-    options = AnalyzeOptions(
+    config = AnalysisConfig.from_options(
         robot_file=robot_file, topics_file=topics_file, only=only, ekf_options=ekf_option
     )
     table = run_analyze_batch(
         found,
         out,
-        options,
+        config,
         ClusterSpec(scheduler=scheduler, workers=workers),
         expect=expect,
         resume=not no_resume,
@@ -152,7 +152,8 @@ def batch_simulate(
     values as sweep.<axis> columns, then the fleet columns); OUT/sweep_tracking.png plots the
     tracking RMSE against the payload offset for FF and no-FF.
     """
-    from amr_tool.cli.batch_lib import SWEEP_TABLE, ClusterSpec, run_sweep
+    from amr_tool.estimators.analysis import AnalysisConfig
+    from amr_tool.estimators.batch import SWEEP_TABLE, ClusterSpec, run_sweep
     from amr_tool.sim.sweep import SWEEP_PLOT, parse_sweep, plot_sweep, simulate_run
 
     sweep = parse_sweep(sweep_file.read_text(encoding="utf-8"), str(sweep_file))
@@ -160,7 +161,7 @@ def batch_simulate(
     table = run_sweep(
         sweep.runs,
         out,
-        AnalyzeOptions(),
+        AnalysisConfig(),
         ClusterSpec(scheduler=scheduler, workers=workers),
         make_log=functools.partial(simulate_run, sweep),
         resume=not no_resume,

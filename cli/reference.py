@@ -25,25 +25,12 @@ import click
 from amr_tool.errors import UsageError
 
 
-def expected_results(log: Path, work_dir: Path) -> dict[str, Any]:
-    """What NAME.expected.json stores: metrics.json without its run-specific fields, the run
-    summary and the topic rates."""
-    from amr_tool.cli.pipeline import analyze_log, log_run_summary, topic_rates_hz
-
-    outcome = analyze_log(log, work_dir)
-    report = dict(outcome.report)
-    report.pop("timing_s", None)
-    report["log"] = {k: v for k, v in report.get("log", {}).items() if k != "path"}
-    report["run"] = log_run_summary(log)
-    report["rates_hz"] = topic_rates_hz(log)
-    return report
-
-
 def regenerate(names: list[str], *, check_only: bool, echo: Callable[[str], Any] = print) -> int:
     """Regenerate the named runs (all when empty); returns how many differ from the stored."""
     from amr_tool.estimators.reference_results import (
         decoded_differences,
         expect_toml,
+        expected_results,
         results_differences,
     )
     from amr_tool.sim.reference_logs import (

@@ -9,6 +9,24 @@ from pathlib import Path
 from typing import Any
 
 
+def expected_results(log: Path, work_dir: Path) -> dict[str, Any]:
+    """What NAME.expected.json stores: metrics.json without its run-specific fields (timing_s,
+    log.path), the run summary and the topic rates. Writes the analysis to work_dir."""
+    from amr_tool.estimators.analysis import (
+        AnalysisConfig,
+        analyze_to_directory,
+        log_run_summary,
+        topic_rates_hz,
+    )
+
+    report = analyze_to_directory(log, work_dir, AnalysisConfig()).report()
+    report.pop("timing_s", None)
+    report["log"] = {k: v for k, v in report.get("log", {}).items() if k != "path"}
+    report["run"] = log_run_summary(log)
+    report["rates_hz"] = topic_rates_hz(log)
+    return report
+
+
 def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     if isinstance(obj, dict):

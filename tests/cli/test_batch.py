@@ -11,7 +11,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from amr_tool.cli.batch_lib import (
+from amr_tool.cli.main import main
+from amr_tool.datasets.robot import thesis_robot
+from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
+from amr_tool.errors import UsageError
+from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory
+from amr_tool.estimators.batch import (
     BATCH_NAME,
     FLEET_NAME,
     RUN_SPECIFIC_FIELDS,
@@ -22,15 +27,10 @@ from amr_tool.cli.batch_lib import (
     output_names,
     run_analyze_batch,
 )
-from amr_tool.cli.main import main
-from amr_tool.cli.pipeline import AnalyzeOptions, analyze_log
-from amr_tool.datasets.robot import thesis_robot
-from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
-from amr_tool.errors import UsageError
 from amr_tool.sim.sweep import parse_sweep, sweep_robot_and_controller
 
 # The four estimators of the first wave; the replay estimator needs a simulated controller.
-OPTIONS = AnalyzeOptions(only="ekf,com,dissipative,caster")
+CONFIG = AnalysisConfig.from_options(only="ekf,com,dissipative,caster")
 
 
 def _metrics_text(path: Path) -> str:
@@ -55,9 +55,9 @@ def test_batch_equals_serial_resumes_and_survives_a_bad_log(fleet: Path, tmp_pat
     logs = sorted(fleet.glob("*.mcap"))
     serial = tmp_path / "serial"
     for log in logs:
-        analyze_log(log, serial / log.stem, OPTIONS)
+        analyze_to_directory(log, serial / log.stem, CONFIG)
     out = tmp_path / "batch"
-    table = run_analyze_batch(logs, out, OPTIONS, ClusterSpec(workers=2))
+    table = run_analyze_batch(logs, out, CONFIG, ClusterSpec(workers=2))
     assert list(table["status"]) == ["ok"] * 3
     assert table["worker_pid"].nunique() == 2  # really spread over two processes
     assert all(pid != os.getpid() for pid in table["worker_pid"])
@@ -85,15 +85,15 @@ def test_batch_equals_serial_resumes_and_survives_a_bad_log(fleet: Path, tmp_pat
     bad = fleet / "zz_bad.mcap"
     bad.write_bytes(b"this is not an MCAP file")
     try:
-        again = run_analyze_batch([*logs, bad], out, OPTIONS, ClusterSpec(workers=2), resume=True)
+        again = run_analyze_batch([*logs, bad], out, CONFIG, ClusterSpec(workers=2), resume=True)
     finally:
         bad.unlink()
     assert list(again["status"]) == ["skipped_complete", "ok", "skipped_complete", "error"]
     assert "zz_bad.mcap" in again.loc[3, "error"]
     assert again.loc[0, "smoother_ate_se2_rmse_m"] == ate
-    assert completed_row(logs[1], out / "log1", OPTIONS) is not None
-    # Other analyze options (or another tool version) make the stored outputs incomplete.
-    assert completed_row(logs[1], out / "log1", AnalyzeOptions(only="ekf")) is None
+    assert completed_row(logs[1], out / "log1", CONFIG) is not None
+    # Another configuration (or another tool version) make the stored outputs incomplete.
+    assert completed_row(logs[1], out / "log1", AnalysisConfig.from_options(only="ekf")) is None
 
 
 def test_completeness_needs_matching_input(fleet: Path, tmp_path: Path) -> None:

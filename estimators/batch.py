@@ -1,13 +1,16 @@
-"""`amr-tool batch` as library code: many logs (or simulations) on a dask.distributed cluster.
+"""`amr-tool batch`: many logs (or runs that make their logs first) on a dask.distributed
+cluster (docs/SCALING.md).
 
-Each task runs in a worker process and calls the same `cli.pipeline.analyze_log` as
+Each task runs in a worker process and calls the same `analyze_to_directory` as
 `amr-tool analyze`, so per-log outputs are identical; it returns one fleet-table row. A task
-never raises for a bad log: the row says what went wrong and the batch goes on.
+never raises for a bad log: the row says what went wrong and the batch goes on. Runs that make
+their log first (a sweep's simulations) get the function that makes it from the caller
+(`make_log`), so this module needs no simulator.
 
 Resume: a per-log output directory is *complete* when its metrics.json exists and its
 ``batch.json`` (written after metrics.json) records the input's size, mtime and SHA-256, all
-equal to the input's now, and the same tool version and analyze options. Complete logs are
-skipped; their row is read back from batch.json.
+equal to the input's now, and the same tool version and analysis configuration. Complete logs
+are skipped; their row is read back from batch.json.
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
-from amr_tool.cli.pipeline import METRICS_NAME, AnalyzeOptions
+from amr_tool.datasets.robot import WHEELS
 from amr_tool.errors import AmrToolError, UsageError
+from amr_tool.estimators.analysis import METRICS_NAME, AnalysisConfig
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -36,14 +40,6 @@ SWEEP_TABLE = "sweep.parquet"
 INSTALL_HINT = "pip install amr-tool[batch]"
 # metrics.json fields that differ between two analyses of the same log with the same options.
 RUN_SPECIFIC_FIELDS = ("timing_s",)
-_WHEELS = (
-    "right_drive",
-    "left_drive",
-    "front_right_caster",
-    "front_left_caster",
-    "rear_right_caster",
-    "rear_left_caster",
-)
 
 
 class DaskMissingError(AmrToolError):
@@ -106,18 +102,19 @@ def fingerprint(path: Path) -> dict[str, Any]:
     return {"size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest.hexdigest()}
 
 
-def _run_key(options: AnalyzeOptions) -> dict[str, Any]:
-    """What else must match for stored outputs to count: the tool version and the options."""
+def _run_key(config: AnalysisConfig) -> dict[str, Any]:
+    """What else must match for stored outputs to count: the tool version and the
+    configuration."""
     from amr_tool import __version__
 
-    return {"tool_version": __version__, "analyze_options": options.argv()}
+    return {"tool_version": __version__, "analysis_config": config.key()}
 
 
 def completed_row(
-    log: Path, out_dir: Path, options: AnalyzeOptions | None = None
+    log: Path, out_dir: Path, config: AnalysisConfig | None = None
 ) -> dict[str, Any] | None:
     """The stored row if out_dir holds a complete analysis of this very log (same size, mtime
-    and SHA-256), made by this tool version with the same options; else None."""
+    and SHA-256), made by this tool version with the same configuration; else None."""
     record = out_dir / BATCH_NAME
     if not (out_dir / METRICS_NAME).is_file() or not record.is_file():
         return None
@@ -125,7 +122,7 @@ def completed_row(
         stored = json.loads(record.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return None
-    if stored.get("run") != _run_key(options or AnalyzeOptions()):
+    if stored.get("run") != _run_key(config or AnalysisConfig()):
         return None
     st = log.stat()
     inp = stored.get("input", {})
@@ -220,17 +217,19 @@ def fleet_row(report: dict[str, Any], run: dict[str, Any], facts: dict[str, Any]
         "warning_count": report.get("warning_count"),
         "damaged": _get(report, "log", "damaged"),
     }
-    for wheel in _WHEELS:
-        row[f"rolling_resistance_{wheel}"] = _get(est, "dissipative", "coefficients", wheel, "mean")
+    for wheel in WHEELS:
+        row[f"rolling_resistance_{wheel.label}"] = _get(
+            est, "dissipative", "coefficients", wheel.label, "mean"
+        )
     return row
 
 
 def analyze_task(
-    log: str, out_dir: str, options: AnalyzeOptions, expect: str | None, resume: bool
+    log: str, out_dir: str, config: AnalysisConfig, expect: str | None, resume: bool
 ) -> dict[str, Any]:
     """Analyze one log into out_dir (unless complete), check it if an expectation file is
     given, and return its fleet row. Runs on a worker; never raises for a bad log."""
-    from amr_tool.cli.pipeline import analyze_log, log_run_summary, topic_rates_hz
+    from amr_tool.estimators.analysis import analyze_to_directory, log_run_summary, topic_rates_hz
     from amr_tool.estimators.checks import (
         Status,
         check_context,
@@ -243,23 +242,24 @@ def analyze_task(
     base: dict[str, Any] = {"log": log, "output_dir": out_dir, "worker_pid": os.getpid()}
     try:
         if resume:
-            row = completed_row(log_p, out_p, options)
+            row = completed_row(log_p, out_p, config)
             if row is not None:
                 return {**row, **base, "status": "skipped_complete", "wall_s": 0.0, "cpu_s": 0.0}
         fp = fingerprint(log_p)
-        outcome = analyze_log(log_p, out_p, options)
-        run = log_run_summary(log_p, options)
-        row = {**fleet_row(outcome.report, run, _log_facts(log_p))}
+        analysis = analyze_to_directory(log_p, out_p, config)
+        report = analysis.report()
+        run = log_run_summary(log_p, config)
+        row = {**fleet_row(report, run, _log_facts(log_p))}
         row.update({"checks_total": None, "checks_failed": None, "error": None})
         if expect is not None:
             exp = parse_expectations(Path(expect).read_text(encoding="utf-8"), expect)
-            results = evaluate(exp, check_context(outcome.report, run), topic_rates_hz(log_p))
+            results = evaluate(exp, check_context(report, run), topic_rates_hz(log_p))
             row["checks_total"] = len(results)
             row["checks_failed"] = sum(r.status is Status.FAIL for r in results)
-        row["status"] = "damaged" if outcome.damaged else "ok"
-        if outcome.damaged:
-            row["error"] = outcome.damage
-        _write_json_atomic(out_p / BATCH_NAME, {"input": fp, "run": _run_key(options), "row": row})
+        row["status"] = "damaged" if analysis.damaged else "ok"
+        if analysis.damaged:
+            row["error"] = analysis.damaged_log_error(out_p).message
+        _write_json_atomic(out_p / BATCH_NAME, {"input": fp, "run": _run_key(config), "row": row})
     except AmrToolError as exc:
         row = {"status": "error", "error": exc.message}
     except Exception as exc:  # a bug in one log's analysis must not stop the fleet
@@ -342,7 +342,7 @@ class Cluster:
 def run_analyze_batch(
     logs: list[Path],
     out: Path,
-    options: AnalyzeOptions,
+    config: AnalysisConfig,
     cluster: ClusterSpec,
     *,
     expect: Path | None = None,
@@ -358,9 +358,7 @@ def run_analyze_batch(
     for log, name in zip(logs, output_names(logs), strict=True):
         beside = log.with_name(log.stem + ".expect.toml")
         exp = expect if expect is not None else (beside if beside.is_file() else None)
-        calls.append(
-            (str(log), str(out / name), options, None if exp is None else str(exp), resume)
-        )
+        calls.append((str(log), str(out / name), config, None if exp is None else str(exp), resume))
     rows = []
     with Cluster(cluster) as c:
         for row in c.map_unordered(analyze_task, calls):
@@ -395,7 +393,7 @@ def make_and_analyze_task(
     make_log: Callable[[RunT, Path], None],
     run: RunT,
     out_dir: str,
-    options: AnalyzeOptions,
+    config: AnalysisConfig,
     resume: bool,
 ) -> dict[str, Any]:
     """make_log(run, out_dir/<run_id>.mcap) unless its analysis is complete, then analyze it
@@ -406,7 +404,7 @@ def make_and_analyze_task(
     base = {"run_id": run.run_id, **values}
     try:
         analysis = Path(out_dir) / f"{run.run_id}_analysis"
-        if not (resume and log.is_file() and completed_row(log, analysis, options) is not None):
+        if not (resume and log.is_file() and completed_row(log, analysis, config) is not None):
             make_log(run, log)
     except AmrToolError as exc:
         return {
@@ -425,14 +423,14 @@ def make_and_analyze_task(
             "error": f"internal error (a bug; please report): {last}",
             "wall_s": time.perf_counter() - started,
         }
-    row = analyze_task(str(log), str(analysis), options, None, resume)
+    row = analyze_task(str(log), str(analysis), config, None, resume)
     return {**base, **row, "wall_s": time.perf_counter() - started}
 
 
 def run_sweep(
     runs: Sequence[RunT],
     out: Path,
-    options: AnalyzeOptions,
+    config: AnalysisConfig,
     cluster: ClusterSpec,
     *,
     make_log: Callable[[RunT, Path], None],
@@ -449,7 +447,7 @@ def run_sweep(
 
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    calls = [(make_log, run, str(runs_dir), options, resume) for run in runs]
+    calls = [(make_log, run, str(runs_dir), config, resume) for run in runs]
     rows = []
     with Cluster(cluster) as c:
         for row in c.map_unordered(make_and_analyze_task, calls):
