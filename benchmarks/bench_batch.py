@@ -22,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from amr_tool.cli.memory import return_freed_memory_promptly
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
 from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory
@@ -37,13 +38,15 @@ def _noop(i: int) -> dict[str, int]:
 def _warm(log: str, out: str) -> float:
     """One analysis in a worker: its imports, numba cache loads and first calls."""
     t0 = time.perf_counter()
+    return_freed_memory_promptly()
     analyze_to_directory(Path(log), Path(f"{out}/{os.getpid()}"), CONFIG)
     return time.perf_counter() - t0
 
 
 def _batch(logs: list[Path], out: Path, workers: int, resume: bool) -> dict[str, float]:
     t0 = time.perf_counter()
-    with Cluster(ClusterSpec(workers=workers)) as cluster:
+    spec = ClusterSpec(workers=workers, process_setup=return_freed_memory_promptly)
+    with Cluster(spec) as cluster:
         t_warm = time.perf_counter()
         warm = cluster.client.run(_warm, str(logs[0]), str(out.parent / f"warm{workers}"))
         warm_s = time.perf_counter() - t_warm
@@ -87,6 +90,7 @@ def main() -> None:
             cfg = SyntheticConfig(duration_s=args.duration, seed=i, profile="figure_eight")
             write_synthetic_log(path, thesis_robot(), cfg)
             logs.append(path)
+        return_freed_memory_promptly()  # as the batch command's workers
         analyze_to_directory(logs[0], root / "warmup", CONFIG)
         # Serial: the very task a worker runs (analysis, run summary, metadata, fingerprint).
         load_before = os.getloadavg()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -22,6 +22,19 @@ from amr_tool.cli.options import (
     topics_option,
 )
 from amr_tool.errors import AmrToolError, ExitCode
+
+if TYPE_CHECKING:
+    from amr_tool.estimators.batch import ClusterSpec
+
+
+def _cluster(scheduler: str | None, workers: int | None) -> ClusterSpec:
+    """The cluster; its workers return freed memory promptly, as `analyze` does."""
+    from amr_tool.cli.memory import return_freed_memory_promptly
+    from amr_tool.estimators.batch import ClusterSpec
+
+    return ClusterSpec(
+        scheduler=scheduler, workers=workers, process_setup=return_freed_memory_promptly
+    )
 
 
 def _echo_row(row: dict[str, Any]) -> None:
@@ -108,7 +121,7 @@ def batch_analyze(
     log could not be analyzed, else 3 if one was damaged, else 1 if a check failed, else 0.
     """
     from amr_tool.estimators.analysis import AnalysisConfig
-    from amr_tool.estimators.batch import FLEET_NAME, ClusterSpec, discover_logs, run_analyze_batch
+    from amr_tool.estimators.batch import FLEET_NAME, discover_logs, run_analyze_batch
 
     found = discover_logs(logs)
     click.echo(f"batch: {len(found)} logs", err=True)
@@ -119,7 +132,7 @@ def batch_analyze(
         found,
         out,
         config,
-        ClusterSpec(scheduler=scheduler, workers=workers),
+        _cluster(scheduler, workers),
         expect=expect,
         resume=not no_resume,
         on_row=_echo_row,
@@ -153,7 +166,7 @@ def batch_simulate(
     tracking RMSE against the payload offset for FF and no-FF.
     """
     from amr_tool.estimators.analysis import AnalysisConfig
-    from amr_tool.estimators.batch import SWEEP_TABLE, ClusterSpec, run_sweep
+    from amr_tool.estimators.batch import SWEEP_TABLE, run_sweep
     from amr_tool.sim.sweep import SWEEP_PLOT, parse_sweep, plot_sweep, simulate_run
 
     sweep = parse_sweep(sweep_file.read_text(encoding="utf-8"), str(sweep_file))
@@ -162,7 +175,7 @@ def batch_simulate(
         sweep.runs,
         out,
         AnalysisConfig(),
-        ClusterSpec(scheduler=scheduler, workers=workers),
+        _cluster(scheduler, workers),
         make_log=functools.partial(simulate_run, sweep),
         resume=not no_resume,
         on_row=_echo_row,

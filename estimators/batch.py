@@ -275,10 +275,21 @@ def analyze_task(
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ClusterSpec:
     """scheduler: a tcp://HOST:PORT address, or None for a LocalCluster of `workers` worker
-    processes (default: one per CPU), one thread each (the estimators hold the GIL)."""
+    processes (default: one per CPU), one thread each (the estimators hold the GIL).
+    process_setup: called in the worker process before every task (process-wide settings
+    such as the allocator's, which the caller owns); a module-level function."""
 
     scheduler: str | None = None
     workers: int | None = None
+    process_setup: Callable[[], object] | None = None
+
+
+def _task(
+    setup: Callable[[], object] | None, fn: Callable[..., dict[str, Any]], *args: Any
+) -> dict[str, Any]:
+    if setup is not None:
+        setup()
+    return fn(*args)
 
 
 class Cluster:
@@ -334,7 +345,8 @@ class Cluster:
     ) -> Iterable[dict[str, Any]]:
         """Submit fn(*args) for each args and yield results as they finish."""
         distributed = import_distributed()
-        futures = [self.client.submit(fn, *args, pure=False) for args in calls]
+        setup = self.spec.process_setup
+        futures = [self.client.submit(_task, setup, fn, *args, pure=False) for args in calls]
         for future in distributed.as_completed(futures):
             yield future.result()
 

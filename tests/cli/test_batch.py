@@ -20,6 +20,7 @@ from amr_tool.estimators.batch import (
     BATCH_NAME,
     FLEET_NAME,
     RUN_SPECIFIC_FIELDS,
+    Cluster,
     ClusterSpec,
     DaskMissingError,
     completed_row,
@@ -109,6 +110,27 @@ def test_completeness_needs_matching_input(fleet: Path, tmp_path: Path) -> None:
 def test_output_names_are_unique(tmp_path: Path) -> None:
     logs = [tmp_path / "a" / "run.mcap", tmp_path / "b" / "run.mcap", tmp_path / "b" / "x.mcap"]
     assert output_names(logs) == ["a__run", "b__run", "b__x"]
+
+
+def _mark_process() -> None:
+    os.environ["AMR_TOOL_TEST_PROCESS_SETUP"] = str(os.getpid())
+
+
+def _read_mark() -> dict[str, str | int | None]:
+    return {"mark": os.environ.get("AMR_TOOL_TEST_PROCESS_SETUP"), "pid": os.getpid()}
+
+
+@pytest.mark.slow
+def test_process_setup_runs_in_the_worker_before_its_tasks() -> None:
+    """`ClusterSpec.process_setup` (the batch command passes the allocator settings of
+    `analyze`) runs in the worker process itself, before each task."""
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # a test module, not installed
+    with Cluster(ClusterSpec(workers=1, process_setup=_mark_process)) as cluster:
+        (row,) = cluster.map_unordered(_read_mark, [()])
+    assert row["pid"] != os.getpid()
+    assert row["mark"] == str(row["pid"])
 
 
 def test_missing_dask_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
