@@ -3,60 +3,12 @@
 from __future__ import annotations
 
 import json
-from datetime import UTC, datetime
-from typing import Any
 
 import click
 
-from amr_tool.datasets.log_info import info_report
+from amr_tool.datasets.log_info import info_report, info_text
 from amr_tool.datasets.mcap_log import scan_log
 from amr_tool.errors import DamagedLogError
-
-
-def _utc(t_ns: int) -> str:
-    return datetime.fromtimestamp(t_ns / 1e9, tz=UTC).isoformat(timespec="milliseconds")
-
-
-def _text(report: dict[str, Any]) -> str:
-    lines = [
-        f"log:       {report['path']}",
-        f"format:    MCAP, profile '{report['profile']}', written by {report['library'] or '?'}; "
-        f"{report['chunk_count']} chunks, {report['message_count']:,} messages",
-    ]
-    if report["message_count"]:
-        lines.append(
-            f"time:      {_utc(report['start_ns'])} .. {_utc(report['end_ns'])} "
-            f"({report['duration_s']:.3f} s)"
-        )
-    robot = report["robot"]
-    if robot is not None:
-        lines.append(f"robot:     {robot['name']}: {robot['description']}")
-    for key in ("scenario", "controller"):
-        if report[key] is not None:
-            lines.append(f"{key + ':':<10} {json.dumps(report[key], sort_keys=True)}")
-    run = report["run"]
-    if run:
-        lines.append("run:       " + ", ".join(f"{k}={v}" for k, v in sorted(run.items())))
-    if report["attachments"]:
-        lines.append(
-            "attached:  " + ", ".join(f"{k} ({v:,} B)" for k, v in report["attachments"].items())
-        )
-    rows = report["topics"]
-    if rows:
-        wt = max(len("topic"), *(len(r["topic"]) for r in rows))
-        wm = max(len("type"), *(len(r["msgtype"]) for r in rows))
-        lines.append("")
-        lines.append(
-            f"{'topic':<{wt}}  {'type':<{wm}}  {'count':>9}  {'span_s':>9}  {'rate_hz':>9}  "
-            f"{'max_gap_s':>9}  {'gaps>5T':>7}"
-        )
-        for r in rows:
-            lines.append(
-                f"{r['topic']:<{wt}}  {r['msgtype']:<{wm}}  {r['message_count']:>9,}  "
-                f"{r['span_s']:>9.3f}  {r['rate_hz']:>9.2f}  {r['max_gap_s']:>9.3f}  "
-                f"{r['gaps_over_5x_period']:>7}"
-            )
-    return "\n".join(lines)
 
 
 @click.command("info")
@@ -74,7 +26,7 @@ def info(log: str, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(report, indent=2, sort_keys=True))
     else:
-        click.echo(_text(report))
+        click.echo(info_text(report))
         for warning in scan.warnings:
             click.echo(f"warning: {warning}", err=True)
     if scan.damaged:
