@@ -152,3 +152,15 @@ def test_no_command_module_imports_another(module: str) -> None:
     found = sorted(_imported_modules(path) & others)
     assert not found, f"{module} imports the command module(s) {found}; share code below cli "
     "or in a non-command cli module (cli/options.py for options)"
+
+
+@pytest.mark.parametrize(
+    "path",
+    sorted(p for p in (ROOT / "cli").glob("*.py") if _dotted(p) not in _command_modules()),
+    ids=lambda p: str(p.relative_to(ROOT)),
+)
+def test_no_shared_cli_module_imports_a_command(path: Path) -> None:
+    """A non-command cli module importing a command would let commands reach each other
+    through it (`cli/main.py` finds the commands by name, importing none)."""
+    found = sorted(_imported_modules(path) & _command_modules())
+    assert not found, f"{path.relative_to(ROOT)} imports the command module(s) {found}"
