@@ -1,45 +1,40 @@
 """`amr-tool batch analyze|simulate`: fleets of logs and parameter sweeps on dask.distributed.
 
 The click layer only: parsing, progress and the closing summary. The work is in
-`cli.batch_lib` (see docs/SCALING.md).
+`estimators.batch` and, for sweeps, `sim.sweep` (see docs/SCALING.md).
 """
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from amr_tool.cli.pipeline import AnalyzeOptions
+from amr_tool.cli.options import (
+    cluster_options,
+    ekf_option_option,
+    only_option,
+    output_dir_option,
+    robot_option,
+    topics_option,
+)
 from amr_tool.errors import AmrToolError, ExitCode
 
-_cluster_options = [
-    click.option(
-        "--scheduler",
-        default=None,
-        metavar="tcp://HOST:PORT",
-        help="Use this dask scheduler [default: a local cluster sized to the machine].",
-    ),
-    click.option(
-        "--workers",
-        type=click.IntRange(min=1),
-        default=None,
-        help="Worker processes of the local cluster [default: one per CPU].",
-    ),
-    click.option(
-        "--no-resume",
-        is_flag=True,
-        help="Redo every log, even those whose outputs are complete.",
-    ),
-]
+if TYPE_CHECKING:
+    from amr_tool.estimators.batch import ClusterSpec
 
 
-def _with_cluster_options(fn: Any) -> Any:
-    for option in reversed(_cluster_options):
-        fn = option(fn)
-    return fn
+def _cluster(scheduler: str | None, workers: int | None) -> ClusterSpec:
+    """The cluster; its workers return freed memory promptly, as `analyze` does."""
+    from amr_tool.cli.memory import return_freed_memory_promptly
+    from amr_tool.estimators.batch import ClusterSpec
+
+    return ClusterSpec(
+        scheduler=scheduler, workers=workers, process_setup=return_freed_memory_promptly
+    )
 
 
 def _echo_row(row: dict[str, Any]) -> None:
@@ -88,14 +83,10 @@ def batch() -> None:
 
 @batch.command("analyze")
 @click.argument("logs", metavar="DIR_OR_GLOB")
-@click.option(
-    "-o",
-    "--output",
+@output_dir_option(
     "out",
-    type=click.Path(file_okay=False, path_type=Path),
+    "Output directory: one analysis directory per log and fleet.parquet.",
     default=Path("batch_out"),
-    show_default=True,
-    help="Output directory: one analysis directory per log and fleet.parquet.",
 )
 @click.option(
     "--expect",
@@ -103,25 +94,11 @@ def batch() -> None:
     default=None,
     help="Expectation file for every log [default: X.expect.toml beside X.mcap, if any].",
 )
-@click.option(
-    "--robot",
-    "robot_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Robot description TOML for every log (as `analyze --robot`).",
-)
-@click.option(
-    "--topics",
-    "topics_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Topic map TOML for every log (as `analyze --topics`).",
-)
-@click.option("--only", default=None, help="Estimators to run (as `analyze --only`).")
-@click.option(
-    "--ekf-option", "ekf_option", multiple=True, metavar="KEY=VALUE", help="As `analyze`."
-)
-@_with_cluster_options
+@robot_option("Robot description TOML for every log (as `analyze --robot`).")
+@topics_option("Topic map TOML for every log (as `analyze --topics`).")
+@only_option("Estimators to run (as `analyze --only`).")
+@ekf_option_option("As `analyze`.")
+@cluster_options
 def batch_analyze(
     logs: str,
     out: Path,
@@ -143,18 +120,19 @@ def batch_analyze(
     reported and the batch goes on. Logs whose outputs are complete are skipped. Exit 4 if a
     log could not be analyzed, else 3 if one was damaged, else 1 if a check failed, else 0.
     """
-    from amr_tool.cli.batch_lib import FLEET_NAME, ClusterSpec, discover_logs, run_analyze_batch
+    from amr_tool.estimators.analysis import AnalysisConfig
+    from amr_tool.estimators.batch import FLEET_NAME, discover_logs, run_analyze_batch
 
     found = discover_logs(logs)
     click.echo(f"batch: {len(found)} logs", err=True)
-    options = AnalyzeOptions(
+    config = AnalysisConfig.from_options(
         robot_file=robot_file, topics_file=topics_file, only=only, ekf_options=ekf_option
     )
     table = run_analyze_batch(
         found,
         out,
-        options,
-        ClusterSpec(scheduler=scheduler, workers=workers),
+        config,
+        _cluster(scheduler, workers),
         expect=expect,
         resume=not no_resume,
         on_row=_echo_row,
@@ -170,16 +148,12 @@ def batch_analyze(
     required=True,
     help="Sweep TOML: [sweep] scenario/duration/mode and [axes] (docs/SCALING.md).",
 )
-@click.option(
-    "-o",
-    "--output",
+@output_dir_option(
     "out",
-    type=click.Path(file_okay=False, path_type=Path),
+    "Output directory: runs/ (logs and analyses), sweep.parquet, sweep_tracking.png.",
     default=Path("sweep_out"),
-    show_default=True,
-    help="Output directory: runs/ (logs and analyses), sweep.parquet, sweep_tracking.png.",
 )
-@_with_cluster_options
+@cluster_options
 def batch_simulate(
     sweep_file: Path, out: Path, scheduler: str | None, workers: int | None, no_resume: bool
 ) -> None:
@@ -191,16 +165,20 @@ def batch_simulate(
     values as sweep.<axis> columns, then the fleet columns); OUT/sweep_tracking.png plots the
     tracking RMSE against the payload offset for FF and no-FF.
     """
-    from amr_tool.cli.batch_lib import SWEEP_TABLE, ClusterSpec, parse_sweep, run_sweep
+    from amr_tool.estimators.analysis import AnalysisConfig
+    from amr_tool.estimators.batch import SWEEP_TABLE, run_sweep
+    from amr_tool.sim.sweep import SWEEP_PLOT, parse_sweep, plot_sweep, simulate_run
 
     sweep = parse_sweep(sweep_file.read_text(encoding="utf-8"), str(sweep_file))
     click.echo(f"batch: {len(sweep.runs)} runs of {sweep.scenario}", err=True)
     table = run_sweep(
-        sweep,
+        sweep.runs,
         out,
-        AnalyzeOptions(),
-        ClusterSpec(scheduler=scheduler, workers=workers),
+        AnalysisConfig(),
+        _cluster(scheduler, workers),
+        make_log=functools.partial(simulate_run, sweep),
         resume=not no_resume,
         on_row=_echo_row,
     )
+    plot_sweep(table, out / SWEEP_PLOT)
     _closing(table, out / SWEEP_TABLE)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from amr_tool.cli.options import gains_option, output_dir_option, parse_gains, seed_option
 from amr_tool.errors import UsageError
 
 
@@ -21,15 +22,7 @@ def experiment() -> None:
 
 
 @experiment.command("thesis")
-@click.option(
-    "-o",
-    "--output",
-    "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("experiment_thesis"),
-    show_default=True,
-    help="Output directory.",
-)
+@output_dir_option("output_dir", "Output directory.", default=Path("experiment_thesis"))
 @click.option(
     "--duration",
     "duration_s",
@@ -37,7 +30,7 @@ def experiment() -> None:
     default=None,
     help="Seconds per run [default: the whole thesis_circle scenario, 17.7 s].",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
+@seed_option()
 @click.option(
     "--pose",
     "poses",
@@ -48,12 +41,7 @@ def experiment() -> None:
     help="Pose in the loop (repeatable): the simulator's true pose (as the thesis) and/or an "
     "online encoder + gyro EKF (the real-world case).",
 )
-@click.option(
-    "--gains",
-    default=None,
-    metavar="K=V,...",
-    help="Controller settings other than Table 5.2's for all runs, e.g. k5=0 (no switching).",
-)
+@gains_option("Controller settings other than Table 5.2's for all runs, e.g. k5=0 (no switching).")
 def thesis(
     output_dir: Path, duration_s: float | None, seed: int, poses: tuple[str, ...], gains: str | None
 ) -> None:
@@ -64,9 +52,8 @@ def thesis(
     FF), and writes report.md, thesis_errors/thesis_growth tables, PNG figures, thesis.rrd
     and metrics.json.
     """
-    from amr_tool.cli import experiment_lib as lib
-    from amr_tool.cli.replay import parse_gains
     from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.estimators import experiment_report as report
     from amr_tool.sim import experiments as ex
     from amr_tool.sim.scenarios import thesis_circle
 
@@ -96,13 +83,13 @@ def thesis(
             overrides=overrides,
         )
         text = scen.description + (f"; controller overrides {overrides}" if overrides else "")
-        metrics = lib.write_thesis_report(
+        metrics = report.write_thesis_report(
             directory, runs, duration_s=duration, seed=seed, scenario_text=text
         )
         metrics["overrides"] = overrides
         metrics["wall_s"] = time.perf_counter() - started
         directory.write_json("metrics.json", metrics)
-    shown, growth = lib.thesis_tables(runs)
+    shown, growth = report.thesis_tables(runs)
     click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
     click.echo("")
     click.echo(growth.to_string(index=False, float_format=lambda v: f"{v:+.1f}"))
@@ -110,30 +97,22 @@ def thesis(
 
 
 @experiment.command("casters")
-@click.option(
-    "-o",
-    "--output",
-    "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("experiment_casters"),
-    show_default=True,
-    help="Output directory.",
-)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noise source.")
+@output_dir_option("output_dir", "Output directory.", default=Path("experiment_casters"))
+@seed_option()
 def casters(output_dir: Path, seed: int) -> None:
     """Section 3.3.3: the four caster scenarios, thesis model and exact model vs simulation.
 
     Writes report.md, the caster_scenarios table, casters.png, one .rrd per scenario and
     metrics.json.
     """
-    from amr_tool.cli import experiment_lib as lib
     from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.estimators import experiment_report as report
     from amr_tool.sim import experiments as ex
 
     started = time.perf_counter()
     with OutputDirectory(output_dir) as directory:
         runs = ex.caster_runs(seed=seed, progress=_progress)
-        metrics = lib.write_caster_report(directory, runs)
+        metrics = report.write_caster_report(directory, runs)
         metrics["wall_s"] = time.perf_counter() - started
         directory.write_json("metrics.json", metrics)
     import pandas as pd

@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from amr_tool.cli.options import gains_option, output_dir_option, parse_gains
 from amr_tool.errors import AmrToolError, DamagedLogError, ExitCode, LogReadError, UsageError
 
 
@@ -16,23 +17,6 @@ class ReplayMismatch(AmrToolError):
     """The replayed commands differ from the logged ones (a failed CI check)."""
 
     exit_code = ExitCode.CHECK_FAILED
-
-
-def parse_gains(text: str | None) -> dict[str, Any]:
-    """'k1=0.5,k4=10,k5=fuzzy' -> {"k1": 0.5, "k4": 10.0, "k5": "fuzzy"}."""
-    out: dict[str, Any] = {}
-    for item in (text or "").split(","):
-        if not item.strip():
-            continue
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise UsageError(f"--gains {text!r}: write KEY=VALUE pairs, e.g. k1=0.5,k4=10.")
-        value = value.strip()
-        try:
-            out[key.strip()] = float(value)
-        except ValueError:
-            out[key.strip()] = value
-    return out
 
 
 def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> dict[str, Any]:
@@ -60,12 +44,7 @@ def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> di
     default=None,
     help="Force feedback on or off [default: as logged].",
 )
-@click.option(
-    "--gains",
-    default=None,
-    metavar="K=V,...",
-    help="Controller settings to override, e.g. k1=0.5,k4=10 (keys of ControllerConfig).",
-)
+@gains_option("Controller settings to override, e.g. k1=0.5,k4=10 (keys of ControllerConfig).")
 @click.option(
     "--resimulate",
     is_flag=True,
@@ -78,13 +57,9 @@ def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> di
     default=None,
     help="Controller variant (same as --ff/--no-ff).",
 )
-@click.option(
-    "-o",
-    "--output",
+@output_dir_option(
     "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Write replay_torques.parquet/.csv and replay.json (and, with --resimulate, "
+    "Write replay_torques.parquet/.csv and replay.json (and, with --resimulate, "
     "counterfactual.json and the re-simulated log) to this directory.",
 )
 def replay(
@@ -201,7 +176,7 @@ def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Pat
         err=True,
     )
     record = ex.resimulate(setup, config, pose_source=pose_source)
-    logged = _logged_errors(data)
+    logged = ex.logged_errors(data)
     new = ex.record_errors(record)
     rows = [
         ("rmse_x_mm", logged.rmse_x_m * 1e3, new.rmse_x_m * 1e3),
@@ -230,35 +205,3 @@ def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Pat
                 },
             )
             write_log(record, out.path / "counterfactual.mcap", overwrite=True)
-
-
-def _logged_errors(data: Any) -> Any:
-    """Tracking errors of the logged run from its ground truth and reference topics."""
-    import numpy as np
-
-    from amr_tool.datasets import topics as tp
-    from amr_tool.sim.experiments import tracking_errors
-    from amr_tool.sim.replay_inputs import yaw_from_quat_xyzw
-
-    odom, ref = data.topics[tp.TRUE_ODOM], data.topics[tp.REFERENCE]
-    pose = np.column_stack(
-        [
-            odom.column("pose.pose.position.x"),
-            odom.column("pose.pose.position.y"),
-            [
-                yaw_from_quat_xyzw(q)
-                for q in np.column_stack(
-                    [odom.column(f"pose.pose.orientation.{a}") for a in "xyzw"]
-                )
-            ],
-        ]
-    )
-    qz, qw = ref.column("pose.pose.orientation.z"), ref.column("pose.pose.orientation.w")
-    ref_pose = np.column_stack(
-        [
-            ref.column("pose.pose.position.x"),
-            ref.column("pose.pose.position.y"),
-            2.0 * np.arctan2(qz, qw),
-        ]
-    )
-    return tracking_errors(pose, ref_pose)

@@ -11,27 +11,27 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from amr_tool.cli.batch_lib import (
+from amr_tool.cli.main import main
+from amr_tool.datasets.robot import thesis_robot
+from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
+from amr_tool.errors import UsageError
+from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory
+from amr_tool.estimators.batch import (
     BATCH_NAME,
     FLEET_NAME,
     RUN_SPECIFIC_FIELDS,
+    Cluster,
     ClusterSpec,
     DaskMissingError,
     completed_row,
     import_distributed,
     output_names,
-    parse_sweep,
     run_analyze_batch,
-    sweep_robot_and_controller,
 )
-from amr_tool.cli.main import main
-from amr_tool.cli.pipeline import AnalyzeOptions, analyze_log
-from amr_tool.datasets.robot import thesis_robot
-from amr_tool.datasets.synthetic import SyntheticConfig, write_synthetic_log
-from amr_tool.errors import UsageError
+from amr_tool.sim.sweep import parse_sweep, sweep_robot_and_controller
 
 # The four estimators of the first wave; the replay estimator needs a simulated controller.
-OPTIONS = AnalyzeOptions(only="ekf,com,dissipative,caster")
+CONFIG = AnalysisConfig.from_options(only="ekf,com,dissipative,caster")
 
 
 def _metrics_text(path: Path) -> str:
@@ -56,9 +56,9 @@ def test_batch_equals_serial_resumes_and_survives_a_bad_log(fleet: Path, tmp_pat
     logs = sorted(fleet.glob("*.mcap"))
     serial = tmp_path / "serial"
     for log in logs:
-        analyze_log(log, serial / log.stem, OPTIONS)
+        analyze_to_directory(log, serial / log.stem, CONFIG)
     out = tmp_path / "batch"
-    table = run_analyze_batch(logs, out, OPTIONS, ClusterSpec(workers=2))
+    table = run_analyze_batch(logs, out, CONFIG, ClusterSpec(workers=2))
     assert list(table["status"]) == ["ok"] * 3
     assert table["worker_pid"].nunique() == 2  # really spread over two processes
     assert all(pid != os.getpid() for pid in table["worker_pid"])
@@ -86,15 +86,15 @@ def test_batch_equals_serial_resumes_and_survives_a_bad_log(fleet: Path, tmp_pat
     bad = fleet / "zz_bad.mcap"
     bad.write_bytes(b"this is not an MCAP file")
     try:
-        again = run_analyze_batch([*logs, bad], out, OPTIONS, ClusterSpec(workers=2), resume=True)
+        again = run_analyze_batch([*logs, bad], out, CONFIG, ClusterSpec(workers=2), resume=True)
     finally:
         bad.unlink()
     assert list(again["status"]) == ["skipped_complete", "ok", "skipped_complete", "error"]
     assert "zz_bad.mcap" in again.loc[3, "error"]
     assert again.loc[0, "smoother_ate_se2_rmse_m"] == ate
-    assert completed_row(logs[1], out / "log1", OPTIONS) is not None
-    # Other analyze options (or another tool version) make the stored outputs incomplete.
-    assert completed_row(logs[1], out / "log1", AnalyzeOptions(only="ekf")) is None
+    assert completed_row(logs[1], out / "log1", CONFIG) is not None
+    # Another configuration (or another tool version) make the stored outputs incomplete.
+    assert completed_row(logs[1], out / "log1", AnalysisConfig.from_options(only="ekf")) is None
 
 
 def test_completeness_needs_matching_input(fleet: Path, tmp_path: Path) -> None:
@@ -110,6 +110,27 @@ def test_completeness_needs_matching_input(fleet: Path, tmp_path: Path) -> None:
 def test_output_names_are_unique(tmp_path: Path) -> None:
     logs = [tmp_path / "a" / "run.mcap", tmp_path / "b" / "run.mcap", tmp_path / "b" / "x.mcap"]
     assert output_names(logs) == ["a__run", "b__run", "b__x"]
+
+
+def _mark_process() -> None:
+    os.environ["AMR_TOOL_TEST_PROCESS_SETUP"] = str(os.getpid())
+
+
+def _read_mark() -> dict[str, str | int | None]:
+    return {"mark": os.environ.get("AMR_TOOL_TEST_PROCESS_SETUP"), "pid": os.getpid()}
+
+
+@pytest.mark.slow
+def test_process_setup_runs_in_the_worker_before_its_tasks() -> None:
+    """`ClusterSpec.process_setup` (the batch command passes the allocator settings of
+    `analyze`) runs in the worker process itself, before each task."""
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # a test module, not installed
+    with Cluster(ClusterSpec(workers=1, process_setup=_mark_process)) as cluster:
+        (row,) = cluster.map_unordered(_read_mark, [()])
+    assert row["pid"] != os.getpid()
+    assert row["mark"] == str(row["pid"])
 
 
 def test_missing_dask_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -1,49 +1,45 @@
-"""`amr-tool batch` as library code: many logs (or simulations) on a dask.distributed cluster.
+"""`amr-tool batch`: many logs (or runs that make their logs first) on a dask.distributed
+cluster (docs/SCALING.md).
 
-Each task runs in a worker process and calls the same `cli.pipeline.analyze_log` as
+Each task runs in a worker process and calls the same `analyze_to_directory` as
 `amr-tool analyze`, so per-log outputs are identical; it returns one fleet-table row. A task
-never raises for a bad log: the row says what went wrong and the batch goes on.
+never raises for a bad log: the row says what went wrong and the batch goes on. Runs that make
+their log first (a sweep's simulations) get the function that makes it from the caller
+(`make_log`), so this module needs no simulator.
 
 Resume: a per-log output directory is *complete* when its metrics.json exists and its
 ``batch.json`` (written after metrics.json) records the input's size, mtime and SHA-256, all
-equal to the input's now, and the same tool version and analyze options. Complete logs are
-skipped; their row is read back from batch.json.
+equal to the input's now, and the same tool version and analysis configuration. Complete logs
+are skipped; their row is read back from batch.json.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import glob
 import hashlib
-import itertools
 import json
 import os
 import time
 import tomllib
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
-from amr_tool.cli.pipeline import METRICS_NAME, AnalyzeOptions
+from amr_tool.datasets.robot import WHEELS
 from amr_tool.errors import AmrToolError, UsageError
+from amr_tool.estimators.analysis import METRICS_NAME, AnalysisConfig
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 BATCH_NAME = "batch.json"
 FLEET_NAME = "fleet.parquet"
 SWEEP_TABLE = "sweep.parquet"
-SWEEP_PLOT = "sweep_tracking.png"
 INSTALL_HINT = "pip install amr-tool[batch]"
 # metrics.json fields that differ between two analyses of the same log with the same options.
 RUN_SPECIFIC_FIELDS = ("timing_s",)
-_WHEELS = (
-    "right_drive",
-    "left_drive",
-    "front_right_caster",
-    "front_left_caster",
-    "rear_right_caster",
-    "rear_left_caster",
-)
 
 
 class DaskMissingError(AmrToolError):
@@ -106,18 +102,19 @@ def fingerprint(path: Path) -> dict[str, Any]:
     return {"size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest.hexdigest()}
 
 
-def _run_key(options: AnalyzeOptions) -> dict[str, Any]:
-    """What else must match for stored outputs to count: the tool version and the options."""
+def _run_key(config: AnalysisConfig) -> dict[str, Any]:
+    """What else must match for stored outputs to count: the tool version and the
+    configuration."""
     from amr_tool import __version__
 
-    return {"tool_version": __version__, "analyze_options": options.argv()}
+    return {"tool_version": __version__, "analysis_config": config.key()}
 
 
 def completed_row(
-    log: Path, out_dir: Path, options: AnalyzeOptions | None = None
+    log: Path, out_dir: Path, config: AnalysisConfig | None = None
 ) -> dict[str, Any] | None:
     """The stored row if out_dir holds a complete analysis of this very log (same size, mtime
-    and SHA-256), made by this tool version with the same options; else None."""
+    and SHA-256), made by this tool version with the same configuration; else None."""
     record = out_dir / BATCH_NAME
     if not (out_dir / METRICS_NAME).is_file() or not record.is_file():
         return None
@@ -125,7 +122,7 @@ def completed_row(
         stored = json.loads(record.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return None
-    if stored.get("run") != _run_key(options or AnalyzeOptions()):
+    if stored.get("run") != _run_key(config or AnalysisConfig()):
         return None
     st = log.stat()
     inp = stored.get("input", {})
@@ -220,17 +217,19 @@ def fleet_row(report: dict[str, Any], run: dict[str, Any], facts: dict[str, Any]
         "warning_count": report.get("warning_count"),
         "damaged": _get(report, "log", "damaged"),
     }
-    for wheel in _WHEELS:
-        row[f"rolling_resistance_{wheel}"] = _get(est, "dissipative", "coefficients", wheel, "mean")
+    for wheel in WHEELS:
+        row[f"rolling_resistance_{wheel.label}"] = _get(
+            est, "dissipative", "coefficients", wheel.label, "mean"
+        )
     return row
 
 
 def analyze_task(
-    log: str, out_dir: str, options: AnalyzeOptions, expect: str | None, resume: bool
+    log: str, out_dir: str, config: AnalysisConfig, expect: str | None, resume: bool
 ) -> dict[str, Any]:
     """Analyze one log into out_dir (unless complete), check it if an expectation file is
     given, and return its fleet row. Runs on a worker; never raises for a bad log."""
-    from amr_tool.cli.pipeline import analyze_log, log_run_summary, topic_rates_hz
+    from amr_tool.estimators.analysis import analyze_to_directory, log_run_summary, topic_rates_hz
     from amr_tool.estimators.checks import (
         Status,
         check_context,
@@ -243,23 +242,24 @@ def analyze_task(
     base: dict[str, Any] = {"log": log, "output_dir": out_dir, "worker_pid": os.getpid()}
     try:
         if resume:
-            row = completed_row(log_p, out_p, options)
+            row = completed_row(log_p, out_p, config)
             if row is not None:
                 return {**row, **base, "status": "skipped_complete", "wall_s": 0.0, "cpu_s": 0.0}
         fp = fingerprint(log_p)
-        outcome = analyze_log(log_p, out_p, options)
-        run = log_run_summary(log_p, options)
-        row = {**fleet_row(outcome.report, run, _log_facts(log_p))}
+        analysis = analyze_to_directory(log_p, out_p, config)
+        report = analysis.report()
+        run = log_run_summary(log_p, config)
+        row = {**fleet_row(report, run, _log_facts(log_p))}
         row.update({"checks_total": None, "checks_failed": None, "error": None})
         if expect is not None:
             exp = parse_expectations(Path(expect).read_text(encoding="utf-8"), expect)
-            results = evaluate(exp, check_context(outcome.report, run), topic_rates_hz(log_p))
+            results = evaluate(exp, check_context(report, run), topic_rates_hz(log_p))
             row["checks_total"] = len(results)
             row["checks_failed"] = sum(r.status is Status.FAIL for r in results)
-        row["status"] = "damaged" if outcome.damaged else "ok"
-        if outcome.damaged:
-            row["error"] = outcome.damage
-        _write_json_atomic(out_p / BATCH_NAME, {"input": fp, "run": _run_key(options), "row": row})
+        row["status"] = "damaged" if analysis.damaged else "ok"
+        if analysis.damaged:
+            row["error"] = analysis.damaged_log_error(out_p).message
+        _write_json_atomic(out_p / BATCH_NAME, {"input": fp, "run": _run_key(config), "row": row})
     except AmrToolError as exc:
         row = {"status": "error", "error": exc.message}
     except Exception as exc:  # a bug in one log's analysis must not stop the fleet
@@ -275,10 +275,21 @@ def analyze_task(
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ClusterSpec:
     """scheduler: a tcp://HOST:PORT address, or None for a LocalCluster of `workers` worker
-    processes (default: one per CPU), one thread each (the estimators hold the GIL)."""
+    processes (default: one per CPU), one thread each (the estimators hold the GIL).
+    process_setup: called in the worker process before every task (process-wide settings
+    such as the allocator's, which the caller owns); a module-level function."""
 
     scheduler: str | None = None
     workers: int | None = None
+    process_setup: Callable[[], object] | None = None
+
+
+def _task(
+    setup: Callable[[], object] | None, fn: Callable[..., dict[str, Any]], *args: Any
+) -> dict[str, Any]:
+    if setup is not None:
+        setup()
+    return fn(*args)
 
 
 class Cluster:
@@ -334,7 +345,8 @@ class Cluster:
     ) -> Iterable[dict[str, Any]]:
         """Submit fn(*args) for each args and yield results as they finish."""
         distributed = import_distributed()
-        futures = [self.client.submit(fn, *args, pure=False) for args in calls]
+        setup = self.spec.process_setup
+        futures = [self.client.submit(_task, setup, fn, *args, pure=False) for args in calls]
         for future in distributed.as_completed(futures):
             yield future.result()
 
@@ -342,13 +354,13 @@ class Cluster:
 def run_analyze_batch(
     logs: list[Path],
     out: Path,
-    options: AnalyzeOptions,
+    config: AnalysisConfig,
     cluster: ClusterSpec,
     *,
     expect: Path | None = None,
     resume: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
-) -> Any:
+) -> pd.DataFrame:
     """Analyze `logs` on the cluster into out/<name>/; write out/fleet.parquet; return the
     fleet table (a DataFrame, one row per log, in the order of `logs`)."""
     import pandas as pd
@@ -358,9 +370,7 @@ def run_analyze_batch(
     for log, name in zip(logs, output_names(logs), strict=True):
         beside = log.with_name(log.stem + ".expect.toml")
         exp = expect if expect is not None else (beside if beside.is_file() else None)
-        calls.append(
-            (str(log), str(out / name), options, None if exp is None else str(exp), resume)
-        )
+        calls.append((str(log), str(out / name), config, None if exp is None else str(exp), resume))
     rows = []
     with Cluster(cluster) as c:
         for row in c.map_unordered(analyze_task, calls):
@@ -374,167 +384,40 @@ def run_analyze_batch(
     return table
 
 
-# --- sweeps -------------------------------------------------------------------------------
-
-_SWEEP_KEYS = {"scenario", "duration_s", "mode", "samples", "seed", "payload_size_m"}
-_AXIS_PREFIXES = ("payload.", "controller.", "robot.")
-_PAYLOAD_AXES = {"payload.mass_kg", "payload.x_m", "payload.y_m"}
+# --- sweeps: runs whose logs the batch makes --------------------------------------------
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SweepRun:
-    """One simulation of a sweep: the axis values (axis name -> value) and its run id."""
+class BatchRun(Protocol):
+    """A run whose log the batch makes before analyzing it (e.g. `sim.sweep.SweepRun`):
+    its id and the values that define it (the table's sweep.<name> columns)."""
 
-    run_id: str
-    values: dict[str, Any]
+    @property
+    def run_id(self) -> str: ...
 
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Sweep:
-    scenario: str
-    duration_s: float | None
-    runs: tuple[SweepRun, ...]
-    payload_size_m: tuple[float, float, float] = (0.30, 0.30, 0.20)
+    @property
+    def values(self) -> Mapping[str, Any]: ...
 
 
-def _axis_ok(name: str) -> bool:
-    return name == "seed" or name == "controller" or name.startswith(_AXIS_PREFIXES)
+RunT = TypeVar("RunT", bound=BatchRun)
 
 
-def parse_sweep(text: str, source: str) -> Sweep:
-    """Parse a sweep file (docs/SCALING.md): [sweep] settings and an [axes] table."""
-    import numpy as np
-
-    def bad(problem: str) -> UsageError:
-        return UsageError(f"Sweep file {source}: {problem}. See docs/SCALING.md for the format.")
-
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise bad(f"not valid TOML ({exc})") from None
-    unknown = sorted(set(data) - {"sweep", "axes"})
-    if unknown:
-        raise bad(f"unknown tables {unknown}; it has [sweep] and [axes]")
-    settings = data.get("sweep", {})
-    unknown = sorted(set(settings) - _SWEEP_KEYS)
-    if unknown:
-        raise bad(f"[sweep] has unknown keys {unknown}; it knows {sorted(_SWEEP_KEYS)}")
-    if "scenario" not in settings:
-        raise bad("[sweep] needs scenario = NAME")
-    mode = settings.get("mode", "grid")
-    if mode not in ("grid", "random"):
-        raise bad(f"[sweep] mode is {mode!r}; use 'grid' or 'random'")
-    axes = data.get("axes", {})
-    if not axes:
-        raise bad("[axes] is empty; give at least one axis, e.g. payload.mass_kg = [0, 20]")
-    for name, spec in axes.items():
-        if not _axis_ok(name):
-            raise bad(
-                f"axis {name!r} is unknown; axes are seed, controller, payload.mass_kg, "
-                "payload.x_m, payload.y_m, controller.<gain>, robot.<table>.<key>"
-            )
-        if mode == "grid" and (not isinstance(spec, list) or not spec):
-            raise bad(f"axis {name!r} must be a non-empty list of values in a grid sweep")
-        if mode == "random" and not (
-            (isinstance(spec, list) and spec)
-            or (isinstance(spec, dict) and set(spec) == {"min", "max"})
-        ):
-            raise bad(f"axis {name!r} must be a list (choice) or {{min, max}} (uniform)")
-    names = list(axes)
-    combos: list[dict[str, Any]]
-    if mode == "grid":
-        combos = [dict(zip(names, vals, strict=True)) for vals in itertools.product(*axes.values())]
-    else:
-        samples = settings.get("samples")
-        if not isinstance(samples, int) or samples < 1:
-            raise bad("a random sweep needs samples = N (a positive integer)")
-        rng = np.random.default_rng(int(settings.get("seed", 0)))
-        combos = []
-        for _ in range(samples):
-            combo: dict[str, Any] = {}
-            for name in names:
-                spec = axes[name]
-                if isinstance(spec, dict):
-                    combo[name] = float(rng.uniform(float(spec["min"]), float(spec["max"])))
-                else:
-                    combo[name] = spec[int(rng.integers(len(spec)))]
-            combos.append(combo)
-    width = len(str(len(combos) - 1))
-    runs = tuple(SweepRun(run_id=f"run{i:0{width}d}", values=c) for i, c in enumerate(combos))
-    duration = settings.get("duration_s")
-    size = tuple(float(v) for v in settings.get("payload_size_m", (0.30, 0.30, 0.20)))
-    return Sweep(
-        scenario=str(settings["scenario"]),
-        duration_s=None if duration is None else float(duration),
-        runs=runs,
-        payload_size_m=size,  # type: ignore[arg-type]
-    )
-
-
-def _replace_path(obj: Any, path: list[str], value: Any, full: str) -> Any:
-    if not dataclasses.is_dataclass(obj) or path[0] not in {
-        f.name for f in dataclasses.fields(obj)
-    }:
-        raise UsageError(f"Sweep axis {full!r}: the robot description has no key {path[0]!r}.")
-    if len(path) == 1:
-        return dataclasses.replace(obj, **{path[0]: value})  # type: ignore[misc]
-    return dataclasses.replace(  # type: ignore[misc]
-        obj, **{path[0]: _replace_path(getattr(obj, path[0]), path[1:], value, full)}
-    )
-
-
-def sweep_robot_and_controller(sweep: Sweep, values: dict[str, Any]) -> tuple[Any, Any, int]:
-    """The robot, controller config (None: open loop) and seed of one sweep run."""
-    from amr_tool.datasets.robot import Payload, parse_robot, thesis_robot, to_toml
-    from amr_tool.sim.control import ControllerConfig
-    from amr_tool.sim.scenarios import scenario
-
-    robot = thesis_robot()
-    for name, value in values.items():
-        if name.startswith("robot."):
-            robot = _replace_path(robot, name.split(".")[1:], value, name)
-    mass = float(values.get("payload.mass_kg", 0.0))
-    if mass > 0:
-        at = (float(values.get("payload.x_m", 0.0)), float(values.get("payload.y_m", 0.0)))
-        robot = robot.with_payload(
-            Payload(mass_kg=mass, position_m=at, size_m=sweep.payload_size_m)
-        )
-    robot = parse_robot(to_toml(robot), "sweep run")  # every consistency check applies
-    gains = {
-        k.removeprefix("controller."): v for k, v in values.items() if k.startswith("controller.")
-    }
-    kind = values.get("controller", "ff")
-    if kind not in ("ff", "noff"):
-        raise UsageError(f"Sweep axis controller: {kind!r} is not 'ff' or 'noff'.")
-    config = None
-    if not scenario(sweep.scenario).open_loop:
-        try:
-            config = ControllerConfig(force_feedback=kind == "ff", **gains)
-        except TypeError as exc:
-            raise UsageError(f"Sweep controller gains {sorted(gains)}: {exc}.") from None
-    return robot, config, int(values.get("seed", 0))
-
-
-def simulate_task(
-    sweep: Sweep, run: SweepRun, out_dir: str, options: AnalyzeOptions, resume: bool
+def make_and_analyze_task(
+    make_log: Callable[[RunT, Path], None],
+    run: RunT,
+    out_dir: str,
+    config: AnalysisConfig,
+    resume: bool,
 ) -> dict[str, Any]:
-    """Simulate one sweep run to out_dir/<run_id>.mcap, then analyze it like `analyze_task`."""
-    from amr_tool.sim.run import simulate
-    from amr_tool.sim.scenarios import scenario
-
+    """make_log(run, out_dir/<run_id>.mcap) unless its analysis is complete, then analyze it
+    like `analyze_task`. Runs on a worker; never raises for a bad run."""
     started = time.perf_counter()
     log = Path(out_dir) / f"{run.run_id}.mcap"
     values = {f"sweep.{k}": v for k, v in run.values.items()}
     base = {"run_id": run.run_id, **values}
     try:
         analysis = Path(out_dir) / f"{run.run_id}_analysis"
-        if not (resume and log.is_file() and completed_row(log, analysis, options) is not None):
-            robot, config, seed = sweep_robot_and_controller(sweep, run.values)
-            scen = scenario(sweep.scenario)
-            duration = sweep.duration_s if sweep.duration_s is not None else scen.duration_s
-            simulate(
-                scen, robot, config, duration_s=duration, seed=seed, out_path=log, overwrite=True
-            )
+        if not (resume and log.is_file() and completed_row(log, analysis, config) is not None):
+            make_log(run, log)
     except AmrToolError as exc:
         return {
             **base,
@@ -552,78 +435,38 @@ def simulate_task(
             "error": f"internal error (a bug; please report): {last}",
             "wall_s": time.perf_counter() - started,
         }
-    row = analyze_task(str(log), str(analysis), options, None, resume)
+    row = analyze_task(str(log), str(analysis), config, None, resume)
     return {**base, **row, "wall_s": time.perf_counter() - started}
 
 
 def run_sweep(
-    sweep: Sweep,
+    runs: Sequence[RunT],
     out: Path,
-    options: AnalyzeOptions,
+    config: AnalysisConfig,
     cluster: ClusterSpec,
     *,
+    make_log: Callable[[RunT, Path], None],
     resume: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
-) -> Any:
-    """Every run of the sweep on the cluster; writes out/sweep.parquet and the summary plot."""
+) -> pd.DataFrame:
+    """Make and analyze every run on the cluster into out/runs/; write out/sweep.parquet;
+    return the table (one row per run, by run id).
+
+    make_log : writes one run's log; a module-level function (or a partial of one), so the
+        workers can unpickle it.
+    """
     import pandas as pd
 
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    calls = [(sweep, run, str(runs_dir), options, resume) for run in sweep.runs]
+    calls = [(make_log, run, str(runs_dir), config, resume) for run in runs]
     rows = []
     with Cluster(cluster) as c:
-        for row in c.map_unordered(simulate_task, calls):
+        for row in c.map_unordered(make_and_analyze_task, calls):
             rows.append(row)
             if on_row is not None:
                 on_row(row)
     rows.sort(key=lambda r: r["run_id"])
     table = pd.DataFrame(rows)
     table.to_parquet(out / SWEEP_TABLE, index=False)
-    plot_sweep(table, out / SWEEP_PLOT)
     return table
-
-
-def plot_sweep(table: Any, path: Path) -> Path | None:
-    """Tracking RMSE against payload offset from o' (|x, y|), FF and no-FF, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    if "tracking_rmse_m" not in table or table["tracking_rmse_m"].isna().all():
-        return None
-    x = np.hypot(_column(table, "payload_x_m"), _column(table, "payload_y_m"))
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=100)
-    for kind, marker in (("ff", "o"), ("noff", "s"), ("open_loop", "^")):
-        sel = (table.get("controller") == kind).to_numpy() if "controller" in table else None
-        if sel is None or not sel.any():
-            continue
-        mass = _column(table, "payload_kg")[sel]
-        ax.scatter(
-            x[sel],
-            table["tracking_rmse_m"].to_numpy()[sel] * 1000,
-            s=20 + 2 * mass,
-            marker=marker,
-            label={"ff": "FF", "noff": "no FF", "open_loop": "open loop"}[kind],
-            alpha=0.8,
-        )
-    ax.set_xlabel("payload offset from o' |(x, y)| [m]  (marker size: payload mass)")
-    ax.set_ylabel("tracking RMSE [mm]")
-    ax.set_title("Tracking error against payload placement")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
-def _column(table: Any, name: str) -> Any:
-    """A numeric column with missing values (and a missing column) as 0.0."""
-    import numpy as np
-
-    if name not in table:
-        return np.zeros(len(table))
-    return table[name].astype(float).fillna(0.0).to_numpy()
