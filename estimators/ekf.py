@@ -110,7 +110,6 @@ class EkfOptions:
         covariance with the distance driven, and no measurement moves it. "estimate": k in the
         encoder model (v the true speed), observable only with an independent speed source;
         with encoders + gyro its estimate drifts along the unobservable direction. "off".
-    estimate_radius_scale : True is the older spelling of radius_scale="estimate".
     estimate_track_scale : the track-scale state (observable from encoders + gyro in turns).
     scale_initial_std, scale_psd_1ps : prior std and random-walk PSD of the track scale.
     radius_scale_initial_std, radius_scale_psd_1ps : the same for the radius scale.
@@ -132,7 +131,6 @@ class EkfOptions:
     wheel_radius_m: float | None = None
     half_track_m: float | None = None
     radius_scale: RadiusScale = RadiusScale.UNOBSERVED
-    estimate_radius_scale: bool = False
     estimate_track_scale: bool = True
     accel_psd_m2ps3: float = 0.5
     yaw_accel_psd_rad2ps3: float = 1.0
@@ -523,7 +521,7 @@ def prepare(
         bias0 = robot.sensors.imu.gyro_bias_initial_std_radps if robot else 5e-3
     n = CORE_STATES
     idx_r = idx_t = -1
-    radius_mode = RadiusScale.ESTIMATE if options.estimate_radius_scale else options.radius_scale
+    radius_mode = options.radius_scale
     if radius_mode != RadiusScale.OFF and use_enc:
         idx_r, n = n, n + 1
     if options.estimate_track_scale and use_enc:

@@ -102,7 +102,7 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
     imu = dataclasses.replace(imu, columns={"angular_velocity.z": gyro})
     run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu))
     for options, odom in (
-        (_matched_options(run, estimate_radius_scale=True, estimate_track_scale=True), None),
+        (_matched_options(run, radius_scale=RadiusScale.ESTIMATE, estimate_track_scale=True), None),
         (
             _matched_options(run, radius_scale=RadiusScale.UNOBSERVED, estimate_track_scale=True),
             None,
