@@ -21,6 +21,7 @@ import argparse
 import importlib.util
 import math
 import pickle
+import re
 import subprocess
 import sys
 import tempfile
@@ -33,7 +34,9 @@ from typing import Any
 from bench_common import result_differences, rss_during  # this folder is sys.path[0] for a script
 
 ROOT = Path(__file__).resolve().parents[1]
-OWN = ("base", "caster", "com", "dissipative")
+# in import order: each may import the ones before it (a commit lacks the later splits' modules)
+OWN = ("base", "caster_models", "caster_thesis", "caster", "com_windows", "com", "dissipative")
+_PACKAGE_IMPORT = re.compile(r"^from amr_tool\.estimators import (.+)$", re.MULTILINE)
 
 
 def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
@@ -54,23 +57,36 @@ def _inputs_and_motion(log: Path, cache: Path | None) -> tuple[Any, Any]:
     return inputs, motion
 
 
+def _privately(text: str, loaded: set[str]) -> str:
+    """A module's text importing the `loaded` estimator modules as their `_old_` copies."""
+    for name in loaded:
+        text = text.replace(f"from amr_tool.estimators.{name} import", f"from _old_{name} import")
+
+    def split(match: re.Match[str]) -> str:
+        names = [n.strip() for n in match.group(1).split(",")]
+        return "\n".join(
+            f"import _old_{n} as {n}" if n in loaded else f"from amr_tool.estimators import {n}"
+            for n in names
+        )
+
+    return _PACKAGE_IMPORT.sub(split, text)
+
+
 def _load_commit(commit: str, where: Path) -> dict[str, ModuleType]:
-    """That commit's caster, com and dissipative (and the results they return, base) as
-    private modules importing each other."""
+    """That commit's caster, com and dissipative modules (and the results they return, base)
+    as private modules importing each other."""
     mods: dict[str, ModuleType] = {}
-    for name in OWN:  # base, then caster: com and dissipative import them
-        text = subprocess.run(
+    for name in OWN:
+        shown = subprocess.run(
             ["git", "show", f"{commit}:estimators/{name}.py"],
             cwd=ROOT,
-            check=True,
+            check=False,
             capture_output=True,
             text=True,
-        ).stdout
-        text = text.replace(
-            "from amr_tool.estimators import caster, com\n",
-            "import _old_caster as caster\nimport _old_com as com\n",
-        ).replace("from amr_tool.estimators.caster import", "from _old_caster import")
-        text = text.replace("from amr_tool.estimators.base import", "from _old_base import")
+        )
+        if shown.returncode != 0:
+            continue  # not a module at that commit
+        text = _privately(shown.stdout, set(mods))
         path = where / f"_old_{name}.py"
         path.write_text(text, encoding="utf-8")
         spec = importlib.util.spec_from_file_location(f"_old_{name}", path)

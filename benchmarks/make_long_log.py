@@ -94,7 +94,7 @@ def _caster_rk4(
 ) -> np.ndarray:
     """Swivel angles (n, k) at every second sample of v, w (2n - 1,), spaced h_s / 2.
 
-    Exact no-slip caster kinematics in base_link (estimators/caster.py's docstring):
+    Exact no-slip caster kinematics in base_link (estimators/caster_models.py's docstring):
     psi_dot = ((v - w p_y) (-sin psi) + w p_x cos psi) / e - w, from psi = 0.
     """
     n = (v.shape[0] + 1) // 2

@@ -1,39 +1,38 @@
-"""Caster swivel-angle prediction (thesis section 3.3): the thesis model and the exact no-slip ODE.
+"""The caster estimator (thesis section 3.3): both swivel-angle models over a log, compared with
+the measured angles; the thesis's Fig. 3.5 scenarios in numbers.
 
-Angle convention: psi is the swivel angle of a caster relative to base_link x, positive
-counter-clockwise about z, psi = 0 the neutral pose (wheel axle `trail_m` behind the pivot, the
-pose a caster takes while the robot drives forward). The caster's rolling direction in base_link
-is u(psi) = (cos psi, sin psi); the ground contact point sits at pivot - trail * u(psi).
-
-Models, both driven by the platform motion (forward speed v of o' and yaw rate omega):
-
-- exact: lateral no-slip at the contact point. With beta = yaw + psi the caster heading in the
-  world and n(beta) = (-sin beta, cos beta), beta_dot = (v_P . n(beta)) / e
-  (docs/PHYSICS_NOTES.md, "Caster kinematics"). In base_link that is
-  psi_dot = (v_P_base . n(psi)) / e - omega, with v_P_base = (v - omega p_y, omega p_x).
-- thesis: per manoeuvre segment, eq. 3.23 (final angle: the wheel rolls along the pivot's
-  velocity, i.e. perpendicular to the line ICR -> pivot), eq. 3.26 (transition from the angle at
-  the start of a turn), eq. 3.31 (straight motion: tan(psi/2) = tan(psi_0/2) exp(-s/e)).
-
-Wrap-around: the ODE state is continuous (a caster flip while reversing takes it through +-pi);
-every comparison uses wrapped differences, `wrap_rad(a - b)` in [-pi, pi).
+The platform motion (the EKF's, or dead reckoning from the drive-wheel speeds) drives the exact
+no-slip ODE (`estimators.caster_models`) and the thesis model over the motion's manoeuvre
+segments (`estimators.caster_thesis`); `run` reports each model's RMSE against the logged swivel
+angles over the log and per segment, `caster_scenario_table` the four scenarios of section
+3.3.3. Angles are compared by wrapped differences, `wrap_rad(a - b)` in [-pi, pi).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from enum import StrEnum
 
-import numba
 import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.robot import CASTERS, Robot, Wheel, mount_position_m
+from amr_tool.datasets.robot import CASTERS, Robot, Wheel
 from amr_tool.estimators.base import AnalysisInputs, Motion
+from amr_tool.estimators.caster_models import (
+    CasterGeometry,
+    final_angle_exact_rad,
+    final_angle_thesis_rad,
+    integrate_exact,
+)
+from amr_tool.estimators.caster_thesis import (
+    Segments,
+    cumulative_trapezoid,
+    predict_thesis,
+    segment_motion,
+)
 from amr_tool.estimators.signals import CleanSeries, clean_series, interp_angles
 from amr_tool.sim.scenarios import CASTER_CASES
 
@@ -41,493 +40,6 @@ NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
 # (tests/estimators/test_analysis_graph.py checks the list against the code).
 READS = frozenset({"robot", "joint_states", "true_casters"})
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class CasterGeometry:
-    """Swivel pivots in base_link (x, y), shape (4, 2), rows in `CASTERS` order; trail in m."""
-
-    pivots_m: np.ndarray
-    trail_m: float
-
-    def __post_init__(self) -> None:
-        if self.pivots_m.ndim != 2 or self.pivots_m.shape[1] != 2:
-            raise ValueError(f"pivots_m must be (n, 2), got {self.pivots_m.shape}")
-        if not self.trail_m > 0:
-            raise ValueError(f"trail_m must be positive, got {self.trail_m}")
-
-    @classmethod
-    def from_robot(cls, robot: Robot) -> CasterGeometry:
-        pivots = np.stack([mount_position_m(robot, w)[:2] for w in CASTERS])
-        return cls(pivots_m=pivots, trail_m=robot.geometry.caster_trail_m)
-
-
-# --- closed forms ------------------------------------------------------------------------------
-
-
-def pivot_velocity_base(
-    v_mps: np.ndarray, omega_radps: np.ndarray, pivot_m: np.ndarray
-) -> np.ndarray:
-    """Velocity of a point fixed in base_link, in base_link axes, shape (..., 2)."""
-    v = np.asarray(v_mps, dtype=float)
-    w = np.asarray(omega_radps, dtype=float)
-    return np.stack([v - w * pivot_m[1], w * pivot_m[0]], axis=-1)
-
-
-def final_angle_thesis_rad(
-    v_mps: np.ndarray | float, omega_radps: np.ndarray | float, pivot_m: np.ndarray
-) -> np.ndarray:
-    """Eq. 3.23 generalised: the wheel points along the pivot's velocity.
-
-    For a left turn about an ICR at distance s on the base_link y axis this is the thesis's
-    pi/2 - alpha_i with tan(alpha_i) = (s -+ f)/h (eqs. 3.24, 3.25); the phi term of eq. 3.23 is
-    the world yaw, absent in base_link.
-    """
-    vp = pivot_velocity_base(np.asarray(v_mps), np.asarray(omega_radps), pivot_m)
-    return np.asarray(np.arctan2(vp[..., 1], vp[..., 0]))
-
-
-def final_angle_exact_rad(
-    v_mps: np.ndarray | float, omega_radps: np.ndarray | float, pivot_m: np.ndarray, trail_m: float
-) -> np.ndarray:
-    """Steady-turning fixed point of the no-slip ODE (the stable, trailing one).
-
-    The wheel rolls perpendicular to the line ICR -> contact point: with d = pivot - ICR,
-    d . u(psi) = e, and the contact point moves along +u. That gives
-    psi = angle(d) + sign(omega) acos(e / |d|). Straight motion (omega = 0): 0 forward, pi in
-    reverse. NaN when the ICR lies within the trail circle (no steady rolling solution).
-    """
-    v = np.asarray(v_mps, dtype=float)
-    w = np.asarray(omega_radps, dtype=float)
-    v, w = np.broadcast_arrays(v, w)
-    turning = w != 0.0
-    w_safe = np.where(turning, w, 1.0)
-    icr_y = np.where(turning, v / w_safe, 0.0)
-    dx = pivot_m[0] * np.ones_like(v)
-    dy = pivot_m[1] - icr_y
-    dist = np.hypot(dx, dy)
-    ratio = np.where(dist > 0, trail_m / np.where(dist > 0, dist, 1.0), np.inf)
-    with np.errstate(invalid="ignore"):
-        psi = np.arctan2(dy, dx) + np.sign(w) * np.arccos(np.where(ratio <= 1, ratio, np.nan))
-    straight = np.where(v >= 0, 0.0, np.pi)
-    return np.asarray(wrap_rad(np.where(turning, psi, straight)))
-
-
-def _unfolded_sin(psi_rad: np.ndarray | float) -> np.ndarray:
-    """sin psi, continued monotonically past +-90 deg: 2 sign(psi) - sin psi there, in (-2, 2)."""
-    psi = wrap_rad(psi_rad)
-    s = np.sin(psi)
-    return np.asarray(np.where(np.abs(psi) <= np.pi / 2, s, 2.0 * np.sign(psi) - s))
-
-
-def _clip(x: np.ndarray, low: float, high: float) -> np.ndarray:
-    """np.clip's values (NaN passes) without its Python-level overhead on small arrays."""
-    return np.minimum(np.maximum(x, low), high)
-
-
-def _unfolded_asin(value: np.ndarray) -> np.ndarray:
-    """Inverse of `_unfolded_sin` on [-2, 2] -> [-pi, pi]."""
-    s = _clip(value, -2.0, 2.0)
-    inner = np.arcsin(_clip(s, -1.0, 1.0))
-    return np.asarray(
-        np.where(
-            s > 1.0,
-            np.pi - np.arcsin(_clip(2.0 - s, -1.0, 1.0)),
-            np.where(s < -1.0, -np.pi + np.arcsin(_clip(2.0 + s, -1.0, 1.0)), inner),
-        )
-    )
-
-
-# --- exact ODE ---------------------------------------------------------------------------------
-
-
-@numba.njit(cache=True, nogil=True)
-def _psi_rate(psi: float, v: float, w: float, px: float, py: float, e: float) -> float:
-    return (-(v - w * py) * np.sin(psi) + w * px * np.cos(psi)) / e - w
-
-
-@numba.njit(cache=True, nogil=True)
-def _integrate_rk4(
-    t_s: np.ndarray,
-    v: np.ndarray,
-    w: np.ndarray,
-    pivots: np.ndarray,
-    e: float,
-    psi0: np.ndarray,
-    max_step: float,
-) -> np.ndarray:
-    n, m = t_s.shape[0], pivots.shape[0]
-    out = np.empty((n, m))
-    reach = 0.0
-    for j in range(m):
-        reach = max(reach, np.hypot(pivots[j, 0], pivots[j, 1]))
-    px, py = pivots[:, 0].copy(), pivots[:, 1].copy()
-    y = psi0.copy()
-    k1, k2, k3, k4 = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
-    out[0] = y
-    for k in range(n - 1):
-        dt = t_s[k + 1] - t_s[k]
-        v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
-        # Bound on |d psi_dot / d psi| over the interval: substep so that it times h stays
-        # small. The same substeps for every caster.
-        lip = (max(abs(v0), abs(v1)) + max(abs(w0), abs(w1)) * (reach + e)) / e
-        nsub = max(1, int(np.ceil(lip * dt / max_step)))
-        h = dt / nsub
-        for s in range(nsub):
-            a0 = s / nsub
-            am = (s + 0.5) / nsub
-            a1 = (s + 1.0) / nsub
-            va, wa = v0 + (v1 - v0) * a0, w0 + (w1 - w0) * a0
-            vm, wm = v0 + (v1 - v0) * am, w0 + (w1 - w0) * am
-            vb, wb = v0 + (v1 - v0) * a1, w0 + (w1 - w0) * a1
-            # Stage by stage across the casters: their independent chains (each stage waits
-            # for the previous one's sin/cos) overlap in one core, which one caster at a time
-            # (or one thread per caster) cannot: half the CPU time, the same operations.
-            for j in range(m):
-                k1[j] = _psi_rate(y[j], va, wa, px[j], py[j], e)
-            for j in range(m):
-                k2[j] = _psi_rate(y[j] + 0.5 * h * k1[j], vm, wm, px[j], py[j], e)
-            for j in range(m):
-                k3[j] = _psi_rate(y[j] + 0.5 * h * k2[j], vm, wm, px[j], py[j], e)
-            for j in range(m):
-                k4[j] = _psi_rate(y[j] + h * k3[j], vb, wb, px[j], py[j], e)
-            for j in range(m):
-                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        out[k + 1] = y
-    return out
-
-
-def integrate_exact(
-    t_s: np.ndarray,
-    v_mps: np.ndarray,
-    omega_radps: np.ndarray,
-    geometry: CasterGeometry,
-    psi0_rad: np.ndarray | None = None,
-    *,
-    max_step: float = 0.02,
-) -> np.ndarray:
-    """Integrate the no-slip ODE for every caster, shape (N, n_casters), unwrapped radians.
-
-    RK4 with v and omega linear between samples, substepped so that (Lipschitz bound x step)
-    stays below `max_step` (about 1e-9 rad error per metre travelled at the default).
-    """
-    t = np.ascontiguousarray(t_s, dtype=float)
-    n_c = geometry.pivots_m.shape[0]
-    psi0 = np.zeros(n_c) if psi0_rad is None else np.asarray(psi0_rad, dtype=float).reshape(n_c)
-    if t.size == 0:
-        return np.empty((0, n_c))
-    return np.asarray(
-        _integrate_rk4(
-            t,
-            np.ascontiguousarray(v_mps, dtype=float),
-            np.ascontiguousarray(omega_radps, dtype=float),
-            np.ascontiguousarray(geometry.pivots_m, dtype=float),
-            float(geometry.trail_m),
-            np.ascontiguousarray(psi0),
-            float(max_step),
-        )
-    )
-
-
-# --- segments and the thesis model ------------------------------------------------------------
-
-
-class SegmentKind(StrEnum):
-    STOP = "stop"
-    STRAIGHT = "straight"
-    TURN = "turn"
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SegmentParams:
-    """How motion is cut into manoeuvres (constant kind, direction and turning radius).
-
-    stop: |v| and |omega| * reach below `stop_speed_mps`; straight: |omega| below
-    `straight_yaw_rate_radps`; a turn ends when omega changes sign or the ICR distance v/omega
-    moves more than `icr_tolerance_m` + `icr_relative_tolerance` * |R| from the segment's start.
-    A change must persist for `min_samples` samples (noise in the estimated motion).
-    """
-
-    stop_speed_mps: float = 0.01
-    reach_m: float = 0.7
-    straight_yaw_rate_radps: float = 0.02
-    icr_tolerance_m: float = 0.05
-    icr_relative_tolerance: float = 0.1
-    min_samples: int = 5
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Segments:
-    """Manoeuvre segments: sample index ranges [start, stop), kind, mean v and omega."""
-
-    start: np.ndarray
-    stop: np.ndarray
-    kind: tuple[SegmentKind, ...]
-    v_mps: np.ndarray
-    omega_radps: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.start.size)
-
-    @property
-    def icr_m(self) -> np.ndarray:
-        """Signed ICR distance on base_link y (left positive); inf when straight or stopped."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = self.v_mps / self.omega_radps
-        turn = np.array([k is SegmentKind.TURN for k in self.kind], dtype=bool)
-        return np.where(turn, r, np.inf)
-
-
-_KIND_CODES = (SegmentKind.STOP, SegmentKind.STRAIGHT, SegmentKind.TURN)
-
-
-@numba.njit(cache=True, nogil=True)
-def _cut(code: np.ndarray, sign: np.ndarray, icr: np.ndarray, tol: float, rel: float, k: int):
-    n = code.shape[0]
-    starts = np.empty(n, dtype=np.int64)
-    n_seg = 0
-    if n == 0:
-        return starts[:0]
-    starts[0] = 0
-    n_seg = 1
-    ref_code, ref_sign, ref_icr = code[0], sign[0], icr[0]
-    i = 1
-    while i < n:
-        differs = code[i] != ref_code or sign[i] != ref_sign
-        if not differs and code[i] == 2:
-            differs = abs(icr[i] - ref_icr) > tol + rel * abs(ref_icr)
-        if differs:
-            # Accept the change only if the next k samples agree with the new sample.
-            j_end = min(n, i + k)
-            same = True
-            for j in range(i, j_end):
-                if code[j] != code[i] or sign[j] != sign[i]:
-                    same = False
-                    break
-                if code[i] == 2 and abs(icr[j] - icr[i]) > tol + rel * abs(icr[i]):
-                    same = False
-                    break
-            if same:
-                starts[n_seg] = i
-                n_seg += 1
-                ref_code, ref_sign, ref_icr = code[i], sign[i], icr[i]
-        i += 1
-    return starts[:n_seg]
-
-
-@numba.njit(cache=True, nogil=True)
-def _pairwise_sum(x: np.ndarray, lo: int, n: int) -> float:
-    """numpy's pairwise summation of x[lo:lo + n] (what np.sum and np.mean do), step by step."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += x[i]
-        return res
-    if n <= 128:
-        r = x[lo : lo + 8].copy()
-        i = 8
-        while i < n - n % 8:
-            for j in range(8):
-                r[j] += x[lo + i + j]
-            i += 8
-        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-        while i < n:
-            res += x[lo + i]
-            i += 1
-        return res
-    half = n // 2
-    half -= half % 8
-    return _pairwise_sum(x, lo, half) + _pairwise_sum(x, lo + half, n - half)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _segment_means(x: np.ndarray, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
-    """x[a:b].mean() for every segment [a, b), the same bits (tests/estimators/test_caster.py)."""
-    out = np.empty(starts.size)
-    for k in range(starts.size):
-        out[k] = _pairwise_sum(x, starts[k], stops[k] - starts[k]) / (stops[k] - starts[k])
-    return out
-
-
-def segment_motion(
-    v_mps: np.ndarray, omega_radps: np.ndarray, params: SegmentParams | None = None
-) -> Segments:
-    """Cut a motion into manoeuvres between changes of kind, direction or turning radius."""
-    p = params or SegmentParams()
-    v = np.asarray(v_mps, dtype=float)
-    w = np.asarray(omega_radps, dtype=float)
-    stop = (np.abs(v) < p.stop_speed_mps) & (np.abs(w) * p.reach_m < p.stop_speed_mps)
-    straight = ~stop & (np.abs(w) < p.straight_yaw_rate_radps)
-    code = np.where(stop, 0, np.where(straight, 1, 2)).astype(np.int64)
-    sign = np.where(code == 1, np.sign(v), np.where(code == 2, np.sign(w), 0)).astype(np.int64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        icr = np.where(code == 2, v / np.where(w != 0, w, 1.0), 0.0)
-    starts = _cut(code, sign, icr, p.icr_tolerance_m, p.icr_relative_tolerance, p.min_samples)
-    stops = np.append(starts[1:], v.size).astype(np.int64)
-    kinds = tuple(_KIND_CODES[int(code[s])] for s in starts)
-    v_mean = _segment_means(np.ascontiguousarray(v), starts, stops)
-    w_mean = _segment_means(np.ascontiguousarray(w), starts, stops)
-    return Segments(start=starts, stop=stops, kind=kinds, v_mps=v_mean, omega_radps=w_mean)
-
-
-def _cumulative(t_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
-    """Trapezoidal integral from the first sample, shape (N,)."""
-    inc = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t_s)
-    return np.concatenate([[0.0], np.cumsum(inc)])
-
-
-def _segment_rows(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Row indices of the segments [start, start + length), concatenated in order."""
-    first = np.cumsum(lengths) - lengths
-    return np.arange(int(lengths.sum()), dtype=np.int64) + np.repeat(starts - first, lengths)
-
-
-def predict_thesis(
-    t_s: np.ndarray,
-    v_mps: np.ndarray,
-    omega_radps: np.ndarray,
-    geometry: CasterGeometry,
-    psi0_rad: np.ndarray | None = None,
-    *,
-    segments: Segments | None = None,
-) -> np.ndarray:
-    """The thesis model over a whole motion, shape (N, n_casters), radians in [-pi, pi).
-
-    Per segment: turn -> eq. 3.26 then eq. 3.23 with the segment's mean v and omega; straight ->
-    eq. 3.31 from the angle at the segment start; stop -> hold. Each segment starts from the
-    model's own angle at the end of the previous one (the thesis chains its stages this way);
-    an empty segment passes the angle on.
-
-    Evaluated as whole-log numpy passes (the angle-independent terms of every segment, then
-    every sample) around a short chain over the segments that carries only each segment's end
-    angle; the operations are those of eqs. 3.31 and 3.26 evaluated segment by segment,
-    element by element, so the angles are the same floats
-    (tests/estimators/test_caster.py::test_whole_log_thesis_pass_equals_the_per_segment_formulas).
-    """
-    t = np.asarray(t_s, dtype=float)
-    v = np.asarray(v_mps, dtype=float)
-    w = np.asarray(omega_radps, dtype=float)
-    pivots, trail = geometry.pivots_m, geometry.trail_m
-    n_c = pivots.shape[0]
-    seg = segments or segment_motion(v, w)
-    psi = np.zeros(n_c) if psi0_rad is None else np.asarray(psi0_rad, dtype=float).copy()
-    out = np.empty((t.size, n_c))
-    if t.size == 0 or len(seg) == 0:
-        return np.asarray(wrap_rad(out))
-    start = np.asarray(seg.start, dtype=np.int64)
-    length = np.asarray(seg.stop, dtype=np.int64) - start
-    code = np.array([_KIND_CODES.index(k) for k in seg.kind], dtype=np.int64)
-    code[length <= 0] = -1  # empty: nothing to write, the angle passes on
-    distance = _cumulative(t, v)
-    yaw = _cumulative(t, w)
-
-    # Straight segments (eq. 3.31): exp(-+k) per sample, independent of the start angle.
-    is_str = code == 1
-    str_rows = _segment_rows(start[is_str], length[is_str])
-    str_len = length[is_str]
-    str_first = np.repeat(start[is_str], str_len)
-    k = np.clip(
-        ((distance[str_rows] - distance[str_first])[:, None]) / (2.0 * trail), -300.0, 300.0
-    )
-    e_minus, e_plus = np.exp(-k), np.exp(k)
-    str_last = np.cumsum(str_len) - 1
-
-    # Turn segments (eq. 3.26 to the eq. 3.23 angle): everything but the start angle's terms.
-    is_turn = code == 2
-    turn_rows = _segment_rows(start[is_turn], length[is_turn])
-    turn_len = length[is_turn]
-    v_t = np.asarray(seg.v_mps, dtype=float)[is_turn][:, None]
-    w_t = np.asarray(seg.omega_radps, dtype=float)[is_turn][:, None]
-    psi_f = np.asarray(final_angle_thesis_rad(v_t, w_t, pivots.T), dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        icr_y = np.where(w_t != 0, v_t / np.where(w_t != 0, w_t, 1.0), np.inf)
-    dx, dy = pivots[:, 0], pivots[:, 1] - icr_y
-    dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
-    reach = dist / trail
-    towards_coef = reach * np.cos(gamma) * np.sign(w_t)
-    usin_f = _unfolded_sin(psi_f)
-
-    def per_sample(x: np.ndarray) -> np.ndarray:
-        """A per-turn-segment array (n_turns, ...) repeated onto the turns' samples."""
-        return np.repeat(x, turn_len, axis=0)
-
-    phi = yaw[turn_rows] - yaw[np.repeat(start[is_turn], turn_len)]
-    shift = per_sample(reach) * (
-        np.sin(per_sample(gamma) + phi[:, None]) - per_sample(np.sin(gamma))
-    )
-    turn_first = np.cumsum(turn_len) - turn_len
-    if turn_len.size:
-        shift_max = np.maximum.reduceat(shift, turn_first, axis=0)
-        shift_min = np.minimum.reduceat(shift, turn_first, axis=0)
-        shift_last = shift[turn_first + turn_len - 1]
-
-    # The chain: each segment's start angle, from the previous segment's end.
-    n_seg = code.size
-    psi_start = np.empty((n_seg, n_c))
-    s0_turn = np.empty((turn_len.size, n_c))
-    with np.errstate(divide="ignore", invalid="ignore"):  # held casters' 0 / 0, replaced
-
-        def turn_end(s0: np.ndarray, t: int | slice) -> tuple[np.ndarray, np.ndarray]:
-            """(done, end angle where not done) of turn(s) t starting at unfolded sine s0."""
-            span = usin_f[t] - s0
-            hold = (np.abs(span) < 1e-12) | ~(towards_coef[t] * span > 0)
-            # (s0 + x - s0) / span is monotone in x: reached somewhere in the segment iff at
-            # its largest (span > 0) or smallest (span < 0) shift.
-            extreme = np.where(span > 0, shift_max[t], shift_min[t])
-            return hold | (((s0 + extreme) - s0) / span >= 1.0), s0 + shift_last[t]
-
-        # A turn that ends on its final angle hands the next turn exactly psi_f, whose
-        # unfolded sine is known: the next turn's outcome is then computed for all at once.
-        if turn_len.size:
-            done_after, arg_after = turn_end(usin_f[:-1], slice(1, None))
-            all_done_after = np.asarray(done_after.all(axis=1))
-        on_final = False  # the angle is exactly the previous turn's psi_f
-        i_str = i_turn = 0
-        for i in range(n_seg):
-            psi_start[i] = psi
-            c = code[i]
-            if c == 1:
-                half = 0.5 * psi
-                j = str_last[i_str]
-                psi = 2.0 * np.arctan2(np.sin(half) * e_minus[j], np.cos(half) * e_plus[j])
-                i_str += 1
-                on_final = False
-            elif c == 2:
-                if on_final:
-                    s0_turn[i_turn] = usin_f[i_turn - 1]
-                    on_final = bool(all_done_after[i_turn - 1])
-                    if not on_final:
-                        done, arg = done_after[i_turn - 1], arg_after[i_turn - 1]
-                else:
-                    s0_turn[i_turn] = s0 = _unfolded_sin(psi)
-                    done, arg = turn_end(s0, i_turn)
-                    on_final = bool(done.all())
-                if on_final:
-                    psi = psi_f[i_turn]
-                else:
-                    psi = np.where(done, psi_f[i_turn], _unfolded_asin(arg))
-                i_turn += 1
-
-    # Every sample from its segment's start angle.
-    stop_rows = _segment_rows(start[code == 0], length[code == 0])
-    out[stop_rows] = np.repeat(psi_start[code == 0], length[code == 0], axis=0)
-    half = 0.5 * np.repeat(psi_start[is_str], str_len, axis=0)
-    out[str_rows] = 2.0 * np.arctan2(np.sin(half) * e_minus, np.cos(half) * e_plus)
-    if turn_len.size:
-        span = usin_f - s0_turn
-        hold = (np.abs(span) < 1e-12) | ~(towards_coef * span > 0)
-        s0 = per_sample(s0_turn)
-        arg = s0 + shift
-        with np.errstate(divide="ignore", invalid="ignore"):
-            hits = np.cumsum((arg - s0) / per_sample(span) >= 1.0, axis=0, dtype=np.int64)
-        before = np.concatenate([np.zeros((1, n_c), np.int64), hits])[turn_first]
-        # the final angle from the first sample that reaches it; eq. 3.26's inverse only
-        # where it is still on its way (few samples)
-        moving = ~((hits > per_sample(before)) | per_sample(hold))
-        turn_out = per_sample(psi_f)
-        turn_out[moving] = _unfolded_asin(arg[moving])
-        out[turn_rows] = turn_out
-    return np.asarray(wrap_rad(out))
 
 
 # --- comparison --------------------------------------------------------------------------------
@@ -679,9 +191,9 @@ def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> Motion:
     v = r * (clean.values[:, 0] + clean.values[:, 1]) / 2.0
     w = r * (clean.values[:, 0] - clean.values[:, 1]) / track
     t_s = (clean.t_ns - clean.t_ns[0]) * 1e-9 if clean.t_ns.size else np.zeros(0)
-    yaw = _cumulative(t_s, w) if t_s.size else t_s
-    x = _cumulative(t_s, v * np.cos(yaw)) if t_s.size else t_s
-    y = _cumulative(t_s, v * np.sin(yaw)) if t_s.size else t_s
+    yaw = cumulative_trapezoid(t_s, w) if t_s.size else t_s
+    x = cumulative_trapezoid(t_s, v * np.cos(yaw)) if t_s.size else t_s
+    y = cumulative_trapezoid(t_s, v * np.sin(yaw)) if t_s.size else t_s
     return Motion(
         t_ns=clean.t_ns,
         x_m=x,
@@ -773,7 +285,7 @@ def run(inputs: AnalysisInputs, *, motion: Motion | None = None) -> CasterResult
             columns[f"{wheel.label}_measured_rad"] = measured[:, j]
     angles = pd.DataFrame(columns)
 
-    # One row per segment and caster (segment-major), built from columns: an hour's log has
+    # One row per segment and caster (segment-major), built from columns: a long log has
     # thousands of segments.
     n_seg, n_c = len(seg), len(CASTERS)
     seg_table: dict[str, object] = {

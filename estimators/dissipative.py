@@ -43,7 +43,7 @@ from amr_tool.datasets.robot import (
     com_in_base_m,
     mount_positions_m,
 )
-from amr_tool.estimators import caster, com
+from amr_tool.estimators import caster, caster_models, com, com_windows
 from amr_tool.estimators.base import AnalysisInputs, Motion
 from amr_tool.estimators.signals import clean_series, interp_angles, interp_columns
 
@@ -197,7 +197,7 @@ def run(
     robot = inputs.robot
     if robot is None:
         return DissipativeResult(skipped="needs a robot description (log metadata or --robot)")
-    skip = com.missing_mounts(inputs)
+    skip = com_windows.missing_mounts(inputs)
     if skip:
         return DissipativeResult(skipped=skip)
     js = inputs.joint_states
@@ -209,7 +209,7 @@ def run(
         )
     params = DissipativeParams()
     # Forces only (the torques are not used here); views of the log's columns when possible.
-    mounts = com.mount_columns(inputs.mount_wrenches, with_torque=False)
+    mounts = com_windows.mount_columns(inputs.mount_wrenches, with_torque=False)
     warnings = list(mounts.warnings)
     t_ns = mounts.t_ns
     if t_ns.size < 2:
@@ -256,7 +256,7 @@ def run(
         )
 
     # Swivel angles: measured when the log has them, else the exact no-slip model.
-    geometry = caster.CasterGeometry.from_robot(robot)
+    geometry = caster_models.CasterGeometry.from_robot(robot)
     if inputs.true_casters is not None:
         meas = caster.measured_angles(inputs.true_casters)
         warnings.extend(meas.warnings)
@@ -267,7 +267,7 @@ def run(
         ok = np.isfinite(v) & np.isfinite(w)
         psi = np.full((n, len(CASTERS)), np.nan)
         psi[ok] = wrap_rad(
-            caster.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
+            caster_models.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
         )
         psi_source = "exact_model"
         warnings.append(f"no {topics.TRUE_CASTERS}: swivel angles from the no-slip model")

@@ -10,11 +10,11 @@ from amr_tool.datasets import topics
 from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, thesis_robot
-from amr_tool.estimators import caster
+from amr_tool.estimators import caster, caster_models, caster_thesis
 from amr_tool.estimators.base import AnalysisInputs, Motion
 
 ROBOT = thesis_robot()
-GEOMETRY = caster.CasterGeometry.from_robot(ROBOT)
+GEOMETRY = caster_models.CasterGeometry.from_robot(ROBOT)
 E = GEOMETRY.trail_m
 
 
@@ -28,14 +28,14 @@ def test_ode_matches_the_straight_closed_form(rate_hz: float) -> None:
     t = np.arange(0, 4.0, 1 / rate_hz)
     v = np.full_like(t, 0.6)
     psi0 = np.array([1.0, -2.0, 2.9, -0.3])
-    psi = caster.integrate_exact(t, v, np.zeros_like(t), GEOMETRY, psi0)
+    psi = caster_models.integrate_exact(t, v, np.zeros_like(t), GEOMETRY, psi0)
     np.testing.assert_allclose(psi, _straight_closed_form(0.6 * t, psi0), atol=1e-6)
 
 
 def test_ode_reversing_flips_towards_pi() -> None:
     t = np.arange(0, 2.0, 0.01)
     psi0 = np.array([0.05, -0.05, 0.05, -0.05])
-    psi = caster.integrate_exact(t, np.full_like(t, -0.3), np.zeros_like(t), GEOMETRY, psi0)
+    psi = caster_models.integrate_exact(t, np.full_like(t, -0.3), np.zeros_like(t), GEOMETRY, psi0)
     closed = _straight_closed_form(-0.3 * t, psi0)
     np.testing.assert_allclose(wrap_rad(psi - closed), 0.0, atol=1e-6)
     assert np.all(np.abs(wrap_rad(psi[-1])) > np.pi - 1e-3)
@@ -45,14 +45,14 @@ def test_ode_reversing_flips_towards_pi() -> None:
 def test_ode_steady_turn_rolls_perpendicular_to_icr_contact_line(icr_m: float) -> None:
     w = 0.5
     t = np.arange(0, 20.0, 0.01)
-    psi = caster.integrate_exact(t, np.full_like(t, w * icr_m), np.full_like(t, w), GEOMETRY)
+    psi = caster_models.integrate_exact(t, np.full_like(t, w * icr_m), np.full_like(t, w), GEOMETRY)
     final = wrap_rad(psi[-1])
     # Independent check of the fixed point: contact point C = P - e u, (C - ICR) . u = 0.
     u = np.column_stack([np.cos(final), np.sin(final)])
     contact = GEOMETRY.pivots_m - E * u
     radial = contact - np.array([0.0, icr_m])
     np.testing.assert_allclose(np.sum(radial * u, axis=1), 0.0, atol=1e-6)
-    closed = [caster.final_angle_exact_rad(w * icr_m, w, p, E) for p in GEOMETRY.pivots_m]
+    closed = [caster_models.final_angle_exact_rad(w * icr_m, w, p, E) for p in GEOMETRY.pivots_m]
     np.testing.assert_allclose(wrap_rad(final - np.array(closed)), 0.0, atol=1e-6)
 
 
@@ -64,8 +64,12 @@ def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg(
     found = []
     for s in (0.0, 0.344):
         w = 0.5
-        thesis = np.array([caster.final_angle_thesis_rad(w * s, w, p) for p in GEOMETRY.pivots_m])
-        exact = np.array([caster.final_angle_exact_rad(w * s, w, p, E) for p in GEOMETRY.pivots_m])
+        thesis = np.array(
+            [caster_models.final_angle_thesis_rad(w * s, w, p) for p in GEOMETRY.pivots_m]
+        )
+        exact = np.array(
+            [caster_models.final_angle_exact_rad(w * s, w, p, E) for p in GEOMETRY.pivots_m]
+        )
         # Eqs. 3.23 and 3.25 as printed for the front casters, phi = 0: pi/2 - atan((s +- f)/h1).
         np.testing.assert_allclose(thesis[0], np.pi / 2 - np.arctan((s + f) / h1), atol=1e-12)
         np.testing.assert_allclose(thesis[1], np.pi / 2 - np.arctan((s - f) / h1), atol=1e-12)
@@ -79,7 +83,7 @@ def test_eq_3_23_is_perpendicular_to_icr_pivot_line_and_differs_by_2_to_3_5_deg(
 def _spin(phi_rad: np.ndarray, omega_radps: float = 0.5) -> np.ndarray:
     """The thesis model's angles (N, 4) spinning on the spot from neutral, at yaw phi_rad (N,)."""
     t = phi_rad / omega_radps
-    return caster.predict_thesis(t, np.zeros_like(t), np.full_like(t, omega_radps), GEOMETRY)
+    return caster_thesis.predict_thesis(t, np.zeros_like(t), np.full_like(t, omega_radps), GEOMETRY)
 
 
 def test_eq_3_26_transition_as_printed_for_small_turns() -> None:
@@ -105,7 +109,7 @@ def test_thesis_model_reaches_angles_beyond_90_deg() -> None:
     out = _spin(np.linspace(0, 0.3, 301))[:, 1]
     assert np.all(np.diff(out) >= -1e-12)
     assert out[-1] == pytest.approx(
-        float(caster.final_angle_thesis_rad(0.0, 0.5, GEOMETRY.pivots_m[1]))
+        float(caster_models.final_angle_thesis_rad(0.0, 0.5, GEOMETRY.pivots_m[1]))
     )
     assert np.rad2deg(out[-1]) > 110
 
@@ -114,8 +118,8 @@ def test_thesis_straight_stage_equals_the_ode() -> None:
     t = np.arange(0, 3.0, 0.01)
     v = np.full_like(t, 0.3)
     psi0 = np.array([0.8, -1.1, 2.0, -2.5])
-    thesis = caster.predict_thesis(t, v, np.zeros_like(t), GEOMETRY, psi0)
-    exact = caster.integrate_exact(t, v, np.zeros_like(t), GEOMETRY, psi0)
+    thesis = caster_thesis.predict_thesis(t, v, np.zeros_like(t), GEOMETRY, psi0)
+    exact = caster_models.integrate_exact(t, v, np.zeros_like(t), GEOMETRY, psi0)
     np.testing.assert_allclose(wrap_rad(thesis - exact), 0.0, atol=1e-6)
 
 
@@ -124,7 +128,7 @@ def test_segments_follow_manoeuvres() -> None:
     plan = [(0.4, 0.0), (0.0, 0.0), (0.172, 0.5), (0.0, 0.5), (0.0, -0.5), (-0.3, 0.0)]
     v = np.concatenate([np.full(2 * rate, p[0]) for p in plan])
     w = np.concatenate([np.full(2 * rate, p[1]) for p in plan])
-    seg = caster.segment_motion(v, w)
+    seg = caster_thesis.segment_motion(v, w)
     assert [str(k) for k in seg.kind] == ["straight", "stop", "turn", "turn", "turn", "straight"]
     np.testing.assert_array_equal(seg.start, np.arange(6) * 2 * rate)
     np.testing.assert_allclose(seg.icr_m[2:5], [0.344, 0.0, 0.0])
@@ -236,9 +240,9 @@ def test_long_motion_is_fast() -> None:
     t = np.arange(n) / 100.0
     v = 0.5 + 0.3 * np.sin(t / 7)
     w = 0.4 * np.sin(t / 3)
-    caster.integrate_exact(t[:10], v[:10], w[:10], GEOMETRY)  # compile (cached)
+    caster_models.integrate_exact(t[:10], v[:10], w[:10], GEOMETRY)  # compile (cached)
     start = time.perf_counter()
-    caster.integrate_exact(t, v, w, GEOMETRY)
+    caster_models.integrate_exact(t, v, w, GEOMETRY)
     assert time.perf_counter() - start < 10.0
 
 
@@ -305,7 +309,7 @@ def test_motion_from_joint_states_turns_left_when_the_right_wheel_is_faster() ->
 
 
 # The thesis's per-segment formulas, written as the equations read: the reference for
-# `caster.predict_thesis`, which evaluates the same operations over whole logs.
+# `caster_thesis.predict_thesis`, which evaluates the same operations over whole logs.
 
 
 def _straight_return_rad(
@@ -340,29 +344,29 @@ def _turn_transition_thesis_rad(
     turn moves it away from the final angle (a case the thesis, starting at neutral, omits).
     """
     phi = np.asarray(yaw_turned_rad, dtype=float)
-    psi_f = float(caster.final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
+    psi_f = float(caster_models.final_angle_thesis_rad(v_mps, omega_radps, pivot_m))
     icr_y = v_mps / omega_radps if omega_radps != 0 else np.inf
     dx, dy = float(pivot_m[0]), float(pivot_m[1] - icr_y)
     dist, gamma = np.hypot(dx, dy), np.arctan2(dy, dx)
-    s0 = float(caster._unfolded_sin(psi_init_rad))
+    s0 = float(caster_models.unfolded_sin(psi_init_rad))
     arg = s0 + dist / trail_m * (np.sin(gamma + phi) - np.sin(gamma))
-    span = float(caster._unfolded_sin(psi_f)) - s0
+    span = float(caster_models.unfolded_sin(psi_f)) - s0
     # Where the turn starts to move it: towards the final angle, or away (the caster is already
     # past it, e.g. after a small change of turning radius); away, the final angle holds at once.
     towards = dist / trail_m * np.cos(gamma) * np.sign(omega_radps) * span > 0
     if abs(span) < 1e-12 or not towards:
         return np.full(phi.shape, psi_f)
     reached = np.maximum.accumulate((arg - s0) / span >= 1.0) if phi.size else phi > 0
-    return np.asarray(np.where(reached, psi_f, caster._unfolded_asin(arg)))
+    return np.asarray(np.where(reached, psi_f, caster_models.unfolded_asin(arg)))
 
 
 def _thesis_per_segment(
-    t: np.ndarray, v: np.ndarray, w: np.ndarray, psi0: np.ndarray, seg: caster.Segments
+    t: np.ndarray, v: np.ndarray, w: np.ndarray, psi0: np.ndarray, seg: caster_thesis.Segments
 ) -> np.ndarray:
     """The thesis model segment by segment and caster by caster, from the per-segment
     formulas (eqs. 3.31 and 3.26 to 3.23); an empty segment passes the angle on."""
-    distance = caster._cumulative(t, v)
-    yaw = caster._cumulative(t, w)
+    distance = caster_thesis.cumulative_trapezoid(t, v)
+    yaw = caster_thesis.cumulative_trapezoid(t, w)
     out = np.full((t.size, 4), np.nan)
     psi = psi0.copy()
     for a, b, kind, v_seg, w_seg in zip(
@@ -371,9 +375,9 @@ def _thesis_per_segment(
         if b <= a:
             continue
         for j in range(4):
-            if kind is caster.SegmentKind.STOP:
+            if kind is caster_thesis.SegmentKind.STOP:
                 out[a:b, j] = psi[j]
-            elif kind is caster.SegmentKind.STRAIGHT:
+            elif kind is caster_thesis.SegmentKind.STRAIGHT:
                 out[a:b, j] = _straight_return_rad(distance[a:b] - distance[a], psi[j], E)
             else:
                 out[a:b, j] = _turn_transition_thesis_rad(
@@ -405,10 +409,10 @@ def test_whole_log_thesis_pass_equals_the_per_segment_formulas(seed: int) -> Non
     # the segments of the motion, and a random table: random cuts (some repeated: empty
     # segments, also first and last), random kinds and means
     cuts = np.sort(np.concatenate([[0, 0], rng.integers(0, n, 60), [n, n]]))
-    kinds = tuple(list(caster.SegmentKind)[i] for i in rng.integers(0, 3, cuts.size - 1))
+    kinds = tuple(list(caster_thesis.SegmentKind)[i] for i in rng.integers(0, 3, cuts.size - 1))
     tables = [
-        caster.segment_motion(v, w),
-        caster.Segments(
+        caster_thesis.segment_motion(v, w),
+        caster_thesis.Segments(
             start=cuts[:-1],
             stop=cuts[1:],
             kind=kinds,
@@ -417,9 +421,9 @@ def test_whole_log_thesis_pass_equals_the_per_segment_formulas(seed: int) -> Non
         ),
     ]
     for seg in tables:
-        assert any(k is caster.SegmentKind.TURN for k in seg.kind)
+        assert any(k is caster_thesis.SegmentKind.TURN for k in seg.kind)
         expected = _thesis_per_segment(t, v, w, psi0, seg)
-        got = caster.predict_thesis(t, v, w, GEOMETRY, psi0, segments=seg)
+        got = caster_thesis.predict_thesis(t, v, w, GEOMETRY, psi0, segments=seg)
         np.testing.assert_array_equal(got, expected)
 
 
@@ -433,4 +437,4 @@ def test_segment_means_are_numpys_means() -> None:
     starts, stops = cuts[:-1], cuts[1:]
     expected = np.array([x[a:b].mean() for a, b in zip(starts, stops, strict=True)])
     assert (stops - starts).max() >= 60_000 and (stops - starts).min() == 1
-    np.testing.assert_array_equal(caster._segment_means(x, starts, stops), expected)
+    np.testing.assert_array_equal(caster_thesis._segment_means(x, starts, stops), expected)

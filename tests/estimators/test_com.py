@@ -23,7 +23,7 @@ from amr_tool.datasets.robot import (
     thesis_robot,
     total_mass_kg,
 )
-from amr_tool.estimators import com
+from amr_tool.estimators import com, com_windows
 from amr_tool.estimators.base import AnalysisInputs
 
 PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
@@ -123,7 +123,7 @@ def test_recovers_com_height_and_mass_from_rigid_body_loads() -> None:
     robot = thesis_robot().with_payload(PAYLOAD)
     sensed = np.array([0.12, -0.07, 0.09])
     inputs = synthetic_loads(robot, sensed, 80.0, _accel_profile(), rng=np.random.default_rng(3))
-    ws = com.window_sums(inputs, robot, com.ComParams())
+    ws = com_windows.window_sums(inputs, robot, com_windows.ComParams())
     est = com.estimate_com(robot, ws.s_n, ws.m_nm)
     assert est.height_observed
     np.testing.assert_allclose(est.sensed_com_m, sensed, atol=1e-3)
@@ -185,8 +185,8 @@ def test_missing_motor_reaction_is_detected_and_added() -> None:
     accel = _accel_profile()
     with_reaction = synthetic_loads(robot, sensed, 60.0, accel, motor_reaction=True, **kwargs)
     without = synthetic_loads(robot, sensed, 60.0, accel, motor_reaction=False, **kwargs)
-    a = com.mount_columns(with_reaction.mount_wrenches, with_reaction.joint_states)
-    b = com.mount_columns(without.mount_wrenches, without.joint_states)
+    a = com_windows.mount_columns(with_reaction.mount_wrenches, with_reaction.joint_states)
+    b = com_windows.mount_columns(without.mount_wrenches, without.joint_states)
     assert (a.motor_reaction, b.motor_reaction) == ("in_sensor", "added")
     np.testing.assert_allclose(np.array(a.torque_nm), np.array(b.torque_nm), atol=1e-12)
 

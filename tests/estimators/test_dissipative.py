@@ -17,7 +17,7 @@ from amr_tool.datasets.robot import (
     com_in_base_m,
     thesis_robot,
 )
-from amr_tool.estimators import caster, dissipative
+from amr_tool.estimators import caster_models, dissipative
 from amr_tool.estimators.base import AnalysisInputs
 
 # a payload off the centre line, so that the CoM has both a lateral and a longitudinal offset
@@ -100,13 +100,15 @@ def test_caster_force_components_along_and_across_the_rolling_direction() -> Non
 
 def test_rolling_speed_in_steady_turn_is_omega_times_icr_to_contact() -> None:
     """In the steady turn the contact point moves on a circle about the ICR, along u(psi)."""
-    geometry = caster.CasterGeometry.from_robot(ROBOT)
+    geometry = caster_models.CasterGeometry.from_robot(ROBOT)
     e = geometry.trail_m
     n = 10
     for icr in (0.0, 0.344, -1.2):
         w = 0.5
         v = w * icr
-        psi = np.array([float(caster.final_angle_exact_rad(v, w, p, e)) for p in geometry.pivots_m])
+        psi = np.array(
+            [float(caster_models.final_angle_exact_rad(v, w, p, e)) for p in geometry.pivots_m]
+        )
         force = np.zeros((n, 6, 3))
         force[..., 2] = 100.0
         result = dissipative.run(
