@@ -8,7 +8,7 @@ The motion is a closed-loop scenario (`long_scenario`: a figure eight of 1.5 m c
 knots of `datasets/synthetic.py`, is integrated exactly there, and the sensor topics come from
 that module (encoders, IMU, six mount wrenches, ground truth, CoM). The reference is the
 scenario's own (`reference_table` on the 1 ms grid, as the simulator builds it; taken with
-`estimators.replay.reference_rows`, its bit-identical blocked twin), so the truth follows it
+`estimators.replay_reference.reference_rows`, its blocked twin), so the truth follows it
 to 0.1 mm over an hour (2 urad in yaw). An hour took 17 s of CPU (20 minutes: 6.9 s; 4.2 s
 before the closed loop was added). This script adds what a simulated log has on top, so the
 reader decodes the same message layouts and every estimator finds its topics:
@@ -71,7 +71,7 @@ from amr_tool.datasets.synthetic import (
     synthetic_topics,
     write_synthetic_log,
 )
-from amr_tool.estimators.replay import reference_rows
+from amr_tool.estimators.replay_reference import reference_rows
 from amr_tool.sim import control
 from amr_tool.sim.model import ModelParams
 from amr_tool.sim.replay_inputs import reference_sample, yaw_from_quat_xyzw

@@ -1,6 +1,7 @@
 """The replay's fast paths against the simulator's own functions: the blocked reference
-against `reference_table` (bit for bit), and the compiled replay against the Python loop of
-`controller_step` on the reference logs (which the simulator wrote with that Python loop)."""
+(`estimators.replay_reference`) against `reference_table`, and the compiled replay against a
+Python loop of `controller_step` on the reference logs (the loop the simulator wrote them
+with), both bitwise."""
 
 from __future__ import annotations
 
@@ -14,7 +15,10 @@ from amr_tool.datasets import topics
 from amr_tool.datasets.mcap import read_log
 from amr_tool.estimators import replay
 from amr_tool.estimators.inputs import inputs_from_log
-from amr_tool.sim.replay_inputs import reference_table
+from amr_tool.estimators.replay_reference import reference_rows
+from amr_tool.sim import control
+from amr_tool.sim.model import ModelParams
+from amr_tool.sim.replay_inputs import reference_sample, reference_table
 from amr_tool.sim.scenarios import SCENARIOS, Scenario, Segment
 
 REFERENCE_DIR = Path(__file__).resolve().parents[2] / "datasets" / "reference"
@@ -50,7 +54,7 @@ def test_reference_rows_equal_the_reference_table_for_the_named_scenarios(name):
     n_steps = round(min(scenario.duration_s, 30.0) / dt) + 2500  # past the end too
     want = reference_table(scenario, n_steps, dt)
     steps = np.arange(0, n_steps + 1, 10)
-    got = replay.reference_rows(scenario, n_steps, dt, steps, chunk=4096)
+    got = reference_rows(scenario, n_steps, dt, steps, chunk=4096)
     assert _same_bits(got, want[steps])
 
 
@@ -63,20 +67,20 @@ def test_reference_rows_equal_the_reference_table_for_random_scenarios(seed):
     want = reference_table(scenario, n_steps, dt)
     # every row, and a shuffled subset with repeats and both ends, across block edges
     every = np.arange(n_steps + 1)
-    assert _same_bits(replay.reference_rows(scenario, n_steps, dt, every, chunk=777), want)
+    assert _same_bits(reference_rows(scenario, n_steps, dt, every, chunk=777), want)
     picks = np.concatenate([[n_steps, 0], rng.integers(0, n_steps + 1, 500), [n_steps]])
-    got = replay.reference_rows(scenario, n_steps, dt, picks, chunk=int(rng.integers(2, 3000)))
+    got = reference_rows(scenario, n_steps, dt, picks, chunk=int(rng.integers(2, 3000)))
     assert _same_bits(got, want[picks])
 
 
 def test_reference_rows_at_a_single_step():
     scenario = _random_scenario(np.random.default_rng(9), 3)
     assert _same_bits(
-        replay.reference_rows(scenario, 0, 0.001, np.array([0])),
+        reference_rows(scenario, 0, 0.001, np.array([0])),
         reference_table(scenario, 0, 0.001),
     )
     with pytest.raises(ValueError, match="outside"):
-        replay.reference_rows(scenario, 5, 0.001, np.array([6]))
+        reference_rows(scenario, 5, 0.001, np.array([6]))
 
 
 def _closed_loop_inputs():
@@ -93,26 +97,56 @@ def logged(request):
     return request.param
 
 
-def test_the_reference_logs_replay_bit_for_bit_compiled_and_in_python(logged):
-    fast = replay.run(logged)
-    slow = replay.run(logged, compiled=False)
+def _python_replay(
+    ri: replay.ReplayInputs, config: control.ControllerConfig, params: ModelParams
+) -> tuple[np.ndarray, pd.DataFrame]:
+    """The simulator's controller loop over the replay's inputs: one `controller_step` per
+    control instant, its state carried over (integral, previous torque and commanded twist),
+    the arrays handed over as Python floats as the simulate loop hands them."""
+    use_torques = bool(getattr(config, "com_from_mount_torques", False))
+    state = control.initial_state(config)
+    n = ri.t_s.shape[0]
+    torques = np.empty((n, 2))
+    diags = []
+    t_list = ri.t_s.tolist()
+    pose_l, twist_l = ri.pose_xy_yaw.tolist(), ri.twist_v_w.tolist()
+    for i in range(n):
+        tau, state, d = control.controller_step(
+            t_list[i],
+            tuple(pose_l[i]),
+            tuple(twist_l[i]),
+            ri.mount_force_n[i],
+            reference_sample(t_list[i], ri.ref[i]),
+            state,
+            config,
+            params,
+            mount_torques_nm=ri.mount_torque_nm[i] if use_torques else None,
+        )
+        torques[i] = tau
+        diags.append(d)
+    return torques, pd.DataFrame(diags, columns=list(control.DIAGNOSTIC_COLUMNS))
+
+
+def _assert_compiled_equals_python(inputs, overrides=None) -> None:
+    ri = replay.replay_inputs(inputs)
+    config = replay.controller_config(inputs.controller, overrides)
+    params = ModelParams.from_robot(inputs.robot)
+    torques, diags = replay.replay(ri, config, params)
+    want_torques, want_diags = _python_replay(ri, config, params)
+    assert _same_bits(torques, want_torques)
+    assert list(diags.columns) == list(want_diags.columns)
+    for column in diags.columns:
+        a, b = diags[column].to_numpy(), want_diags[column].to_numpy()
+        assert a.dtype == b.dtype and _same_bits(a, b), column
+
+
+def test_the_reference_logs_replay_the_same_compiled_and_in_python(logged):
     # the simulator's Python controller wrote these torques: the compiled loop reproduces them
-    assert fast.to_metrics()["reproduced"] is True, fast.to_metrics()
-    assert fast.to_metrics() == slow.to_metrics()
-    pd.testing.assert_frame_equal(
-        fast.tables()["torques"], slow.tables()["torques"], check_exact=True
-    )
-    for column in fast.tables()["torques"].columns:
-        a = fast.tables()["torques"][column].to_numpy()
-        b = slow.tables()["torques"][column].to_numpy()
-        assert a.dtype == b.dtype and np.array_equal(a.view(np.int64), b.view(np.int64)), column
+    m = replay.run(logged).to_metrics()
+    assert m["reproduced"] is True, m
+    _assert_compiled_equals_python(logged)
 
 
 def test_overrides_replay_the_same_compiled_and_in_python(logged):
     for overrides in ({"force_feedback": False}, {"k5": 2.0, "anti_windup": False}):
-        fast = replay.run(logged, overrides=overrides)
-        slow = replay.run(logged, overrides=overrides, compiled=False)
-        assert fast.to_metrics() == slow.to_metrics()
-        pd.testing.assert_frame_equal(
-            fast.tables()["torques"], slow.tables()["torques"], check_exact=True
-        )
+        _assert_compiled_equals_python(logged, overrides)

@@ -63,8 +63,8 @@ def test_logged_mount_torques_replay_the_controller_bit_for_bit(tmp_path):
     assert logged.com_from_mount_torques
     ri = replay.replay_inputs(analysis)
     assert np.isfinite(ri.mount_torque_nm).all()
-    # the Python controller_step loop, the reference (not the compiled twin)
-    torques, _ = replay.replay(ri, logged, ModelParams.from_robot(analysis.robot), compiled=False)
+    # the simulator's Python controller wrote these torques: the replay reproduces them
+    torques, _ = replay.replay(ri, logged, ModelParams.from_robot(analysis.robot))
     np.testing.assert_array_equal(torques, ri.torque_nm)
 
 

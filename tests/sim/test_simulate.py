@@ -263,8 +263,8 @@ def test_logged_inputs_replay_the_controller_bit_for_bit(circle_log):
     analysis = inputs_from_log(log, None, TopicMap())
     ri = replay.replay_inputs(analysis)
     config = replay.controller_config(analysis.controller)
-    # the Python controller_step loop, the reference (not the compiled twin)
-    torques, _ = replay.replay(ri, config, ModelParams.from_robot(analysis.robot), compiled=False)
+    # the simulator's Python controller wrote these torques: the replay reproduces them
+    torques, _ = replay.replay(ri, config, ModelParams.from_robot(analysis.robot))
     np.testing.assert_array_equal(torques, ri.torque_nm)
     assert np.abs(ri.torque_nm).max() > 0.1
 
