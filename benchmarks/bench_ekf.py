@@ -7,14 +7,15 @@
 
 Reads the log once as analyze does, then times the stage `--repeat` times (best of, wall and
 CPU: `time.process_time`, all threads). With `--against COMMIT` the same process also loads
-that commit's `estimators/ekf.py`, `ekf_compiled.py` and `metrics.py` as private modules
-(`git show`, their imports of each other rewritten), times the two alternately (old, new, then
-new, old, ...: a change in the machine's load hits both), prints the best of each and the
-median of the per-round ratios new / old, and checks that every table column and every metric
-equal the current code's: bitwise, or the largest relative difference when not. `--overlap`
-times `ekf.run` on a worker thread while the main thread runs `com.run` on the same inputs,
-against the two run one after the other. `--memory` samples the process RSS on a thread while
-the stage runs (peak over the stage's start, and what is still held after it returns).
+that commit's EKF modules (those of `OWN` it has: `estimators/ekf*.py`, `metrics.py`,
+`base.py`) as private modules (`git show`, their imports of each other rewritten), times the
+two alternately (old, new, then new, old, ...: a change in the machine's load hits both),
+prints the best of each and the median of the per-round ratios new / old, and checks that
+every table column and every metric equal the current code's: bitwise, or the largest
+relative difference when not. `--overlap` times `ekf.run` on a worker thread while the main
+thread runs `com.run` on the same inputs, against the two run one after the other. `--memory`
+samples the process RSS on a thread while the stage runs (peak over the stage's start, and
+what is still held after it returns).
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ from bench_common import (  # this folder is sys.path[0] for a script
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-OWN = ("base", "metrics", "ekf_compiled", "ekf")
+# In import order; a commit that lacks one of them (an older layout) loads the others.
+OWN = ("base", "metrics", "ekf_compiled", "ekf_options", "ekf_prepare", "ekf_reference", "ekf")
 
 
 def _inputs(log: Path) -> Any:
@@ -53,16 +55,18 @@ def _inputs(log: Path) -> Any:
 
 
 def _load_commit(commit: str, where: Path) -> ModuleType:
-    """That commit's ekf (with its own ekf_compiled, metrics and base) as private modules."""
+    """That commit's ekf (with its own modules of `OWN`) as private modules."""
     mods: dict[str, ModuleType] = {}
     for name in OWN:
-        text = subprocess.run(
+        shown = subprocess.run(
             ["git", "show", f"{commit}:estimators/{name}.py"],
             cwd=ROOT,
-            check=True,
             capture_output=True,
             text=True,
-        ).stdout
+        )
+        if shown.returncode != 0:
+            continue
+        text = shown.stdout
         for other in OWN:
             text = text.replace(
                 f"from amr_tool.estimators import {other}\n", f"import _old_{other} as {other}\n"
@@ -79,7 +83,7 @@ def _load_commit(commit: str, where: Path) -> ModuleType:
 
 
 def _stage(ekf: ModuleType, inputs: Any) -> tuple[Any, pd.DataFrame]:
-    result = ekf.run(inputs, options=ekf.EkfOptions())
+    result = ekf.run(inputs)  # the default EkfOptions
     return result, ekf.motion_frame(result_tables(result)["smoother"])
 
 

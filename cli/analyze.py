@@ -146,7 +146,7 @@ def _summary(result: EstimatorResult) -> str:
     multiple=True,
     metavar="KEY=VALUE",
     help="Set an EKF tuning option (repeatable), e.g. encoder_slip_std_radps=0.3; "
-    "see amr_tool.estimators.ekf.EkfOptions for the keys.",
+    "see amr_tool.estimators.ekf_options.EkfOptions for the keys.",
 )
 @click.option(
     "--rrd",

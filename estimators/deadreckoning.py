@@ -13,10 +13,10 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Wheel
 from amr_tool.errors import UsageError
-from amr_tool.estimators.metrics import wrap_angle
 
 
 def _find_joint(names: tuple[str, ...], preferred: str | None, canonical: str, side: str) -> str:
@@ -95,7 +95,7 @@ def dead_reckoning(inc: WheelIncrements, radius_m: float, half_track_m: float) -
     w = np.concatenate([[0.0], dyaw / dt])
     t = np.concatenate([inc.t0_ns[:1], inc.t1_ns])
     return pd.DataFrame(
-        {"t_ns": t, "x_m": x, "y_m": y, "yaw_rad": wrap_angle(yaw), "v_mps": v, "omega_radps": w}
+        {"t_ns": t, "x_m": x, "y_m": y, "yaw_rad": wrap_rad(yaw), "v_mps": v, "omega_radps": w}
     )
 
 

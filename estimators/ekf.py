@@ -24,65 +24,39 @@ ones are counted. The backward Rauch-Tung-Striebel pass smooths the filter's pos
 the linearisations recomputed from them.
 
 Two implementations of the filter and smoother (`EkfImplementation`): `run_lean`, the compiled
-kernels of `ekf_compiled.py` (the product, what `run` uses), and `run_reference` +
-`rts_smooth_reference` on filterpy and numpy (the tested reference, `--reference-ekf`).
+kernels of `ekf_compiled.py` (the product, what `run` uses), and `ekf_reference.run_reference`
++ `rts_smooth_reference` on filterpy and numpy (the tested reference, `--reference-ekf`).
 `run_lean` runs in checkpointed blocks and keeps no per-event covariance history, which would
 grow with the log (n^2 floats per event).
+
+This module is the estimator: `run` turns the topics into the filter and smoother tables, dead
+reckoning, NEES/NIS and ATE. Its parts live beside it: the tuning in `ekf_options.py`, the
+measurement stream and filter setup in `ekf_prepare.py`, the model and the reference in
+`ekf_reference.py`, the layouts and kernels in `ekf_compiled.py`.
 """
 
 from __future__ import annotations
 
-import math
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import rotate_into_heading, wrap_rad, yaw_from_quat_xyzw
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.robot import Robot
-from amr_tool.errors import UsageError
 from amr_tool.estimators import ekf_compiled
 from amr_tool.estimators.base import AnalysisInputs, Motion
-from amr_tool.estimators.consistency import ChiSquareStat, chi2_ppf, chi_square_stat
-from amr_tool.estimators.deadreckoning import (
-    WheelIncrements,
-    dead_reckoning,
-    twist_dead_reckoning,
-    wheel_increments,
-)
-from amr_tool.estimators.ekf_compiled import CORE_STATES, Param, Sensor, State
-from amr_tool.estimators.metrics import wrap_angle
-
-MEASUREMENT_DOF = {Sensor.ENCODERS: 2, Sensor.GYRO: 1, Sensor.ODOM_TWIST: 2}
-
-_F = TypeVar("_F", float, np.ndarray)
-
-
-class RadiusScale(StrEnum):
-    """How the wheel-radius (travel) scale enters the filter (`EkfOptions.radius_scale`)."""
-
-    OFF = "off"
-    UNOBSERVED = "unobserved"
-    ESTIMATE = "estimate"
-
-
-class OdomTwistUse(StrEnum):
-    """When the odometry twist is fused (`EkfOptions.use_odom_twist`)."""
-
-    AUTO = "auto"  # only when the encoders cannot be used
-    NEVER = "never"
-    ALWAYS = "always"
-
-
-class FusionMode(StrEnum):
-    """What measures the wheel motion: the encoders or the odometry twist."""
-
-    ENCODERS = "encoders"
-    ODOM_TWIST = "odom_twist"
+from amr_tool.estimators.consistency import ChiSquareStat, chi_square_stat
+from amr_tool.estimators.deadreckoning import dead_reckoning, twist_dead_reckoning
+from amr_tool.estimators.ekf_compiled import Param, Sensor, State
+from amr_tool.estimators.ekf_options import EkfOptions
+from amr_tool.estimators.ekf_prepare import MEASUREMENT_DOF, Events, FilterSetup, prepare
+from amr_tool.estimators.ekf_reference import rts_smooth_reference, run_reference
+from amr_tool.estimators.signals import interp_columns
 
 
 class EkfImplementation(StrEnum):
@@ -93,566 +67,7 @@ class EkfImplementation(StrEnum):
     FILTERPY = "filterpy"
 
 
-def _one_of(mode: type[StrEnum]) -> str:
-    values = [m.value for m in mode]
-    return f"{', '.join(values[:-1])} or {values[-1]}"
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class EkfOptions:
-    """EKF tuning. None means: from the robot description (or a documented default).
-
-    wheel_radius_m, half_track_m : nominal geometry (override the robot's).
-    radius_scale : the wheel-radius (travel) scale k (encoder mode only). "unobserved"
-        (default): encoders + gyro cannot observe k (only the ratio track/radius), so the state
-        v is the speed the encoders give at the nominal radius, the distance travelled is
-        k v dt, and k keeps its prior and random walk: its uncertainty grows the pose
-        covariance with the distance driven, and no measurement moves it. "estimate": k in the
-        encoder model (v the true speed), observable only with an independent speed source;
-        with encoders + gyro its estimate drifts along the unobservable direction. "off".
-    estimate_track_scale : the track-scale state (observable from encoders + gyro in turns).
-    scale_initial_std, scale_psd_1ps : prior std and random-walk PSD of the track scale.
-    radius_scale_initial_std, radius_scale_psd_1ps : the same for the radius scale.
-    accel_psd_m2ps3, yaw_accel_psd_rad2ps3 : white-noise PSD of dv/dt and domega/dt.
-    gyro_std_radps : per-sample gyro noise; None: noise density * sqrt(sample rate).
-    gyro_bias_psd_rad2ps3 : bias random walk; None: from the robot (squared density).
-    encoder_slip_std_radps : wheel-rate noise added to the quantisation noise.
-    odom_twist_std : (m/s, rad/s) noise of an odometry twist measurement.
-    gate_probability : chi-square probability of the NIS gate (per measurement).
-    gyro_gate_probability : the gyro's gate (None: gate_probability). Looser by default (6.1
-        sigma): when the drive wheels slip in a turn the encoders drag omega off before their
-        own gate trips, and a 3.9-sigma gyro gate then rejected the one sensor that was right
-        (43 good gyro samples on a loaded no-FF circle; docs/ESTIMATORS.md).
-    use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
-    right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
-        the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
-    """
-
-    wheel_radius_m: float | None = None
-    half_track_m: float | None = None
-    radius_scale: RadiusScale = RadiusScale.UNOBSERVED
-    estimate_track_scale: bool = True
-    accel_psd_m2ps3: float = 0.5
-    yaw_accel_psd_rad2ps3: float = 1.0
-    gyro_std_radps: float | None = None
-    gyro_bias_psd_rad2ps3: float | None = None
-    scale_psd_1ps: float = 1e-10
-    radius_scale_initial_std: float = 0.03
-    radius_scale_psd_1ps: float = 1e-5
-    encoder_slip_std_radps: float = 0.05
-    odom_twist_std: tuple[float, float] = (0.01, 0.02)
-    initial_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
-    initial_rate_std: tuple[float, float] = (1.0, 1.0)
-    gyro_bias_initial_std_radps: float | None = None
-    scale_initial_std: float = 0.05
-    gate_probability: float = 0.9999
-    gyro_gate_probability: float | None = 1.0 - 1e-9
-    use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
-    right_joint: str | None = None
-    left_joint: str | None = None
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            numbers = value if isinstance(value, tuple) else (value,)
-            floats = [v for v in numbers if isinstance(v, float)]
-            if not all(math.isfinite(v) and v >= 0.0 for v in floats):
-                raise UsageError(
-                    f"EKF {f.name} must be a finite number, zero or positive (got {value})."
-                )
-        for name in ("wheel_radius_m", "half_track_m"):
-            value = getattr(self, name)
-            if value is not None and not value > 0.0:
-                raise UsageError(f"EKF {name} must be positive metres (got {value}).")
-        if not 0.0 < self.gate_probability <= 1.0:
-            raise UsageError(
-                f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "
-                "use 1.0 to switch the NIS gate off."
-            )
-        if self.gyro_gate_probability is not None and not 0.0 < self.gyro_gate_probability <= 1.0:
-            raise UsageError(
-                f"EKF gyro_gate_probability must be in (0, 1] or none (got "
-                f"{self.gyro_gate_probability}); 1.0 switches the gyro's gate off."
-            )
-        # A mode given by its value (as options_from_strings does) becomes the enum member.
-        mode: type[StrEnum]
-        for name, mode in (("radius_scale", RadiusScale), ("use_odom_twist", OdomTwistUse)):
-            value = getattr(self, name)
-            try:
-                object.__setattr__(self, name, mode(value))
-            except ValueError:
-                raise UsageError(f"EKF {name} must be {_one_of(mode)} (got {value!r}).") from None
-
-
-def options_from_strings(pairs: dict[str, str], base: EkfOptions | None = None) -> EkfOptions:
-    """EkfOptions from KEY=VALUE text (the CLI's --ekf-option); unknown keys are errors.
-
-    Numbers as written, booleans true/false, tuples comma separated, "none" for None, modes
-    by their value (radius_scale=estimate).
-    """
-    import dataclasses
-    import typing
-
-    base = base or EkfOptions()
-    hints = typing.get_type_hints(EkfOptions)
-    values: dict[str, Any] = {}
-    for key, text in pairs.items():
-        if key not in hints:
-            raise UsageError(f"Unknown EKF option '{key}'; known: {', '.join(sorted(hints))}.")
-        hint = str(hints[key])
-        raw = text.strip()
-        try:
-            if raw.lower() == "none" and "None" in hint:
-                values[key] = None
-            elif "bool" in hint:
-                if raw.lower() not in ("true", "false"):
-                    raise ValueError(raw)
-                values[key] = raw.lower() == "true"
-            elif "tuple" in hint:
-                values[key] = tuple(float(v) for v in raw.split(","))
-            elif "float" in hint:
-                values[key] = float(raw)
-            else:
-                values[key] = raw
-        except ValueError:
-            raise UsageError(
-                f"EKF option {key}={text!r}: expected a value of type {hint}."
-            ) from None
-    return dataclasses.replace(base, **values)
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Events:
-    """Measurements merged in stamp order.
-
-    t_ns : int64 (N,); kind : int64 (N,) of `Sensor`; z, r_var : float64 (N, 2) measurement and
-    diagonal noise variance (unused second column is 0 for 1-D measurements).
-    """
-
-    t_ns: np.ndarray
-    kind: np.ndarray
-    z: np.ndarray
-    r_var: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.t_ns.shape[0])
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class FilterSetup:
-    """Everything both filter implementations need, as plain arrays and numbers.
-
-    x0 (n,), P0 (n, n) : the prior; params : float64 (len(Param),), laid out as `Param`;
-    idx_radius, idx_track : state indices of the radius and track scales or -1.
-    """
-
-    x0: np.ndarray
-    P0: np.ndarray
-    params: np.ndarray
-    idx_radius: int
-    idx_track: int
-
-    @property
-    def n(self) -> int:
-        return int(self.x0.shape[0])
-
-    @property
-    def travel_scale_idx(self) -> int:
-        """The radius-scale index in "unobserved" mode (it scales the travel), else -1."""
-        unobserved = self.params[Param.RADIUS_UNOBSERVED] > 0.0
-        return self.idx_radius if self.idx_radius >= 0 and unobserved else -1
-
-    @property
-    def states(self) -> list[State]:
-        return [State(i) for i in range(self.n) if i < CORE_STATES] + [
-            s
-            for s, idx in (
-                (State.RADIUS_SCALE, self.idx_radius),
-                (State.TRACK_SCALE, self.idx_track),
-            )
-            if idx >= 0
-        ]
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class FilterRun:
-    """Filter output at every event.
-
-    t_ns (N,); x (N, n) posterior; P (N, n, n) posterior covariance; dt_s (N,) interval from
-    the previous event; nis (N,); accepted (N,) bool (False: rejected by the gate).
-    """
-
-    t_ns: np.ndarray
-    kind: np.ndarray
-    x: np.ndarray
-    P: np.ndarray
-    dt_s: np.ndarray
-    nis: np.ndarray
-    accepted: np.ndarray
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SmootherRun:
-    """RTS smoother output: t_ns (N,), x (N, n), P (N, n, n)."""
-
-    t_ns: np.ndarray
-    x: np.ndarray
-    P: np.ndarray
-
-
-# --- model: the one definition both implementations follow ------------------------------------
-
-
-def predict_state(x: np.ndarray, dt_s: float, travel_scale_idx: int = -1) -> np.ndarray:
-    """Unicycle, constant v and omega over dt, midpoint heading (second order); shape (n,).
-
-    travel_scale_idx : index of the radius scale k when it is "unobserved" (`FilterSetup.
-        travel_scale_idx`): the state v is then the nominal-radius encoder speed and the
-        distance travelled is k v dt. -1: v is the speed itself.
-    """
-    out = x.copy()
-    heading = x[State.YAW_RAD] + 0.5 * x[State.OMEGA_RADPS] * dt_s
-    v = x[State.V_MPS] * (x[travel_scale_idx] if travel_scale_idx >= 0 else 1.0)
-    out[State.X_M] = x[State.X_M] + v * dt_s * np.cos(heading)
-    out[State.Y_M] = x[State.Y_M] + v * dt_s * np.sin(heading)
-    out[State.YAW_RAD] = x[State.YAW_RAD] + x[State.OMEGA_RADPS] * dt_s
-    return out
-
-
-def predict_jacobian(x: np.ndarray, dt_s: float, travel_scale_idx: int = -1) -> np.ndarray:
-    """d predict_state / d x, shape (n, n)."""
-    n = x.shape[0]
-    F = np.eye(n)
-    heading = x[State.YAW_RAD] + 0.5 * x[State.OMEGA_RADPS] * dt_s
-    c, s = np.cos(heading), np.sin(heading)
-    k = x[travel_scale_idx] if travel_scale_idx >= 0 else 1.0
-    v = k * x[State.V_MPS]
-    F[State.X_M, State.YAW_RAD] = -v * dt_s * s
-    F[State.X_M, State.V_MPS] = k * dt_s * c
-    F[State.X_M, State.OMEGA_RADPS] = -v * dt_s * s * 0.5 * dt_s
-    F[State.Y_M, State.YAW_RAD] = v * dt_s * c
-    F[State.Y_M, State.V_MPS] = k * dt_s * s
-    F[State.Y_M, State.OMEGA_RADPS] = v * dt_s * c * 0.5 * dt_s
-    F[State.YAW_RAD, State.OMEGA_RADPS] = dt_s
-    if travel_scale_idx >= 0:
-        F[State.X_M, travel_scale_idx] = x[State.V_MPS] * dt_s * c
-        F[State.Y_M, travel_scale_idx] = x[State.V_MPS] * dt_s * s
-    return F
-
-
-def process_noise(setup: FilterSetup, dt_s: float) -> np.ndarray:
-    """Q for an interval dt: random walks of v, omega, bias and the scales, shape (n, n)."""
-    p = setup.params
-    Q = np.zeros((setup.n, setup.n))
-    Q[State.V_MPS, State.V_MPS] = p[Param.ACCEL_PSD_M2PS3] * dt_s
-    Q[State.OMEGA_RADPS, State.OMEGA_RADPS] = p[Param.YAW_ACCEL_PSD_RAD2PS3] * dt_s
-    Q[State.GYRO_BIAS_RADPS, State.GYRO_BIAS_RADPS] = p[Param.GYRO_BIAS_PSD_RAD2PS3] * dt_s
-    if setup.idx_radius >= 0:
-        Q[setup.idx_radius, setup.idx_radius] = p[Param.RADIUS_SCALE_PSD_1PS] * dt_s
-    if setup.idx_track >= 0:
-        Q[setup.idx_track, setup.idx_track] = p[Param.TRACK_SCALE_PSD_1PS] * dt_s
-    return Q
-
-
-def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted measurement h(x) (m,) and its Jacobian H (m, n) for a `Sensor` kind."""
-    n = setup.n
-    if kind == Sensor.GYRO:
-        H = np.zeros((1, n))
-        H[0, State.OMEGA_RADPS] = 1.0
-        H[0, State.GYRO_BIAS_RADPS] = 1.0
-        return np.array([x[State.OMEGA_RADPS] + x[State.GYRO_BIAS_RADPS]]), H
-    if kind == Sensor.ODOM_TWIST:
-        H = np.zeros((2, n))
-        H[0, State.V_MPS] = 1.0
-        H[1, State.OMEGA_RADPS] = 1.0
-        return np.array([x[State.V_MPS], x[State.OMEGA_RADPS]]), H
-    r0, c0 = setup.params[Param.WHEEL_RADIUS_M], setup.params[Param.HALF_TRACK_M]
-    # Unobserved radius scale: the encoders measure the nominal-radius speed v (the state).
-    observed = setup.idx_radius >= 0 and setup.travel_scale_idx < 0
-    kr = x[setup.idx_radius] if observed else 1.0
-    kt = x[setup.idx_track] if setup.idx_track >= 0 else 1.0
-    r, c = r0 * kr, c0 * kt
-    v, w = x[State.V_MPS], x[State.OMEGA_RADPS]
-    # Right wheel faster -> positive yaw (docs/MODEL.md: wheel 1 right, the thesis's eq. 3.6
-    # with its yaw terms restored).
-    h = np.array([(v + w * c) / r, (v - w * c) / r])
-    H = np.zeros((2, n))
-    H[0, State.V_MPS] = 1.0 / r
-    H[1, State.V_MPS] = 1.0 / r
-    H[0, State.OMEGA_RADPS] = c / r
-    H[1, State.OMEGA_RADPS] = -c / r
-    if observed:
-        H[0, setup.idx_radius] = -h[0] / kr
-        H[1, setup.idx_radius] = -h[1] / kr
-    if setup.idx_track >= 0:
-        H[0, setup.idx_track] = w * c0 / r
-        H[1, setup.idx_track] = -w * c0 / r
-    return h, H
-
-
-# --- building the measurement stream -----------------------------------------------------------
-
-
-def encoder_rate_var(dt_s: _F, counts_per_rev: int, slip_std_radps: float) -> _F:
-    """Variance of a wheel rate from two encoder readings dt_s apart (float or array): the
-    difference of two uniform rounding errors of one count, (2 pi / counts / dt)^2 / 6, plus
-    the slip noise."""
-    q = 2.0 * np.pi / counts_per_rev
-    return (q / dt_s) ** 2 / 6.0 + slip_std_radps**2
-
-
-def _median_period_s(t_ns: np.ndarray) -> float:
-    d = np.diff(t_ns)
-    d = d[d > 0]
-    return float(np.median(d)) * 1e-9 if d.size else 0.01
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class PreparedInputs:
-    """The merged measurement stream, the filter setup, and counts of what was dropped.
-
-    increments : the encoder increments (dead reckoning's input), None when the twist is used;
-    resolved : the configuration as metrics.json reports it (`estimators.ekf.config`).
-    """
-
-    events: Events
-    setup: FilterSetup
-    increments: WheelIncrements | None
-    dropped: dict[str, int]
-    resolved: dict[str, Any]
-
-
-def prepare(
-    *,
-    robot: Robot | None,
-    joint_states: TopicData | None,
-    imu: TopicData | None,
-    wheel_odom: TopicData | None,
-    options: EkfOptions,
-) -> PreparedInputs:
-    """Build the time-ordered measurement stream and the filter setup.
-
-    Mode "auto": the encoders when the geometry is known (robot or options), else the odometry
-    twist. Raises UsageError when only encoders are usable and no geometry is given.
-    """
-    radius = options.wheel_radius_m
-    half_track = options.half_track_m
-    if robot is not None:
-        radius = radius if radius is not None else robot.geometry.drive_wheel_radius_m
-        half_track = half_track if half_track is not None else robot.geometry.half_track_m
-    geometry_known = radius is not None and half_track is not None
-    twist_use = options.use_odom_twist
-    use_enc = joint_states is not None and twist_use != OdomTwistUse.ALWAYS
-    # auto: encoders when they can be used (geometry known), else the odometry twist.
-    if use_enc and not geometry_known and twist_use == OdomTwistUse.AUTO and wheel_odom is not None:
-        use_enc = False
-    use_twist = wheel_odom is not None and (
-        twist_use == OdomTwistUse.ALWAYS or (twist_use == OdomTwistUse.AUTO and not use_enc)
-    )
-    if use_enc and not geometry_known:
-        raise UsageError(
-            "Encoder fusion needs the drive-wheel radius and half track: give --robot FILE, or "
-            "--wheel-radius-m and --half-track-m (EKF options wheel_radius_m, half_track_m)."
-        )
-    parts_t: list[np.ndarray] = []
-    parts_k: list[np.ndarray] = []
-    parts_z: list[np.ndarray] = []
-    parts_r: list[np.ndarray] = []
-    dropped: dict[str, int] = {}
-    increments = None
-    if use_enc:
-        assert joint_states is not None and radius is not None
-        inc = wheel_increments(
-            joint_states, right_joint=options.right_joint, left_joint=options.left_joint
-        )
-        increments = inc
-        dropped["joint_states samples (non-finite or out of order)"] = inc.dropped
-        dt = (inc.t1_ns - inc.t0_ns) * 1e-9
-        z = np.column_stack([inc.dtheta_right_rad / dt, inc.dtheta_left_rad / dt])
-        counts = robot.sensors.encoders.counts_per_rev if robot is not None else 4096
-        var = encoder_rate_var(dt, counts, options.encoder_slip_std_radps)
-        parts_t.append(inc.t0_ns + (inc.t1_ns - inc.t0_ns) // 2)
-        parts_k.append(np.full(len(dt), Sensor.ENCODERS, dtype=np.int64))
-        parts_z.append(z)
-        parts_r.append(np.column_stack([var, var]))
-    if use_twist:
-        assert wheel_odom is not None
-        v = wheel_odom.column("twist.twist.linear.x")
-        w = wheel_odom.column("twist.twist.angular.z")
-        ok = np.isfinite(v) & np.isfinite(w)
-        dropped["odom twist samples (non-finite)"] = int((~ok).sum())
-        sv, sw = options.odom_twist_std
-        parts_t.append(wheel_odom.stamp_ns[ok].astype(np.int64))
-        parts_k.append(np.full(int(ok.sum()), Sensor.ODOM_TWIST, dtype=np.int64))
-        parts_z.append(np.column_stack([v[ok], w[ok]]))
-        parts_r.append(np.tile([sv**2, sw**2], (int(ok.sum()), 1)))
-    gyro_std = options.gyro_std_radps
-    if imu is not None:
-        g = imu.column("angular_velocity.z")
-        ok = np.isfinite(g)
-        dropped["imu samples (non-finite)"] = int((~ok).sum())
-        if gyro_std is None:
-            rate = 1.0 / _median_period_s(imu.stamp_ns)
-            density = robot.sensors.imu.gyro_noise_density_radps_per_sqrthz if robot else 2.4e-4
-            gyro_std = density * np.sqrt(rate)
-        parts_t.append(imu.stamp_ns[ok].astype(np.int64))
-        parts_k.append(np.full(int(ok.sum()), Sensor.GYRO, dtype=np.int64))
-        parts_z.append(np.column_stack([g[ok], np.zeros(int(ok.sum()))]))
-        parts_r.append(np.tile([gyro_std**2, 0.0], (int(ok.sum()), 1)))
-    if not parts_t:
-        raise UsageError("The EKF needs encoders or an odometry twist; the log has neither.")
-    t = np.concatenate(parts_t)
-    order = np.argsort(t, kind="stable")  # time order; ties keep the stream order above
-    events = Events(
-        t_ns=t[order],
-        kind=np.concatenate(parts_k)[order],
-        z=np.concatenate(parts_z)[order],
-        r_var=np.concatenate(parts_r)[order],
-    )
-
-    bias_psd = options.gyro_bias_psd_rad2ps3
-    if bias_psd is None:
-        bias_psd = (
-            robot.sensors.imu.gyro_bias_random_walk_radps2_per_sqrthz if robot else 2e-5
-        ) ** 2
-    bias0 = options.gyro_bias_initial_std_radps
-    if bias0 is None:
-        bias0 = robot.sensors.imu.gyro_bias_initial_std_radps if robot else 5e-3
-    n = CORE_STATES
-    idx_r = idx_t = -1
-    radius_mode = options.radius_scale
-    if radius_mode != RadiusScale.OFF and use_enc:
-        idx_r, n = n, n + 1
-    if options.estimate_track_scale and use_enc:
-        idx_t, n = n, n + 1
-    x0 = np.zeros(n)
-    std0 = [*options.initial_pose_std, *options.initial_rate_std, max(bias0, 1e-9)]
-    if idx_r >= 0:
-        std0.append(options.radius_scale_initial_std)
-    if idx_t >= 0:
-        std0.append(options.scale_initial_std)
-    for idx in (idx_r, idx_t):
-        if idx >= 0:
-            x0[idx] = 1.0
-    gate = [np.inf, np.inf]
-    if options.gate_probability < 1.0:
-        gate = [float(chi2_ppf(options.gate_probability, d)) for d in (1, 2)]
-    p_gyro = options.gyro_gate_probability
-    if p_gyro is not None:  # the 1-dof gate is the gyro's (the only 1-dof measurement)
-        gate[0] = float(chi2_ppf(p_gyro, 1)) if p_gyro < 1.0 else np.inf
-    values = {
-        Param.WHEEL_RADIUS_M: radius if radius is not None else 1.0,
-        Param.HALF_TRACK_M: half_track if half_track is not None else 1.0,
-        Param.ACCEL_PSD_M2PS3: options.accel_psd_m2ps3,
-        Param.YAW_ACCEL_PSD_RAD2PS3: options.yaw_accel_psd_rad2ps3,
-        Param.GYRO_BIAS_PSD_RAD2PS3: bias_psd,
-        Param.TRACK_SCALE_PSD_1PS: options.scale_psd_1ps,
-        Param.GATE_1DOF: gate[0],
-        Param.GATE_2DOF: gate[1],
-        Param.RADIUS_UNOBSERVED: 1.0 if radius_mode == RadiusScale.UNOBSERVED else 0.0,
-        Param.RADIUS_SCALE_PSD_1PS: options.radius_scale_psd_1ps,
-    }
-    params = np.array([values[p] for p in Param])
-    setup = FilterSetup(
-        x0=x0, P0=np.diag(np.square(std0)), params=params, idx_radius=idx_r, idx_track=idx_t
-    )
-    resolved = {
-        "mode": FusionMode.ENCODERS if use_enc else FusionMode.ODOM_TWIST,
-        "uses_gyro": imu is not None,
-        "wheel_radius_m": radius,
-        "half_track_m": half_track,
-        "gyro_std_radps": gyro_std,
-        "gyro_bias_psd_rad2ps3": bias_psd,
-        "gate_probability": options.gate_probability,
-        "gyro_gate_probability": options.gyro_gate_probability,
-        "radius_scale": radius_mode if idx_r >= 0 else RadiusScale.OFF,
-        "states": [s.name.lower() for s in setup.states],
-    }
-    return PreparedInputs(
-        events=events,
-        setup=setup,
-        increments=increments,
-        dropped=dropped,
-        resolved=resolved,
-    )
-
-
-# --- the reference implementation: filterpy ----------------------------------------------------
-
-
-def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
-    """The filter on filterpy's ExtendedKalmanFilter (slow: ~50 µs a step). The tested reference."""
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    n, N = setup.n, len(events)
-    ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
-    dt_holder = [0.0]
-
-    ik = setup.travel_scale_idx
-
-    def predict_x(u: Any = 0) -> None:
-        ekf.x = predict_state(ekf.x[:, 0], dt_holder[0], ik)[:, None]
-
-    ekf.predict_x = predict_x
-    ekf.x = setup.x0.copy()[:, None]
-    ekf.P = setup.P0.copy()
-    xs = np.empty((N, n))
-    Ps = np.empty((N, n, n))
-    dts = np.zeros(N)
-    nis = np.zeros(N)
-    accepted = np.ones(N, dtype=bool)
-    t_prev = events.t_ns[0] if N else 0
-    for k in range(N):
-        dt = (int(events.t_ns[k]) - int(t_prev)) * 1e-9
-        t_prev = events.t_ns[k]
-        dts[k] = dt
-        if dt > 0.0:
-            ekf.F = predict_jacobian(ekf.x[:, 0], dt, ik)
-            ekf.Q = process_noise(setup, dt)
-            dt_holder[0] = dt
-            ekf.predict()
-        kind = int(events.kind[k])
-        m = MEASUREMENT_DOF[Sensor(kind)]
-        z = events.z[k, :m][:, None]
-        R = np.diag(events.r_var[k, :m])
-        h, H = measure(setup, kind, ekf.x[:, 0])
-        y = z - h[:, None]
-        S = H @ ekf.P @ H.T + R
-        nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
-        if nis[k] > setup.params[Param.GATE_1DOF if m == 1 else Param.GATE_2DOF]:
-            accepted[k] = False
-        else:
-            ekf.dim_z = m
-            ekf.update(
-                z,
-                lambda x, kind: measure(setup, kind, x[:, 0])[1],
-                lambda x, kind: measure(setup, kind, x[:, 0])[0][:, None],
-                R=R,
-                args=(kind,),
-                hx_args=(kind,),
-            )
-        xs[k] = ekf.x[:, 0]
-        Ps[k] = ekf.P
-    return FilterRun(
-        t_ns=events.t_ns, kind=events.kind, x=xs, P=Ps, dt_s=dts, nis=nis, accepted=accepted
-    )
-
-
-def rts_smooth_reference(run: FilterRun, setup: FilterSetup) -> SmootherRun:
-    """Backward RTS pass in numpy, over linearisations recomputed from the stored posteriors."""
-    N = run.x.shape[0]
-    xs = run.x.copy()
-    Ps = run.P.copy()
-    for k in range(N - 2, -1, -1):
-        dt = run.dt_s[k + 1]
-        F = predict_jacobian(run.x[k], dt, setup.travel_scale_idx)
-        x_prior = predict_state(run.x[k], dt, setup.travel_scale_idx)
-        P_prior = F @ run.P[k] @ F.T + process_noise(setup, dt)
-        C = run.P[k] @ F.T @ np.linalg.inv(P_prior)
-        xs[k] = run.x[k] + C @ (xs[k + 1] - x_prior)
-        Ps[k] = run.P[k] + C @ (Ps[k + 1] - P_prior) @ C.T
-    return SmootherRun(t_ns=run.t_ns, x=xs, P=Ps)
+# --- the speed over ground and consistency against ground truth --------------------------------
 
 
 def in_metres(x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> tuple[np.ndarray, np.ndarray]:
@@ -678,9 +93,6 @@ def in_metres(x: np.ndarray, P: np.ndarray, setup: FilterSetup) -> tuple[np.ndar
     return xo, Po
 
 
-# --- consistency against ground truth ----------------------------------------------------------
-
-
 def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
     """Ground truth (x, y, yaw, v, omega) interpolated linearly onto t_ns, shape (N, 5).
 
@@ -699,20 +111,19 @@ def truth_on(t_ns: np.ndarray, truth: TopicData) -> np.ndarray:
     qw = truth.column("pose.pose.orientation.w")[order]
     qx = truth.column("pose.pose.orientation.x")[order]
     qy = truth.column("pose.pose.orientation.y")[order]
-    yaw = np.unwrap(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+    yaw = np.unwrap(yaw_from_quat_xyzw(qx, qy, qz, qw))
     cols = [px, py, yaw]
     for path in ("twist.twist.linear.x", "twist.twist.angular.z"):
         cols.append(truth.columns.get(path, np.full(len(tt), np.nan))[order])
-    t0 = tt[0]
-    q = (t_ns.astype(np.int64) - t0).astype(np.float64)
-    base = (tt - t0).astype(np.float64)
-    out = np.empty((len(q), len(cols)))
-    for j, c in enumerate(cols):
-        out[:, j] = np.interp(q, base, c, left=np.nan, right=np.nan)
-    x0, y0, yaw0 = (np.interp(q[:1], base, c)[0] for c in cols[:3])
-    c0, s0 = np.cos(yaw0), np.sin(yaw0)
-    dx, dy = out[:, 0] - x0, out[:, 1] - y0
-    out[:, 0], out[:, 1] = c0 * dx + s0 * dy, -s0 * dx + c0 * dy
+    t = t_ns.astype(np.int64)
+    # column_stack copies, so `out` may be written in place even when interp_columns returns
+    # its input (t on truth's own stamps)
+    out = interp_columns(t, tt, np.column_stack(cols))
+    # The origin: truth's pose at t[0], held at its first sample when t[0] precedes it.
+    q0 = (t[:1] - tt[0]).astype(np.float64)
+    base = (tt - tt[0]).astype(np.float64)
+    x0, y0, yaw0 = (np.interp(q0, base, c)[0] for c in cols[:3])
+    out[:, 0], out[:, 1] = rotate_into_heading(yaw0, out[:, 0] - x0, out[:, 1] - y0)
     out[:, 2] = out[:, 2] - yaw0
     return out
 
@@ -730,6 +141,9 @@ def _nees_inputs(
     idx = np.asarray([int(c) for c in components] if with_truth else [], dtype=np.int64)
     truth_col = np.asarray([_TRUTH_COLUMN[c] for c in components] if with_truth else [], np.int64)
     return truth, idx, truth_col
+
+
+# --- the filter and smoother as `run` uses them ------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -766,8 +180,8 @@ def run_lean(
     The filter runs in blocks of `block` events, keeping only each block's starting x, P; the
     backward pass re-runs the filter over each block from that checkpoint (the same kernel on
     the same inputs, so the same posteriors as the forward pass) and smooths it in place.
-    Memory is O(block) for the covariances instead of N n^2 (n^2 floats per event: 0.55 GB
-    for an hour at n = 8), for one more filter pass of CPU. Every output is the same in blocks
+    Memory is O(block) for the covariances instead of N n^2 floats (docs/PERFORMANCE.md has
+    the figures), for one more filter pass of CPU. Every output is the same in blocks
     as in one block holding the whole log (tests/estimators/test_ekf_memory.py).
 
     threads : 2 moves work off the recursion's path onto a second thread (the compiled
@@ -949,7 +363,7 @@ def _block_frame(t_ns: np.ndarray, block: np.ndarray, setup: FilterSetup) -> pd.
     # The pose block's cross terms, for error ellipses.
     cov_names = [f"cov_{a.name.lower()}_{b.name.lower()}" for a, b in pose]
     # One (columns, N) block, which pandas keeps as it is (a dict of columns is copied).
-    block[State.YAW_RAD] = wrap_angle(block[State.YAW_RAD])
+    block[State.YAW_RAD] = wrap_rad(block[State.YAW_RAD])
     df = pd.DataFrame(
         block.T, columns=[*names, *(f"{c}_std" for c in names), *cov_names], copy=False
     )

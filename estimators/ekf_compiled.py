@@ -1,9 +1,9 @@
-"""The EKF's layouts and its compiled (numba) kernels: the maths of `ekf.py` with explicit loops.
+"""The EKF's layouts and its compiled (numba) kernels: the model of `ekf_reference.py` as loops.
 
-numba's `@` on small matrices goes through BLAS, far slower than loops at n <= 8, so every
-product here is written out. Equality with the filterpy reference (`ekf.run_reference`,
-`ekf.rts_smooth_reference`) is tested to 1e-9 for every state layout
-(tests/estimators/test_ekf.py).
+numba's `@` on small matrices goes through BLAS, far slower than loops at n <= 8
+(docs/PHYSICS_NOTES.md, "Libraries"), so every product here is written out. Equality with the
+filterpy reference (`ekf_reference.run_reference`, `ekf_reference.rts_smooth_reference`) is
+tested to 1e-9 for every state layout (tests/estimators/test_ekf.py).
 
 The layouts (`State`, `Sensor`, `Param`) are defined here, next to the kernels, because numba
 freezes a kernel's globals into the cached machine code and keys that cache on the kernel's
@@ -23,7 +23,7 @@ class State(IntEnum):
     """EKF state layout; names (lower case) are the output columns.
 
     The first `CORE_STATES` are always present; the scales follow only when enabled, in this
-    order (their indices: `ekf.FilterSetup.idx_radius`, `idx_track`).
+    order (their indices: `ekf_prepare.FilterSetup.idx_radius`, `idx_track`).
     """
 
     X_M = 0
@@ -40,7 +40,7 @@ CORE_STATES = int(State.GYRO_BIAS_RADPS) + 1
 
 
 class Sensor(IntEnum):
-    """Measurement kinds, in the `ekf.Events.kind` column."""
+    """Measurement kinds, in the `ekf_prepare.Events.kind` column."""
 
     ENCODERS = 0
     GYRO = 1
@@ -48,7 +48,7 @@ class Sensor(IntEnum):
 
 
 class Param(IntEnum):
-    """Layout of `ekf.FilterSetup.params`, the numbers the filter and smoother read."""
+    """Layout of `ekf_prepare.FilterSetup.params`, the numbers the filter and smoother read."""
 
     WHEEL_RADIUS_M = 0
     HALF_TRACK_M = 1
@@ -556,7 +556,8 @@ def nees_metres_into(
     x and P without converting them, into out (N,); NaN where an error is not finite.
 
     The error is est - truth[:, truth_col] per component: the speed as k v when ik >= 0, the
-    yaw error wrapped to [-pi, pi) with the operations of `metrics.wrap_angle`.
+    yaw error wrapped to [-pi, pi) inline with the operations of `wrap_rad`, whose definition
+    is datasets/frames.py.
     """
     N, m = x.shape[0], idx.shape[0]
     e = np.empty(m)
@@ -570,7 +571,7 @@ def nees_metres_into(
             c = idx[j]
             est = x[k, c] * x[k, ik] if (c == V and ik >= 0) else x[k, c]
             d = est - truth[k, truth_col[j]]
-            if c == YAW:
+            if c == YAW:  # datasets/frames.py wrap_rad, written out for numba
                 d = (d + np.pi) % (2.0 * np.pi) - np.pi
             e[j] = d
         out[k] = _nees_metres_row(e, x, P, k, idx, ik, sub, M, inv, g, y)

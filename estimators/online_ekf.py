@@ -2,7 +2,7 @@
 
 `OnlineEkf` has the `sim.record.PoseSource` shape: the simulator feeds it each encoder and gyro
 sample as it arrives and asks for the pose and twist before every control step. It builds the
-same measurement events as `estimators.ekf.prepare` does from a log (encoder rates at the
+same measurement events as `ekf_prepare.prepare` does from a log (encoder rates at the
 interval midpoints, gyro z, the same noise) and runs them through the filter kernel the batch
 filter runs (`ekf_compiled.filter_range`, here through `filter_loop`), so the online estimate
 at a control instant is the batch filter's state after the last event at or before that
@@ -15,12 +15,14 @@ from __future__ import annotations
 import numpy as np
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot
 from amr_tool.errors import UsageError
-from amr_tool.estimators import ekf, ekf_compiled
-from amr_tool.estimators.ekf_compiled import Param
-from amr_tool.estimators.metrics import wrap_angle
+from amr_tool.estimators import ekf_compiled
+from amr_tool.estimators.ekf_compiled import Param, Sensor, State
+from amr_tool.estimators.ekf_options import EkfOptions
+from amr_tool.estimators.ekf_prepare import encoder_rate_var, prepare
 
 # A measurement far outside any gate: `filter_loop` predicts from its first event's stamp, so
 # each batch starts with a copy of the previous batch's last stamp carrying this value, which
@@ -45,13 +47,13 @@ class OnlineEkf:
 
     name = "ekf"
 
-    def __init__(self, robot: Robot, options: ekf.EkfOptions | None = None) -> None:
-        options = options or ekf.EkfOptions()
+    def __init__(self, robot: Robot, options: EkfOptions | None = None) -> None:
+        options = options or EkfOptions()
         s = robot.sensors
         enc_period = round(1e9 / s.encoders.rate_hz)
         imu_period = round(1e9 / s.imu.rate_hz)
         # The setup `prepare` would build from a log with these sensor rates.
-        prep = ekf.prepare(
+        prep = prepare(
             robot=robot,
             joint_states=_stub(
                 topics.JOINT_STATES,
@@ -69,7 +71,7 @@ class OnlineEkf:
                 "The online EKF needs a finite gyro NIS gate: set gyro_gate_probability (or "
                 "gate_probability) below 1."
             )
-        self.gyro_var = float(prep.events.r_var[prep.events.kind == ekf.Sensor.GYRO][0, 0])
+        self.gyro_var = float(prep.events.r_var[prep.events.kind == Sensor.GYRO][0, 0])
         self._counts_per_rev = s.encoders.counts_per_rev
         self._slip_std = options.encoder_slip_std_radps
         self.x = self.setup.x0.copy()
@@ -93,16 +95,14 @@ class OnlineEkf:
             t0, p0 = self._prev_enc
             dt = (t_ns - t0) * 1e-9
             d = pos - p0
-            var = ekf.encoder_rate_var(dt, self._counts_per_rev, self._slip_std)
+            var = encoder_rate_var(dt, self._counts_per_rev, self._slip_std)
             # prepare() sorts encoders before the gyro at equal stamps (stable, enc first)
-            self._add(
-                t0 + (t_ns - t0) // 2, 0, ekf.Sensor.ENCODERS, (d[0] / dt, d[1] / dt), (var, var)
-            )
+            self._add(t0 + (t_ns - t0) // 2, 0, Sensor.ENCODERS, (d[0] / dt, d[1] / dt), (var, var))
         self._prev_enc = (t_ns, pos)
 
     def gyro(self, t_s: float, rate_z_radps: float) -> None:
         """A gyro z reading at t_s."""
-        self._add(round(t_s * 1e9), 1, ekf.Sensor.GYRO, (rate_z_radps, 0.0), (self.gyro_var, 0.0))
+        self._add(round(t_s * 1e9), 1, Sensor.GYRO, (rate_z_radps, 0.0), (self.gyro_var, 0.0))
 
     def estimate(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Process every event so far; (x_m, y_m, yaw_rad) and (v_mps, omega_radps)."""
@@ -115,7 +115,7 @@ class OnlineEkf:
             z, r = rows[:, :2], rows[:, 2:]
             if self._last_ns is not None:
                 t = np.concatenate([[self._last_ns], t])
-                kind = np.concatenate([[ekf.Sensor.GYRO], kind])
+                kind = np.concatenate([[Sensor.GYRO], kind])
                 z = np.vstack([[_REJECTED, 0.0], z])
                 r = np.vstack([[self.gyro_var, 0.0], r])
             s = self.setup
@@ -128,8 +128,8 @@ class OnlineEkf:
             self.events += len(ev)
         x = self.x
         # wrapped as the batch tables are, so a replay from them sees the same float
-        yaw = float(wrap_angle(x[ekf.State.YAW_RAD : ekf.State.YAW_RAD + 1])[0])
+        yaw = float(wrap_rad(x[State.YAW_RAD : State.YAW_RAD + 1])[0])
         return (
-            np.array([x[ekf.State.X_M], x[ekf.State.Y_M], yaw]),
-            np.array([x[ekf.State.V_MPS], x[ekf.State.OMEGA_RADPS]]),
+            np.array([x[State.X_M], x[State.Y_M], yaw]),
+            np.array([x[State.V_MPS], x[State.OMEGA_RADPS]]),
         )

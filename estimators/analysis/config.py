@@ -29,7 +29,8 @@ from typing import Any
 from amr_tool.datasets.robot import Robot, load_robot
 from amr_tool.datasets.topics import TopicMap
 from amr_tool.errors import UsageError
-from amr_tool.estimators.ekf import EkfImplementation, EkfOptions, options_from_strings
+from amr_tool.estimators.ekf import EkfImplementation
+from amr_tool.estimators.ekf_options import EkfOptions, options_from_strings
 
 FILE_KEYS = ("robot", "only", "reference_ekf", "topics", "ekf")
 

@@ -31,7 +31,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from amr_tool.estimators import caster, com, dissipative, ekf, replay
+from amr_tool.estimators import caster, com, dissipative, ekf, ekf_options, replay
 from amr_tool.estimators.analysis.config import AnalysisConfig, EstimatorName
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult, Motion
 
@@ -127,7 +127,7 @@ class GraphRun:
 class EkfEstimator:
     """Filter, smoother and dead reckoning (`estimators.ekf`); the smoother's motion goes on."""
 
-    options: ekf.EkfOptions = field(default_factory=ekf.EkfOptions)
+    options: ekf_options.EkfOptions = field(default_factory=ekf_options.EkfOptions)
     implementation: ekf.EkfImplementation = ekf.EkfImplementation.COMPILED
 
     @property

@@ -345,7 +345,8 @@ class _EkfParts:
 
 
 def _ekf_parts(result: EkfResult, truth: pd.DataFrame | None) -> _EkfParts:
-    from amr_tool.estimators.ekf import MEASUREMENT_DOF, Sensor, last_per_stamp
+    from amr_tool.estimators.ekf import Sensor, last_per_stamp
+    from amr_tool.estimators.ekf_prepare import MEASUREMENT_DOF
 
     tables = {
         "ekf": result.filter,

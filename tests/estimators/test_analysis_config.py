@@ -11,7 +11,7 @@ from amr_tool.datasets import topics
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.errors import RobotDescriptionError, UsageError
 from amr_tool.estimators.analysis import AnalysisConfig, EstimatorName
-from amr_tool.estimators.ekf import EkfOptions
+from amr_tool.estimators.ekf_options import EkfOptions
 
 ROBOT_TOML = Path(__file__).resolve().parents[2] / "datasets" / "robots" / "thesis_amr.toml"
 

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from amr_tool.estimators import ekf, ekf_compiled
-from amr_tool.estimators.ekf import EkfOptions, OdomTwistUse, Param, RadiusScale, Sensor, State
+from amr_tool.estimators import ekf, ekf_compiled, ekf_prepare, ekf_reference
+from amr_tool.estimators.ekf_compiled import Param, Sensor, State
+from amr_tool.estimators.ekf_options import EkfOptions, OdomTwistUse, RadiusScale
 
 SyntheticRun = Any  # conftest.SyntheticRun (conftest modules are not importable by name)
 
@@ -47,9 +48,9 @@ def _matched_options(run: SyntheticRun, **kw: object) -> EkfOptions:
     return EkfOptions(**base)  # type: ignore[arg-type]
 
 
-def _prepare(run: SyntheticRun, options: EkfOptions) -> ekf.PreparedInputs:
+def _prepare(run: SyntheticRun, options: EkfOptions) -> ekf_prepare.PreparedInputs:
     i = run.inputs
-    return ekf.prepare(
+    return ekf_prepare.prepare(
         robot=i.robot,
         joint_states=i.joint_states,
         imu=i.imu,
@@ -58,7 +59,9 @@ def _prepare(run: SyntheticRun, options: EkfOptions) -> ekf.PreparedInputs:
     )
 
 
-def _compiled_runs(prep: ekf.PreparedInputs) -> tuple[ekf.FilterRun, ekf.SmootherRun]:
+def _compiled_runs(
+    prep: ekf_prepare.PreparedInputs,
+) -> tuple[ekf_reference.FilterRun, ekf_reference.SmootherRun]:
     """The compiled kernels over the whole log, every posterior kept (`run_lean` keeps none):
     `filter_loop`, then `smoother_inplace` on a copy of its posteriors."""
     ev, setup = prep.events, prep.setup
@@ -66,10 +69,12 @@ def _compiled_runs(prep: ekf.PreparedInputs) -> tuple[ekf.FilterRun, ekf.Smoothe
         ev.t_ns, ev.kind, ev.z, ev.r_var, setup.x0, setup.P0, setup.params,
         setup.idx_radius, setup.idx_track,
     )  # fmt: skip
-    f = ekf.FilterRun(t_ns=ev.t_ns, kind=ev.kind, x=x, P=P, dt_s=dts, nis=nis, accepted=acc)
+    f = ekf_reference.FilterRun(
+        t_ns=ev.t_ns, kind=ev.kind, x=x, P=P, dt_s=dts, nis=nis, accepted=acc
+    )
     xs, Ps = x.copy(), P.copy()
     ekf_compiled.smoother_inplace(xs, Ps, dts, setup.params, setup.idx_radius, setup.idx_track)
-    return f, ekf.SmootherRun(t_ns=ev.t_ns, x=xs, P=Ps)
+    return f, ekf_reference.SmootherRun(t_ns=ev.t_ns, x=xs, P=Ps)
 
 
 def _nees(
@@ -110,17 +115,17 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
         (_matched_options(run, use_odom_twist=OdomTwistUse.ALWAYS), _twist_topic(run)),
     ):
         i = run.inputs
-        prep = ekf.prepare(
+        prep = ekf_prepare.prepare(
             robot=i.robot, joint_states=i.joint_states, imu=imu, wheel_odom=odom, options=options
         )
-        ref = ekf.run_reference(prep.events, prep.setup)
+        ref = ekf_reference.run_reference(prep.events, prep.setup)
         fast, s_fast = _compiled_runs(prep)
         assert (~ref.accepted).sum() >= 10
         np.testing.assert_array_equal(fast.accepted, ref.accepted)
         np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-9)
         np.testing.assert_allclose(fast.nis, ref.nis, rtol=1e-9, atol=1e-9)
-        s_ref = ekf.rts_smooth_reference(ref, prep.setup)
+        s_ref = ekf_reference.rts_smooth_reference(ref, prep.setup)
         np.testing.assert_allclose(s_fast.x, s_ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(s_fast.P, s_ref.P, rtol=0, atol=1e-9)
 
@@ -318,7 +323,7 @@ def test_encoder_mode_on_turtlebot3_beats_wheel_odometry() -> None:
 def test_speed_in_metres_is_the_first_order_transform_of_the_state() -> None:
     """in_metres against J P J^T written out with numpy (v_true = k v)."""
     rng = np.random.default_rng(3)
-    setup = ekf.prepare(
+    setup = ekf_prepare.prepare(
         robot=None,
         joint_states=None,
         imu=None,

@@ -9,14 +9,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-from amr_tool.estimators import ekf
-from amr_tool.estimators.ekf import EkfImplementation, EkfOptions, State
+from amr_tool.datasets.frames import wrap_rad
+from amr_tool.estimators import ekf, ekf_prepare, ekf_reference
+from amr_tool.estimators.ekf import EkfImplementation
+from amr_tool.estimators.ekf_compiled import State
+from amr_tool.estimators.ekf_options import EkfOptions
 
 
-def _prepared(make_run: Any, duration_s: float) -> tuple[Any, ekf.PreparedInputs]:
+def _prepared(make_run: Any, duration_s: float) -> tuple[Any, ekf_prepare.PreparedInputs]:
     run = make_run(seed=4, duration_s=duration_s, radius_error=1.01, track_error=0.99)
     i = run.inputs
-    prep = ekf.prepare(
+    prep = ekf_prepare.prepare(
         robot=i.robot,
         joint_states=i.joint_states,
         imu=i.imu,
@@ -44,7 +47,7 @@ def _nees_numpy(
     """NEES of the converted states over comps (truth columns: the first five states')."""
     idx = [int(c) for c in comps]
     err = xm[:, idx] - truth[:, idx]
-    err[:, idx.index(State.YAW_RAD)] = ekf.wrap_angle(err[:, idx.index(State.YAW_RAD)])
+    err[:, idx.index(State.YAW_RAD)] = wrap_rad(err[:, idx.index(State.YAW_RAD)])
     out = np.full(len(err), np.nan)
     ok = np.isfinite(err).all(axis=1)
     sub = Pm[ok][:, idx][:, :, idx]
@@ -56,8 +59,8 @@ def _nees_numpy(
 def reference(make_run: Any) -> dict[str, Any]:
     """A 10 s run's filterpy filter and numpy smoother, converted with numpy."""
     run, prep = _prepared(make_run, 10.0)
-    f = ekf.run_reference(prep.events, prep.setup)
-    s = ekf.rts_smooth_reference(f, prep.setup)
+    f = ekf_reference.run_reference(prep.events, prep.setup)
+    s = ekf_reference.rts_smooth_reference(f, prep.setup)
     ik = prep.setup.travel_scale_idx
     truth = ekf.truth_on(f.t_ns, run.inputs.true_odom)
     return {"run": run, "prep": prep, "filter": f, "smoother": s, "truth": truth, "ik": ik}
@@ -113,7 +116,7 @@ def test_run_tables_are_the_runs_in_metres(
             table["v_mps_std"], np.sqrt(Pm[:, State.V_MPS, State.V_MPS]), rtol=0, atol=1e-9
         )
         np.testing.assert_allclose(table["x_m"], xm[:, State.X_M], rtol=0, atol=1e-9)
-        yaw = ekf.wrap_angle(xm[:, State.YAW_RAD])
+        yaw = wrap_rad(xm[:, State.YAW_RAD])
         np.testing.assert_allclose(table["yaw_rad"], yaw, rtol=0, atol=1e-9)
         assert np.isfinite(table["nees"]).mean() > 0.9
     final = result.to_metrics()["final_state"]

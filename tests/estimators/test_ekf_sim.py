@@ -14,7 +14,7 @@ from amr_tool.datasets.robot import Payload, Robot, parse_robot, thesis_robot
 from amr_tool.estimators import ekf
 from amr_tool.estimators.base import AnalysisInputs
 from amr_tool.estimators.deadreckoning import wheel_increments
-from amr_tool.estimators.ekf import EkfOptions
+from amr_tool.estimators.ekf_options import EkfOptions
 from amr_tool.estimators.inputs import inputs_from_log
 from amr_tool.sim.control import ControllerConfig
 from amr_tool.sim.run import simulate

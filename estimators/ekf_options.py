@@ -1,0 +1,166 @@
+"""EKF tuning: `EkfOptions`, the modes it selects among (StrEnums), and its KEY=VALUE form.
+
+The options are what a user sets (analyze's --ekf-option, the `[ekf]` table of an analysis
+file); None fields are resolved from the robot description by `ekf_prepare.prepare`, which
+reports the resolved values and the `FusionMode` it chose in metrics.json.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from enum import StrEnum
+from typing import Any
+
+from amr_tool.errors import UsageError
+
+
+class RadiusScale(StrEnum):
+    """How the wheel-radius (travel) scale enters the filter (`EkfOptions.radius_scale`)."""
+
+    OFF = "off"
+    UNOBSERVED = "unobserved"
+    ESTIMATE = "estimate"
+
+
+class OdomTwistUse(StrEnum):
+    """When the odometry twist is fused (`EkfOptions.use_odom_twist`)."""
+
+    AUTO = "auto"  # only when the encoders cannot be used
+    NEVER = "never"
+    ALWAYS = "always"
+
+
+class FusionMode(StrEnum):
+    """What measures the wheel motion: the encoders or the odometry twist."""
+
+    ENCODERS = "encoders"
+    ODOM_TWIST = "odom_twist"
+
+
+def _one_of(mode: type[StrEnum]) -> str:
+    values = [m.value for m in mode]
+    return f"{', '.join(values[:-1])} or {values[-1]}"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EkfOptions:
+    """EKF tuning. None means: from the robot description (or a documented default).
+
+    wheel_radius_m, half_track_m : nominal geometry (override the robot's).
+    radius_scale : the wheel-radius (travel) scale k (encoder mode only). "unobserved"
+        (default): encoders + gyro cannot observe k (only the ratio track/radius), so the state
+        v is the speed the encoders give at the nominal radius, the distance travelled is
+        k v dt, and k keeps its prior and random walk: its uncertainty grows the pose
+        covariance with the distance driven, and no measurement moves it. "estimate": k in the
+        encoder model (v the true speed), observable only with an independent speed source;
+        with encoders + gyro its estimate drifts along the unobservable direction. "off".
+    estimate_track_scale : the track-scale state (observable from encoders + gyro in turns).
+    scale_initial_std, scale_psd_1ps : prior std and random-walk PSD of the track scale.
+    radius_scale_initial_std, radius_scale_psd_1ps : the same for the radius scale.
+    accel_psd_m2ps3, yaw_accel_psd_rad2ps3 : white-noise PSD of dv/dt and domega/dt.
+    gyro_std_radps : per-sample gyro noise; None: noise density * sqrt(sample rate).
+    gyro_bias_psd_rad2ps3 : bias random walk; None: from the robot (squared density).
+    encoder_slip_std_radps : wheel-rate noise added to the quantisation noise.
+    odom_twist_std : (m/s, rad/s) noise of an odometry twist measurement.
+    gate_probability : chi-square probability of the NIS gate (per measurement).
+    gyro_gate_probability : the gyro's gate (None: gate_probability). Looser by default (6.1
+        sigma): when the drive wheels slip in a turn the encoders drag omega off before their
+        own gate trips, and a 3.9-sigma gyro gate would then reject the one sensor that is
+        right (docs/ESTIMATORS.md, "Gating").
+    use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
+    right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
+        the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
+    """
+
+    wheel_radius_m: float | None = None
+    half_track_m: float | None = None
+    radius_scale: RadiusScale = RadiusScale.UNOBSERVED
+    estimate_track_scale: bool = True
+    accel_psd_m2ps3: float = 0.5
+    yaw_accel_psd_rad2ps3: float = 1.0
+    gyro_std_radps: float | None = None
+    gyro_bias_psd_rad2ps3: float | None = None
+    scale_psd_1ps: float = 1e-10
+    radius_scale_initial_std: float = 0.03
+    radius_scale_psd_1ps: float = 1e-5
+    encoder_slip_std_radps: float = 0.05
+    odom_twist_std: tuple[float, float] = (0.01, 0.02)
+    initial_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
+    initial_rate_std: tuple[float, float] = (1.0, 1.0)
+    gyro_bias_initial_std_radps: float | None = None
+    scale_initial_std: float = 0.05
+    gate_probability: float = 0.9999
+    gyro_gate_probability: float | None = 1.0 - 1e-9
+    use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
+    right_joint: str | None = None
+    left_joint: str | None = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            numbers = value if isinstance(value, tuple) else (value,)
+            floats = [v for v in numbers if isinstance(v, float)]
+            if not all(math.isfinite(v) and v >= 0.0 for v in floats):
+                raise UsageError(
+                    f"EKF {f.name} must be a finite number, zero or positive (got {value})."
+                )
+        for name in ("wheel_radius_m", "half_track_m"):
+            value = getattr(self, name)
+            if value is not None and not value > 0.0:
+                raise UsageError(f"EKF {name} must be positive metres (got {value}).")
+        if not 0.0 < self.gate_probability <= 1.0:
+            raise UsageError(
+                f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "
+                "use 1.0 to switch the NIS gate off."
+            )
+        if self.gyro_gate_probability is not None and not 0.0 < self.gyro_gate_probability <= 1.0:
+            raise UsageError(
+                f"EKF gyro_gate_probability must be in (0, 1] or none (got "
+                f"{self.gyro_gate_probability}); 1.0 switches the gyro's gate off."
+            )
+        # A mode given by its value (as options_from_strings does) becomes the enum member.
+        mode: type[StrEnum]
+        for name, mode in (("radius_scale", RadiusScale), ("use_odom_twist", OdomTwistUse)):
+            value = getattr(self, name)
+            try:
+                object.__setattr__(self, name, mode(value))
+            except ValueError:
+                raise UsageError(f"EKF {name} must be {_one_of(mode)} (got {value!r}).") from None
+
+
+def options_from_strings(pairs: dict[str, str], base: EkfOptions | None = None) -> EkfOptions:
+    """EkfOptions from KEY=VALUE text (the CLI's --ekf-option); unknown keys are errors.
+
+    Numbers as written, booleans true/false, tuples comma separated, "none" for None, modes
+    by their value (radius_scale=estimate).
+    """
+    import dataclasses
+    import typing
+
+    base = base or EkfOptions()
+    hints = typing.get_type_hints(EkfOptions)
+    values: dict[str, Any] = {}
+    for key, text in pairs.items():
+        if key not in hints:
+            raise UsageError(f"Unknown EKF option '{key}'; known: {', '.join(sorted(hints))}.")
+        hint = str(hints[key])
+        raw = text.strip()
+        try:
+            if raw.lower() == "none" and "None" in hint:
+                values[key] = None
+            elif "bool" in hint:
+                if raw.lower() not in ("true", "false"):
+                    raise ValueError(raw)
+                values[key] = raw.lower() == "true"
+            elif "tuple" in hint:
+                values[key] = tuple(float(v) for v in raw.split(","))
+            elif "float" in hint:
+                values[key] = float(raw)
+            else:
+                values[key] = raw
+        except ValueError:
+            raise UsageError(
+                f"EKF option {key}={text!r}: expected a value of type {hint}."
+            ) from None
+    return dataclasses.replace(base, **values)
