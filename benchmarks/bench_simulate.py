@@ -20,7 +20,8 @@ import numpy as np
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.sim.run import SETTLE_S, simulate
 from amr_tool.sim.scenarios import scenario as make_scenario
-from amr_tool.sim.world import World, WorldConfig
+from amr_tool.sim.world import World
+from amr_tool.sim.world_types import WorldConfig
 
 
 def _controller_config():  # type: ignore[no-untyped-def]

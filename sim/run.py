@@ -30,7 +30,8 @@ from amr_tool.sim.replay_inputs import (  # re-exported: sim.run API
     yaw_from_quat_xyzw,
 )
 from amr_tool.sim.scenarios import Scenario
-from amr_tool.sim.world import World, WorldConfig
+from amr_tool.sim.world import World
+from amr_tool.sim.world_types import WorldConfig
 
 SETTLE_S = 0.5  # zero-torque settling into the compliant contacts before t = 0
 

@@ -12,12 +12,11 @@ elementwise operation adds one rounding, u |result|, on top of the error it prop
 underflow at these magnitudes). The kernel and numpy must each be within that bound of the
 exact value, hence within twice it of each other.
 
-The kernels evaluate each contraction in the order this numpy and its OpenBLAS did when they
-were written (sim/world.py names the orders), so the simulator's logs matched a numpy
-evaluation bit for bit. As an informative check, the bits are compared with numpy's where
-numpy's contractions in that very case round exactly as the named order does (emulated
-rationally here): on such a machine the kernel must be numpy's bits; elsewhere that check
-has nothing to say and only the bounds apply.
+The kernels evaluate each contraction in a fixed order, that of this numpy and its OpenBLAS
+(sim/world_kernels.py names the orders). As an informative check, the bits are compared with
+numpy's where numpy's contractions in that very case round exactly as the named order does
+(emulated rationally here): on such a machine the kernel must be numpy's bits; elsewhere that
+check has nothing to say and only the bounds apply.
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ import numpy as np
 import pytest
 
 from amr_tool.datasets.frames import matrix_from_quat_xyzw
-from amr_tool.sim import world as w
+from amr_tool.sim import world_kernels as wk
 
 pytestmark = pytest.mark.sim
 
@@ -117,7 +116,7 @@ def _assert_bounded(kernel: np.ndarray, numpy: np.ndarray, ref: np.ndarray) -> N
         assert abs(got - np_got) <= 2 * err, (idx, float(got), float(np_got), float(err))
 
 
-# The contraction orders the kernels use (sim/world.py): a chain of fused multiply-adds over
+# The contraction orders the kernels use (sim/world_kernels.py): a chain of fused multiply-adds over
 # the products in the given order (the first product rounded alone), or sums of separately
 # rounded products paired as ((p_i + p_j) + p_k).
 _FMA_ROW = ("fma", (1, 0, 2))  # `R @ v`, stacked `R_k @ v`: fma(r2, v2, fma(r0, v0, r1 v1))
@@ -153,7 +152,7 @@ def _unit_quats(rng: np.random.Generator, n: int) -> np.ndarray:
 def _fma_array(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     out = np.empty_like(a)
     for i in range(a.shape[0]):
-        out[i] = w._fma(a[i], b[i], c[i])
+        out[i] = wk._fma(a[i], b[i], c[i])
     return out
 
 
@@ -175,7 +174,7 @@ def test_base_state_kernel_against_exact_arithmetic():
         com, v, om = rng.normal(size=(3, 3))
         raw = np.concatenate([com, q, v, om])
         out = np.empty(21)
-        w._base_state_kernel(raw, offset, out)
+        wk.base_state_kernel(raw, offset, out)
         rot = matrix_from_quat_xyzw(q)
         assert np.array_equal(out[0:9].reshape(3, 3), rot)  # elementwise
         offset_world = rot @ offset
@@ -205,7 +204,7 @@ def test_base_state_kernel_against_exact_arithmetic():
 def _packed(rng: np.random.Generator) -> np.ndarray:
     out = np.empty(21)
     raw = np.concatenate([rng.normal(size=3), _unit_quats(rng, 1)[0], rng.normal(size=6)])
-    w._base_state_kernel(raw, rng.normal(0, 0.1, 3), out)
+    wk.base_state_kernel(raw, rng.normal(0, 0.1, 3), out)
     return out
 
 
@@ -225,7 +224,7 @@ def test_assembly_motion_kernel_against_exact_arithmetic():
         base = _packed(rng)
         com, momentum, spin = np.empty((10, 3)), np.empty((10, 3)), np.empty((10, 3))
         mount = np.empty((6, 3))
-        w._assembly_motion_kernel(
+        wk.assembly_motion_kernel(
             links, index, inertia, mass, base, mount_pos, com, momentum, spin, mount
         )
         sel = links[index]
@@ -266,7 +265,7 @@ def test_window_kernel_sums_every_point_about_its_steps_mount():
         data[:, 0] = rng.integers(-1, 9, n)
         poses = np.column_stack([rng.normal(size=(10, 3)), _unit_quats(rng, 10)])
         force, moment = np.zeros((6, 3)), np.zeros((6, 3))
-        w._window_sums_kernel(data, counts, poses, offset, mount_pos, row_of_link, force, moment)
+        wk.window_sums_kernel(data, counts, poses, offset, mount_pos, row_of_link, force, moment)
         # numpy: the expressions the kernel replaced
         rot = np.array([matrix_from_quat_xyzw(q) for q in poses[:, 3:7]])
         origin = poses[:, 0:3] - rot @ offset
@@ -302,7 +301,7 @@ def test_contact_kernel_matches_the_per_point_sums_and_leaves_nan_without_contac
         data[:, 0] = rng.choice([-1, 0, 1, 2, 3, 5], 20)  # link 4 (row 4) never touches
         base = _packed(rng)
         force, point, n_points = np.empty((6, 3)), np.empty((6, 3)), np.zeros(6, dtype=np.int64)
-        w._contact_sums_kernel(data, row_of_link, base, force, point, n_points)
+        wk.contact_sums_kernel(data, row_of_link, base, force, point, n_points)
         rows = row_of_link[data[:, 0].astype(np.int64) + 1]
         keep = rows >= 0
         d, rows = data[keep], rows[keep]
@@ -345,7 +344,7 @@ def test_assembly_wrench_kernel_is_newton_euler_as_numpy_wrote_it():
             base = _packed(rng)
             force, torque = contact_f.copy(), contact_t.copy()
             fb, tb = np.empty((6, 3)), np.empty((6, 3))
-            w._assembly_wrench_kernel(
+            wk.assembly_wrench_kernel(
                 com0,
                 mount0,
                 com1,
@@ -394,7 +393,7 @@ def test_point_velocity_kernel_against_exact_arithmetic():
         base, point = _packed(rng), rng.normal(0, 0.3, 3)
         om = rng.normal(size=3)
         out = om.copy()
-        w._point_velocity_kernel(base, point, out)
+        wk.point_velocity_kernel(base, point, out)
         rot = base[0:9].reshape(3, 3)
         numpy = base[12:15] + _cross3(om, rot @ point)
         ref = _exact(base[12:15]) + _cross3(_exact(om), _dots(_exact(rot), _exact(point)))
