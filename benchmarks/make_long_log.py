@@ -16,7 +16,7 @@ reader decodes the same message layouts and every estimator finds its topics:
 - the closed loop: the thesis controller (`ControllerConfig()`, force feedback, fuzzy k5),
   the PYTHON `sim.control.controller_step`, run over the log's own inputs at every control
   instant (the true odometry, the mount wrenches, the reference), its torques logged as the
-  /joint_states effort, and the run, scenario and controller metadata `sim/run.py` writes; so
+  /joint_states effort, and the run, scenario and controller metadata `sim/log_writer.py` writes; so
   analyze's replay (compiled) has the other implementation's torques to reproduce. The drive
   mounts' x force carries the push of the previous command, tau / r - (m_w + I_s / r^2)
   a_wheel (the wheel's free body, with the true acceleration), so force feedback's
@@ -353,7 +353,7 @@ def closed_loop_topics(
             yield tc
             continue
         if tc.topic == topics.REFERENCE and ref is not None:
-            # what the controller tracked, as sim/run.py logs it
+            # what the controller tracked, as sim/log_writer.py logs it
             yaw = ref[:, 2]
             yield _replace(
                 tc,

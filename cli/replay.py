@@ -158,7 +158,7 @@ def replay(
 def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Path | None) -> None:
     from amr_tool.estimators.replay import controller_config, is_controller_config
     from amr_tool.sim import experiments as ex
-    from amr_tool.sim.run import write_log
+    from amr_tool.sim.log_writer import write_log
 
     setup = ex.setup_from_log(data)
     if not is_controller_config(setup.controller):

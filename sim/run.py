@@ -1,15 +1,15 @@
 """The simulate loop as a library function: world, sensors, controller, log.
 
-`run_world` steps the physics and returns every signal as arrays (`SimRecord`); `write_log`
-turns a record into an MCAP log; `simulate` does both. The controller runs at its own rate on
-the true pose and twist (as the thesis did) and on the *measured* (noisy) mount forces; the log
-holds exactly those inputs, as float64, so an offline replay reproduces its commands.
+`run_world` steps the physics and returns every signal as arrays (`SimRecord`, assembled by
+`sim/record_blocks.py`); `simulate` streams a run into an MCAP log (`sim/log_writer.py`). The
+controller runs at its own rate on the true pose and twist (as the thesis did) and on the
+*measured* (noisy) mount forces; the log holds exactly those inputs, as float64, so an offline
+replay reproduces its commands.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,16 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from amr_tool.datasets import frames
-from amr_tool.datasets.robot import WHEELS, Robot, mount_positions_m
+from amr_tool.datasets.robot import Robot
 from amr_tool.sim import sensors
-from amr_tool.sim.record import EPOCH_NS, PoseSource, Progress, SimRecord
-from amr_tool.sim.replay_inputs import (  # re-exported: sim.run API
-    REFERENCE_COLUMNS,
-    reference_sample,
-    reference_table,
-    yaw_from_quat_xyzw,
-)
+from amr_tool.sim.log_writer import write_block, write_header
+from amr_tool.sim.record import PoseSource, Progress, SimRecord
+from amr_tool.sim.record_blocks import RECORD_LISTS, RecordBlocks, trim_groups
+from amr_tool.sim.replay_inputs import reference_sample, reference_table, yaw_from_quat_xyzw
 from amr_tool.sim.scenarios import Scenario
 from amr_tool.sim.world import World
 from amr_tool.sim.world_types import WorldConfig
@@ -127,13 +123,13 @@ def run_world(
         # of a run cut into blocks are those of the whole run (tests/sim/test_streaming.py).
         block_noise = sensors.imu_noise(imu_rng, n_imu, s.imu)
 
-    out: dict[str, list[Any]] = {k: [] for k in _RECORD_LISTS}
+    out: dict[str, list[Any]] = {k: [] for k in RECORD_LISTS}
     torque = np.zeros(2)
     wheel_target = np.zeros(2)
     measured_force = np.zeros((6, 3))
     measured_torque = np.zeros((6, 3))
     with World(robot, world_config) as world:
-        blocks = _Blocks(
+        blocks = RecordBlocks(
             robot=robot,
             scenario=scenario,
             controller=controller.to_dict() if controller is not None else {"kind": "open_loop"},
@@ -268,379 +264,9 @@ def run_world(
     if progress is not None and not interrupted:
         progress(duration_s, duration_s)
 
-    _trim_groups(out)
+    trim_groups(out)
     blocks.cut(out, steps, interrupted=interrupted)
     return blocks.record(steps=steps, interrupted=interrupted)
-
-
-# Trailing shape of one sample of each record list.
-_TAIL: dict[str, tuple[int, ...]] = {
-    "ctrl_t": (),
-    "pos": (3,),
-    "quat": (4,),
-    "lin": (3,),
-    "ang": (3,),
-    "mf": (6, 3),
-    "mt": (6, 3),
-    "tq": (2,),
-    "ref": (len(REFERENCE_COLUMNS),),
-    "enc_t": (),
-    "enc_pos": (2,),
-    "enc_eff": (2,),
-    "imu_t": (),
-    "imu_v": (3,),
-    "imu_rot": (3, 3),
-    "imu_w": (3,),
-    "gt_t": (),
-    "gt_pos": (3,),
-    "gt_quat": (4,),
-    "gt_lin": (3,),
-    "gt_ang": (3,),
-    "gt_swivel": (4,),
-    "gt_swivel_v": (4,),
-    "gt_drive": (2,),
-    "gt_com": (3,),
-    "gt_cf": (6, 3),
-    "gt_cp": (6, 3),
-    "mount_true": (6, 3),
-}
-
-
-def _stack(rows: list[Any], key: str) -> np.ndarray:
-    return np.array(rows, dtype=np.float64).reshape(-1, *_TAIL[key])
-
-
-class _Blocks:
-    """Turns the loop's sample lists into `SimRecord` blocks as the run goes.
-
-    Each `cut` takes the samples appended since the last one and applies the sensor models
-    with what they carry across a block boundary (the last encoder angle for the velocity,
-    the last IMU-point velocity for the acceleration, the IMU noise row), so the blocks
-    concatenate to what one pass over the whole run computes
-    (tests/sim/test_streaming.py::test_blocks_concatenate_to_the_returned_record).
-    """
-
-    def __init__(
-        self,
-        *,
-        robot: Robot,
-        scenario: Scenario,
-        controller: dict[str, Any],
-        seed: int,
-        urdf: str,
-        time_step_s: float,
-        pose_source: str,
-        enc_dt_s: float,
-        imu_dt_s: float,
-        imu_noise: sensors.ImuNoise,
-        diagnostics: list[Any],
-        sink: Callable[[SimRecord], None] | None,
-        wall0: float,
-    ) -> None:
-        self._fixed: dict[str, Any] = {
-            "robot": robot,
-            "scenario": scenario,
-            "controller": controller,
-            "seed": seed,
-            "urdf": urdf,
-            "time_step_s": time_step_s,
-            "pose_source": pose_source,
-        }
-        self._enc_dt_s = enc_dt_s
-        self._imu_dt_s = imu_dt_s
-        self._noise = imu_noise
-        self._diagnostics = diagnostics
-        self._sink = sink
-        self._wall0 = wall0
-        self._start = dict.fromkeys(_RECORD_LISTS, 0)
-        self._enc_prev: np.ndarray | None = None
-        self._blocks: list[SimRecord] = []
-
-    def cut(self, out: dict[str, list[Any]], steps: int, *, interrupted: bool = False) -> None:
-        lo = self._start
-        a = {k: _stack(out[k][lo[k] :], k) for k in _RECORD_LISTS if k != "imu_v"}
-        n_i0, n_i1 = lo["imu_t"], len(out["imu_t"])
-        imu_v = _stack(out["imu_v"][n_i0 : n_i1 + 1], "imu_v")
-        n_c0, n_c1 = lo["ctrl_t"], len(out["ctrl_t"])
-        self._start = {k: len(out[k]) for k in _RECORD_LISTS}
-        self._start["imu_v"] = n_i1
-
-        s = self._fixed["robot"].sensors
-        enc_true = a["enc_pos"]
-        if self._enc_prev is not None:
-            enc = sensors.encoders(
-                np.vstack([self._enc_prev, enc_true]), self._enc_dt_s, s.encoders
-            )
-            enc_pos, enc_vel = enc.position_rad[1:], enc.velocity_radps[1:]
-        else:
-            enc = sensors.encoders(enc_true, self._enc_dt_s, s.encoders)
-            enc_pos, enc_vel = enc.position_rad, enc.velocity_radps
-        if enc_true.shape[0]:
-            self._enc_prev = enc_true[-1:]
-        if imu_v.shape[0] > 1:
-            f_true = sensors.specific_force_mps2(imu_v, a["imu_rot"], self._imu_dt_s)
-        else:
-            f_true = np.zeros((0, 3))
-        noise = sensors.ImuNoise(*(part[n_i0:n_i1] for part in self._noise))
-        imu = sensors.imu_with_noise(a["imu_w"], f_true, noise)
-        # imu_link axes are those of base_link (description), so body rates need no rotation.
-        block = SimRecord(
-            **self._fixed,
-            ctrl_t_s=a["ctrl_t"],
-            base_position_m=a["pos"],
-            base_quat_xyzw=a["quat"],
-            base_linear_velocity_mps=a["lin"],
-            base_angular_velocity_radps=a["ang"],
-            mount_force_n=a["mf"],
-            mount_torque_nm=a["mt"],
-            torque_nm=a["tq"],
-            ref=a["ref"],
-            enc_t_s=a["enc_t"],
-            enc_position_rad=enc_pos,
-            enc_velocity_radps=enc_vel,
-            enc_effort_nm=a["enc_eff"],
-            imu_t_s=a["imu_t"],
-            imu_gyro_radps=imu.angular_velocity_radps,
-            imu_accel_mps2=imu.linear_acceleration_mps2,
-            gt_t_s=a["gt_t"],
-            gt_position_m=a["gt_pos"],
-            gt_quat_xyzw=a["gt_quat"],
-            gt_linear_velocity_mps=a["gt_lin"],
-            gt_angular_velocity_radps=a["gt_ang"],
-            gt_swivel_rad=a["gt_swivel"],
-            gt_swivel_velocity_radps=a["gt_swivel_v"],
-            gt_drive_position_rad=a["gt_drive"],
-            gt_com_m=a["gt_com"],
-            gt_contact_force_n=a["gt_cf"],
-            gt_contact_point_m=a["gt_cp"],
-            mount_force_true_n=a["mount_true"],
-            steps=steps,
-            wall_s=time.perf_counter() - self._wall0,
-            diagnostics=_diagnostic_columns(self._diagnostics[n_c0:n_c1]),
-            interrupted=interrupted,
-        )
-        self._blocks.append(block)
-        if self._sink is not None:
-            self._sink(block)
-
-    def record(self, *, steps: int, interrupted: bool) -> SimRecord:
-        """All blocks as one record."""
-        arrays: dict[str, Any] = {}
-        for f in dataclasses.fields(SimRecord):
-            first = getattr(self._blocks[0], f.name)
-            if isinstance(first, np.ndarray):
-                arrays[f.name] = np.concatenate([getattr(b, f.name) for b in self._blocks])
-        names = [b.diagnostics for b in self._blocks if b.diagnostics]
-        diagnostics = {k: np.concatenate([d[k] for d in names]) for k in names[0]} if names else {}
-        return SimRecord(
-            **self._fixed,
-            **arrays,
-            steps=steps,
-            wall_s=time.perf_counter() - self._wall0,
-            diagnostics=diagnostics,
-            interrupted=interrupted,
-        )
-
-
-# Lists appended together at one instant; an interrupt may fall between two appends.
-_RECORD_GROUPS = (
-    ("ctrl_t", "pos", "quat", "lin", "ang", "mf", "mt", "tq", "ref"),
-    ("enc_t", "enc_pos", "enc_eff"),
-    ("imu_t", "imu_rot", "imu_w"),
-    (
-        "gt_t",
-        "gt_pos",
-        "gt_quat",
-        "gt_lin",
-        "gt_ang",
-        "gt_swivel",
-        "gt_swivel_v",
-        "gt_drive",
-        "gt_com",
-        "gt_cf",
-        "gt_cp",
-    ),
-)
-
-
-def _trim_groups(out: dict[str, list[Any]]) -> None:
-    """Cut each group of lists to its shortest member (and imu_v to one more than imu_t)."""
-    for group in _RECORD_GROUPS:
-        n = min(len(out[k]) for k in group)
-        for k in group:
-            del out[k][n:]
-    del out["imu_v"][len(out["imu_t"]) + 1 :]
-
-
-_RECORD_LISTS = (
-    "ctrl_t pos quat lin ang mf mt tq ref enc_t enc_pos enc_eff imu_t imu_v imu_rot imu_w "
-    "gt_t gt_pos gt_quat gt_lin gt_ang gt_swivel gt_swivel_v gt_drive gt_com gt_cf gt_cp "
-    "mount_true"
-).split()
-
-
-def _diagnostic_columns(rows: list[Any]) -> dict[str, np.ndarray]:
-    """Per-step controller diagnostics (NamedTuples or dataclasses) as named columns, (n_c,)."""
-    if not rows:
-        return {}
-    first = rows[0]
-    names = (
-        list(first._fields)
-        if hasattr(first, "_fields")
-        else [f.name for f in dataclasses.fields(first)]
-    )
-    return {name: np.array([getattr(r, name) for r in rows], dtype=np.float64) for name in names}
-
-
-def _ns(t_s: np.ndarray) -> np.ndarray:
-    """Seconds from the start -> absolute int64 stamps from EPOCH_NS (exact to the ms grid)."""
-    return EPOCH_NS + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
-
-
-def _odom_columns(
-    position: np.ndarray, quat: np.ndarray, linear: np.ndarray, angular: np.ndarray
-) -> dict[str, np.ndarray]:
-    cols: dict[str, np.ndarray] = {}
-    for i, a in enumerate("xyz"):
-        cols[f"pose.pose.position.{a}"] = position[:, i]
-        cols[f"twist.twist.linear.{a}"] = linear[:, i]
-        cols[f"twist.twist.angular.{a}"] = angular[:, i]
-    for i, a in enumerate("xyzw"):
-        cols[f"pose.pose.orientation.{a}"] = quat[:, i]
-    return cols  # covariances: the writer's default, zeros
-
-
-def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarray]:
-    cols = {f"wrench.force.{a}": force[:, i] for i, a in enumerate("xyz")}
-    cols.update({f"wrench.torque.{a}": torque[:, i] for i, a in enumerate("xyz")})
-    return cols
-
-
-def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = False) -> int:
-    """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
-    count. Written in bulk, one topic at a time. An interrupted record is left as
-    `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
-    from amr_tool.datasets.mcap import LogWriter
-
-    with LogWriter(out_path, overwrite=overwrite) as log:
-        _write_header(log, record)
-        count = _write_block(log, record)
-        if record.interrupted:
-            log.abandon()
-    return count
-
-
-def _write_header(log: Any, r: SimRecord) -> None:
-    """Metadata and the URDF attachment: everything but the messages."""
-    from amr_tool.datasets import topics as tp
-    from amr_tool.datasets.mcap import run_metadata
-
-    run_meta = run_metadata(seed=r.seed, created_by="amr-tool simulate")
-    run_meta["time_step_s"] = repr(r.time_step_s)
-    run_meta["pose_source"] = r.pose_source
-    log.add_metadata(tp.META_RUN, run_meta)
-    log.add_metadata(tp.META_ROBOT, {"toml": r.robot.source})
-    log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
-    log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
-    log.add_attachment(tp.URDF_ATTACHMENT, r.urdf.encode(), "application/xml", log_time_ns=EPOCH_NS)
-
-
-def _write_block(log: Any, r: SimRecord) -> int:
-    """Every topic of a record (the whole run or one block of it), vectorised per topic;
-    returns the message count."""
-    from amr_tool.datasets import topics as tp
-
-    count = 0
-    t_c = _ns(r.ctrl_t_s)
-    n_c = t_c.shape[0]
-    if n_c:
-        # What the controller saw: true pose and twist ...
-        log.write_columns(
-            tp.TRUE_ODOM,
-            tp.ODOM_TYPE,
-            t_c,
-            _odom_columns(
-                r.base_position_m,
-                r.base_quat_xyzw,
-                r.base_linear_velocity_mps,
-                r.base_angular_velocity_radps,
-            ),
-            frame_id=tp.MAP_FRAME,
-            child_frame_id=tp.BASE_FRAME,
-        )
-        # ... the measured mount wrenches ...
-        for i, wheel in enumerate(WHEELS):
-            log.write_columns(
-                tp.mount_wrench_topic(wheel),
-                tp.WRENCH_TYPE,
-                t_c,
-                _wrench_columns(r.mount_force_n[:, i], r.mount_torque_nm[:, i]),
-                frame_id=tp.mount_frame(wheel),
-            )
-        # ... and the reference.
-        ref_pos = np.column_stack([r.ref[:, 0], r.ref[:, 1], np.zeros(n_c)])
-        ref_lin = np.column_stack([r.ref[:, 3], np.zeros((n_c, 2))])
-        ref_ang = np.column_stack([np.zeros((n_c, 2)), r.ref[:, 4]])
-        log.write_columns(
-            tp.REFERENCE,
-            tp.ODOM_TYPE,
-            t_c,
-            _odom_columns(ref_pos, frames.quat_xyzw_from_yaw(r.ref[:, 2]), ref_lin, ref_ang),
-            frame_id=tp.ODOM_FRAME,
-            child_frame_id=tp.BASE_FRAME,
-        )
-        count += n_c * 8
-    # Encoders, with effort = the commanded torque (pybullet reports 0 in torque mode).
-    log.write_columns(
-        tp.JOINT_STATES,
-        tp.JOINT_STATE_TYPE,
-        _ns(r.enc_t_s),
-        {
-            "position": r.enc_position_rad,
-            "velocity": r.enc_velocity_radps,
-            "effort": r.enc_effort_nm,
-        },
-        names=tp.DRIVE_JOINTS,
-    )
-    imu_cols = {f"angular_velocity.{a}": r.imu_gyro_radps[:, i] for i, a in enumerate("xyz")}
-    imu_cols.update(
-        {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
-    )
-    n_i = r.imu_t_s.shape[0]
-    log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
-    count += r.enc_t_s.shape[0] + n_i
-
-    t_g = _ns(r.gt_t_s)
-    if t_g.shape[0] == 0:
-        return count
-    log.write_columns(
-        tp.TRUE_CASTERS,
-        tp.JOINT_STATE_TYPE,
-        t_g,
-        {"position": r.gt_swivel_rad, "velocity": r.gt_swivel_velocity_radps},
-        names=tp.SWIVEL_JOINTS,
-    )
-    log.write_columns(
-        tp.TRUE_COM,
-        tp.POINT_TYPE,
-        t_g,
-        {f"point.{a}": r.gt_com_m[:, i] for i, a in enumerate("xyz")},
-        frame_id=tp.BASE_FRAME,
-    )
-    mounts = mount_positions_m(r.robot)
-    for i, wheel in enumerate(WHEELS):
-        force = r.gt_contact_force_n[:, i]
-        # Torque: moment of the contact force about the wheel's mount point (0 when the
-        # wheel is off the floor and the point is undefined).
-        arm = np.nan_to_num(r.gt_contact_point_m[:, i] - mounts[i])
-        log.write_columns(
-            tp.contact_wrench_topic(wheel),
-            tp.WRENCH_TYPE,
-            t_g,
-            _wrench_columns(force, np.cross(arm, force)),
-            frame_id=tp.BASE_FRAME,
-        )
-    return count + t_g.shape[0] * 8
 
 
 def simulate(
@@ -686,11 +312,11 @@ def simulate(
     )
     messages = 0
     with LogWriter(out_path, overwrite=overwrite) as log:
-        _write_header(log, header)
+        write_header(log, header)
 
         def sink(block: SimRecord) -> None:
             nonlocal messages
-            messages += _write_block(log, block)
+            messages += write_block(log, block)
 
         record = run_world(
             scenario,

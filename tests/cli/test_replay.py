@@ -12,7 +12,8 @@ import pytest
 from amr_tool.cli.main import main
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.sim.control import ControllerConfig
-from amr_tool.sim.run import ClosedLoop, run_world, write_log
+from amr_tool.sim.log_writer import write_log
+from amr_tool.sim.run import ClosedLoop, run_world
 from amr_tool.sim.scenarios import circle
 
 pytestmark = pytest.mark.sim

@@ -17,8 +17,9 @@ from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import thesis_robot
 from amr_tool.errors import ExitCode
 from amr_tool.sim.control import ControllerConfig
+from amr_tool.sim.log_writer import write_log
 from amr_tool.sim.record import EPOCH_NS, SimRecord
-from amr_tool.sim.run import ClosedLoop, run_world, simulate, write_log
+from amr_tool.sim.run import ClosedLoop, run_world, simulate
 from amr_tool.sim.scenarios import scenario
 
 pytestmark = pytest.mark.sim
