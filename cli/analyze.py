@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import click
 
-if TYPE_CHECKING:
-    from amr_tool.estimators.base import EstimatorResult
-    from amr_tool.estimators.com import ComResult
-    from amr_tool.estimators.ekf import EkfResult
-    from amr_tool.estimators.replay import ReplayResult
+from amr_tool.cli.options import (
+    ekf_option_option,
+    only_option,
+    output_dir_option,
+    robot_option,
+    topics_option,
+)
 
 # `EstimatorName`'s values (the help text must not import the estimators).
 ESTIMATOR_NAMES = "ekf,com,dissipative,caster,replay"
@@ -21,84 +22,10 @@ def _progress(message: str) -> None:
     click.echo(f"analyze: {message}", err=True)
 
 
-def _scalars(metrics: dict[str, Any], limit: int = 4) -> str:
-    parts = []
-    for key, value in metrics.items():
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            continue
-        parts.append(f"{key}={value:.4g}")
-        if len(parts) == limit:
-            break
-    return ", ".join(parts)
-
-
-def _replay_summary(result: ReplayResult) -> str:
-    cmp = result.comparison
-    assert cmp is not None
-    if cmp.reproduced:
-        return f"reproduced the logged torques exactly over {cmp.n_steps} steps"
-    return (
-        f"diverged first at t={cmp.first_divergence_t_s:.3f} s "
-        f"(max |diff| {cmp.max_abs_diff_nm:.3g} N m over {cmp.n_steps} steps)"
-    )
-
-
-def _com_summary(result: ComResult) -> str:
-    est = result.estimate
-    assert est is not None
-    com, std = est.com_m, est.com_std_m
-    text = (
-        f"CoM x {com[0] * 1e3:.1f} ± {std[0] * 1e3:.1f} mm, y {com[1] * 1e3:.1f} ± "
-        f"{std[1] * 1e3:.1f} mm ({result.source} windows), "
-        f"payload {est.payload_mass_kg:.1f} kg"
-    )
-    error = result.fits.get(result.source, {}).get("com_error_xy_m")
-    if error is not None:
-        text += f", error vs truth {error * 1e3:.1f} mm"
-    return text
-
-
-def _ekf_summary(result: EkfResult) -> str:
-    rejected = sum(result.rejected_by_gate.values())
-    text = f"mode={result.config['mode']}, gated={rejected}"
-    if result.trajectory:
-        parts = []
-        for name in ("ekf", "smoother", "dead_reckoning"):
-            ate = result.trajectory.get(name, {}).get("ate", {}).get("origin")
-            if ate:
-                parts.append(f"{name} {ate['rmse_m']:.3f} m")
-        text += ", ATE (origin-aligned) " + " / ".join(parts)
-    if result.nees is not None:
-        smoother = result.nees[1]
-        text += f", NEES {smoother.mean:.2f} (dof {smoother.dof})"
-    return text
-
-
-def _summary(result: EstimatorResult) -> str:
-    from amr_tool.estimators.com import ComResult
-    from amr_tool.estimators.ekf import EkfResult
-    from amr_tool.estimators.replay import ReplayResult
-
-    if result.skipped is not None:
-        return result.skipped
-    if isinstance(result, EkfResult):
-        return _ekf_summary(result)
-    if isinstance(result, ReplayResult):
-        return _replay_summary(result)
-    if isinstance(result, ComResult):
-        return _com_summary(result)
-    return _scalars(result.to_metrics())
-
-
 @click.command(name="analyze")
 @click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    "output_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Output directory (default: LOG's name with '_analysis', beside the log).",
+@output_dir_option(
+    "output_dir", "Output directory (default: LOG's name with '_analysis', beside the log)."
 )
 @click.option(
     "--config",
@@ -108,26 +35,12 @@ def _summary(result: EstimatorResult) -> str:
     help="Analysis configuration TOML (robot, only, reference_ekf, [topics], [ekf]); the "
     "options below win over it.",
 )
-@click.option(
-    "--robot",
-    "robot_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Robot description TOML; overrides the one stored in the log's metadata.",
+@robot_option("Robot description TOML; overrides the one stored in the log's metadata.")
+@topics_option(
+    "Topic map TOML: a [topics] table of canonical name = this log's name, "
+    'e.g. "/imu/data" = "/imu".'
 )
-@click.option(
-    "--topics",
-    "topics_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Topic map TOML: a [topics] table of canonical name = this log's name, "
-    'e.g. "/imu/data" = "/imu".',
-)
-@click.option(
-    "--only",
-    default=None,
-    help=f"Comma-separated estimators to run (default all: {ESTIMATOR_NAMES}).",
-)
+@only_option(f"Comma-separated estimators to run (default all: {ESTIMATOR_NAMES}).")
 @click.option(
     "--wheel-radius-m",
     type=float,
@@ -140,13 +53,9 @@ def _summary(result: EstimatorResult) -> str:
     default=None,
     help="EKF half the drive-wheel track, for logs without a robot description.",
 )
-@click.option(
-    "--ekf-option",
-    "ekf_option",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Set an EKF tuning option (repeatable), e.g. encoder_slip_std_radps=0.3; "
-    "see amr_tool.estimators.ekf.EkfOptions for the keys.",
+@ekf_option_option(
+    "Set an EKF tuning option (repeatable), e.g. encoder_slip_std_radps=0.3; "
+    "see amr_tool.estimators.ekf.EkfOptions for the keys."
 )
 @click.option(
     "--rrd",
@@ -207,6 +116,7 @@ def analyze(
     """
     from amr_tool.cli.memory import return_freed_memory_promptly
     from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory
+    from amr_tool.estimators.analysis.pipeline import result_summary
 
     return_freed_memory_promptly()
     base = AnalysisConfig.from_toml(config_file) if config_file is not None else None
@@ -237,7 +147,7 @@ def analyze(
     for name, result in results.items():
         status = "skipped" if result.skipped else "ok"
         seconds = analysis.timing_s.get(name, 0.0)
-        click.echo(f"{name:<12} {status:<8} {seconds:>7.2f}  {_summary(result)}")
+        click.echo(f"{name:<12} {status:<8} {seconds:>7.2f}  {result_summary(result)}")
     for source, lines in analysis.warnings().items():
         for line in lines:
             click.echo(f"warning ({source}): {line}", err=True)

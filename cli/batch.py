@@ -16,6 +16,7 @@ import click
 from amr_tool.cli.options import (
     cluster_options,
     ekf_option_option,
+    expect_option,
     only_option,
     output_dir_option,
     robot_option,
@@ -88,12 +89,7 @@ def batch() -> None:
     "Output directory: one analysis directory per log and fleet.parquet.",
     default=Path("batch_out"),
 )
-@click.option(
-    "--expect",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Expectation file for every log [default: X.expect.toml beside X.mcap, if any].",
-)
+@expect_option("Expectation file for every log [default: X.expect.toml beside X.mcap, if any].")
 @robot_option("Robot description TOML for every log (as `analyze --robot`).")
 @topics_option("Topic map TOML for every log (as `analyze --topics`).")
 @only_option("Estimators to run (as `analyze --only`).")

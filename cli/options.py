@@ -66,14 +66,25 @@ def output_dir_option(dest: str, help: str, *, default: Path | None = None) -> D
     )
 
 
-def output_file_option(dest: str, help: str) -> Decorator:
-    """-o/--output FILE, required."""
+def output_file_option(dest: str, help: str, *, required: bool = True) -> Decorator:
+    """-o/--output FILE (None when not required and not given)."""
     return click.option(
         "-o",
         "--output",
         dest,
         type=click.Path(dir_okay=False, path_type=Path),
-        required=True,
+        required=required,
+        default=None,
+        help=help,
+    )
+
+
+def expect_option(help: str) -> Decorator:
+    """--expect FILE: an expectation file (docs/CHECKS.md) for every log."""
+    return click.option(
+        "--expect",
+        type=click.Path(exists=True, dir_okay=False, path_type=Path),
+        default=None,
         help=help,
     )
 

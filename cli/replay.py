@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from amr_tool.cli.options import gains_option, output_dir_option, parse_gains
 from amr_tool.errors import AmrToolError, DamagedLogError, ExitCode, LogReadError, UsageError
+
+if TYPE_CHECKING:
+    from amr_tool.datasets.logdata import Log
 
 
 class ReplayMismatch(AmrToolError):
@@ -125,12 +128,7 @@ def replay(
             f"control steps ({what}, {time.perf_counter() - t0:.2f} s)"
         )
         if data.damaged:
-            for line in data.warnings:
-                click.echo(f"warning: {line}", err=True)
-            raise DamagedLogError(
-                f"Log {log} is damaged ({len(data.warnings)} problems, listed above); the "
-                "replay covers only its readable part. Re-record it for a complete check."
-            )
+            raise _damaged(data, "the replay covers only its readable part.")
         return
     first = m["first_divergence"]
     click.echo(
@@ -140,12 +138,10 @@ def replay(
         f"{m['n_steps']} steps"
     )
     if data.damaged:  # a lost chunk alone breaks the controller's state: not a mismatch
-        for line in data.warnings:
-            click.echo(f"warning: {line}", err=True)
-        raise DamagedLogError(
-            f"Log {log} is damaged ({len(data.warnings)} problems, listed above); the replay of "
-            "its readable part differs from the logged torques, which the lost data can "
-            "explain. Re-record it for a complete check."
+        raise _damaged(
+            data,
+            "the replay of its readable part differs from the logged torques, which the lost "
+            "data can explain.",
         )
     raise ReplayMismatch(
         f"The replay of {log} does not reproduce its torques (first difference at "
@@ -155,12 +151,22 @@ def replay(
     )
 
 
-def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Path | None) -> None:
-    from amr_tool.estimators.replay import controller_config, is_controller_config
-    from amr_tool.sim import experiments as ex
-    from amr_tool.sim.run import write_log
+def _damaged(data: Log, finding: str) -> DamagedLogError:
+    """The error for a damaged log's replay, after printing the log's warnings."""
+    for line in data.warnings:
+        click.echo(f"warning: {line}", err=True)
+    return DamagedLogError(
+        f"Log {data.path} is damaged ({len(data.warnings)} problems, listed above); {finding} "
+        "Re-record it for a complete check."
+    )
 
-    setup = ex.setup_from_log(data)
+
+def _resimulate(data: Log, overrides: dict[str, Any], pose: str, output_dir: Path | None) -> None:
+    from amr_tool.estimators.replay import controller_config, is_controller_config
+    from amr_tool.sim.counterfactual import counterfactual
+    from amr_tool.sim.experiments import setup_from_log
+
+    setup = setup_from_log(data)
     if not is_controller_config(setup.controller):
         raise UsageError(f"{data.path} has no closed-loop controller configuration to vary.")
     config = controller_config(setup.controller, overrides)
@@ -175,33 +181,11 @@ def _resimulate(data: Any, overrides: dict[str, Any], pose: str, output_dir: Pat
         f"{pose} pose ...",
         err=True,
     )
-    record = ex.resimulate(setup, config, pose_source=pose_source)
-    logged = ex.logged_errors(data)
-    new = ex.record_errors(record)
-    rows = [
-        ("rmse_x_mm", logged.rmse_x_m * 1e3, new.rmse_x_m * 1e3),
-        ("rmse_y_mm", logged.rmse_y_m * 1e3, new.rmse_y_m * 1e3),
-        ("rmse_yaw_mrad", logged.rmse_yaw_rad * 1e3, new.rmse_yaw_rad * 1e3),
-        ("max_x_mm", logged.max_x_m * 1e3, new.max_x_m * 1e3),
-        ("max_y_mm", logged.max_y_m * 1e3, new.max_y_m * 1e3),
-        ("max_yaw_mrad", logged.max_yaw_rad * 1e3, new.max_yaw_rad * 1e3),
-    ]
+    result = counterfactual(
+        data, setup, config, overrides=overrides, pose=pose, pose_source=pose_source
+    )
     click.echo(f"{'tracking error':<16} {'logged':>12} {'counterfactual':>15}")
-    for name, a, b in rows:
+    for name, a, b in result.rows():
         click.echo(f"{name:<16} {a:>12.3f} {b:>15.3f}")
     if output_dir is not None:
-        from amr_tool.datasets.outputs import OutputDirectory
-
-        with OutputDirectory(output_dir, protect=[Path(data.path)]) as out:
-            out.write_json(
-                "counterfactual.json",
-                {
-                    "log": data.path,
-                    "overrides": overrides,
-                    "pose": pose,
-                    "config": config.to_dict(),
-                    "logged": logged.to_dict(),
-                    "counterfactual": new.to_dict(),
-                },
-            )
-            write_log(record, out.path / "counterfactual.mcap", overwrite=True)
+        result.write(output_dir)

@@ -8,14 +8,11 @@ import stat
 import subprocess
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
 
+from amr_tool.cli.options import output_file_option, robot_option
 from amr_tool.errors import AmrToolError, DamagedLogError, LogReadError, UsageError
-
-if TYPE_CHECKING:
-    from amr_tool.datasets.rerun_recording import RecordingSummary
 
 RRD_MAGIC = b"RRF"  # every .rrd starts with RRF0 / RRF2 (0.41 writes RRF2)
 MCAP_MAGIC = b"\x89MCAP"
@@ -38,19 +35,14 @@ MCAP_MAGIC = b"\x89MCAP"
     default=None,
     help="With --web: HTTP port of the viewer page (rerun's default 9090).",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="For a log: where to write its recording (default: beside the log, suffix .rrd).",
+@output_file_option(
+    "output",
+    "For a log: where to write its recording (default: beside the log, suffix .rrd).",
+    required=False,
 )
-@click.option(
-    "--robot",
-    "robot_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="Robot description TOML for a log without one (default: the log's, else thesis_amr).",
+@robot_option(
+    "Robot description TOML for a log without one (default: the log's, else thesis_amr).",
+    dest="robot_path",
 )
 @click.option(
     "--no-open", is_flag=True, help="Write the recording and print the viewer command only."
@@ -75,10 +67,12 @@ def view(
     if web_port is not None and not web:
         raise UsageError("--web-port only applies with --web.")
     if kind == "mcap":
+        from amr_tool.estimators.analysis.outputs import write_log_recording
+
         rrd = output if output is not None else path.with_suffix(".rrd")
         if rrd.resolve() == path.resolve():
             raise UsageError(f"--output {rrd} would overwrite the log; choose another path.")
-        summary, damaged = _recording_from_log(path, rrd, robot_path)
+        summary, damaged = write_log_recording(path, rrd, robot_path, progress=_stderr)
         click.echo(
             f"wrote {rrd}: {len(summary.entities)} entities, {summary.values_logged} values "
             f"in {summary.export_s:.2f} s"
@@ -148,24 +142,5 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def _recording_from_log(
-    log_path: Path, rrd: Path, robot_path: Path | None
-) -> tuple[RecordingSummary, bool]:
-    """The recording of the log, written to `rrd`, and whether the log was damaged."""
-    from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap import read_log
-    from amr_tool.datasets.rerun_recording import write_recording
-    from amr_tool.datasets.robot import load_robot, thesis_robot
-    from amr_tool.estimators.analysis.recording import recording_inputs_from_log
-    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
-
-    log = read_log(log_path, topics=canonical_topics())
-    for warning in log.warnings:
-        click.echo(f"warning: {warning}", err=True)
-    robot = load_robot(robot_path) if robot_path is not None else None
-    inputs = inputs_from_log(log, robot, topics.TopicMap())
-    fallback = None
-    if inputs.robot is None:
-        click.echo(f"{log_path} carries no robot description: showing thesis_amr", err=True)
-        fallback = thesis_robot()
-    return write_recording(rrd, recording_inputs_from_log(inputs, robot=fallback)), log.damaged
+def _stderr(line: str) -> None:
+    click.echo(line, err=True)

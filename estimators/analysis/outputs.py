@@ -4,7 +4,7 @@
 trajectory to the directory on one background thread as soon as its result exists, so the
 files overlap the later estimators and the rerun export, and writes metrics.json last (its
 presence marks the outputs complete). `write_outputs` writes an `Analysis` that `run` kept in
-memory.
+memory; `write_log_recording` the .rrd of a log alone, without estimators (`amr-tool view`).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from amr_tool.estimators.metrics import Planar
 
 if TYPE_CHECKING:
     from amr_tool.datasets.outputs import OutputDirectory
+    from amr_tool.datasets.rerun_recording import RecordingSummary
     from amr_tool.estimators.analysis.recording import RecordingBuilder
 
 # Tables with one row per log sample are Parquet only: as CSV they were 1.1 GB and 15 s of an
@@ -232,3 +233,28 @@ def analyze_to_directory(
         )
         directory.write_json(METRICS_NAME, analysis.report())
     return analysis
+
+
+def write_log_recording(
+    log_path: Path, rrd: Path, robot_path: Path | None, *, progress: Progress
+) -> tuple[RecordingSummary, bool]:
+    """The recording of what the log alone shows, written to `rrd`, and whether the log was
+    damaged. robot_path : a robot description for a log without one (else the thesis robot's
+    geometry is shown). `progress` gets a line per reader warning and one on the fallback."""
+    from amr_tool.datasets import topics
+    from amr_tool.datasets.mcap import read_log
+    from amr_tool.datasets.rerun_recording import write_recording
+    from amr_tool.datasets.robot import load_robot, thesis_robot
+    from amr_tool.estimators.analysis.recording import recording_inputs_from_log
+    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+
+    log = read_log(log_path, topics=canonical_topics())
+    for warning in log.warnings:
+        progress(f"warning: {warning}")
+    robot = load_robot(robot_path) if robot_path is not None else None
+    inputs = inputs_from_log(log, robot, topics.TopicMap())
+    fallback = None
+    if inputs.robot is None:
+        progress(f"{log_path} carries no robot description: showing thesis_amr")
+        fallback = thesis_robot()
+    return write_recording(rrd, recording_inputs_from_log(inputs, robot=fallback)), log.damaged

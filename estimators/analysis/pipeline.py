@@ -1,4 +1,5 @@
-"""One log through the estimator graph: `run(log, config) -> Analysis`, and `Analysis.report`."""
+"""One log through the estimator graph: `run(log, config) -> Analysis`, `Analysis.report`, and
+the one-line console summary of a result (`result_summary`)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,9 @@ from amr_tool.estimators.metrics import Planar
 if TYPE_CHECKING:
     from amr_tool.datasets.logdata import Log
     from amr_tool.datasets.rerun_recording import RecordingSummary
+    from amr_tool.estimators.com import ComResult
+    from amr_tool.estimators.ekf import EkfResult
+    from amr_tool.estimators.replay import ReplayResult
 
 METRICS_NAME = "metrics.json"
 # The topics the run summary reads (`estimators.run_summary`), by their `datasets.topics` names.
@@ -246,3 +250,74 @@ def topic_rates_hz(log: str | Path) -> dict[str, float]:
     from amr_tool.datasets.mcap import scan_log
 
     return {t.topic: t.rate_hz for t in scan_log(log).topics}
+
+
+def result_summary(result: EstimatorResult) -> str:
+    """One line on a result for the console: the skip reason, the EKF's gating, ATE and NEES,
+    com's CoM and payload, replay's verdict, else the first few scalar metrics."""
+    from amr_tool.estimators.com import ComResult
+    from amr_tool.estimators.ekf import EkfResult
+    from amr_tool.estimators.replay import ReplayResult
+
+    if result.skipped is not None:
+        return result.skipped
+    if isinstance(result, EkfResult):
+        return _ekf_summary(result)
+    if isinstance(result, ReplayResult):
+        return _replay_summary(result)
+    if isinstance(result, ComResult):
+        return _com_summary(result)
+    return _scalars(result.to_metrics())
+
+
+def _scalars(metrics: dict[str, Any], limit: int = 4) -> str:
+    parts = []
+    for key, value in metrics.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        parts.append(f"{key}={value:.4g}")
+        if len(parts) == limit:
+            break
+    return ", ".join(parts)
+
+
+def _replay_summary(result: ReplayResult) -> str:
+    cmp = result.comparison
+    assert cmp is not None
+    if cmp.reproduced:
+        return f"reproduced the logged torques exactly over {cmp.n_steps} steps"
+    return (
+        f"diverged first at t={cmp.first_divergence_t_s:.3f} s "
+        f"(max |diff| {cmp.max_abs_diff_nm:.3g} N m over {cmp.n_steps} steps)"
+    )
+
+
+def _com_summary(result: ComResult) -> str:
+    est = result.estimate
+    assert est is not None
+    com, std = est.com_m, est.com_std_m
+    text = (
+        f"CoM x {com[0] * 1e3:.1f} ± {std[0] * 1e3:.1f} mm, y {com[1] * 1e3:.1f} ± "
+        f"{std[1] * 1e3:.1f} mm ({result.source} windows), "
+        f"payload {est.payload_mass_kg:.1f} kg"
+    )
+    error = result.fits.get(result.source, {}).get("com_error_xy_m")
+    if error is not None:
+        text += f", error vs truth {error * 1e3:.1f} mm"
+    return text
+
+
+def _ekf_summary(result: EkfResult) -> str:
+    rejected = sum(result.rejected_by_gate.values())
+    text = f"mode={result.config['mode']}, gated={rejected}"
+    if result.trajectory:
+        parts = []
+        for name in ("ekf", "smoother", "dead_reckoning"):
+            ate = result.trajectory.get(name, {}).get("ate", {}).get("origin")
+            if ate:
+                parts.append(f"{name} {ate['rmse_m']:.3f} m")
+        text += ", ATE (origin-aligned) " + " / ".join(parts)
+    if result.nees is not None:
+        smoother = result.nees[1]
+        text += f", NEES {smoother.mean:.2f} (dof {smoother.dof})"
+    return text
