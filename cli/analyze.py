@@ -116,7 +116,6 @@ def analyze(
     """
     from amr_tool.cli.memory import return_freed_memory_promptly
     from amr_tool.estimators.analysis import AnalysisConfig, analyze_to_directory
-    from amr_tool.estimators.analysis.pipeline import result_summary
 
     return_freed_memory_promptly()
     base = AnalysisConfig.from_toml(config_file) if config_file is not None else None
@@ -139,15 +138,10 @@ def analyze(
         click.echo(
             f"wrote {rrd_file}; open it with: amr-tool view {rrd_file}  (--web for a browser)"
         )
-    results = analysis.results
-    for name, result in results.items():
+    for name, result in analysis.results.items():
         if result.skipped is not None:
             click.echo(f"{name}: skipped, {result.skipped}", err=True)
-    click.echo(f"{'estimator':<12} {'status':<8} {'time_s':>7}  summary")
-    for name, result in results.items():
-        status = "skipped" if result.skipped else "ok"
-        seconds = analysis.timing_s.get(name, 0.0)
-        click.echo(f"{name:<12} {status:<8} {seconds:>7.2f}  {result_summary(result)}")
+    click.echo(analysis.summary_table())
     for source, lines in analysis.warnings().items():
         for line in lines:
             click.echo(f"warning ({source}): {line}", err=True)

@@ -1,5 +1,5 @@
-"""One log through the estimator graph: `run(log, config) -> Analysis`, `Analysis.report`, and
-the one-line console summary of a result (`result_summary`)."""
+"""One log through the estimator graph: `run(log, config) -> Analysis`, `Analysis.report`
+(metrics.json) and `Analysis.summary_table` (the console's summary, `result_summary` a line)."""
 
 from __future__ import annotations
 
@@ -123,6 +123,15 @@ class Analysis:
             "timing_s": dict(self.timing_s),
         }
         return _plain(report)
+
+    def summary_table(self) -> str:
+        """The console table: per estimator its status, seconds and `result_summary`."""
+        lines = [f"{'estimator':<12} {'status':<8} {'time_s':>7}  summary"]
+        for name, result in self.results.items():
+            status = "skipped" if result.skipped else "ok"
+            seconds = self.timing_s.get(name, 0.0)
+            lines.append(f"{name:<12} {status:<8} {seconds:>7.2f}  {result_summary(result)}")
+        return "\n".join(lines)
 
 
 def _plain(value: Any) -> Any:

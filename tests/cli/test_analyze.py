@@ -66,6 +66,25 @@ def test_writes_metrics_tables_and_trajectories(analysis: tuple[Path, str]) -> N
     assert pd.read_parquet(out / "ekf_smoother.parquet")["t_ns"].dtype == np.int64
 
 
+def test_the_console_table_sums_up_metrics_json(
+    log_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "o"
+    main(["analyze", str(log_path), "-o", str(out), "--only", "ekf,com"])
+    lines = capsys.readouterr().out.splitlines()
+    report = json.loads((out / "metrics.json").read_text())
+    header = lines.index("estimator    status    time_s  summary")
+    rows = {line.split()[0]: line for line in lines[header + 1 : header + 3]}
+    assert set(rows) == {"ekf", "com"}
+    ekf, com = report["estimators"]["ekf"], report["estimators"]["com"]
+    smoother = ekf["trajectory"]["smoother"]["ate"]["origin"]["rmse_m"]
+    assert rows["ekf"].split()[1] == "ok"
+    assert f"smoother {smoother:.3f} m" in rows["ekf"]
+    assert f"NEES {ekf['nees']['smoother']['mean']:.2f} (dof 5)" in rows["ekf"]
+    assert f"payload {com['payload_mass_kg']:.1f} kg" in rows["com"]
+    assert f"CoM x {com['com_m'][0] * 1e3:.1f} ± " in rows["com"]
+
+
 def test_tum_files_read_by_evo(analysis: tuple[Path, str]) -> None:
     from evo.core import metrics as evo_metrics
     from evo.core import sync
