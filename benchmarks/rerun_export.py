@@ -16,11 +16,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from amr_tool.datasets import rerun_recording as rrec
+from amr_tool.datasets.recording_inputs import (
+    RecordingInputs,
+    caster_column,
+    dissipative_columns,
+    load_column,
+)
+from amr_tool.datasets.rerun_recording import write_recording
 from amr_tool.datasets.robot import CASTERS, WHEELS, Payload, thesis_robot
 
 
-def hour_inputs(hours: float) -> rrec.RecordingInputs:
+def hour_inputs(hours: float) -> RecordingInputs:
     n = int(hours * 3600 * 100)
     t = np.arange(n, dtype=np.int64) * 10_000_000
     s = t * 1e-9
@@ -38,14 +44,13 @@ def hour_inputs(hours: float) -> rrec.RecordingInputs:
     }
     casters = {
         k: pd.DataFrame(
-            {"t_ns": t}
-            | {rrec.caster_column(w): 0.1 * np.sin(s + j) for j, w in enumerate(CASTERS)}
+            {"t_ns": t} | {caster_column(w): 0.1 * np.sin(s + j) for j, w in enumerate(CASTERS)}
         )
         for k in ("measured", "thesis", "exact")
     }
-    loads = pd.DataFrame({"t_ns": t} | {rrec.load_column(w): 100 + np.sin(s) for w in WHEELS})
+    loads = pd.DataFrame({"t_ns": t} | {load_column(w): 100 + np.sin(s) for w in WHEELS})
     diss = pd.DataFrame(
-        {"t_ns": t} | {c: np.cos(s) for w in WHEELS for c in rrec.dissipative_columns(w)}
+        {"t_ns": t} | {c: np.cos(s) for w in WHEELS for c in dissipative_columns(w)}
     )
     com = pd.DataFrame(
         {
@@ -64,7 +69,7 @@ def hour_inputs(hours: float) -> rrec.RecordingInputs:
     robot = thesis_robot().with_payload(
         Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
     )
-    return rrec.RecordingInputs(
+    return RecordingInputs(
         robot=robot,
         trajectories=trajectories,
         wheel_angles=pd.DataFrame({"t_ns": t, "right_drive_rad": s, "left_drive_rad": s}),
@@ -85,7 +90,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "bench.rrd"
         start, cpu = time.perf_counter(), time.process_time()
-        summary = rrec.write_recording(out, inputs)
+        summary = write_recording(out, inputs)
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         size_mb = out.stat().st_size / 1e6
     print(

@@ -15,7 +15,7 @@ import click
 from amr_tool.errors import AmrToolError, DamagedLogError, LogReadError, UsageError
 
 if TYPE_CHECKING:
-    from amr_tool.datasets.rerun_recording import RecordingSummary
+    from amr_tool.datasets.recording_inputs import RecordingSummary
 
 RRD_MAGIC = b"RRF"  # every .rrd starts with RRF0 / RRF2 (0.41 writes RRF2)
 MCAP_MAGIC = b"\x89MCAP"
@@ -69,7 +69,7 @@ def view(
     A log shows its own topics (truth, reference, caster angles, loads, torques); run
     `amr-tool analyze LOG --rrd FILE` for a recording with the estimators' results.
     """
-    from amr_tool.datasets import rerun_recording
+    from amr_tool.datasets import rerun_viewer
 
     kind = _kind(path)
     if web_port is not None and not web:
@@ -95,14 +95,14 @@ def view(
             raise UsageError("--output and --robot apply to a log, not to an .rrd recording.")
         rrd = path
     try:
-        command = rerun_recording.viewer_command(rrd, web=web, port=port, web_port=web_port)
+        command = rerun_viewer.viewer_command(rrd, web=web, port=port, web_port=web_port)
     except FileNotFoundError:
         raise AmrToolError(
             "The rerun viewer binary is not installed (it comes with rerun-sdk). Install it "
             "with `pip install 'rerun-sdk>=0.41,<0.42'`, or open the file elsewhere."
         ) from None
     if web:
-        click.echo(f"web viewer: {rerun_recording.web_viewer_url(port=port, web_port=web_port)}")
+        click.echo(f"web viewer: {rerun_viewer.web_viewer_url(port=port, web_port=web_port)}")
     if no_open:
         click.echo(shlex.join(command))
         return

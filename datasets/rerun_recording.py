@@ -1,8 +1,10 @@
 """Analysis results as a rerun recording (.rrd): the only module that imports rerun.
 
 An .rrd is an output format, so it lives in the data layer. It takes plain arrays and
-DataFrames in `RecordingInputs` and logs them in bulk (`send_columns`, one call per entity),
-with a blueprint built in code so the recording opens laid out.
+DataFrames in `RecordingInputs` (datasets/recording_inputs.py) and logs them in bulk
+(`send_columns`, one call per entity), with a blueprint built in code so the recording opens
+laid out. What needs no rerun lives beside it: the inputs, the geometry drawn
+(datasets/recording_geometry.py) and the viewer program (datasets/rerun_viewer.py).
 
 Entity tree (stable; documented in docs/VIEWER.md). Every 3D space is z up, metres.
 
@@ -32,218 +34,51 @@ One timeline, `time`: a duration, `t_ns - t0_ns`, exact to the nanosecond.
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import shutil
-import sys
 import time
 import uuid
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import rerun as rr
 import rerun.blueprint as rrb
 
+from amr_tool.datasets.frames import quat_xyzw_from_yaw
+from amr_tool.datasets.recording_geometry import (
+    confidence_scale,
+    contact_points_m,
+    covariance_ellipses,
+    support_polygon_m,
+    trajectory_bounds_m,
+)
+from amr_tool.datasets.recording_inputs import (
+    BOUND_COLOR,
+    BOUND_SUFFIXES,
+    COM_COLUMNS,
+    COV_COLUMNS,
+    PALETTE,
+    SOURCE_COLORS,
+    TRAJECTORY_COLORS,
+    TRAJECTORY_COLUMNS,
+    RecordingInputs,
+    RecordingSummary,
+    caster_column,
+    dissipative_columns,
+    drive_column,
+    load_column,
+    named_color,
+    rows_at_rate,
+)
 from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
     WHEELS,
-    Robot,
-    Wheel,
     com_in_base_m,
     mount_position_m,
     payload_com_m,
 )
 
 TIMELINE = "time"
-DEFAULT_PORT = 9876  # the viewer's gRPC port (rerun's default)
-DEFAULT_WEB_PORT = 9090  # the web viewer's HTTP port (rerun's default)
-TRAJECTORY_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad")
-COM_COLUMNS = ("t_ns", "x_m", "y_m")
-COV_COLUMNS = ("cov_xx_m2", "cov_xy_m2", "cov_yy_m2")
-TRAJECTORY_COLORS: dict[str, tuple[int, int, int]] = {
-    "reference": (150, 150, 150),
-    "truth": (40, 180, 60),
-    "ekf": (40, 110, 230),
-    "smoother": (150, 60, 200),
-    "dead_reckoning": (240, 140, 20),
-}
-SOURCE_COLORS: dict[str, tuple[int, int, int]] = {
-    "measured": (40, 180, 60),
-    "truth": (40, 180, 60),
-    "thesis": (230, 70, 50),
-    "exact": (40, 110, 230),
-}
-BOUND_COLOR = (160, 160, 160)
-_PALETTE = (
-    (230, 70, 50),
-    (40, 110, 230),
-    (40, 180, 60),
-    (240, 140, 20),
-    (150, 60, 200),
-    (20, 170, 170),
-    (200, 60, 150),
-    (120, 120, 40),
-)
-_BOUND_SUFFIXES = ("_lower", "_upper", "_bound", "_lo", "_hi")
-
-
-def caster_column(wheel: Wheel) -> str:
-    """Column of a caster's swivel angle in `caster_angles` frames (rad)."""
-    return f"{wheel.label}_rad"
-
-
-def drive_column(wheel: Wheel) -> str:
-    """Column of a drive wheel's spin angle in `wheel_angles` (rad, positive rolls forward)."""
-    return f"{wheel.label}_rad"
-
-
-def load_column(wheel: Wheel) -> str:
-    """Column of a wheel's vertical load in `wheel_loads_n` (N, positive pushes up)."""
-    return f"{wheel.label}_n"
-
-
-def dissipative_columns(wheel: Wheel) -> tuple[str, str]:
-    """Columns of a wheel's dissipative force in `dissipative_n` (N, base_link x and y)."""
-    return f"{wheel.label}_x_n", f"{wheel.label}_y_n"
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class RecordingInputs:
-    """Everything a recording shows, as plain data. Every DataFrame has an int64 `t_ns`.
-
-    trajectories : name -> t_ns, x_m, y_m, yaw_rad (base_link in map). Known names get fixed
-        colours: reference, truth, ekf, smoother, dead_reckoning.
-    pose_source : trajectory that moves the 3D robot; None picks truth, then ekf, then the first.
-    wheel_angles : t_ns, right_drive_rad, left_drive_rad (see `drive_column`).
-    caster_angles : source ("measured", "thesis", "exact", ...) -> t_ns + `caster_column`s.
-    caster_source : source that swivels the 3D casters; None picks measured, then exact, then the
-        first.
-    com_estimate : t_ns, x_m, y_m (base_link, plane), optionally cov_xx_m2, cov_xy_m2, cov_yy_m2
-        (then drawn with its `com_confidence` ellipse over time).
-    com_final_m, com_final_cov_m2 : one final estimate (x, y) and its covariance (xx, xy, yy),
-        drawn static with its ellipse.
-    com_true_m : true CoM (x, y) in base_link; None derives it from `robot` (its payload).
-    wheel_loads_n : t_ns + `load_column`s.  dissipative_n : t_ns + `dissipative_columns`.
-    series : panel path ("ekf/nees_nis"; the first part names the tab) -> t_ns + one column per
-        series. Columns ending in _lower, _upper, _bound, _lo or _hi are drawn grey (bounds). A
-        path nested under another ("ekf/error_x/smoother") joins that panel with its own stamps.
-    t0_ns : origin of the `time` timeline; None takes the earliest t_ns of all inputs.
-    scene_rate_hz : rate of everything drawn in the 3D and support views (poses, wheel and caster
-        angles, force arrows, the CoM estimate and its ellipse): the first sample in each
-        1/rate interval of the timeline is kept. None keeps every sample.
-    plot_rate_hz : the same for every plot (`plots/**`): 100 Hz keeps every sample of a 100 Hz
-        sensor and halves the 200-300 Hz EKF series. None keeps every sample.
-    """
-
-    robot: Robot
-    trajectories: Mapping[str, pd.DataFrame] = field(default_factory=dict)
-    pose_source: str | None = None
-    wheel_angles: pd.DataFrame | None = None
-    caster_angles: Mapping[str, pd.DataFrame] = field(default_factory=dict)
-    caster_source: str | None = None
-    com_estimate: pd.DataFrame | None = None
-    com_final_m: tuple[float, float] | None = None
-    com_final_cov_m2: tuple[float, float, float] | None = None
-    com_true_m: tuple[float, float] | None = None
-    wheel_loads_n: pd.DataFrame | None = None
-    dissipative_n: pd.DataFrame | None = None
-    series: Mapping[str, pd.DataFrame] = field(default_factory=dict)
-    t0_ns: int | None = None
-    com_confidence: float = 0.95
-    load_arrow_m_per_n: float = 2e-3
-    dissipative_arrow_m_per_n: float = 2e-2
-    max_strip_points: int = 20_000
-    scene_rate_hz: float | None = 30.0
-    plot_rate_hz: float | None = 100.0
-
-    def __post_init__(self) -> None:
-        for name, df in self.trajectories.items():
-            _require(df, TRAJECTORY_COLUMNS, f"trajectories[{name!r}]")
-        if self.pose_source is not None and self.pose_source not in self.trajectories:
-            raise ValueError(f"pose_source {self.pose_source!r} is not one of the trajectories")
-        if self.wheel_angles is not None:
-            _require(self.wheel_angles, ("t_ns",), "wheel_angles")
-        for name, df in self.caster_angles.items():
-            _require(df, ("t_ns",), f"caster_angles[{name!r}]")
-        if self.caster_source is not None and self.caster_source not in self.caster_angles:
-            raise ValueError(f"caster_source {self.caster_source!r} is not in caster_angles")
-        if self.com_estimate is not None:
-            _require(self.com_estimate, COM_COLUMNS, "com_estimate")
-        for df, what in (
-            (self.wheel_loads_n, "wheel_loads_n"),
-            (self.dissipative_n, "dissipative_n"),
-        ):
-            if df is not None:
-                _require(df, ("t_ns",), what)
-        for panel, df in self.series.items():
-            _require(df, ("t_ns",), f"series[{panel!r}]")
-            if not panel or panel.startswith("/") or panel.endswith("/"):
-                raise ValueError(f"series panel {panel!r} must be a path like 'ekf/nees_nis'")
-        if not 0.0 < self.com_confidence < 1.0:
-            raise ValueError("com_confidence must be in (0, 1)")
-        for rate, what in (
-            (self.scene_rate_hz, "scene_rate_hz"),
-            (self.plot_rate_hz, "plot_rate_hz"),
-        ):
-            if rate is not None and not rate > 0.0:
-                raise ValueError(f"{what} must be positive or None")
-
-    @property
-    def chosen_pose_source(self) -> str | None:
-        return _choose(self.pose_source, self.trajectories, ("truth", "ekf"))
-
-    @property
-    def chosen_caster_source(self) -> str | None:
-        return _choose(self.caster_source, self.caster_angles, ("measured", "truth", "exact"))
-
-    def earliest_ns(self) -> int | None:
-        frames = [
-            *self.trajectories.values(),
-            *self.caster_angles.values(),
-            *self.series.values(),
-            *(
-                f
-                for f in (
-                    self.wheel_angles,
-                    self.com_estimate,
-                    self.wheel_loads_n,
-                    self.dissipative_n,
-                )
-                if f is not None
-            ),
-        ]
-        starts = [int(f["t_ns"].min()) for f in frames if len(f) > 0]
-        return min(starts) if starts else None
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class RecordingSummary:
-    """What `write_recording` wrote.
-
-    entities : every entity path logged, sorted.  panels : the time-series panels.
-    values_logged : number of values sent over time (a coordinate counts one, a force arrow one).
-    export_s : wall time of the export.  t0_ns : origin of the `time` timeline.
-    dropped : entity -> rows left out because a pose, angle or CoM was not finite (scalar
-        series keep their NaNs: the plots show gaps).
-    """
-
-    path: Path
-    application_id: str
-    recording_id: str
-    entities: tuple[str, ...]
-    panels: tuple[str, ...]
-    values_logged: int
-    export_s: float
-    t0_ns: int
-    dropped: Mapping[str, int] = field(default_factory=dict)
-
-    @property
-    def values_per_s(self) -> float:
-        return self.values_logged / self.export_s if self.export_s > 0 else float("inf")
 
 
 def write_recording(
@@ -282,80 +117,7 @@ def write_recording(
     )
 
 
-def rerun_executable() -> str | None:
-    """The rerun viewer binary shipped with rerun-sdk (in the `rerun_cli` package), or None.
-
-    The binary itself, not the `rerun` console script: that wrapper runs the binary as a child,
-    so stopping the wrapper would leave the viewer (and its ports) running.
-    """
-    override = os.environ.get("RERUN_CLI_PATH")  # the wrapper's own override
-    if override:
-        return override
-    spec = importlib.util.find_spec("rerun_cli")
-    if spec is not None and spec.submodule_search_locations:
-        folder = Path(next(iter(spec.submodule_search_locations)))
-        for candidate in (
-            folder / "Rerun.app" / "Contents" / "MacOS" / "Rerun",
-            folder / "rerun",
-            folder / "rerun.exe",
-        ):
-            if candidate.is_file():
-                return str(candidate)
-    beside = shutil.which("rerun", path=str(Path(sys.executable).parent))
-    return beside or shutil.which("rerun")
-
-
-def viewer_command(
-    path: str | Path, *, web: bool = False, port: int | None = None, web_port: int | None = None
-) -> list[str]:
-    """Command line that opens `path` (.rrd) in the native viewer, or serves the web viewer.
-
-    web serves on 127.0.0.1 only: `port` is the gRPC port (default 9876), `web_port` the HTTP
-    port of the page (default 9090).
-    """
-    exe = rerun_executable()
-    if exe is None:
-        raise FileNotFoundError("the rerun viewer binary (installed with rerun-sdk) is not on PATH")
-    cmd = [exe, str(path)]
-    if web:
-        cmd += ["--web-viewer", "--bind", "127.0.0.1"]
-        if web_port is not None:
-            cmd += ["--web-viewer-port", str(web_port)]
-    if port is not None:
-        cmd += ["--port", str(port)]
-    return cmd
-
-
-def web_viewer_url(*, port: int | None = None, web_port: int | None = None) -> str:
-    """Address of the page `viewer_command(..., web=True)` serves, with its data source."""
-    grpc = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port or DEFAULT_PORT}%2Fproxy"
-    return f"http://127.0.0.1:{web_port or DEFAULT_WEB_PORT}/?url={grpc}"
-
-
 # --- internals ----------------------------------------------------------------------------
-
-
-def _require(df: pd.DataFrame, columns: tuple[str, ...], what: str) -> None:
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise ValueError(f"{what} lacks columns {missing} (it has {list(df.columns)})")
-
-
-def _choose(
-    explicit: str | None, options: Mapping[str, object], prefer: tuple[str, ...]
-) -> str | None:
-    if explicit is not None:
-        return explicit
-    for name in prefer:
-        if name in options:
-            return name
-    return next(iter(options), None)
-
-
-def _yaw_quat_xyzw(yaw_rad: np.ndarray) -> np.ndarray:
-    half = 0.5 * np.asarray(yaw_rad, dtype=np.float64)
-    zeros = np.zeros_like(half)
-    return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=1)
 
 
 def _axis_quat_xyzw(angle_rad: np.ndarray, axis: int) -> np.ndarray:
@@ -364,73 +126,6 @@ def _axis_quat_xyzw(angle_rad: np.ndarray, axis: int) -> np.ndarray:
     q[:, axis] = np.sin(half)
     q[:, 3] = np.cos(half)
     return q
-
-
-def _color(
-    name: str, table: Mapping[str, tuple[int, int, int]], index: int
-) -> tuple[int, int, int]:
-    return table.get(name, _PALETTE[index % len(_PALETTE)])
-
-
-def _convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull of (N, 2) points (Andrew's monotone chain), closed."""
-    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
-
-    def half(seq: list[tuple[float, float]]) -> list[tuple[float, float]]:
-        out: list[tuple[float, float]] = []
-        for p in seq:
-            while (
-                len(out) >= 2
-                and (
-                    (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
-                    - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])
-                )
-                <= 0
-            ):
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(pts[::-1])
-    hull = lower[:-1] + upper[:-1]
-    return np.array([*hull, hull[0]])
-
-
-def contact_points_m(robot: Robot) -> np.ndarray:
-    """Wheel ground-contact points in base_link (x, y), casters trailing, shape (6, 2)."""
-    pts = _mount_xy(robot)
-    for i, wheel in enumerate(WHEELS):
-        if wheel.is_caster:
-            pts[i, 0] -= robot.geometry.caster_trail_m
-    return pts
-
-
-def _mount_xy(robot: Robot) -> np.ndarray:
-    return np.stack([mount_position_m(robot, w)[:2] for w in WHEELS])
-
-
-def support_polygon_m(robot: Robot) -> np.ndarray:
-    """Closed convex hull of `contact_points_m`, counter-clockwise, shape (M + 1, 2)."""
-    return _convex_hull(contact_points_m(robot))
-
-
-def confidence_scale(confidence: float) -> float:
-    """Mahalanobis radius of a 2D Gaussian's `confidence` ellipse: sqrt(-2 ln(1 - p))."""
-    return float(np.sqrt(-2.0 * np.log1p(-confidence)))
-
-
-def covariance_ellipses(
-    cov_xx: np.ndarray, cov_xy: np.ndarray, cov_yy: np.ndarray, scale: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Half axes (N, 2) and orientation angle (N,) of the ellipses x^T P^-1 x = scale^2.
-
-    The first half axis lies along the angle, measured from x towards y.
-    """
-    cov = np.stack([np.stack([cov_xx, cov_xy], -1), np.stack([cov_xy, cov_yy], -1)], -2)
-    eigval, eigvec = np.linalg.eigh(cov)  # ascending
-    half = scale * np.sqrt(np.clip(eigval[:, ::-1], 0.0, None))
-    major = eigvec[:, :, 1]
-    return half, np.arctan2(major[:, 1], major[:, 0])
 
 
 class _Logger:
@@ -459,17 +154,8 @@ class _Logger:
     ) -> np.ndarray:
         """Indices of the rows of `t_ns` (where `ok`) drawn in the 3D views (or, with `plot`,
         the plots): the first in each 1/rate interval of the timeline (every row if None)."""
-        idx = np.arange(len(t_ns)) if ok is None else np.flatnonzero(ok)
         rate = self.inputs.plot_rate_hz if plot else self.inputs.scene_rate_hz
-        if rate is None or idx.size == 0:
-            return idx
-        period_ns = max(1, round(1e9 / rate))
-        bucket = (np.asarray(t_ns, dtype=np.int64)[idx] - self.t0_ns) // period_ns
-        if np.all(bucket[1:] >= bucket[:-1]):  # sorted stamps: where the interval changes
-            first = np.r_[True, bucket[1:] != bucket[:-1]]
-            return idx[first]
-        _, first_idx = np.unique(bucket, return_index=True)
-        return idx[np.sort(first_idx)]
+        return rows_at_rate(t_ns, self.t0_ns, rate, ok)
 
     def static(self, entity: str, *archetypes: rr.AsComponents) -> None:
         # Static data wins over temporal data of the same component in rerun: static styling
@@ -555,14 +241,8 @@ class _Logger:
         self.log_series()
 
     def log_floor(self) -> None:
-        xy = [
-            df[["x_m", "y_m"]].to_numpy(dtype=float)
-            for df in self.inputs.trajectories.values()
-            if len(df)
-        ]
-        pts = np.concatenate([*xy, np.zeros((1, 2))])
-        pts = pts[np.isfinite(pts).all(axis=1)]
-        lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+        low_m, high_m = trajectory_bounds_m(self.inputs.trajectories)
+        lo, hi = low_m - 2.0, high_m + 2.0
         center = np.r_[(lo + hi) / 2, -0.005]
         size = np.r_[hi - lo, 0.01]
         self.static(
@@ -576,7 +256,7 @@ class _Logger:
             df = df[self.finite(f"world/poses/{name}", np.isfinite(xyz).all(axis=1))]
             if len(df) == 0:
                 continue
-            color = _color(name, TRAJECTORY_COLORS, k)
+            color = named_color(name, TRAJECTORY_COLORS, k)
             t = df["t_ns"].to_numpy(dtype=np.int64)
             x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
             step = max(1, -(-len(df) // self.inputs.max_strip_points))
@@ -616,7 +296,7 @@ class _Logger:
             self.columns(
                 "world/robot",
                 df["t_ns"].to_numpy(dtype=np.int64),
-                rr.Transform3D.columns(translation=translation, quaternion=_yaw_quat_xyzw(yaw)),
+                rr.Transform3D.columns(translation=translation, quaternion=quat_xyzw_from_yaw(yaw)),
                 3 * len(df),
             )
         else:  # a static robot at the origin, so the scene still shows it
@@ -716,7 +396,7 @@ class _Logger:
                 self.columns(
                     f"{base}/swivel",
                     t[rows],
-                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[rows], 2)),  # about z
+                    rr.Transform3D.columns(quaternion=quat_xyzw_from_yaw(angle[rows])),  # about z
                     rows.size,
                 )
             for k, (name, frame) in enumerate(i.caster_angles.items()):
@@ -726,7 +406,7 @@ class _Logger:
                         frame["t_ns"].to_numpy(dtype=np.int64),
                         np.rad2deg(frame[caster_column(wheel)].to_numpy(dtype=np.float64)),
                         f"{name} (deg)",
-                        _color(name, SOURCE_COLORS, k),
+                        named_color(name, SOURCE_COLORS, k),
                     )
 
     def log_forces(self) -> None:
@@ -747,7 +427,7 @@ class _Logger:
                     t,
                     f,
                     [load_column(WHEELS[k]) for k in present],
-                    [_PALETTE[k % len(_PALETTE)] for k in present],
+                    [PALETTE[k % len(PALETTE)] for k in present],
                 )
         if diss is not None:
             present = [k for k, w in enumerate(WHEELS) if set(dissipative_columns(w)) <= set(diss)]
@@ -760,7 +440,7 @@ class _Logger:
                 self.arrows(
                     "world/robot/dissipative", t, vec, contacts[present], (230, 70, 50), 0.008
                 )
-                colors = [_PALETTE[k % len(_PALETTE)] for k in present for _ in range(2)]
+                colors = [PALETTE[k % len(PALETTE)] for k in present for _ in range(2)]
                 self.scalars(
                     "plots/forces/dissipative",
                     t,
@@ -838,7 +518,7 @@ class _Logger:
                     rr.Ellipsoids3D(
                         centers=[[fx, fy, 0.0]],
                         half_sizes=[[half[0, 0], half[0, 1], 1e-4]],
-                        quaternions=_yaw_quat_xyzw(angle),
+                        quaternions=quat_xyzw_from_yaw(angle),
                         colors=[(230, 70, 50)],
                     ),
                 )
@@ -876,7 +556,7 @@ class _Logger:
             rr.Ellipsoids3D.columns(
                 centers=np.stack([x, y, np.zeros_like(x)], axis=1),
                 half_sizes=np.c_[half, np.full(len(half), 1e-4)],
-                quaternions=_yaw_quat_xyzw(angle),
+                quaternions=quat_xyzw_from_yaw(angle),
             ),
             5 * x.size,
         )
@@ -887,7 +567,7 @@ class _Logger:
             names = [c for c in df.columns if c != "t_ns"]
             if not names:
                 continue
-            bound = [c.endswith(_BOUND_SUFFIXES) for c in names]
+            bound = [c.endswith(BOUND_SUFFIXES) for c in names]
             plain = np.cumsum([not b for b in bound]) - 1
             self.scalars(
                 f"plots/{path}",
@@ -895,7 +575,7 @@ class _Logger:
                 df[names].to_numpy(dtype=np.float64),
                 names,
                 [
-                    BOUND_COLOR if b else _PALETTE[p % len(_PALETTE)]
+                    BOUND_COLOR if b else PALETTE[p % len(PALETTE)]
                     for b, p in zip(bound, plain, strict=True)
                 ],
                 [1.0 if b else 1.5 for b in bound],
@@ -904,13 +584,9 @@ class _Logger:
 
 def _blueprint(inputs: RecordingInputs, panels: list[str]) -> rrb.Blueprint:
     """3D scene, top-down map and support view on the left; time series tabbed by estimator."""
-    xy = [
-        df[["x_m", "y_m"]].to_numpy(dtype=float) for df in inputs.trajectories.values() if len(df)
-    ]
-    pts = np.concatenate([*xy, np.zeros((1, 2))])
-    pts = pts[np.isfinite(pts).all(axis=1)]
-    center = (pts.min(axis=0) + pts.max(axis=0)) / 2
-    height = max(3.0, 1.2 * float(np.ptp(pts, axis=0).max()))
+    low_m, high_m = trajectory_bounds_m(inputs.trajectories)
+    center = (low_m + high_m) / 2
+    height = max(3.0, 1.2 * float((high_m - low_m).max()))
     scene = rrb.Spatial3DView(origin="world", name="Robot (3D)")
     top_down = rrb.Spatial3DView(
         origin="world",

@@ -93,7 +93,8 @@ def write_thesis_report(
     scenario_text: str,
 ) -> dict[str, Any]:
     """report.md, errors/growth tables, figures, and a recording; returns the metrics."""
-    from amr_tool.datasets.rerun_recording import RecordingInputs, write_recording
+    from amr_tool.datasets.recording_inputs import RecordingInputs
+    from amr_tool.datasets.rerun_recording import write_recording
 
     shown, growth = thesis_tables(runs)
     directory.write_table("thesis_errors", shown)
@@ -224,7 +225,8 @@ def caster_scenario_runs(runs: Sequence[ex.CasterRun]) -> tuple[Robot, list[Any]
 
 
 def write_caster_report(directory: OutputDirectory, runs: Sequence[ex.CasterRun]) -> dict[str, Any]:
-    from amr_tool.datasets.rerun_recording import RecordingInputs, caster_column, write_recording
+    from amr_tool.datasets.recording_inputs import RecordingInputs, caster_column
+    from amr_tool.datasets.rerun_recording import write_recording
     from amr_tool.estimators import caster
 
     robot, sruns = caster_scenario_runs(runs)

@@ -19,7 +19,7 @@ from amr_tool.estimators.metrics import Planar
 
 if TYPE_CHECKING:
     from amr_tool.datasets.logdata import Log
-    from amr_tool.datasets.rerun_recording import RecordingSummary
+    from amr_tool.datasets.recording_inputs import RecordingSummary
 
 METRICS_NAME = "metrics.json"
 # The topics the run summary reads (`estimators.run_summary`), by their `datasets.topics` names.

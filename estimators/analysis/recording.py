@@ -33,7 +33,7 @@ import pandas as pd
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.rerun_recording import (
+from amr_tool.datasets.recording_inputs import (
     RecordingInputs,
     caster_column,
     dissipative_columns,

@@ -29,7 +29,8 @@ from rerun.chunk import RrdReader
 from amr_tool.cli.main import cli, main
 from amr_tool.datasets import topics
 from amr_tool.datasets.mcap import LogWriter
-from amr_tool.datasets.rerun_recording import RecordingInputs, write_recording
+from amr_tool.datasets.recording_inputs import RecordingInputs
+from amr_tool.datasets.rerun_recording import write_recording
 from amr_tool.datasets.robot import CASTERS, WHEELS, Payload, thesis_robot
 from amr_tool.errors import ExitCode
 
@@ -231,7 +232,7 @@ def test_no_display_refuses_instead_of_hanging(
 # --- the web viewer in headless Chromium ----------------------------------------------------
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-PLOT_RGB = (230, 70, 50)  # the first series colour of a panel (rerun_recording._PALETTE[0])
+PLOT_RGB = (230, 70, 50)  # the first series colour of a panel (recording_inputs.PALETTE[0])
 
 
 class _DevTools:
@@ -319,7 +320,7 @@ def test_web_viewer_loads_the_recording_in_headless_chromium(tmp_path: Path) -> 
     """The page served by `view --web` draws the recording's plot (software WebGL, ~10-60 s)."""
     import pandas as pd
 
-    from amr_tool.datasets.rerun_recording import viewer_command, web_viewer_url
+    from amr_tool.datasets.rerun_viewer import viewer_command, web_viewer_url
 
     t = np.arange(300, dtype=np.int64) * 10_000_000
     series = {"check/sine": pd.DataFrame({"t_ns": t, "value": np.sin(t * 2e-9)})}

@@ -21,6 +21,13 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from amr_tool.datasets import rerun_recording as rrec
+from amr_tool.datasets.recording_inputs import (
+    RecordingInputs,
+    RecordingSummary,
+    caster_column,
+    dissipative_columns,
+    load_column,
+)
 from amr_tool.datasets.robot import CASTERS, WHEELS, Payload, Wheel, thesis_robot
 
 F32 = {"rtol": 2e-7, "atol": 2e-7}  # float32 storage: 2^-23 relative, ~1e-7 m near zero
@@ -101,7 +108,7 @@ def _read(path: Path) -> dict[str, Decoded]:
     return entities
 
 
-def _inputs(n: int = N) -> rrec.RecordingInputs:
+def _inputs(n: int = N) -> RecordingInputs:
     t = _t_ns(n)
     s = _s(t)
     robot = thesis_robot().with_payload(PAYLOAD)
@@ -109,23 +116,18 @@ def _inputs(n: int = N) -> rrec.RecordingInputs:
         "measured": pd.DataFrame(
             {"t_ns": t}
             | {
-                rrec.caster_column(w): _straight_caster_rad(t, 0.5 + 0.5 * k, 1.0)
+                caster_column(w): _straight_caster_rad(t, 0.5 + 0.5 * k, 1.0)
                 for k, w in enumerate(CASTERS)
             }
         ),
-        "thesis": pd.DataFrame({"t_ns": t, rrec.caster_column(Wheel.FRONT_RIGHT_CASTER): 0.1 * s}),
+        "thesis": pd.DataFrame({"t_ns": t, caster_column(Wheel.FRONT_RIGHT_CASTER): 0.1 * s}),
     }
     loads = pd.DataFrame(
-        {"t_ns": t}
-        | {rrec.load_column(w): 100.0 + 10 * k + np.sin(s) for k, w in enumerate(WHEELS)}
+        {"t_ns": t} | {load_column(w): 100.0 + 10 * k + np.sin(s) for k, w in enumerate(WHEELS)}
     )
     diss = pd.DataFrame(
         {"t_ns": t}
-        | {
-            c: (k + 1) * np.cos(s)
-            for k, w in enumerate(WHEELS)
-            for c in rrec.dissipative_columns(w)
-        }
+        | {c: (k + 1) * np.cos(s) for k, w in enumerate(WHEELS) for c in dissipative_columns(w)}
     )
     com = pd.DataFrame(
         {
@@ -140,7 +142,7 @@ def _inputs(n: int = N) -> rrec.RecordingInputs:
     nees = pd.DataFrame(
         {"t_ns": t, "nees": 3 + np.sin(s), "nees_lower": 0 * s + 0.2, "nees_upper": 0 * s + 9.3}
     )
-    return rrec.RecordingInputs(
+    return RecordingInputs(
         robot=robot,
         trajectories={"reference": _circle(t, 0.01), "truth": _circle(t), "ekf": _circle(t, -0.01)},
         wheel_angles=pd.DataFrame({"t_ns": t, "right_drive_rad": 3 * s, "left_drive_rad": 2 * s}),
@@ -155,14 +157,14 @@ def _inputs(n: int = N) -> rrec.RecordingInputs:
 @pytest.fixture(scope="module")
 def recording(
     tmp_path_factory: pytest.TempPathFactory,
-) -> tuple[rrec.RecordingSummary, dict[str, Decoded], Path]:
+) -> tuple[RecordingSummary, dict[str, Decoded], Path]:
     path = tmp_path_factory.mktemp("rrd") / "run.rrd"
     summary = rrec.write_recording(path, _inputs(), recording_id="test-run")
     return summary, _read(path), path
 
 
 def test_entity_tree_is_the_documented_one(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     summary, entities, _ = recording
     expected = {
@@ -210,7 +212,7 @@ def test_entity_tree_is_the_documented_one(
 
 
 def test_timeline_is_exact_nanoseconds_from_t0(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     summary, entities, _ = recording
     assert summary.t0_ns == T0_NS
@@ -225,7 +227,7 @@ def test_timeline_is_exact_nanoseconds_from_t0(
 
 
 def test_trajectory_and_chassis_pose_match_the_circle(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
     truth = _circle(_t_ns())
@@ -247,7 +249,7 @@ def test_trajectory_and_chassis_pose_match_the_circle(
 
 
 def test_wheels_spin_about_the_axle_and_casters_swivel_about_z(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
     s = _s(_t_ns())[_scene()]
@@ -266,7 +268,7 @@ def test_wheels_spin_about_the_axle_and_casters_swivel_about_z(
 
 
 def test_caster_series_in_degrees_predicted_against_measured(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
     t = _t_ns()
@@ -281,7 +283,7 @@ def test_caster_series_in_degrees_predicted_against_measured(
 
 
 def test_force_arrows_scale_the_loads_and_start_at_the_contacts(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
     s = _s(_t_ns())
@@ -308,11 +310,11 @@ def test_force_arrows_scale_the_loads_and_start_at_the_contacts(
         series[:, WHEELS.index(Wheel.REAR_RIGHT_CASTER)], 140.0 + np.sin(s)
     )
     names = entities["plots/forces/dissipative"].static_components["SeriesLines:names"][0][0]
-    assert names == [c for w in WHEELS for c in rrec.dissipative_columns(w)]
+    assert names == [c for w in WHEELS for c in dissipative_columns(w)]
 
 
 def test_series_frames_keep_their_columns_and_bounds_are_grey(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
     s = _s(_t_ns())
@@ -325,7 +327,7 @@ def test_series_frames_keep_their_columns_and_bounds_are_grey(
 
 
 def test_com_ellipse_is_the_95_percent_chi_square_contour(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     _, entities, _ = recording
     k = np.sqrt(chi2.ppf(0.95, df=2))
@@ -341,34 +343,8 @@ def test_com_ellipse_is_the_95_percent_chi_square_contour(
     np.testing.assert_allclose(true[0, :2], [x_moment / mass_kg, 20 * 0.2 / mass_kg], rtol=1e-6)
 
 
-def test_covariance_ellipses_recover_a_rotated_covariance() -> None:
-    rng = np.random.default_rng(7)
-    angle = rng.uniform(-np.pi / 2, np.pi / 2, 50)
-    sigma = np.sort(rng.uniform(0.01, 0.2, (50, 2)), axis=1)[:, ::-1]
-    c, s = np.cos(angle), np.sin(angle)
-    # P = R diag(sigma^2) R^T, built by hand.
-    xx = c**2 * sigma[:, 0] ** 2 + s**2 * sigma[:, 1] ** 2
-    yy = s**2 * sigma[:, 0] ** 2 + c**2 * sigma[:, 1] ** 2
-    xy = c * s * (sigma[:, 0] ** 2 - sigma[:, 1] ** 2)
-    half, got = rrec.covariance_ellipses(xx, xy, yy, 2.0)
-    np.testing.assert_allclose(half, 2 * sigma, rtol=1e-9)
-    np.testing.assert_allclose(np.cos(2 * (got - angle)), 1.0, atol=1e-9)  # an axis has no sign
-    assert rrec.confidence_scale(0.95) == pytest.approx(np.sqrt(chi2.ppf(0.95, 2)), rel=1e-12)
-
-
-def test_support_polygon_is_the_hexagon_of_the_contacts() -> None:
-    polygon = rrec.support_polygon_m(thesis_robot())
-    assert polygon.shape == (7, 2) and np.array_equal(polygon[0], polygon[-1])
-    x, y = polygon[:, 0], polygon[:, 1]
-    area = 0.5 * np.sum(x[:-1] * y[1:] - x[1:] * y[:-1])  # shoelace, positive: counter-clockwise
-    # Table A.1: contacts at (a - e, +-d), (-b - e, +-d), (0, +-c): two trapezoids about x = 0.
-    a, b, c, d, e = 0.631, 0.562, 0.344, 0.250, 0.034
-    expected = (a - e) * (c + d) + (b + e) * (c + d)
-    assert area == pytest.approx(expected, rel=1e-12)
-
-
 def test_blueprint_lays_out_3d_map_support_and_tabs(
-    recording: tuple[rrec.RecordingSummary, dict[str, Decoded], Path],
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
 ) -> None:
     summary, _, path = recording
     reader = RrdReader(path)
@@ -396,21 +372,8 @@ def test_write_is_atomic_and_replaces(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.rrd"]
 
 
-def test_bad_inputs_name_the_missing_column() -> None:
-    robot = thesis_robot()
-    with pytest.raises(ValueError, match=r"trajectories\['ekf'\] lacks columns \['yaw_rad'\]"):
-        rrec.RecordingInputs(
-            robot=robot,
-            trajectories={"ekf": pd.DataFrame({"t_ns": [0], "x_m": [0.0], "y_m": [0.0]})},
-        )
-    with pytest.raises(ValueError, match="pose_source"):
-        rrec.RecordingInputs(robot=robot, pose_source="truth")
-
-
 def test_an_empty_recording_still_has_the_robot(tmp_path: Path) -> None:
-    summary = rrec.write_recording(
-        tmp_path / "empty.rrd", rrec.RecordingInputs(robot=thesis_robot())
-    )
+    summary = rrec.write_recording(tmp_path / "empty.rrd", RecordingInputs(robot=thesis_robot()))
     entities = _read(tmp_path / "empty.rrd")
     assert {"world/robot", "world/robot/chassis", "support/polygon"} <= set(entities)
     assert summary.values_logged == 0 and summary.panels == ()
@@ -435,9 +398,9 @@ def test_non_finite_poses_are_left_out_and_counted(tmp_path: Path) -> None:
     truth = _circle(t)
     truth.loc[[3, 10, 11], "x_m"] = np.nan
     casters = pd.DataFrame(
-        {"t_ns": t, rrec.caster_column(Wheel.REAR_RIGHT_CASTER): np.r_[np.nan, np.zeros(49)]}
+        {"t_ns": t, caster_column(Wheel.REAR_RIGHT_CASTER): np.r_[np.nan, np.zeros(49)]}
     )
-    inputs = rrec.RecordingInputs(
+    inputs = RecordingInputs(
         robot=thesis_robot(), trajectories={"truth": truth}, caster_angles={"measured": casters}
     )
     summary = rrec.write_recording(tmp_path / "nan.rrd", inputs)
@@ -475,7 +438,7 @@ def test_scene_rate_none_keeps_every_sample_and_other_rates_bucket_the_timeline(
 def test_plots_above_100_hz_keep_the_first_sample_of_each_10_ms(tmp_path: Path) -> None:
     t = T0_NS + np.arange(40, dtype=np.int64) * 5_000_000  # 200 Hz
     series = pd.DataFrame({"t_ns": t, "nis": np.arange(40.0)})
-    inputs = rrec.RecordingInputs(robot=thesis_robot(), series={"ekf/nis_gyro": series})
+    inputs = RecordingInputs(robot=thesis_robot(), series={"ekf/nis_gyro": series})
     rrec.write_recording(tmp_path / "p.rrd", inputs)
     got = _read(tmp_path / "p.rrd")["plots/ekf/nis_gyro"]
     np.testing.assert_array_equal(got.times(), np.arange(20, dtype=np.int64) * 10_000_000)

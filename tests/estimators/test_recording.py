@@ -11,7 +11,7 @@ from scipy.stats import norm
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.rerun_recording import caster_column, dissipative_columns, load_column
+from amr_tool.datasets.recording_inputs import caster_column, dissipative_columns, load_column
 from amr_tool.datasets.robot import CASTERS, WHEELS, Wheel, thesis_robot
 from amr_tool.estimators.analysis.recording import recording_inputs_from_results, tracking_error
 from amr_tool.estimators.base import AnalysisInputs
