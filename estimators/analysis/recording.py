@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets import topics
+from amr_tool.datasets.frames import apply_se2, rotate_into_heading, se2_onto, wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.recording_inputs import (
     RecordingInputs,
@@ -290,13 +291,13 @@ def tracking_error(reference: pd.DataFrame, actual: pd.DataFrame) -> pd.DataFram
     )
     ref, act = assoc.est, assoc.ref
     dx, dy = ref[:, 0] - act[:, 0], ref[:, 1] - act[:, 1]
-    c, s = np.cos(act[:, 2]), np.sin(act[:, 2])
+    e_x, e_y = rotate_into_heading(act[:, 2], dx, dy)
     return pd.DataFrame(
         {
             "t_ns": assoc.t_ns,
-            "e_x_m": c * dx + s * dy,
-            "e_y_m": -s * dx + c * dy,
-            "e_yaw_rad": metrics.wrap_angle(ref[:, 2] - act[:, 2]),
+            "e_x_m": e_x,
+            "e_y_m": e_y,
+            "e_yaw_rad": wrap_rad(ref[:, 2] - act[:, 2]),
         }
     )
 
@@ -306,10 +307,7 @@ def _origin_transform(est: pd.DataFrame, truth: pd.DataFrame) -> tuple[float, np
     assoc = metrics.associate(metrics.Planar.from_frame(est), metrics.Planar.from_frame(truth))
     if len(assoc.t_ns) == 0:
         return None
-    e0, r0 = assoc.est[0], assoc.ref[0]
-    yaw = float(r0[2] - e0[2])
-    c, s = np.cos(yaw), np.sin(yaw)
-    return yaw, r0[:2] - np.array([c * e0[0] - s * e0[1], s * e0[0] + c * e0[1]])
+    return se2_onto(assoc.est[0], assoc.ref[0])
 
 
 def _align_to(est: pd.DataFrame, truth: pd.DataFrame | None) -> pd.DataFrame:
@@ -319,12 +317,8 @@ def _align_to(est: pd.DataFrame, truth: pd.DataFrame | None) -> pd.DataFrame:
     transform = _origin_transform(out, truth)
     if transform is None:
         return out
-    moved = metrics.apply_se2(out[["x_m", "y_m", "yaw_rad"]].to_numpy(float), *transform)
-    out["x_m"], out["y_m"], out["yaw_rad"] = (
-        moved[:, 0],
-        moved[:, 1],
-        metrics.wrap_angle(moved[:, 2]),
-    )
+    moved = apply_se2(out[["x_m", "y_m", "yaw_rad"]].to_numpy(float), *transform)
+    out["x_m"], out["y_m"], out["yaw_rad"] = moved[:, 0], moved[:, 1], wrap_rad(moved[:, 2])
     return out
 
 
@@ -434,7 +428,7 @@ def _add_errors(
         for i, (axis, unit) in enumerate((("x", "m"), ("y", "m"), ("yaw", "rad"))):
             err = assoc.est[:, i] - assoc.ref[:, i]
             frame = pd.DataFrame(
-                {"t_ns": assoc.t_ns, f"{name}_{unit}": metrics.wrap_angle(err) if i == 2 else err}
+                {"t_ns": assoc.t_ns, f"{name}_{unit}": wrap_rad(err) if i == 2 else err}
             )
             std = f"{('x_m', 'y_m', 'yaw_rad')[i]}_std"
             if name == "ekf" and filt is not None and std in filt.columns:
