@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from amr_tool.datasets.frames import wrap_rad, yaw_from_quat_xyzw
 from amr_tool.datasets.outputs import OutputDirectory
 from amr_tool.datasets.robot import CASTERS, Robot, thesis_robot
 from amr_tool.sim import experiments as ex
@@ -56,8 +57,10 @@ def _traj(t_s: np.ndarray, xy_yaw: np.ndarray) -> pd.DataFrame:
 
 
 def _errors(record: SimRecord) -> np.ndarray:
+    """The tracking error (n, 3) at every control instant, as `sim.experiments` defines it:
+    reference minus true pose, world-frame x and y, wrapped yaw."""
     e = record.ref[:, :3] - ex.record_pose_xy_yaw(record)
-    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    e[:, 2] = wrap_rad(e[:, 2])
     return e
 
 
@@ -200,9 +203,7 @@ def caster_scenario_runs(runs: Sequence[ex.CasterRun]) -> tuple[Robot, list[Any]
         rec = r.record
         t_ns = np.round(rec.gt_t_s * 1e9).astype(np.int64)
         q = rec.gt_quat_xyzw
-        yaw = np.arctan2(
-            2 * (q[:, 3] * q[:, 2] + q[:, 0] * q[:, 1]), 1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2)
-        )
+        yaw = yaw_from_quat_xyzw(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
         motion = pd.DataFrame(
             {
                 "t_ns": t_ns,
@@ -262,16 +263,12 @@ def write_caster_report(directory: OutputDirectory, runs: Sequence[ex.CasterRun]
                 "rmse_exact_deg": float(np.degrees(rows["rmse_exact_rad"]).mean()),
                 "worst_final_thesis_err_deg": float(
                     np.degrees(
-                        np.abs(
-                            caster.wrap_rad(rows["final_thesis_rad"] - rows["final_measured_rad"])
-                        )
+                        np.abs(wrap_rad(rows["final_thesis_rad"] - rows["final_measured_rad"]))
                     ).max()
                 ),
                 "worst_final_exact_err_deg": float(
                     np.degrees(
-                        np.abs(
-                            caster.wrap_rad(rows["final_exact_rad"] - rows["final_measured_rad"])
-                        )
+                        np.abs(wrap_rad(rows["final_exact_rad"] - rows["final_measured_rad"]))
                     ).max()
                 ),
             }
