@@ -259,7 +259,11 @@ def _joint_frame(data: TopicData, path: str, columns: Mapping[str, str]) -> pd.D
 
 
 def _on_stamps(t_ns: np.ndarray, data: TopicData, path: str) -> np.ndarray:
-    """`data`'s column on the stamps `t_ns`: as is when they match, else interpolated."""
+    """`data`'s column on the stamps `t_ns`: as is when they match, else interpolated.
+
+    Not `signals.interp_columns`: the source is sorted first, and outside its span the ends
+    hold its first and last value (np.interp's default) where that gives NaN.
+    """
     values = data.column(path)
     if data.stamp_ns.shape == t_ns.shape and np.array_equal(data.stamp_ns, t_ns):
         return values
