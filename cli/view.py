@@ -61,7 +61,7 @@ def view(
     A log shows its own topics (truth, reference, caster angles, loads, torques); run
     `amr-tool analyze LOG --rrd FILE` for a recording with the estimators' results.
     """
-    from amr_tool.datasets import rerun_recording
+    from amr_tool.datasets import rerun_viewer
 
     kind = _kind(path)
     if web_port is not None and not web:
@@ -89,14 +89,14 @@ def view(
             raise UsageError("--output and --robot apply to a log, not to an .rrd recording.")
         rrd = path
     try:
-        command = rerun_recording.viewer_command(rrd, web=web, port=port, web_port=web_port)
+        command = rerun_viewer.viewer_command(rrd, web=web, port=port, web_port=web_port)
     except FileNotFoundError:
         raise AmrToolError(
             "The rerun viewer binary is not installed (it comes with rerun-sdk). Install it "
             "with `pip install 'rerun-sdk>=0.41,<0.42'`, or open the file elsewhere."
         ) from None
     if web:
-        click.echo(f"web viewer: {rerun_recording.web_viewer_url(port=port, web_port=web_port)}")
+        click.echo(f"web viewer: {rerun_viewer.web_viewer_url(port=port, web_port=web_port)}")
     if no_open:
         click.echo(shlex.join(command))
         return

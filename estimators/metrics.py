@@ -31,12 +31,6 @@ from amr_tool.datasets.logdata import TopicData
 ALIGNMENTS = ("none", "origin", "se2")
 
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap to [-pi, pi): `frames.wrap_rad`'s numpy branch, for the EKF modules and cli/ (they
-    switch to `frames.wrap_rad`, and this goes)."""
-    return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
-
-
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Planar:
     """A planar trajectory: t_ns (N,) int64, x_m, y_m, yaw_rad (N,).

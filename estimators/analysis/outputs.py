@@ -26,7 +26,7 @@ from amr_tool.estimators.metrics import Planar
 
 if TYPE_CHECKING:
     from amr_tool.datasets.outputs import OutputDirectory
-    from amr_tool.datasets.rerun_recording import RecordingSummary
+    from amr_tool.datasets.recording_inputs import RecordingSummary
     from amr_tool.estimators.analysis.recording import RecordingBuilder
 
 # Tables with one row per log sample are Parquet only: as CSV they were 1.1 GB and 15 s of an

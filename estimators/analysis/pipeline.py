@@ -20,7 +20,7 @@ from amr_tool.estimators.metrics import Planar
 
 if TYPE_CHECKING:
     from amr_tool.datasets.logdata import Log
-    from amr_tool.datasets.rerun_recording import RecordingSummary
+    from amr_tool.datasets.recording_inputs import RecordingSummary
     from amr_tool.estimators.com import ComResult
     from amr_tool.estimators.ekf import EkfResult
     from amr_tool.estimators.replay import ReplayResult
