@@ -3,10 +3,10 @@
 An hour-long analyze allocates and frees gigabytes in arrays of a few megabytes from three
 threads. glibc's malloc serves such arrays from its heaps once its dynamic mmap threshold has
 grown (up to 32 MB), and freed heap memory between live blocks is not returned to the system,
-so the resident size kept the peak of everything ever freed: measured on the 60-minute
-benchmark log, peak RSS 1.71 GB with glibc's defaults against 1.58 GB with a fixed 1 MiB mmap
-threshold and pyarrow on the system allocator (its mimalloc pool keeps freed pages too).
-docs/PERFORMANCE.md ("Memory") has the figures.
+so the resident size keeps the peak of everything ever freed. A fixed 1 MiB mmap threshold
+returns such arrays to the system when they are freed, and pyarrow goes on the system
+allocator because its mimalloc pool keeps freed pages too. docs/PERFORMANCE.md ("Memory") has
+the measured figures.
 """
 
 from __future__ import annotations

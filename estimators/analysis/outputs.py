@@ -29,9 +29,9 @@ if TYPE_CHECKING:
     from amr_tool.datasets.recording_inputs import RecordingSummary
     from amr_tool.estimators.analysis.recording import RecordingBuilder
 
-# Tables with one row per log sample are Parquet only: as CSV they were 1.1 GB and 15 s of an
-# hour-long analyze (docs/PERFORMANCE.md). Summary tables (windows, segments, coefficients)
-# are written as CSV too.
+# Tables with one row per log sample are Parquet only: as CSV a long log's are gigabytes and
+# take longer to write than the analysis (docs/PERFORMANCE.md). Summary tables (windows,
+# segments, coefficients) are written as CSV too.
 SAMPLE_TABLES = frozenset(
     {
         "ekf_filter",
