@@ -497,7 +497,11 @@ class World:
         (n_links, 13), now; one `getLinkStates` a physics step for the mount readouts and the
         CoM (positions with and without computeLinkVelocity are the same numbers)."""
         if self._links_cache is None:
-            states = self._client.getLinkStates(self._body, self._all_links, computeLinkVelocity=1)
+            # without computeForwardKinematics pybullet returns the link poses and velocities
+            # from before the last step's integration, one step behind the base
+            states = self._client.getLinkStates(
+                self._body, self._all_links, computeLinkVelocity=1, computeForwardKinematics=1
+            )
             self._links_cache = np.fromiter(
                 chain.from_iterable(chain.from_iterable(map(_LINK_FIELDS, states))),
                 dtype=np.float64,

@@ -87,6 +87,18 @@ def test_true_com_matches_the_description():
     np.testing.assert_allclose(com, com_in_base_m(robot), atol=2e-3)
 
 
+def test_true_com_is_read_on_the_base_pose_s_physics_step():
+    """Rolling at 2 m/s the links move 2 mm a step: link states one step behind the base put
+    the CoM v dt (non-base mass / total) = 0.65 mm behind (20 kg payload link)."""
+    robot = _robot((0.40, 0.20))
+    with World(robot) as world:
+        world.settle(0.3)
+        world.step_velocity(np.full(2, 2.0 / robot.geometry.drive_wheel_radius_m), 1500)
+        assert world.base_state().linear_velocity_mps[0] == pytest.approx(2.0, abs=0.01)
+        com = world.com_in_base_m()
+    np.testing.assert_allclose(com, com_in_base_m(robot), atol=5e-5)
+
+
 def test_no_creep_at_rest_with_zero_command():
     with World(_robot((0.40, 0.20))) as world:
         world.settle(0.5)
