@@ -12,8 +12,10 @@ Link tree (names from `datasets/topics.py` and `Wheel.label`)::
     └── payload_joint (fixed)                  only when the robot carries a payload
         └── payload                            box of size_m, CoM at payload_com_m
 
-Cylinders, not spheres, for every wheel: sphere casters hover in pybullet
-(docs/PHYSICS_NOTES.md, "pybullet").
+Every wheel is drawn as a cylinder and collides as a sphere of its radius centred on its axle:
+one contact point, directly below the axle and on the wheel's mid-plane, refreshed every step
+(a cylinder's persistent contact points lag behind the axle and push the wheel forward; see
+"Energy and dissipation" in docs/SIMULATOR.md).
 """
 
 from __future__ import annotations
@@ -93,10 +95,12 @@ def _link(
     rpy: tuple[float, ...],
     *,
     collide: bool = True,
+    collision: str | None = None,
 ) -> str:
+    """A link; it collides with `collision` (default: its visual `geometry`) if `collide`."""
     body = inertial + _shape("visual", xyz, rpy, geometry)
     if collide:
-        body += _shape("collision", xyz, rpy, geometry)
+        body += _shape("collision", xyz, rpy, geometry if collision is None else collision)
     return f"  <link name={quoteattr(name)}>\n{body}  </link>\n"
 
 
@@ -133,6 +137,7 @@ def robot_urdf(robot: Robot) -> str:
     drive_geom = (
         f'<cylinder radius="{_f(g.drive_wheel_radius_m)}" length="{_f(g.drive_wheel_width_m)}"/>'
     )
+    drive_collision = f'<sphere radius="{_f(g.drive_wheel_radius_m)}"/>'
     for wheel in DRIVE_WHEELS:
         link = drive_link(wheel)
         parts.append(
@@ -142,6 +147,7 @@ def robot_urdf(robot: Robot) -> str:
                 drive_geom,
                 zero,
                 _CYLINDER_ALONG_Y_RPY,
+                collision=drive_collision,
             )
         )
         parts.append(
@@ -158,6 +164,7 @@ def robot_urdf(robot: Robot) -> str:
     caster_geom = (
         f'<cylinder radius="{_f(g.caster_wheel_radius_m)}" length="{_f(g.caster_wheel_width_m)}"/>'
     )
+    caster_collision = f'<sphere radius="{_f(g.caster_wheel_radius_m)}"/>'
     axle = caster_axle_in_pivot_m(robot)
     # The fork is drawn as a strut from pivot to axle; it has no collision shape (only wheels
     # touch the floor, and pybullet ignores collisions between links of one body anyway).
@@ -193,6 +200,7 @@ def robot_urdf(robot: Robot) -> str:
                 caster_geom,
                 zero,
                 _CYLINDER_ALONG_Y_RPY,
+                collision=caster_collision,
             )
         )
         parts.append(_joint("continuous", caster_wheel_joint(wheel), fork, cwheel, axle, "0 1 0"))

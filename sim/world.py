@@ -216,10 +216,7 @@ class World:
                 path,
                 basePosition=[x, y, g.drive_wheel_radius_m],
                 baseOrientation=c.getQuaternionFromEuler([0.0, 0.0, yaw]),
-                # Without IMPLICIT_CYLINDER pybullet turns cylinders into polygonal hulls: a
-                # rolling wheel then thumps on each facet (drive-wheel load std 81 N driving
-                # straight at 0.5 m/s; 7 N with true cylinders).
-                flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER,
+                flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
             )
         finally:
             os.unlink(path)

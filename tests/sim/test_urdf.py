@@ -76,7 +76,9 @@ def test_casters_trail_behind_the_pivot_at_the_wheel_radius():
         assert pivot[2] + axle[2] - floor_z == pytest.approx(g.caster_wheel_radius_m)
 
 
-def test_every_wheel_collides_as_a_cylinder_of_the_described_size():
+def test_every_wheel_collides_as_a_sphere_on_its_axle_and_looks_like_a_cylinder():
+    """A sphere of the wheel's radius centred on the axle touches the floor at one point below
+    the axle, on the wheel's mid-plane (docs/SIMULATOR.md, "Energy and dissipation")."""
     robot = _robot()
     g = robot.geometry
     links, _ = _parse(robot)
@@ -85,10 +87,13 @@ def test_every_wheel_collides_as_a_cylinder_of_the_described_size():
         ("left_drive", g.drive_wheel_radius_m, g.drive_wheel_width_m),
         *[(f"{w.label}_wheel", g.caster_wheel_radius_m, g.caster_wheel_width_m) for w in CASTERS],
     ]:
-        cyl = links[name].find("collision/geometry/cylinder")
-        assert cyl is not None, name
+        sphere = links[name].find("collision/geometry/sphere")
+        assert sphere is not None, name
+        assert float(sphere.get("radius")) == radius
+        np.testing.assert_array_equal(_vec(links[name].find("collision/origin").get("xyz")), 0)
+        assert links[name].find("collision/geometry/cylinder") is None
+        cyl = links[name].find("visual/geometry/cylinder")
         assert float(cyl.get("radius")) == radius and float(cyl.get("length")) == width
-        assert links[name].find("collision/geometry/sphere") is None
 
 
 def test_masses_and_centre_of_mass_match_the_description():
