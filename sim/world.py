@@ -84,6 +84,9 @@ with _c_output_to_devnull():
 
 # getLinkStates fields: CoM position, CoM orientation (xyzw), linear and angular velocity
 _LINK_FIELDS = itemgetter(0, 1, 6, 7)
+_ZERO_6 = [0.0] * 6
+# rim speed over which the explicit rolling resistance of servo-driven wheels ramps in
+_RESISTANCE_RAMP_MPS = 0.005
 _GRAVITY_MAP_MPS2 = np.array([0.0, 0.0, -GRAVITY_MPS2])
 _GRAVITY_MAP_MPS2.setflags(write=False)
 
@@ -226,31 +229,49 @@ class World:
         c, r = self._client, self.robot
         for wheel, link in zip(WHEELS, self._wheel_links, strict=True):
             contact = r.caster_contact if wheel.is_caster else r.drive_contact
-            radius = (
-                r.geometry.caster_wheel_radius_m
-                if wheel.is_caster
-                else r.geometry.drive_wheel_radius_m
-            )
             c.changeDynamics(
                 self._body,
                 link,
                 # pybullet has one Coulomb coefficient: the static one bounds sticking.
                 lateralFriction=contact.static_friction,
-                # Bullet's rolling friction is a torque limit per unit normal force (a length):
-                # rolling-resistance coefficient F/N times the wheel radius
-                # (docs/PHYSICS_NOTES.md, "pybullet").
-                rollingFriction=contact.rolling_resistance * radius,
+                # Rolling resistance is the wheel joints' friction (`_resistance_limits_nm`):
+                # Bullet's rolling friction on a caster faded to less than half within 5 s of
+                # coasting while the swivel had its friction motor (docs/SIMULATOR.md).
+                rollingFriction=0.0,
                 spinningFriction=0.0,
                 contactStiffness=contact.stiffness_n_per_m,
                 contactDamping=contact.damping_n_s_per_m,
                 restitution=0.0,
             )
 
+    def _resistance_limits_nm(self, points: tuple[tuple[Any, ...], ...]) -> list[float]:
+        """Friction torque limit of each wheel's spin joint, `Wheel` order: its bearing friction
+        plus the rolling resistance c N r, with N the floor's normal force on the wheel in
+        `points` (`getContactPoints` of the last step)."""
+        normal = [0.0] * 6
+        row = self._wheel_row
+        for pt in points:
+            i = row.get(pt[3])
+            if i is not None:
+                normal[i] += pt[9]
+        return [
+            f + a * n
+            for f, a, n in zip(self._spin_friction_nm, self._rolling_arm_m, normal, strict=True)
+        ]
+
     def _set_joint_friction(self) -> None:
         """Bearing friction as a zero-velocity motor of limited torque; this also replaces
-        the default velocity motors, which would lock the passive joints
-        (docs/PHYSICS_NOTES.md, "pybullet")."""
+        the default velocity motors, which would lock the passive joints. The wheel joints'
+        limits are raised by the rolling resistance before every step (`_resistance_limits_nm`)."""
         c, r = self._client, self.robot
+        g = r.geometry
+        self._spin_joints = self._drive_joints + self._caster_wheel_joints  # `Wheel` order
+        self._spin_friction_nm = [r.drive_contact.axle_friction_nm] * 2 + [
+            r.caster_contact.axle_friction_nm
+        ] * 4
+        self._rolling_arm_m = [r.drive_contact.rolling_resistance * g.drive_wheel_radius_m] * 2 + [
+            r.caster_contact.rolling_resistance * g.caster_wheel_radius_m
+        ] * 4
         frictions = (
             [(j, r.drive_contact.axle_friction_nm) for j in self._drive_joints]
             + [(j, r.caster_contact.swivel_friction_nm) for j in self._swivel_joints]
@@ -298,6 +319,13 @@ class World:
                 c.setJointMotorControlArray(
                     self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
                 )
+                c.setJointMotorControlArray(
+                    self._body,
+                    self._spin_joints,
+                    pybullet.VELOCITY_CONTROL,
+                    targetVelocities=_ZERO_6,
+                    forces=self._resistance_limits_nm(self._last_points or ()),
+                )
                 self._physics_step(last=i == n - 1)
         self.steps += n
         self.t_s = self.steps * self.time_step_s
@@ -308,12 +336,20 @@ class World:
         window = self._window
         assert window is not None
         c, body, plane, joints = self._client, self._body, self._plane, self._drive_joints
+        spin_joints, limits = self._spin_joints, self._resistance_limits_nm
         motors, step = c.setJointMotorControlArray, c.stepSimulation
         base_pose, contact_points = c.getBasePositionAndOrientation, c.getContactPoints
         poses, steps_points = window.base_poses.append, window.points.append
-        points: tuple[tuple[Any, ...], ...] = ()
+        points: tuple[tuple[Any, ...], ...] = self._last_points or ()
         for _ in range(n):
             motors(body, joints, pybullet.TORQUE_CONTROL, forces=forces)
+            motors(
+                body,
+                spin_joints,
+                pybullet.VELOCITY_CONTROL,
+                targetVelocities=_ZERO_6,
+                forces=limits(points),
+            )
             # the pose at which the engine evaluates this step's contacts
             poses(base_pose(body))
             step()
@@ -332,8 +368,11 @@ class World:
         if window is None:
             if last:
                 self._before_last_step = self._assembly_motion()  # reads the base: cached
-            self._client.stepSimulation()
-            self._base_cache = self._links_cache = self._last_points = None
+            c = self._client
+            c.stepSimulation()
+            self._base_cache = self._links_cache = None
+            # the next step's rolling resistance needs the normal forces
+            self._last_points = c.getContactPoints(self._body, self._plane)
             return
         self._before_last_step = None  # the window supersedes it
         c = self._client
@@ -357,9 +396,31 @@ class World:
             targetVelocities=[float(target_radps[0]), float(target_radps[1])],
             forces=[limit, limit],
         )
+        # The servo is the drive joints' motor: their rolling resistance is an explicit torque
+        # against the spin, ramped in over +-_RESISTANCE_RAMP_MPS of rim speed.
+        ramp = _RESISTANCE_RAMP_MPS / self.robot.geometry.drive_wheel_radius_m
+        spin = [s[1] for s in c.getJointStates(self._body, self._drive_joints)]
         for i in range(n):
+            limits = self._resistance_limits_nm(self._last_points or ())
+            c.setJointMotorControlArray(
+                self._body,
+                self._caster_wheel_joints,
+                pybullet.VELOCITY_CONTROL,
+                targetVelocities=_ZERO_6[:4],
+                forces=limits[2:],
+            )
+            c.setJointMotorControlArray(
+                self._body,
+                self._drive_joints,
+                pybullet.TORQUE_CONTROL,
+                forces=[
+                    -limit * max(-1.0, min(1.0, w / ramp))
+                    for limit, w in zip(limits[:2], spin, strict=True)
+                ],
+            )
             self._physics_step(last=i == n - 1)
             states = c.getJointStates(self._body, self._drive_joints)
+            spin = [states[0][1], states[1][1]]
             self._servo_torque_sum[0] += states[0][3]
             self._servo_torque_sum[1] += states[1][3]
             self._servo_steps += 1
