@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from amr_tool.datasets.frames import matrix_from_quat_xyzw
 from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
@@ -184,6 +185,10 @@ class World:
         self._assembly_mass = self._masses[1:][self._assembly_links]
         self._assembly_index = np.array(self._assembly_links, dtype=np.intp)
         self._total_mass_kg = self._masses.sum()
+        # principal inertias (n_links + 1, 3) about each link's inertial frame, base first
+        self._inertias = np.array(
+            [c.getDynamicsInfo(self._body, j)[2] for j in [-1, *self._all_links]]
+        )
         self._assembly_inertia = np.array(
             [c.getDynamicsInfo(self._body, j)[2] for j in self._assembly_links]
         )
@@ -471,6 +476,24 @@ class World:
         self.steps = 0
         self.t_s = 0.0
 
+    def launch(self, speed_mps: float) -> None:
+        """Set the robot rolling along its x axis at `speed_mps` (a coast-down's start): every
+        link moves with the base, each wheel spins at speed / radius (no slip; casters at
+        psi = 0 or pi roll with it)."""
+        c, g = self._client, self.robot.geometry
+        _, quat = c.getBasePositionAndOrientation(self._body)
+        forward = matrix_from_quat_xyzw(np.array(quat))[:, 0] * speed_mps
+        c.resetBaseVelocity(self._body, forward.tolist(), [0.0, 0.0, 0.0])
+        for j in self._drive_joints:
+            angle = c.getJointState(self._body, j)[0]
+            c.resetJointState(self._body, j, angle, speed_mps / g.drive_wheel_radius_m)
+        swivels = self.joints().swivel_rad
+        for j, psi in zip(self._caster_wheel_joints, swivels, strict=True):
+            angle = c.getJointState(self._body, j)[0]
+            rate = np.cos(psi) * speed_mps / g.caster_wheel_radius_m
+            c.resetJointState(self._body, j, angle, float(rate))
+        self._base_cache = self._links_cache = None
+
     # --- readouts --------------------------------------------------------------------------
 
     def base_state(self) -> BaseState:
@@ -698,6 +721,24 @@ class World:
         com = self._masses @ com_world / self._total_mass_kg
         base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
+
+    def energy_j(self) -> tuple[float, float]:
+        """Kinetic energy of every link (translation and rotation about its CoM) and the
+        potential energy m g z of their CoMs above the map origin, now, in J."""
+        c = self._client
+        com, quat = c.getBasePositionAndOrientation(self._body)
+        v, w = c.getBaseVelocity(self._body)
+        states = [(com, quat, v, w)] + [
+            (row[0:3], row[3:7], row[7:10], row[10:13]) for row in self._link_states()
+        ]
+        kinetic = potential = 0.0
+        for mass, inertia, (p, q, lin, ang) in zip(
+            self._masses, self._inertias, states, strict=True
+        ):
+            w_body = matrix_from_quat_xyzw(np.asarray(q)).T @ np.asarray(ang)
+            kinetic += 0.5 * mass * float(np.dot(lin, lin)) + 0.5 * float(inertia @ w_body**2)
+            potential += mass * GRAVITY_MPS2 * float(p[2])
+        return kinetic, potential
 
     @property
     def mount_positions_m(self) -> np.ndarray:
