@@ -592,8 +592,8 @@ class World:
 
     def start_mount_window(self) -> None:
         """Average the next `mount_wrenches` over the physics steps from now on (a force
-        sensor's anti-aliasing: the solver's contact forces vary by about 10 % from one 1 ms
-        step to the next, which 100 Hz point samples would alias into the readings)."""
+        sensor's anti-aliasing: 100 Hz point samples would alias whatever the contact forces
+        do between them into the readings)."""
         start = self._motion_at_reading
         if start is None or start[0] != self.steps:
             start = (self.steps, self._assembly_motion())

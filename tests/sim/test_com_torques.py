@@ -47,8 +47,8 @@ def test_mount_torques_remove_the_caster_trail_bias():
         fz = rec.mount_force_n[late][:, :, 2]
         caster_share = fz[:, 2:].sum() / fz.sum()
     e = robot.geometry.caster_trail_m
-    # measured (seed 0, 4 s): with torques (-0.4, 0.2) mm off; forces only (+18.8, -21.2) mm;
-    # the trail accounts for e * share = +18 mm of the x bias
+    # measured (seed 0, 4 s): with torques (+0.1, +0.1) mm off; forces only (+20.3, +0.1) mm,
+    # the x bias e * share
     assert np.abs(com[True] - truth).max() < 0.002
     assert com[False][0] - truth[0] == pytest.approx(e * caster_share, abs=0.003)
 

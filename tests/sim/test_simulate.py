@@ -241,7 +241,7 @@ def test_closed_loop_tracks_the_default_circle(circle_log):
     )
     rmse = float(np.sqrt(np.mean(err**2)))
     assert rmse == pytest.approx(summary.tracking_rmse_m)
-    # Measured (docs/SIMULATOR.md): RMSE 1.6 mm over the whole 27 s circle (seed 0).
+    # Measured (docs/SIMULATOR.md): RMSE 0.45 mm over the whole 27 s circle (seed 0).
     assert rmse < 0.005
     assert err.max() < 0.02
     # It went round: 10 s on a 1 m circle at 0.5 m/s turns the heading by 5 rad.
@@ -283,7 +283,7 @@ def test_imu_sees_the_centripetal_acceleration_of_the_circle(circle_log):
     x_imu = thesis_robot().sensors.imu.position_m[0]
     expected = np.array([-(w**2) * x_imu, v * w, GRAVITY_MPS2])
     # Allowance: 3 sigma of the accelerometer's initial bias (0.02 m/s^2 per axis). Measured
-    # with seed 2: (-0.044, 0.238, 9.819).
+    # with seed 2: (-0.044, 0.239, 9.816).
     np.testing.assert_allclose(acc.mean(axis=0), expected, atol=0.06)
     assert gyro_z.mean() == pytest.approx(w, abs=0.03)
 

@@ -191,8 +191,8 @@ def test_straight_driving_returns_casters_to_neutral(straight_after_runs, name):
     expected = 2 * np.arctan(np.tan(psi0 / 2) * np.exp(-s[:, None] / e))
     err_deg = np.degrees(np.abs(_wrap(psi - expected)))
     assert np.all(np.abs(np.degrees(_wrap(psi[-1]))) < 0.5)
-    # Measured (docs/SIMULATOR.md): worst 1.09 deg, always in the first 75 mm where the wheels
-    # break away from standstill; RMS over the segment at most 0.31 deg.
+    # Measured (docs/SIMULATOR.md): worst 0.12 deg, in the first 30 mm where the wheels break
+    # away from standstill; RMS over the segment at most 0.04 deg.
     assert err_deg.max() < 2.0, err_deg.max(axis=0)
     assert np.sqrt(np.mean(err_deg**2, axis=0)).max() < 0.5
 
