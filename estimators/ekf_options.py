@@ -84,7 +84,7 @@ class EkfOptions:
     scale_psd_1ps: float = 1e-10
     radius_scale_initial_std: float = 0.03
     radius_scale_psd_1ps: float = 1e-5
-    encoder_slip_std_radps: float = 0.02
+    encoder_slip_std_radps: float = 0.05
     odom_twist_std: tuple[float, float] = (0.01, 0.02)
     initial_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
     initial_rate_std: tuple[float, float] = (1.0, 1.0)

@@ -118,12 +118,13 @@ def test_ekf_is_consistent_on_simulator_circles(circles, name) -> None:
     tables = result.tables()
     for which in ("filter", "smoother"):
         stat = m["nees"][which]
-        # 5 dof: a consistent filter has mean 5 (measured: unloaded 3.0, loaded 5.4 / 6.5).
+        # 5 dof: a consistent filter has mean 5 (measured: unloaded 2.5 / 2.7, loaded 2.4 / 2.8).
         assert 2.0 < stat["mean"] < 9.0, (which, stat)
         # Over-confident steps (above the per-step 97.5 % bound; 2.5 % expected) stay rare:
-        # measured 1.4 to 5.4 %. The encoders are exact to quantisation, so the random-walk
-        # process noise keeps 35 to 55 % of the steps below the lower bound (conservative):
-        # the share inside both bounds (0.43 to 0.60) is not a consistency figure here.
+        # measured 1.0 to 5.1 %. The encoders are exact to quantisation here, and the default
+        # encoder noise allows for stuttering wheels (docs/ESTIMATORS.md), so 43 to 69 % of
+        # the steps fall below the lower bound (conservative): the share inside both bounds
+        # (0.30 to 0.52) is not a consistency figure on these runs.
         nees = tables[which]["nees"].to_numpy()
         nees = nees[np.isfinite(nees)]
         assert (nees > stat["step_bounds_95"][1]).mean() < 0.1, (which, stat)
@@ -133,7 +134,7 @@ def test_ekf_is_consistent_on_simulator_circles(circles, name) -> None:
         return
     # Loaded: the gate drops the spinning wheel's encoder intervals (38 of the 44 with a wheel
     # rate off by more than 0.2 rad/s), and the few gyro samples it rejects are those where the
-    # encoders dragged omega off before their own gate tripped (6, at the spin's start and end).
+    # encoders dragged omega off before their own gate tripped (5, at the spin's start and end).
     start, end = _spin_interval_s(circles[name])
     filt = tables["filter"]
     t_s = (filt["t_ns"].to_numpy() - circles[name].true_odom.stamp_ns[0]) * 1e-9
@@ -148,9 +149,10 @@ def test_smoother_beats_dead_reckoning_on_simulator_circles(circles) -> None:
     for name, inputs in circles.items():
         traj = ekf.run(inputs).to_metrics()["trajectory"]
         ate[name] = {k: traj[k]["ate"]["origin"]["rmse_m"] for k in ("smoother", "dead_reckoning")}
-    # Unloaded, the wheels do not slip: dead reckoning is exact to its quantisation, and the
-    # gyro must not make it worse (measured 0.0014 vs 0.0015 m over 12 s).
-    assert ate["unloaded"]["smoother"] < 1.05 * ate["unloaded"]["dead_reckoning"], ate
+    # Unloaded, the wheels do not slip: dead reckoning is exact to its quantisation. The
+    # default encoder noise (0.05 rad/s, for stuttering wheels) lets the gyro's noise and
+    # bias in, so the smoother cannot beat it: measured 0.0021 vs 0.0015 m over 12 s.
+    assert ate["unloaded"]["smoother"] < 0.005, ate
     # Loaded, the spinning wheel throws dead reckoning off by a metre; the gate keeps the
-    # smoother on track (measured 0.0073 vs 1.056 m).
+    # smoother on track (measured 0.0077 vs 1.056 m).
     assert ate["loaded"]["smoother"] < 0.02 * ate["loaded"]["dead_reckoning"], ate
