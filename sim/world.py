@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from amr_tool.datasets.frames import matrix_from_quat_xyzw
 from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
@@ -84,6 +85,9 @@ with _c_output_to_devnull():
 
 # getLinkStates fields: CoM position, CoM orientation (xyzw), linear and angular velocity
 _LINK_FIELDS = itemgetter(0, 1, 6, 7)
+_ZERO_6 = [0.0] * 6
+# rim speed over which the explicit rolling resistance of servo-driven wheels ramps in
+_RESISTANCE_RAMP_MPS = 0.005
 _GRAVITY_MAP_MPS2 = np.array([0.0, 0.0, -GRAVITY_MPS2])
 _GRAVITY_MAP_MPS2.setflags(write=False)
 
@@ -181,6 +185,10 @@ class World:
         self._assembly_mass = self._masses[1:][self._assembly_links]
         self._assembly_index = np.array(self._assembly_links, dtype=np.intp)
         self._total_mass_kg = self._masses.sum()
+        # principal inertias (n_links + 1, 3) about each link's inertial frame, base first
+        self._inertias = np.array(
+            [c.getDynamicsInfo(self._body, j)[2] for j in [-1, *self._all_links]]
+        )
         self._assembly_inertia = np.array(
             [c.getDynamicsInfo(self._body, j)[2] for j in self._assembly_links]
         )
@@ -216,10 +224,7 @@ class World:
                 path,
                 basePosition=[x, y, g.drive_wheel_radius_m],
                 baseOrientation=c.getQuaternionFromEuler([0.0, 0.0, yaw]),
-                # Without IMPLICIT_CYLINDER pybullet turns cylinders into polygonal hulls: a
-                # rolling wheel then thumps on each facet (drive-wheel load std 81 N driving
-                # straight at 0.5 m/s; 7 N with true cylinders).
-                flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER,
+                flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
             )
         finally:
             os.unlink(path)
@@ -229,31 +234,49 @@ class World:
         c, r = self._client, self.robot
         for wheel, link in zip(WHEELS, self._wheel_links, strict=True):
             contact = r.caster_contact if wheel.is_caster else r.drive_contact
-            radius = (
-                r.geometry.caster_wheel_radius_m
-                if wheel.is_caster
-                else r.geometry.drive_wheel_radius_m
-            )
             c.changeDynamics(
                 self._body,
                 link,
                 # pybullet has one Coulomb coefficient: the static one bounds sticking.
                 lateralFriction=contact.static_friction,
-                # Bullet's rolling friction is a torque limit per unit normal force (a length):
-                # rolling-resistance coefficient F/N times the wheel radius
-                # (docs/PHYSICS_NOTES.md, "pybullet").
-                rollingFriction=contact.rolling_resistance * radius,
+                # Rolling resistance is the wheel joints' friction (`_resistance_limits_nm`):
+                # Bullet's rolling friction on a caster faded to less than half within 5 s of
+                # coasting while the swivel had its friction motor (docs/SIMULATOR.md).
+                rollingFriction=0.0,
                 spinningFriction=0.0,
                 contactStiffness=contact.stiffness_n_per_m,
                 contactDamping=contact.damping_n_s_per_m,
                 restitution=0.0,
             )
 
+    def _resistance_limits_nm(self, points: tuple[tuple[Any, ...], ...]) -> list[float]:
+        """Friction torque limit of each wheel's spin joint, `Wheel` order: its bearing friction
+        plus the rolling resistance c N r, with N the floor's normal force on the wheel in
+        `points` (`getContactPoints` of the last step)."""
+        normal = [0.0] * 6
+        row = self._wheel_row
+        for pt in points:
+            i = row.get(pt[3])
+            if i is not None:
+                normal[i] += pt[9]
+        return [
+            f + a * n
+            for f, a, n in zip(self._spin_friction_nm, self._rolling_arm_m, normal, strict=True)
+        ]
+
     def _set_joint_friction(self) -> None:
         """Bearing friction as a zero-velocity motor of limited torque; this also replaces
-        the default velocity motors, which would lock the passive joints
-        (docs/PHYSICS_NOTES.md, "pybullet")."""
+        the default velocity motors, which would lock the passive joints. The wheel joints'
+        limits are raised by the rolling resistance before every step (`_resistance_limits_nm`)."""
         c, r = self._client, self.robot
+        g = r.geometry
+        self._spin_joints = self._drive_joints + self._caster_wheel_joints  # `Wheel` order
+        self._spin_friction_nm = [r.drive_contact.axle_friction_nm] * 2 + [
+            r.caster_contact.axle_friction_nm
+        ] * 4
+        self._rolling_arm_m = [r.drive_contact.rolling_resistance * g.drive_wheel_radius_m] * 2 + [
+            r.caster_contact.rolling_resistance * g.caster_wheel_radius_m
+        ] * 4
         frictions = (
             [(j, r.drive_contact.axle_friction_nm) for j in self._drive_joints]
             + [(j, r.caster_contact.swivel_friction_nm) for j in self._swivel_joints]
@@ -301,6 +324,13 @@ class World:
                 c.setJointMotorControlArray(
                     self._body, self._drive_joints, pybullet.TORQUE_CONTROL, forces=forces
                 )
+                c.setJointMotorControlArray(
+                    self._body,
+                    self._spin_joints,
+                    pybullet.VELOCITY_CONTROL,
+                    targetVelocities=_ZERO_6,
+                    forces=self._resistance_limits_nm(self._last_points or ()),
+                )
                 self._physics_step(last=i == n - 1)
         self.steps += n
         self.t_s = self.steps * self.time_step_s
@@ -311,12 +341,20 @@ class World:
         window = self._window
         assert window is not None
         c, body, plane, joints = self._client, self._body, self._plane, self._drive_joints
+        spin_joints, limits = self._spin_joints, self._resistance_limits_nm
         motors, step = c.setJointMotorControlArray, c.stepSimulation
         base_pose, contact_points = c.getBasePositionAndOrientation, c.getContactPoints
         poses, steps_points = window.base_poses.append, window.points.append
-        points: tuple[tuple[Any, ...], ...] = ()
+        points: tuple[tuple[Any, ...], ...] = self._last_points or ()
         for _ in range(n):
             motors(body, joints, pybullet.TORQUE_CONTROL, forces=forces)
+            motors(
+                body,
+                spin_joints,
+                pybullet.VELOCITY_CONTROL,
+                targetVelocities=_ZERO_6,
+                forces=limits(points),
+            )
             # the pose at which the engine evaluates this step's contacts
             poses(base_pose(body))
             step()
@@ -335,8 +373,11 @@ class World:
         if window is None:
             if last:
                 self._before_last_step = self._assembly_motion()  # reads the base: cached
-            self._client.stepSimulation()
-            self._base_cache = self._links_cache = self._last_points = None
+            c = self._client
+            c.stepSimulation()
+            self._base_cache = self._links_cache = None
+            # the next step's rolling resistance needs the normal forces
+            self._last_points = c.getContactPoints(self._body, self._plane)
             return
         self._before_last_step = None  # the window supersedes it
         c = self._client
@@ -360,9 +401,31 @@ class World:
             targetVelocities=[float(target_radps[0]), float(target_radps[1])],
             forces=[limit, limit],
         )
+        # The servo is the drive joints' motor: their rolling resistance is an explicit torque
+        # against the spin, ramped in over +-_RESISTANCE_RAMP_MPS of rim speed.
+        ramp = _RESISTANCE_RAMP_MPS / self.robot.geometry.drive_wheel_radius_m
+        spin = [s[1] for s in c.getJointStates(self._body, self._drive_joints)]
         for i in range(n):
+            limits = self._resistance_limits_nm(self._last_points or ())
+            c.setJointMotorControlArray(
+                self._body,
+                self._caster_wheel_joints,
+                pybullet.VELOCITY_CONTROL,
+                targetVelocities=_ZERO_6[:4],
+                forces=limits[2:],
+            )
+            c.setJointMotorControlArray(
+                self._body,
+                self._drive_joints,
+                pybullet.TORQUE_CONTROL,
+                forces=[
+                    -limit * max(-1.0, min(1.0, w / ramp))
+                    for limit, w in zip(limits[:2], spin, strict=True)
+                ],
+            )
             self._physics_step(last=i == n - 1)
             states = c.getJointStates(self._body, self._drive_joints)
+            spin = [states[0][1], states[1][1]]
             self._servo_torque_sum[0] += states[0][3]
             self._servo_torque_sum[1] += states[1][3]
             self._servo_steps += 1
@@ -412,6 +475,24 @@ class World:
         self._motion_at_reading = None
         self.steps = 0
         self.t_s = 0.0
+
+    def launch(self, speed_mps: float) -> None:
+        """Set the robot rolling along its x axis at `speed_mps` (a coast-down's start): every
+        link moves with the base, each wheel spins at speed / radius (no slip; casters at
+        psi = 0 or pi roll with it)."""
+        c, g = self._client, self.robot.geometry
+        _, quat = c.getBasePositionAndOrientation(self._body)
+        forward = matrix_from_quat_xyzw(np.array(quat))[:, 0] * speed_mps
+        c.resetBaseVelocity(self._body, forward.tolist(), [0.0, 0.0, 0.0])
+        for j in self._drive_joints:
+            angle = c.getJointState(self._body, j)[0]
+            c.resetJointState(self._body, j, angle, speed_mps / g.drive_wheel_radius_m)
+        swivels = self.joints().swivel_rad
+        for j, psi in zip(self._caster_wheel_joints, swivels, strict=True):
+            angle = c.getJointState(self._body, j)[0]
+            rate = np.cos(psi) * speed_mps / g.caster_wheel_radius_m
+            c.resetJointState(self._body, j, angle, float(rate))
+        self._base_cache = self._links_cache = None
 
     # --- readouts --------------------------------------------------------------------------
 
@@ -497,7 +578,11 @@ class World:
         (n_links, 13), now; one `getLinkStates` a physics step for the mount readouts and the
         CoM (positions with and without computeLinkVelocity are the same numbers)."""
         if self._links_cache is None:
-            states = self._client.getLinkStates(self._body, self._all_links, computeLinkVelocity=1)
+            # without computeForwardKinematics pybullet returns the link poses and velocities
+            # from before the last step's integration, one step behind the base
+            states = self._client.getLinkStates(
+                self._body, self._all_links, computeLinkVelocity=1, computeForwardKinematics=1
+            )
             self._links_cache = np.fromiter(
                 chain.from_iterable(chain.from_iterable(map(_LINK_FIELDS, states))),
                 dtype=np.float64,
@@ -507,8 +592,8 @@ class World:
 
     def start_mount_window(self) -> None:
         """Average the next `mount_wrenches` over the physics steps from now on (a force
-        sensor's anti-aliasing: the solver's contact forces vary by about 10 % from one 1 ms
-        step to the next, which 100 Hz point samples would alias into the readings)."""
+        sensor's anti-aliasing: 100 Hz point samples would alias whatever the contact forces
+        do between them into the readings)."""
         start = self._motion_at_reading
         if start is None or start[0] != self.steps:
             start = (self.steps, self._assembly_motion())
@@ -636,6 +721,24 @@ class World:
         com = self._masses @ com_world / self._total_mass_kg
         base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
+
+    def energy_j(self) -> tuple[float, float]:
+        """Kinetic energy of every link (translation and rotation about its CoM) and the
+        potential energy m g z of their CoMs above the map origin, now, in J."""
+        c = self._client
+        com, quat = c.getBasePositionAndOrientation(self._body)
+        v, w = c.getBaseVelocity(self._body)
+        states = [(com, quat, v, w)] + [
+            (row[0:3], row[3:7], row[7:10], row[10:13]) for row in self._link_states()
+        ]
+        kinetic = potential = 0.0
+        for mass, inertia, (p, q, lin, ang) in zip(
+            self._masses, self._inertias, states, strict=True
+        ):
+            w_body = matrix_from_quat_xyzw(np.asarray(q)).T @ np.asarray(ang)
+            kinetic += 0.5 * mass * float(np.dot(lin, lin)) + 0.5 * float(inertia @ w_body**2)
+            potential += mass * GRAVITY_MPS2 * float(p[2])
+        return kinetic, potential
 
     @property
     def mount_positions_m(self) -> np.ndarray:
