@@ -25,7 +25,6 @@ Targets (issue 17): coast-down never rises > 1 mm/s over any 1 s; mean decelerat
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -38,8 +37,8 @@ from amr_tool.datasets.robot import (
     load_robot,
     mount_position_m,
     thesis_robot,
-    total_mass_kg,
 )
+from amr_tool.sim.loss_budget import coasting_mass_kg, frictionless, losses_n
 from amr_tool.sim.urdf import caster_axle_in_pivot_m
 from amr_tool.sim.world import World
 
@@ -49,44 +48,6 @@ PAYLOADS: list[tuple[str, Payload | None]] = [
     ("20 kg at (0.2, 0.15)", Payload(mass_kg=20.0, position_m=(0.2, 0.15), size_m=(0.3, 0.3, 0.2))),
     ("35 kg at (0, 0.25)", Payload(mass_kg=35.0, position_m=(0.0, 0.25), size_m=(0.3, 0.3, 0.2))),
 ]
-
-
-def losses_n(robot: Robot, normal_n: np.ndarray) -> float:
-    """Configured straight-line losses as a force at the ground, N: c N per wheel plus each
-    wheel's axle friction torque over its radius. normal_n : (6,) `Wheel` order."""
-    d, c, g = robot.drive_contact, robot.caster_contact, robot.geometry
-    return float(
-        d.rolling_resistance * normal_n[:2].sum()
-        + 2 * d.axle_friction_nm / g.drive_wheel_radius_m
-        + c.rolling_resistance * normal_n[2:].sum()
-        + 4 * c.axle_friction_nm / g.caster_wheel_radius_m
-    )
-
-
-def coasting_mass_kg(robot: Robot) -> float:
-    """Mass a straight coast-down decelerates: m + sum I_spin / r^2 over the wheels."""
-    m, g = robot.mass, robot.geometry
-    return (
-        total_mass_kg(robot)
-        + 2 * m.drive_wheel_inertia_kgm2[1] / g.drive_wheel_radius_m**2
-        + 4 * m.caster_wheel_inertia_kgm2[1] / g.caster_wheel_radius_m**2
-    )
-
-
-def frictionless(robot: Robot) -> Robot:
-    """`robot` without rolling resistance or bearing friction."""
-    return dataclasses.replace(
-        robot,
-        drive_contact=dataclasses.replace(
-            robot.drive_contact, rolling_resistance=0.0, axle_friction_nm=0.0
-        ),
-        caster_contact=dataclasses.replace(
-            robot.caster_contact,
-            rolling_resistance=0.0,
-            axle_friction_nm=0.0,
-            swivel_friction_nm=0.0,
-        ),
-    )
 
 
 def coast(robot: Robot, speed_mps: float, duration_s: float = 10.0) -> dict[str, object]:

@@ -7,8 +7,6 @@ c N per wheel, axle friction torque / radius, and the coasting mass m + sum I_sp
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -23,6 +21,7 @@ from amr_tool.datasets.robot import (
     thesis_robot,
     total_mass_kg,
 )
+from amr_tool.sim.loss_budget import coasting_mass_kg, frictionless, losses_n
 from amr_tool.sim.world import World, WorldConfig
 
 pytestmark = pytest.mark.sim
@@ -62,42 +61,6 @@ def _spring_loads_n(robot: Robot, swivel_rad: float = 0.0) -> np.ndarray:
     return np.asarray(k * (a @ coeffs))
 
 
-def _losses_n(robot: Robot, normal_n: np.ndarray) -> float:
-    """Configured straight-line losses as a force at the floor: c N per wheel + axle friction
-    torque / radius."""
-    d, c, g = robot.drive_contact, robot.caster_contact, robot.geometry
-    return float(
-        d.rolling_resistance * normal_n[:2].sum()
-        + 2 * d.axle_friction_nm / g.drive_wheel_radius_m
-        + c.rolling_resistance * normal_n[2:].sum()
-        + 4 * c.axle_friction_nm / g.caster_wheel_radius_m
-    )
-
-
-def _coasting_mass_kg(robot: Robot) -> float:
-    m, g = robot.mass, robot.geometry
-    return (
-        total_mass_kg(robot)
-        + 2 * m.drive_wheel_inertia_kgm2[1] / g.drive_wheel_radius_m**2
-        + 4 * m.caster_wheel_inertia_kgm2[1] / g.caster_wheel_radius_m**2
-    )
-
-
-def _frictionless(robot: Robot) -> Robot:
-    return dataclasses.replace(
-        robot,
-        drive_contact=dataclasses.replace(
-            robot.drive_contact, rolling_resistance=0.0, axle_friction_nm=0.0
-        ),
-        caster_contact=dataclasses.replace(
-            robot.caster_contact,
-            rolling_resistance=0.0,
-            axle_friction_nm=0.0,
-            swivel_friction_nm=0.0,
-        ),
-    )
-
-
 @pytest.mark.parametrize("payload", PAYLOADS)
 def test_static_loads_are_those_of_a_rigid_body_on_the_contact_springs(payload):
     """The six loads are determinate: one point per wheel, each the spring its description
@@ -131,7 +94,7 @@ def test_coasting_decelerates_by_the_configured_losses_and_never_speeds_up(speed
     t = np.arange(v.size) * PERIOD * 1e-3
     moving = v > 0.05 * abs(speed_mps)
     decel = -np.polyfit(t[moving], v[moving], 1)[0]
-    expected = _losses_n(robot, _spring_loads_n(robot, swivel)) / _coasting_mass_kg(robot)
+    expected = losses_n(robot, _spring_loads_n(robot, swivel)) / coasting_mass_kg(robot)
     assert decel == pytest.approx(expected, rel=0.10)
     assert v[-1] < 1e-3  # and it stops
 
@@ -141,7 +104,7 @@ def test_frictionless_rolling_keeps_its_kinetic_energy(speed_mps):
     """No rolling resistance and no bearing friction: rolling without slip, the lateral
     friction does no work, so the kinetic energy stays (the compliant contacts must not feed
     it; with cylinders they did, docs/SIMULATOR.md)."""
-    robot = _frictionless(_robot(None))
+    robot = frictionless(_robot(None))
     with World(robot) as world:
         world.settle(0.5)
         world.launch(speed_mps)
@@ -149,7 +112,7 @@ def test_frictionless_rolling_keeps_its_kinetic_energy(speed_mps):
         for _ in range(10):
             world.step(np.zeros(2), 1000)
             kinetic.append(world.energy_j()[0])
-    expected = 0.5 * _coasting_mass_kg(robot) * speed_mps**2
+    expected = 0.5 * coasting_mass_kg(robot) * speed_mps**2
     assert kinetic[0] == pytest.approx(expected, rel=0.01)
     assert np.max(np.abs(np.array(kinetic) / kinetic[0] - 1)) < 0.01
 
@@ -204,7 +167,7 @@ def test_steady_push_pays_the_configured_losses_and_contacts_sit_on_the_mid_plan
     1 m/s; every contact stays within 1 mm of its wheel's mid-plane (the payload rolls the
     chassis by about 1 mrad)."""
     robot = _robot(payload)
-    budget = _losses_n(robot, _spring_loads_n(robot))
+    budget = losses_n(robot, _spring_loads_n(robot))
     for speed_mps in (0.25, 0.5, 1.0):
         push, planes, _ = _steady_push(robot, speed_mps)
         assert push == pytest.approx(budget, rel=0.10), speed_mps
@@ -228,7 +191,7 @@ def test_velocity_servo_pays_the_configured_losses(payload):
             world.step_velocity(np.full(2, 0.5 / r), PERIOD)
             torques.append(world.mean_servo_torque_nm())
     push = float(np.sum(np.mean(torques, axis=0))) / r
-    assert push == pytest.approx(_losses_n(robot, _spring_loads_n(robot)), rel=0.10)
+    assert push == pytest.approx(losses_n(robot, _spring_loads_n(robot)), rel=0.10)
 
 
 def test_contacts_sit_on_the_mid_planes_at_rest_with_an_off_centre_payload():
