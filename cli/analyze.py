@@ -23,7 +23,7 @@ def _progress(message: str) -> None:
 
 
 @click.command(name="analyze")
-@click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("log", type=click.Path(exists=True, path_type=Path))
 @output_dir_option(
     "output_dir", "Output directory (default: LOG's name with '_analysis', beside the log)."
 )

@@ -32,7 +32,7 @@ def _overrides(ff: bool | None, gains: str | None, controller: str | None) -> di
 
 
 @click.command("replay")
-@click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("log", type=click.Path(exists=True, path_type=Path))
 @click.option(
     "--pose",
     type=click.Choice(["truth", "ekf"]),

@@ -19,7 +19,7 @@ MCAP_MAGIC = b"\x89MCAP"
 
 
 @click.command("view")
-@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("path", type=click.Path(exists=True, path_type=Path))
 @click.option(
     "--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead of the native one."
 )
@@ -69,7 +69,8 @@ def view(
     if kind == "mcap":
         from amr_tool.estimators.analysis.outputs import write_log_recording
 
-        rrd = output if output is not None else path.with_suffix(".rrd")
+        default = path.with_name(path.name + ".rrd") if path.is_dir() else path.with_suffix(".rrd")
+        rrd = output if output is not None else default
         if rrd.resolve() == path.resolve():
             raise UsageError(f"--output {rrd} would overwrite the log; choose another path.")
         summary, damaged = write_log_recording(path, rrd, robot_path, progress=_stderr)
@@ -112,6 +113,8 @@ def view(
 
 
 def _kind(path: Path) -> str:
+    if path.is_dir():
+        return "mcap"  # a bag directory (datasets/mcap/bag.py)
     # O_NONBLOCK and a regular-file check: reading a FIFO would wait for a writer forever.
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))

@@ -2,7 +2,8 @@
 
 Both walk the records themselves (`datasets/mcap/walk.py`: no footer or index needed,
 chunk CRCs checked). Damage is reported in `Log.warnings` and `Log.damaged`; files that are
-not usable raise `LogReadError`.
+not usable raise `LogReadError`. A log is a .mcap file or a bag directory of split files
+(`datasets/mcap/bag.py`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from amr_tool.datasets.logdata import Log, TopicSummary
+from amr_tool.datasets.mcap.bag import (
+    bag_files,
+    check_types,
+    file_warnings,
+    first_time_ns,
+    merge_logs,
+)
 from amr_tool.datasets.mcap.damage import check_usable, finish_warnings
 from amr_tool.datasets.mcap.decode import Gatherer, assemble
 from amr_tool.datasets.mcap.generic import decode_generic
@@ -39,8 +47,26 @@ def read_log(
         the caller never reads: they are most of an Odometry's memory).
     Damage (no footer, bad chunks, undecodable messages) is in `Log.warnings`, with
     `Log.damaged` set; a file that is not a usable MCAP raises `LogReadError`.
+    `path` may be a bag directory: its files are read as one log (`datasets/mcap/bag.py`).
     """
     path = Path(path)
+    if path.is_dir():
+        files, ordered = bag_files(path)
+        parts = [(f, _read_file(f, topics, start_ns, end_ns, skip_fields)) for f in files]
+        if not ordered:
+            parts.sort(key=lambda p: first_time_ns(d.log_time_ns for d in p[1].topics.values()))
+        return merge_logs(path, parts)
+    return _read_file(path, topics, start_ns, end_ns, skip_fields)
+
+
+def _read_file(
+    path: Path,
+    topics: Iterable[str] | None,
+    start_ns: int | None,
+    end_ns: int | None,
+    skip_fields: Iterable[str],
+) -> Log:
+    """`read_log` of one .mcap file."""
     state = FileState(path=str(path))
     wanted = None if topics is None else set(topics)
     skip = frozenset(skip_fields)
@@ -129,8 +155,30 @@ def summarize_times(topic: str, msgtype: str, log_time_ns: np.ndarray) -> TopicS
 
 
 def scan_log(path: str | os.PathLike[str]) -> LogScan:
-    """Topics, counts, rates, gaps and metadata of a log, decoding no payload."""
+    """Topics, counts, rates, gaps and metadata of a log (a file or a bag directory),
+    decoding no payload."""
     path = Path(path)
+    if not path.is_dir():
+        state, by_topic, msgtypes = _scan_file(path)
+        return _log_scan(path, state, [state], by_topic, msgtypes, list(state.warnings))
+    files, ordered = bag_files(path)
+    scans = [(f, *_scan_file(f)) for f in files]
+    if not ordered:
+        scans.sort(key=lambda s: first_time_ns(a for arrs in s[2].values() for a in arrs))
+    msgtypes = check_types(path, [(f, types) for f, _, _, types in scans])
+    by_topic: dict[str, list[np.ndarray]] = defaultdict(list)
+    warnings: list[str] = []
+    for f, state, times, _ in scans:
+        for topic, arrs in times.items():
+            by_topic[topic].extend(arrs)
+        warnings.extend(file_warnings(f, state.warnings))
+    return _log_scan(path, scans[0][1], [s[1] for s in scans], by_topic, msgtypes, warnings)
+
+
+def _scan_file(
+    path: Path,
+) -> tuple[FileState, dict[str, list[np.ndarray]], dict[str, str]]:
+    """One file's walk: its state, log times by topic and message types."""
     times: dict[int, list[np.ndarray]] = defaultdict(list)
 
     def on_batch(
@@ -156,6 +204,25 @@ def scan_log(path: str | os.PathLike[str]) -> LogScan:
         if cid not in state.channels:
             state.unknown_channel_messages += sum(len(a) for a in times[cid])
     finish_warnings(state)
+    return state, by_topic, msgtypes
+
+
+def _log_scan(
+    path: Path,
+    first: FileState,
+    states: list[FileState],
+    by_topic: dict[str, list[np.ndarray]],
+    msgtypes: dict[str, str],
+    warnings: list[str],
+) -> LogScan:
+    """The scan of a log from its files' walks (`first` gives profile and library)."""
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, int] = {}
+    for state in states:
+        for name, record in state.metadata.items():
+            metadata.setdefault(name, record)
+        for name, blob in state.attachments.items():
+            attachments.setdefault(name, len(blob))
     summaries = tuple(
         summarize_times(
             topic, msgtypes[topic], np.concatenate(arrs) if arrs else np.zeros(0, np.int64)
@@ -164,13 +231,13 @@ def scan_log(path: str | os.PathLike[str]) -> LogScan:
     )
     return LogScan(
         path=str(path),
-        profile=state.profile,
-        library=state.library,
+        profile=first.profile,
+        library=first.library,
         topics=summaries,
-        metadata=state.metadata,
-        attachments={k: len(v) for k, v in state.attachments.items()},
-        chunk_count=state.chunks,
+        metadata=metadata,
+        attachments=attachments,
+        chunk_count=sum(s.chunks for s in states),
         message_count=sum(s.message_count for s in summaries),
-        warnings=tuple(state.warnings),
-        damaged=state.damaged,
+        warnings=tuple(warnings),
+        damaged=any(s.damaged for s in states),
     )

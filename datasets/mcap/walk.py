@@ -55,13 +55,6 @@ def _open_map(path: Path) -> tuple[Any, mmap.mmap]:
     where = str(path)
     if not path.exists():
         raise LogReadError(where, "the file does not exist", "Check the path.")
-    if path.is_dir():
-        hint = ""
-        if any(path.glob("*.mcap")):
-            hint = f" It holds {', '.join(p.name for p in sorted(path.glob('*.mcap'))[:3])}."
-        raise LogReadError(
-            where, "it is a directory, not an MCAP file", "Pass the .mcap file." + hint
-        )
     try:
         # O_NONBLOCK: opening a FIFO for reading would otherwise wait for a writer forever.
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
