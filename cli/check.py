@@ -1,5 +1,7 @@
 """`amr-tool check LOG|DIR --expect FILE.toml`: regression checks on logs, for CI.
 
+DIR is a directory of logs, or a bag directory (with metadata.yaml) checked as one log.
+
 The checking is `estimators.analysis.log_check`'s; this prints its table and, optionally,
 writes JUnit XML and prints GitHub Actions annotations.
 """
@@ -13,7 +15,7 @@ from pathlib import Path
 import click
 
 from amr_tool.cli.options import expect_option
-from amr_tool.errors import AmrToolError, ExitCode
+from amr_tool.errors import AmrToolError, ExitCode, UsageError
 
 
 @click.command("check")
@@ -54,11 +56,15 @@ def check(target: Path, expect: Path | None, junit: Path | None, github: bool) -
     (unreadable, or damaged: a gate does not pass on part of a log).
     """
     from amr_tool.cli.memory import return_freed_memory_promptly
+    from amr_tool.datasets.mcap import is_bag_directory
     from amr_tool.estimators.analysis.log_check import check_logs, expectation_pairs, write_junit
     from amr_tool.estimators.checks import github_annotations, table_text
 
     return_freed_memory_promptly()
-    pairs = expectation_pairs(target, expect)
+    if is_bag_directory(target):
+        pairs = _bag_pair(target, expect)
+    else:
+        pairs = expectation_pairs(target, expect)
     results = check_logs(pairs, on_log=lambda log: click.echo(f"check: {log} ...", err=True))
     click.echo(table_text(results))
     if junit is not None:
@@ -82,3 +88,17 @@ class _LogsNotChecked(AmrToolError):
             f"{errors} of {total} log(s) could not be read or analyzed (see the table above); "
             "fix or replace them, then run check again."
         )
+
+
+def _bag_pair(bag: Path, expect: Path | None) -> list[tuple[Path, Path]]:
+    """A bag directory (metadata.yaml beside split .mcap files) is one log; its expectation
+    file is `expect`, else BAG.expect.toml beside the directory."""
+    from amr_tool.estimators.analysis.log_check import EXPECT_SUFFIX
+
+    chosen = expect if expect is not None else bag.with_name(bag.name + EXPECT_SUFFIX)
+    if not chosen.is_file():
+        raise UsageError(
+            f"No expectations for the bag {bag}: {chosen} does not exist. Write one "
+            "(docs/CHECKS.md) or give --expect FILE.toml."
+        )
+    return [(bag, chosen)]

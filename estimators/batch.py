@@ -64,10 +64,16 @@ def import_distributed() -> Any:
 
 
 def discover_logs(spec: str) -> list[Path]:
-    """Logs named by a directory (every *.mcap below it) or a glob pattern, sorted."""
+    """Logs named by a directory (every *.mcap below it; a bag directory below it, one with
+    metadata.yaml, is one log) or a glob pattern, sorted."""
+    from amr_tool.datasets.mcap import is_bag_directory
+
     path = Path(spec)
-    if path.is_dir():
-        logs = sorted(p for p in path.rglob("*.mcap") if p.is_file())
+    if is_bag_directory(path):
+        logs = [path]
+    elif path.is_dir():
+        files = (p for p in path.rglob("*.mcap") if p.is_file())
+        logs = sorted({p.parent if is_bag_directory(p.parent) else p for p in files})
     elif path.is_file():
         logs = [path]
     else:
@@ -92,14 +98,25 @@ def output_names(logs: list[Path]) -> list[str]:
 # --- resume -------------------------------------------------------------------------------
 
 
+def _size_mtime(path: Path) -> tuple[int, int]:
+    """Size and latest mtime (ns) of a log's files (a bag directory's summed)."""
+    from amr_tool.datasets.mcap import log_files
+
+    stats = [f.stat() for f in log_files(path)]
+    return sum(st.st_size for st in stats), max(st.st_mtime_ns for st in stats)
+
+
 def fingerprint(path: Path) -> dict[str, Any]:
-    """Size, mtime (ns) and SHA-256 of a file."""
-    st = path.stat()
+    """Size, mtime (ns) and SHA-256 of a log (a bag directory's files in bag order)."""
+    from amr_tool.datasets.mcap import log_files
+
+    size, mtime = _size_mtime(path)
     digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            digest.update(block)
-    return {"size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest.hexdigest()}
+    for file in log_files(path):
+        with open(file, "rb") as f:
+            for block in iter(lambda: f.read(1 << 22), b""):
+                digest.update(block)
+    return {"size_bytes": size, "mtime_ns": mtime, "sha256": digest.hexdigest()}
 
 
 def _run_key(config: AnalysisConfig) -> dict[str, Any]:
@@ -124,9 +141,9 @@ def completed_row(
         return None
     if stored.get("run") != _run_key(config or AnalysisConfig()):
         return None
-    st = log.stat()
+    size, mtime = _size_mtime(log)
     inp = stored.get("input", {})
-    if inp.get("size_bytes") != st.st_size or inp.get("mtime_ns") != st.st_mtime_ns:
+    if inp.get("size_bytes") != size or inp.get("mtime_ns") != mtime:
         return None
     if inp.get("sha256") != fingerprint(log)["sha256"]:
         return None

@@ -20,6 +20,16 @@ from amr_tool.errors import LogReadError
 METADATA_NAME = "metadata.yaml"
 
 
+def is_bag_directory(path: Path) -> bool:
+    """Whether `path` is a directory with a rosbag2 metadata.yaml."""
+    return path.is_dir() and (path / METADATA_NAME).is_file()
+
+
+def log_files(path: Path) -> list[Path]:
+    """The files a log is made of: the file itself, or a bag directory's .mcap files."""
+    return bag_files(path)[0] if path.is_dir() else [path]
+
+
 def bag_files(directory: Path) -> tuple[list[Path], bool]:
     """The bag's .mcap files and whether their order is final (given by metadata.yaml);
     `LogReadError` when there are none or metadata.yaml names a missing file."""

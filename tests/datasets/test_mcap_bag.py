@@ -258,3 +258,31 @@ def test_turtlebot3_split_reads_like_the_file(tmp_path: Path) -> None:
         assert b.log_time_ns.tobytes() == a.log_time_ns.tobytes(), topic
         for key, col in a.columns.items():
             assert np.array_equal(b.columns[key], col, equal_nan=True), (topic, key)
+
+
+def test_batch_finds_a_bag_below_as_one_log(single: Path, tmp_path: Path) -> None:
+    from amr_tool.estimators.batch import discover_logs, fingerprint
+
+    split_by_time(single, tmp_path / "fleet" / "bag", NAMES)
+    write_metadata_yaml(tmp_path / "fleet" / "bag", NAMES)
+    (tmp_path / "fleet" / "one.mcap").write_bytes(single.read_bytes())
+    fleet = tmp_path / "fleet"
+    assert discover_logs(str(fleet)) == [fleet / "bag", fleet / "one.mcap"]
+    assert discover_logs(str(fleet / "bag")) == [fleet / "bag"]
+    sizes = sum((fleet / "bag" / n).stat().st_size for n in NAMES)
+    assert fingerprint(fleet / "bag")["size_bytes"] == sizes
+
+
+def test_check_takes_a_bag_as_one_log(
+    bag: Path, single: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    if not (bag / "metadata.yaml").is_file():
+        pytest.skip("check reads a directory without metadata.yaml as a directory of logs")
+    topic = max(scan_log(single).topics, key=lambda t: t.message_count)
+    expect = tmp_path / "bag.expect.toml"
+    expect.write_text(
+        f'[[check]]\nkind = "rate"\ntopic = "{topic.topic}"\n'
+        f"expected_hz = {topic.rate_hz}\ntolerance_rel = 1e-9\n"
+    )
+    main(["check", str(bag), "--expect", str(expect)])
+    assert topic.topic in capsys.readouterr().out  # exit 0: the check passed
