@@ -159,8 +159,8 @@ def scan_log(path: str | os.PathLike[str]) -> LogScan:
     decoding no payload."""
     path = Path(path)
     if not path.is_dir():
-        state, by_topic, msgtypes = _scan_file(path)
-        return _log_scan(path, state, [state], by_topic, msgtypes, list(state.warnings))
+        state, file_times, msgtypes = _scan_file(path)
+        return _log_scan(path, state, [state], file_times, msgtypes, list(state.warnings))
     files, ordered = bag_files(path)
     scans = [(f, *_scan_file(f)) for f in files]
     if not ordered:
