@@ -104,6 +104,12 @@ def analyze(
     /controller/reference, /ground_truth/odom, /ground_truth/caster_joint_states,
     /ground_truth/com, /ground_truth/contacts/<wheel>/wrench.
 
+    Without a map entry for it, a topic the log lacks under its canonical name is found by
+    message type: its one sensor_msgs/msg/Imu is /imu/data, its JointState with the drive
+    wheels' joints is /joint_states, and its one Odometry that is not ground truth (no
+    ground_truth, gt or truth in the name) is /odom. The assignment is printed and recorded in
+    metrics.json (configuration.topic_assignment); two candidates are an error naming them.
+
     The configuration file (--config) holds the same settings (docs/ARCHITECTURE.md):
 
     \b
@@ -141,6 +147,8 @@ def analyze(
     for name, result in analysis.results.items():
         if result.skipped is not None:
             click.echo(f"{name}: skipped, {result.skipped}", err=True)
+    if not analysis.facts.topics.found_by_name_only:
+        click.echo(analysis.facts.topics.describe())
     click.echo(analysis.summary_table())
     for source, lines in analysis.warnings().items():
         for line in lines:

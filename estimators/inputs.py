@@ -1,15 +1,19 @@
 """From a read `Log` to the `AnalysisInputs` every estimator takes (no I/O).
 
-Topics are looked up under the names `TopicMap` gives (canonical name -> the bag's name). The
-robot description comes from the given `Robot` (``--robot``) or else the log's metadata record
-`topics.META_ROBOT` {"toml": ...}; the scenario and controller configurations from their JSON
-metadata records.
+Topics are looked up under the names `TopicMap` gives (canonical name -> the bag's name);
+`discover_topics` finds the IMU, the encoders' JointState and the robot's odometry by message
+type when the log lacks their canonical names and no map names them (docs/LOG_FORMAT.md,
+"Topics found by type"). The robot description comes from the given `Robot` (``--robot``) or
+else the log's metadata record `topics.META_ROBOT` {"toml": ...}; the scenario and controller
+configurations from their JSON metadata records.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from amr_tool.datasets import topics
@@ -56,6 +60,132 @@ def canonical_topics() -> tuple[str, ...]:
         topics.TRUE_COM,
         *topics.TRUE_CONTACTS,
     )
+
+
+# The canonical topics found by message type when the log lacks them, in assignment order.
+DISCOVERED_TOPICS: tuple[tuple[str, str], ...] = (
+    (topics.IMU, topics.IMU_TYPE),
+    (topics.JOINT_STATES, topics.JOINT_STATE_TYPE),
+    (topics.WHEEL_ODOM, topics.ODOM_TYPE),
+)
+_TRUTH_WORDS = frozenset({"gt", "truth"})
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TopicAssignment:
+    """Which of the log's topics each canonical topic is read from, and how it was found.
+
+    entries : (canonical, actual, how) for every canonical topic the log has, `canonical_topics`
+        order; how is "name" (the log uses the canonical name), "map" (a topic map names it) or
+        "type" (`discover_topics` found it by message type).
+    """
+
+    entries: tuple[tuple[str, str, str], ...] = ()
+
+    @property
+    def found_by_name_only(self) -> bool:
+        """True when every topic was found under its canonical name (nothing to report)."""
+        return all(how == "name" for _, _, how in self.entries)
+
+    def topic_map(self, given: topics.TopicMap) -> topics.TopicMap:
+        """`given` with the topics found by type added: the map `inputs_from_log` reads by."""
+        renames = dict(given.renames)
+        renames.update((c, a) for c, a, how in self.entries if how == "type")
+        return topics.TopicMap(renames=tuple(sorted(renames.items())))
+
+    def to_metrics(self) -> dict[str, dict[str, str]]:
+        """canonical -> {"topic": the log's name, "found_by": how}, as metrics.json holds it."""
+        return {c: {"topic": a, "found_by": how} for c, a, how in self.entries}
+
+    def describe(self) -> str:
+        """One console line on the topics not found under their canonical names."""
+        parts = [f"{c} = {a} (by {how})" for c, a, how in self.entries if how != "name"]
+        return "topics: " + ", ".join(parts)
+
+
+def is_ground_truth_topic(name: str) -> bool:
+    """True for `/ground_truth/...` and names with a word like gt, truth or ground_truth."""
+    lowered = name.lower()
+    if "ground_truth" in lowered or "groundtruth" in lowered:
+        return True
+    return any(word in _TRUTH_WORDS for word in re.split(r"[^a-z0-9]+", lowered))
+
+
+def carries_wheel_joints(names: Sequence[str], wheel_joints: Sequence[str]) -> bool:
+    """True when `names` holds all of `wheel_joints`, or a right and a left wheel by name (as
+    the EKF finds them: "right"/"left" and "wheel" in the joint name)."""
+    if all(j in names for j in wheel_joints):
+        return True
+    lowered = [n.lower() for n in names]
+    return all(any(side in n and "wheel" in n for n in lowered) for side in ("right", "left"))
+
+
+def discovery_candidates(
+    scan_topics: Mapping[str, str], topic_map: topics.TopicMap
+) -> dict[str, tuple[str, ...]]:
+    """Per canonical topic to be found by type (absent, not in `topic_map`): the log's topics
+    of its message type that are neither ground truth nor read as another canonical topic.
+
+    scan_topics : topic -> message type, every channel of the log.
+    """
+    mapped = dict(topic_map.renames)
+    taken = {mapped.get(c, c) for c in canonical_topics()}
+    out = {}
+    for canonical, msgtype in DISCOVERED_TOPICS:
+        if canonical in mapped or canonical in scan_topics:
+            continue
+        out[canonical] = tuple(
+            sorted(
+                t
+                for t, kind in scan_topics.items()
+                if kind == msgtype and t not in taken and not is_ground_truth_topic(t)
+            )
+        )
+    return out
+
+
+def discover_topics(
+    scan_topics: Mapping[str, str],
+    topic_map: topics.TopicMap,
+    *,
+    wheel_joints: Sequence[str] = topics.DRIVE_JOINTS,
+    joint_names: Mapping[str, Sequence[str]] | None = None,
+) -> TopicAssignment:
+    """Assign the log's topics to canonical names: map first, then name, then message type.
+
+    scan_topics : topic -> message type, every channel of the log (`Log.topic_types`).
+    wheel_joints : the drive wheels' joint names (the EKF's right_joint/left_joint).
+    joint_names : JointState topic -> its joint names, where known; a JointState candidate is
+        kept when its names are unknown or `carries_wheel_joints`.
+    Raises UsageError when a canonical topic has two or more candidates.
+    """
+    mapped = dict(topic_map.renames)
+    found: dict[str, tuple[str, str]] = {}
+    for canonical in canonical_topics():
+        if canonical in mapped:
+            if mapped[canonical] in scan_topics:
+                found[canonical] = (mapped[canonical], "map")
+        elif canonical in scan_topics:
+            found[canonical] = (canonical, "name")
+    names = joint_names if joint_names is not None else {}
+    for canonical, candidates in discovery_candidates(scan_topics, topic_map).items():
+        if canonical == topics.JOINT_STATES:
+            candidates = tuple(
+                t
+                for t in candidates
+                if t not in names or carries_wheel_joints(names[t], wheel_joints)
+            )
+        if len(candidates) == 1:
+            found[canonical] = (candidates[0], "type")
+        elif candidates:
+            msgtype = scan_topics[candidates[0]]
+            raise UsageError(
+                f"The log has no {canonical} and {len(candidates)} {msgtype} topics that could "
+                f"stand for it: {', '.join(candidates)}. amr-tool cannot tell which one to "
+                f"read; name it in a topic map (--topics FILE with [topics] "
+                f'"{canonical}" = "{candidates[0]}", or the [topics] table of --config).'
+            )
+    return TopicAssignment(entries=tuple((c, *found[c]) for c in canonical_topics() if c in found))
 
 
 def _json_record(log: Log, name: str) -> dict[str, Any] | None:

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from amr_tool.datasets import topics
+from amr_tool.datasets.robot import Wheel
 from amr_tool.errors import DamagedLogError
 from amr_tool.estimators.analysis.config import AnalysisConfig, EstimatorName
 from amr_tool.estimators.analysis.graph import OnResult, Progress, estimator_graph, run_graph
@@ -23,6 +25,7 @@ if TYPE_CHECKING:
     from amr_tool.datasets.recording_inputs import RecordingSummary
     from amr_tool.estimators.com import ComResult
     from amr_tool.estimators.ekf import EkfResult
+    from amr_tool.estimators.inputs import TopicAssignment
     from amr_tool.estimators.replay import ReplayResult
 
 METRICS_NAME = "metrics.json"
@@ -38,6 +41,7 @@ class LogFacts:
     damage : why the log is damaged (the reader's warnings), None when it is whole.
     robot_name, robot_from_log : the robot the estimators got, and whether the log carried
     one. truth : the ground-truth trajectory (written as TUM), None without one.
+    topics : which of the log's topics each canonical topic was read from, and how found.
     """
 
     read_s: float
@@ -46,6 +50,7 @@ class LogFacts:
     robot_name: str | None
     robot_from_log: bool
     truth: Planar | None
+    topics: TopicAssignment
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -108,6 +113,7 @@ class Analysis:
                 "robot": self.facts.robot_name,
                 "robot_from": robot_from,
                 "topic_map": dict(config.topic_map.renames),
+                **self._topic_assignment(),
                 "only": [str(n) for n in config.only],
                 "ekf_options": dataclasses.asdict(config.ekf_options),
                 "ekf_implementation": str(config.ekf_implementation),
@@ -123,6 +129,12 @@ class Analysis:
             "timing_s": dict(self.timing_s),
         }
         return _plain(report)
+
+    def _topic_assignment(self) -> dict[str, Any]:
+        """configuration.topic_assignment, left out when every topic has its canonical name."""
+        if self.facts.topics.found_by_name_only:
+            return {}
+        return {"topic_assignment": self.facts.topics.to_metrics()}
 
     def summary_table(self) -> str:
         """The console table: per estimator its status, seconds and `result_summary`."""
@@ -175,16 +187,14 @@ def read_inputs(
 ) -> tuple[AnalysisInputs, LogFacts]:
     """The log's topics as `AnalysisInputs`, and what the report needs from the log (the log
     itself is let go)."""
-    from amr_tool.datasets.mcap import read_log
-    from amr_tool.estimators.inputs import UNREAD_FIELDS, canonical_topics, inputs_from_log
+    from amr_tool.estimators.inputs import inputs_from_log
 
     say = progress if progress is not None else (lambda _: None)
     say(f"reading {log} ...")
     t0 = time.perf_counter()
-    wanted = [config.topic_map.actual(t) for t in canonical_topics()]
-    data = read_log(log, wanted, skip_fields=UNREAD_FIELDS)
+    data, assignment = read_assigned(log, config)
     read_s = time.perf_counter() - t0
-    inputs = inputs_from_log(data, config.robot, config.topic_map)
+    inputs = inputs_from_log(data, config.robot, assignment.topic_map(config.topic_map))
     say(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
     facts = LogFacts(
         read_s=read_s,
@@ -193,8 +203,48 @@ def read_inputs(
         robot_name=inputs.robot.name if inputs.robot is not None else None,
         robot_from_log=inputs.robot is not None,
         truth=Planar.from_odometry(inputs.true_odom) if inputs.true_odom is not None else None,
+        topics=assignment,
     )
     return inputs, facts
+
+
+def read_assigned(log: Path, config: AnalysisConfig) -> tuple[Log, TopicAssignment]:
+    """The log's canonical topics (under `config.topic_map`'s names), then, when some are
+    absent, the topics found for them by message type (`inputs.discover_topics`; a second
+    read, of those candidates only, which also gives the JointStates' joint names)."""
+    from amr_tool.datasets.mcap import read_log
+    from amr_tool.estimators.inputs import (
+        UNREAD_FIELDS,
+        canonical_topics,
+        discover_topics,
+        discovery_candidates,
+    )
+
+    topic_map = config.topic_map
+    data = read_log(
+        log, [topic_map.actual(t) for t in canonical_topics()], skip_fields=UNREAD_FIELDS
+    )
+    candidates = sorted(
+        {t for ts in discovery_candidates(data.topic_types, topic_map).values() for t in ts}
+    )
+    options = config.ekf_options
+    wheel_joints = (
+        options.right_joint or topics.drive_joint(Wheel.RIGHT_DRIVE),
+        options.left_joint or topics.drive_joint(Wheel.LEFT_DRIVE),
+    )
+    if not candidates:
+        return data, discover_topics(data.topic_types, topic_map, wheel_joints=wheel_joints)
+    more = read_log(log, candidates, skip_fields=UNREAD_FIELDS)
+    joint_names = {
+        t: d.names for t, d in more.topics.items() if d.msgtype == topics.JOINT_STATE_TYPE
+    }
+    assignment = discover_topics(
+        data.topic_types, topic_map, wheel_joints=wheel_joints, joint_names=joint_names
+    )
+    found = {
+        a: more.topics[a] for _, a, how in assignment.entries if how == "type" and a in more.topics
+    }
+    return dataclasses.replace(data, topics={**data.topics, **found}), assignment
 
 
 def run_with_hooks(
@@ -243,7 +293,6 @@ def run(log: Path, config: AnalysisConfig, *, progress: Progress | None = None) 
 
 def log_run_summary(log: str | Path, config: AnalysisConfig | None = None) -> dict[str, Any]:
     """`estimators.run_summary.run_summary` of a log (reads only the topics it needs)."""
-    from amr_tool.datasets import topics
     from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import inputs_from_log
     from amr_tool.estimators.run_summary import run_summary
