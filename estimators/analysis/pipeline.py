@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -208,10 +208,18 @@ def read_inputs(
     return inputs, facts
 
 
-def read_assigned(log: Path, config: AnalysisConfig) -> tuple[Log, TopicAssignment]:
-    """The log's canonical topics (under `config.topic_map`'s names), then, when some are
-    absent, the topics found for them by message type (`inputs.discover_topics`; a second
-    read, of those candidates only, which also gives the JointStates' joint names)."""
+def read_assigned(
+    log: str | Path,
+    config: AnalysisConfig,
+    canonical: Sequence[str] | None = None,
+    skip_fields: Iterable[str] | None = None,
+) -> tuple[Log, TopicAssignment]:
+    """The log's `canonical` topics (default all, under `config.topic_map`'s names), then, when
+    some are absent, the topics found for them by message type (`inputs.discover_topics`; a
+    second read, of those candidates only, which also gives the JointStates' joint names).
+
+    skip_fields : as `read_log`'s; default `inputs.UNREAD_FIELDS`.
+    """
     from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import (
         UNREAD_FIELDS,
@@ -220,12 +228,17 @@ def read_assigned(log: Path, config: AnalysisConfig) -> tuple[Log, TopicAssignme
         discovery_candidates,
     )
 
+    wanted = tuple(canonical) if canonical is not None else canonical_topics()
+    skip = tuple(skip_fields) if skip_fields is not None else UNREAD_FIELDS
     topic_map = config.topic_map
-    data = read_log(
-        log, [topic_map.actual(t) for t in canonical_topics()], skip_fields=UNREAD_FIELDS
-    )
+    data = read_log(log, [topic_map.actual(t) for t in wanted], skip_fields=skip)
     candidates = sorted(
-        {t for ts in discovery_candidates(data.topic_types, topic_map).values() for t in ts}
+        {
+            t
+            for c, ts in discovery_candidates(data.topic_types, topic_map).items()
+            if c in wanted
+            for t in ts
+        }
     )
     options = config.ekf_options
     wheel_joints = (
@@ -234,7 +247,7 @@ def read_assigned(log: Path, config: AnalysisConfig) -> tuple[Log, TopicAssignme
     )
     if not candidates:
         return data, discover_topics(data.topic_types, topic_map, wheel_joints=wheel_joints)
-    more = read_log(log, candidates, skip_fields=UNREAD_FIELDS)
+    more = read_log(log, candidates, skip_fields=skip)
     joint_names = {
         t: d.names for t, d in more.topics.items() if d.msgtype == topics.JOINT_STATE_TYPE
     }
@@ -293,14 +306,13 @@ def run(log: Path, config: AnalysisConfig, *, progress: Progress | None = None) 
 
 def log_run_summary(log: str | Path, config: AnalysisConfig | None = None) -> dict[str, Any]:
     """`estimators.run_summary.run_summary` of a log (reads only the topics it needs)."""
-    from amr_tool.datasets.mcap import read_log
     from amr_tool.estimators.inputs import inputs_from_log
     from amr_tool.estimators.run_summary import run_summary
 
     config = config if config is not None else AnalysisConfig()
-    wanted = [config.topic_map.actual(getattr(topics, name)) for name in SUMMARY_TOPICS]
-    data = read_log(log, wanted)
-    return run_summary(inputs_from_log(data, config.robot, config.topic_map))
+    wanted = [getattr(topics, name) for name in SUMMARY_TOPICS]
+    data, assignment = read_assigned(log, config, wanted, skip_fields=())
+    return run_summary(inputs_from_log(data, config.robot, assignment.topic_map(config.topic_map)))
 
 
 def topic_rates_hz(log: str | Path) -> dict[str, float]:

@@ -8,6 +8,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from amr_tool.datasets import topics
@@ -145,3 +146,22 @@ def test_turtlebot3_imu_found_by_type() -> None:
     assert got["/imu/data"] == ("/imu", "type")
     assert got["/joint_states"] == ("/joint_states", "name")
     assert got["/odom"] == ("/odom", "name")
+
+
+def test_run_summary_finds_the_odometry_by_type(tmp_path: Path) -> None:
+    from amr_tool.estimators.analysis import log_run_summary
+
+    log = tmp_path / "odometry.mcap"
+    t_ns = np.arange(1, 11, dtype=np.int64) * 100_000_000
+    with LogWriter(log) as w:
+        w.write_columns(
+            "/diff_drive/odometry",
+            topics.ODOM_TYPE,
+            t_ns,
+            {"pose.pose.position.x": np.arange(10) * 0.5},
+            frame_id="odom",
+            child_frame_id="base_link",
+        )
+    summary = log_run_summary(log)
+    assert summary["distance_from"] == "odom"
+    assert summary["distance_m"] == pytest.approx(4.5)
