@@ -36,17 +36,6 @@ def _modules() -> list[Path]:
     return sorted(p for sub in SUBPACKAGES for p in (ROOT / sub).rglob("*.py"))
 
 
-def _imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text(encoding="utf-8"))
-    names: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-    return names
-
-
 def _exclusive_to(rel: Path, places: set[str]) -> bool:
     """`rel` is one of `places`, or a module of a package among them ("dir/")."""
     path = rel.as_posix()
@@ -57,7 +46,7 @@ def _exclusive_to(rel: Path, places: set[str]) -> bool:
 def test_dependencies_point_one_way(path: Path) -> None:
     rel = path.relative_to(ROOT)
     sub = rel.parts[0]
-    for name in _imports(path):
+    for name in _imported_modules(path):
         parts = name.split(".")
         if parts[0] == "amr_tool" and len(parts) > 1 and parts[1] in SUBPACKAGES:
             assert parts[1] == sub or parts[1] in ALLOWED[sub], f"{rel} imports {name}"
