@@ -10,6 +10,7 @@ from amr_tool.cli.options import (
     ekf_option_option,
     only_option,
     output_dir_option,
+    reference_options,
     robot_option,
     topics_option,
 )
@@ -64,6 +65,7 @@ def _progress(message: str) -> None:
     default=None,
     help="Also write a rerun recording of the log and the results (open: amr-tool view FILE).",
 )
+@reference_options
 @click.option(
     "--reference-ekf",
     is_flag=True,
@@ -80,6 +82,8 @@ def analyze(
     half_track_m: float | None,
     ekf_option: tuple[str, ...],
     reference_ekf: bool,
+    reference_topic: str | None,
+    align: str | None,
     rrd_file: Path | None,
 ) -> None:
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
@@ -110,6 +114,11 @@ def analyze(
     ground_truth, gt or truth in the name) is /odom. The assignment is printed and recorded in
     metrics.json (configuration.topic_assignment); two candidates are an error naming them.
 
+    The trajectory metrics (metrics.json estimators.ekf.trajectory: ATE per alignment, RPE over
+    1 m of path, per axis) compare with /ground_truth/odom when the log has it, or with the
+    pose topic --reference names; then the estimate is interpolated at the reference's stamps
+    (docs/ESTIMATORS.md, "Trajectory metrics").
+
     The configuration file (--config) holds the same settings (docs/ARCHITECTURE.md):
 
     \b
@@ -133,6 +142,8 @@ def analyze(
         half_track_m=half_track_m,
         ekf_options=ekf_option,
         reference_ekf=reference_ekf,
+        reference_topic=reference_topic,
+        align=align,
         base=base,
     )
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")

@@ -19,6 +19,7 @@ from amr_tool.cli.options import (
     expect_option,
     only_option,
     output_dir_option,
+    reference_options,
     robot_option,
     topics_option,
 )
@@ -94,6 +95,7 @@ def batch() -> None:
 @topics_option("Topic map TOML for every log (as `analyze --topics`).")
 @only_option("Estimators to run (as `analyze --only`).")
 @ekf_option_option("As `analyze`.")
+@reference_options
 @cluster_options
 def batch_analyze(
     logs: str,
@@ -103,6 +105,8 @@ def batch_analyze(
     topics_file: Path | None,
     only: str | None,
     ekf_option: tuple[str, ...],
+    reference_topic: str | None,
+    align: str | None,
     scheduler: str | None,
     workers: int | None,
     no_resume: bool,
@@ -122,7 +126,12 @@ def batch_analyze(
     found = discover_logs(logs)
     click.echo(f"batch: {len(found)} logs", err=True)
     config = AnalysisConfig.from_options(
-        robot_file=robot_file, topics_file=topics_file, only=only, ekf_options=ekf_option
+        robot_file=robot_file,
+        topics_file=topics_file,
+        only=only,
+        ekf_options=ekf_option,
+        reference_topic=reference_topic,
+        align=align,
     )
     table = run_analyze_batch(
         found,

@@ -53,6 +53,27 @@ def ekf_option_option(help: str) -> Decorator:
     return click.option("--ekf-option", "ekf_option", multiple=True, metavar="KEY=VALUE", help=help)
 
 
+def reference_options(fn: Any) -> Any:
+    """--reference TOPIC and --align LIST: the trajectory metrics' reference and alignments."""
+    fn = click.option(
+        "--align",
+        default=None,
+        metavar="LIST",
+        help="ATE alignments, comma separated, as evo: none, origin (first poses made equal), "
+        "se2 (Umeyama, no scale) [default: origin,se2].",
+    )(fn)
+    return click.option(
+        "--reference",
+        "reference_topic",
+        default=None,
+        metavar="TOPIC",
+        help="Pose topic the trajectory metrics (ATE, RPE) compare against: nav_msgs/Odometry, "
+        "geometry_msgs/PoseStamped or PoseWithCovarianceStamped (e.g. /amcl_pose), or "
+        "sensor_msgs/NavSatFix (local ENU about the first fix) [default: /ground_truth/odom "
+        "when present].",
+    )(fn)
+
+
 def output_dir_option(dest: str, help: str, *, default: Path | None = None) -> Decorator:
     """-o/--output DIRECTORY; a default is shown in the help."""
     return click.option(

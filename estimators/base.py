@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Self
+from typing import TYPE_CHECKING, Any, Protocol, Self
 
 import numpy as np
 import pandas as pd
@@ -11,12 +11,19 @@ import pandas as pd
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot, Wheel
 
+if TYPE_CHECKING:
+    from amr_tool.estimators.reference_pose import PoseReference
+
 MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AnalysisInputs:
-    """A log's topics, already mapped onto canonical names; None where the log lacks them."""
+    """A log's topics, already mapped onto canonical names; None where the log lacks them.
+
+    pose_reference : the trajectory metrics' reference when a topic was named for it
+    (--reference); without one they compare against true_odom.
+    """
 
     robot: Robot | None
     joint_states: TopicData | None = None
@@ -31,6 +38,7 @@ class AnalysisInputs:
     scenario: dict[str, Any] | None = None
     controller: dict[str, Any] | None = None
     run: dict[str, str] | None = None  # the log's `topics.META_RUN` record (seed, time step)
+    pose_reference: PoseReference | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -392,7 +392,7 @@ def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
 
 NAME = "ekf"
 # The `AnalysisInputs` fields `run` reads.
-READS = frozenset({"robot", "joint_states", "imu", "wheel_odom", "true_odom"})
+READS = frozenset({"robot", "joint_states", "imu", "wheel_odom", "true_odom", "pose_reference"})
 
 
 def run(
@@ -401,14 +401,17 @@ def run(
     options: EkfOptions | None = None,
     implementation: EkfImplementation = EkfImplementation.COMPILED,
     threads: int = 2,
+    alignments: tuple[str, ...] = ("origin", "se2"),
 ) -> EkfResult:
     """The EKF estimator for analyze: filter, smoother, dead reckoning, NEES/NIS, ATE.
 
     Tables: `filter`, `smoother`, `dead_reckoning` (time series; the smoother's is the motion
     other estimators get, `EkfResult.motion`). threads: the compiled implementation's `run_lean`
-    threads (1 or 2; the results are the same).
+    threads (1 or 2; the results are the same). alignments : the ATE's (`metrics.ALIGNMENTS`),
+    against `inputs.pose_reference` when given (`reference_pose.compare_at_reference`), else
+    against the ground truth (`metrics.compare_trajectories`).
     """
-    from amr_tool.estimators import metrics
+    from amr_tool.estimators import metrics, reference_pose
 
     options = options or EkfOptions()
     if inputs.joint_states is None and inputs.wheel_odom is None:
@@ -487,11 +490,18 @@ def run(
     trajectory = None
     if has_truth and nees_f is not None and nees_s is not None:
         nees_stats = (chi_square_stat(nees_f, len(comps)), chi_square_stat(nees_s, len(comps)))
+
+    def estimates() -> dict[str, pd.DataFrame]:
+        return {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr}
+
+    if inputs.pose_reference is not None:
+        trajectory = reference_pose.compare_at_reference(
+            estimates(), inputs.pose_reference, alignments=alignments
+        )
+    elif nees_stats is not None:
         assert inputs.true_odom is not None
         trajectory = metrics.compare_trajectories(
-            {"ekf": motion_frame(filt), "smoother": motion_frame(smooth), "dead_reckoning": dr},
-            inputs.true_odom,
-            alignments=("origin", "se2"),
+            estimates(), inputs.true_odom, alignments=alignments
         )
     return EkfResult(
         filter=filt,
@@ -505,6 +515,9 @@ def run(
         nees_components=comps if nees_stats is not None else (),
         nees=nees_stats,
         trajectory=trajectory,
+        trajectory_reference=(
+            inputs.pose_reference.to_metrics() if inputs.pose_reference is not None else None
+        ),
         warnings=tuple(warnings),
     )
 
@@ -522,7 +535,10 @@ class EkfResult:
     nees_components, nees : the components the NEES covers and its (filter, smoother)
         statistics; () and None without a ground truth.
     trajectory : ATE and drift of the filter, smoother and dead reckoning against the ground
-        truth (`metrics.compare_trajectories`); None without one.
+        truth (`metrics.compare_trajectories`) or the --reference pose topic
+        (`reference_pose.compare_at_reference`); None without either.
+    trajectory_reference : the --reference topic's record (`PoseReference.to_metrics`), None
+        when the metrics are against the ground truth.
     """
 
     skipped: str | None = None
@@ -538,6 +554,7 @@ class EkfResult:
     nees_components: tuple[State, ...] = ()
     nees: tuple[ChiSquareStat, ChiSquareStat] | None = None
     trajectory: dict[str, Any] | None = None
+    trajectory_reference: dict[str, Any] | None = None
 
     @property
     def name(self) -> str:
@@ -569,6 +586,8 @@ class EkfResult:
             }
         if self.trajectory is not None:
             m["trajectory"] = self.trajectory
+        if self.trajectory_reference is not None:
+            m["trajectory_reference"] = self.trajectory_reference
         return m
 
     def tables(self) -> dict[str, pd.DataFrame]:

@@ -211,8 +211,19 @@ def robot_from_log(log: Log) -> Robot | None:
     return parse_robot(record["toml"], f"{log.path} (metadata record {topics.META_ROBOT})")
 
 
-def inputs_from_log(log: Log, robot: Robot | None, topic_map: topics.TopicMap) -> AnalysisInputs:
-    """Map a log's topics onto canonical names; `robot` (if given) wins over the log's own."""
+def inputs_from_log(
+    log: Log,
+    robot: Robot | None,
+    topic_map: topics.TopicMap,
+    *,
+    reference_topic: str | None = None,
+) -> AnalysisInputs:
+    """Map a log's topics onto canonical names; `robot` (if given) wins over the log's own.
+
+    reference_topic : a pose topic for the trajectory metrics (`reference_pose`); UsageError
+    when the log lacks it or it holds no pose.
+    """
+    from amr_tool.estimators.reference_pose import reference_trajectory
 
     def get(canonical: str) -> TopicData | None:
         return log.get(topic_map.actual(canonical))
@@ -233,6 +244,9 @@ def inputs_from_log(log: Log, robot: Robot | None, topic_map: topics.TopicMap) -
         scenario=_json_record(log, topics.META_SCENARIO),
         controller=_json_record(log, topics.META_CONTROLLER),
         run=log.metadata.get(topics.META_RUN),
+        pose_reference=(
+            reference_trajectory(log, reference_topic) if reference_topic is not None else None
+        ),
     )
 
 

@@ -9,6 +9,10 @@ are left out and counted. Every figure names its alignment:
   (for an odometry frame that starts where the robot starts);
 - "se2": the yaw + translation minimising the squared position error (Umeyama/Horn in 2-D,
   no scale), for logs without a shared origin.
+
+The relative pose error (`relative_pose_error`) is evo's RPE with the delta in metres along
+the truth's path and consecutive pairs (`evo_rpe --delta_unit m --pairs_from_reference`);
+`relative_error_per_m` is the older per-metre drift over every start sample.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 import pandas as pd
 
@@ -218,6 +223,62 @@ def _relative(est: np.ndarray, seg: _Segments) -> dict[str, Any]:
     }
 
 
+@numba.njit(cache=True, nogil=True)
+def _path_ids(x_m: np.ndarray, y_m: np.ndarray, delta_m: float) -> np.ndarray:
+    # evo's filters.filter_pairs_by_path without all_pairs: the first sample, then each sample
+    # at which the path travelled since the previous one reaches delta_m (the sum restarts).
+    ids = np.empty(x_m.size, np.int64)
+    ids[0] = 0
+    k = 1
+    path = 0.0
+    for i in range(1, x_m.size):
+        dx, dy = x_m[i] - x_m[i - 1], y_m[i] - y_m[i - 1]
+        path += np.sqrt(dx * dx + dy * dy)
+        if path >= delta_m:
+            ids[k] = i
+            k += 1
+            path = 0.0
+    return ids[:k]
+
+
+def relative_pose_error(assoc: Associated, delta_m: float = 1.0) -> dict[str, Any]:
+    """RPE per axis over consecutive pairs delta_m apart along the truth's path, as evo's
+    `RPE(delta=delta_m, delta_unit=Unit.meters, all_pairs=False, pairs_from_reference=True)`.
+
+    For each pair (i, j) the error pose is E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j), Q the truth and P
+    the estimate; x_m, y_m are E's translation (in the truth's relative frame), yaw_rad its
+    rotation (wrapped), translation_m the norm (evo's translation_part). Alignment-free.
+    """
+    ref, est = assoc.ref, assoc.est
+    if len(ref) < 2:
+        return {"delta_m": delta_m, "pairs": 0}
+    ids = _path_ids(
+        np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1]), float(delta_m)
+    )
+    i, j = ids[:-1], ids[1:]
+    if i.size == 0:
+        return {"delta_m": delta_m, "pairs": 0}
+    q, p = _rel(ref, i, j), _rel(est, i, j)
+    ex, ey = rotate_into_heading(q[2], p[0] - q[0], p[1] - q[1])
+    eyaw = wrap_rad(p[2] - q[2])
+    trans = np.hypot(ex, ey)
+
+    def rms(a: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(a**2)))
+
+    return {
+        "delta_m": delta_m,
+        "pairs": int(i.size),
+        "rmse_m": rms(trans),
+        "mean_m": float(trans.mean()),
+        "max_m": float(trans.max()),
+        "rmse_x_m": rms(ex),
+        "rmse_y_m": rms(ey),
+        "rmse_yaw_rad": rms(eyaw),
+        "max_yaw_rad": float(np.abs(eyaw).max()),
+    }
+
+
 def compare_trajectories(
     estimates: dict[str, pd.DataFrame],
     truth: TopicData,
@@ -248,5 +309,6 @@ def compare_trajectories(
             "outside_truth_span": assoc.outside,
             "ate": {a: absolute_error(assoc, a) for a in alignments},
             "relative": _relative(assoc.est, segments),
+            "rpe": relative_pose_error(assoc, segment_m),
         }
     return out

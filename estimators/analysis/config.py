@@ -5,6 +5,8 @@ The file (docs/ARCHITECTURE.md, "The analysis configuration file"):
     robot = "robots/my_robot.toml"     # relative to this file; default: the log's own
     only = ["ekf", "com"]              # default: every estimator
     reference_ekf = false              # the filterpy reference EKF instead of the compiled one
+    reference = "/amcl_pose"           # the trajectory metrics' reference pose topic (--reference)
+    align = ["origin", "se2"]          # the ATE's alignments: none, origin, se2 (--align)
 
     [topics]                           # canonical name = the name in the log (as --topics)
     "/imu/data" = "/imu"
@@ -32,7 +34,9 @@ from amr_tool.errors import UsageError
 from amr_tool.estimators.ekf import EkfImplementation
 from amr_tool.estimators.ekf_options import EkfOptions, options_from_strings
 
-FILE_KEYS = ("robot", "only", "reference_ekf", "topics", "ekf")
+FILE_KEYS = ("robot", "only", "reference_ekf", "reference", "align", "topics", "ekf")
+ALIGNMENTS = ("none", "origin", "se2")
+DEFAULT_ALIGNMENTS = ("origin", "se2")
 
 
 class EstimatorName(StrEnum):
@@ -64,6 +68,23 @@ def parse_only(
     return tuple(n for n in EstimatorName if n.value in names)
 
 
+def parse_align(value: str | Sequence[str] | None, origin: str = "--align") -> tuple[str, ...]:
+    """Alignments (comma separated, or a sequence) in `ALIGNMENTS` order; None: the default
+    (origin, se2)."""
+    if value is None:
+        return DEFAULT_ALIGNMENTS
+    items = value.split(",") if isinstance(value, str) else list(value)
+    names = [str(n).strip() for n in items if str(n).strip()]
+    unknown = [n for n in names if n not in ALIGNMENTS]
+    if unknown or not names:
+        raise UsageError(
+            f"{origin} {value!r}: unknown alignment {unknown[0] if unknown else '(none)'}; "
+            f"choose from {', '.join(ALIGNMENTS)}, comma separated (as evo: none, origin = "
+            "the first poses made equal, se2 = Umeyama without scale)."
+        )
+    return tuple(a for a in ALIGNMENTS if a in names)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AnalysisConfig:
     """One analysis's settings.
@@ -75,6 +96,9 @@ class AnalysisConfig:
         EKF runs in any case: the others take its motion).
     ekf_options : the EKF's tuning. reference_ekf : the filterpy reference EKF instead of the
         compiled one (slow; for checking).
+    reference_topic : the pose topic the trajectory metrics compare against (any of
+        `estimators.reference_pose.REFERENCE_TYPES`); None: /ground_truth/odom when present.
+    alignments : the ATE's alignments, `ALIGNMENTS` order.
     """
 
     robot: Robot | None = None
@@ -83,10 +107,13 @@ class AnalysisConfig:
     only: tuple[EstimatorName, ...] = tuple(EstimatorName)
     ekf_options: EkfOptions = field(default_factory=EkfOptions)
     reference_ekf: bool = False
+    reference_topic: str | None = None
+    alignments: tuple[str, ...] = DEFAULT_ALIGNMENTS
 
     def __post_init__(self) -> None:
         # canonical order and type: metrics.json lists `only` in `EstimatorName` order
         object.__setattr__(self, "only", parse_only(tuple(self.only), "only"))
+        object.__setattr__(self, "alignments", parse_align(tuple(self.alignments), "align"))
 
     @property
     def ekf_implementation(self) -> EkfImplementation:
@@ -104,6 +131,8 @@ class AnalysisConfig:
         half_track_m: float | None = None,
         ekf_options: Sequence[str] = (),
         reference_ekf: bool = False,
+        reference_topic: str | None = None,
+        align: str | Sequence[str] | None = None,
         base: AnalysisConfig | None = None,
     ) -> AnalysisConfig:
         """The configuration `amr-tool analyze`'s options describe, over `base` (a file's,
@@ -141,6 +170,8 @@ class AnalysisConfig:
                 pairs, dataclasses.replace(base.ekf_options, **geometry)
             ),
             reference_ekf=reference_ekf or base.reference_ekf,
+            reference_topic=reference_topic if reference_topic else base.reference_topic,
+            alignments=base.alignments if align is None else parse_align(align),
         )
 
     @classmethod
@@ -189,6 +220,12 @@ class AnalysisConfig:
         ekf = table.get("ekf", {})
         if not isinstance(ekf, dict):
             raise UsageError("[ekf] must be a table of EKF option = value.")
+        reference = table.get("reference")
+        if reference is not None and (not isinstance(reference, str) or not reference):
+            raise UsageError('reference must be a topic name string, e.g. "/amcl_pose".')
+        align = table.get("align")
+        if align is not None and not isinstance(align, str | list):
+            raise UsageError('align must be a list of alignments, e.g. ["origin", "se2"].')
         return cls(
             robot=robot,
             robot_from=robot_from,
@@ -196,12 +233,14 @@ class AnalysisConfig:
             only=parse_only(only, "only ="),
             ekf_options=options_from_strings({k: _option_text(k, v) for k, v in ekf.items()}),
             reference_ekf=reference_ekf,
+            reference_topic=reference,
+            alignments=parse_align(align, "align ="),
         )
 
     def key(self) -> dict[str, Any]:
         """The configuration as JSON values: two analyses of one log with equal keys (and one
         tool version) give the same outputs."""
-        return {
+        key = {
             "robot": None if self.robot is None else self.robot.name,
             "robot_from": self.robot_from,
             "topic_map": dict(self.topic_map.renames),
@@ -209,6 +248,12 @@ class AnalysisConfig:
             "ekf_options": _plain(dataclasses.asdict(self.ekf_options)),
             "reference_ekf": self.reference_ekf,
         }
+        # only when set: the keys of analyses made before these settings existed still match
+        if self.reference_topic is not None:
+            key["reference_topic"] = self.reference_topic
+        if self.alignments != DEFAULT_ALIGNMENTS:
+            key["alignments"] = list(self.alignments)
+        return key
 
 
 def _option_text(key: str, value: Any) -> str:

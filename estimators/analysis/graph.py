@@ -129,6 +129,7 @@ class EkfEstimator:
 
     options: ekf_options.EkfOptions = field(default_factory=ekf_options.EkfOptions)
     implementation: ekf.EkfImplementation = ekf.EkfImplementation.COMPILED
+    alignments: tuple[str, ...] = ("origin", "se2")
 
     @property
     def name(self) -> EstimatorName:
@@ -155,7 +156,12 @@ class EkfEstimator:
 
     def run(self, inputs: AnalysisInputs, upstream: Upstream) -> ekf.EkfResult:
         del upstream
-        return ekf.run(inputs, options=self.options, implementation=self.implementation)
+        return ekf.run(
+            inputs,
+            options=self.options,
+            implementation=self.implementation,
+            alignments=self.alignments,
+        )
 
     def skip(self, reason: str) -> ekf.EkfResult:
         return ekf.EkfResult(skipped=reason)
@@ -314,7 +320,11 @@ def estimator_graph(config: AnalysisConfig) -> Graph:
         EstimatorName.CASTER: CasterEstimator(),
     }
     return Graph(
-        root=EkfEstimator(options=config.ekf_options, implementation=config.ekf_implementation),
+        root=EkfEstimator(
+            options=config.ekf_options,
+            implementation=config.ekf_implementation,
+            alignments=config.alignments,
+        ),
         estimators=tuple(nodes[name] for name in ORDER if name in selected),
         report_root=EstimatorName.EKF in selected,
     )

@@ -194,7 +194,12 @@ def read_inputs(
     t0 = time.perf_counter()
     data, assignment = read_assigned(log, config)
     read_s = time.perf_counter() - t0
-    inputs = inputs_from_log(data, config.robot, assignment.topic_map(config.topic_map))
+    inputs = inputs_from_log(
+        data,
+        config.robot,
+        assignment.topic_map(config.topic_map),
+        reference_topic=config.reference_topic,
+    )
     say(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
     facts = LogFacts(
         read_s=read_s,
@@ -231,7 +236,10 @@ def read_assigned(
     wanted = tuple(canonical) if canonical is not None else canonical_topics()
     skip = tuple(skip_fields) if skip_fields is not None else UNREAD_FIELDS
     topic_map = config.topic_map
-    data = read_log(log, [topic_map.actual(t) for t in wanted], skip_fields=skip)
+    read = [topic_map.actual(t) for t in wanted]
+    if canonical is None and config.reference_topic is not None:
+        read.append(config.reference_topic)  # --reference: read under its own name
+    data = read_log(log, read, skip_fields=skip)
     candidates = sorted(
         {
             t
