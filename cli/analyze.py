@@ -13,6 +13,7 @@ from amr_tool.cli.options import (
     reference_options,
     robot_option,
     topics_option,
+    urdf_option,
 )
 
 # `EstimatorName`'s values (the help text must not import the estimators).
@@ -37,6 +38,10 @@ def _progress(message: str) -> None:
     "options below win over it.",
 )
 @robot_option("Robot description TOML; overrides the one stored in the log's metadata.")
+@urdf_option(
+    "URDF of a robot without a robot description TOML: the drive wheels' radius and separation "
+    "and the IMU mount (default: the log's /robot_description topic, if any)."
+)
 @topics_option(
     "Topic map TOML: a [topics] table of canonical name = this log's name, "
     'e.g. "/imu/data" = "/imu".'
@@ -76,6 +81,7 @@ def analyze(
     output_dir: Path | None,
     config_file: Path | None,
     robot_file: Path | None,
+    urdf_file: Path | None,
     topics_file: Path | None,
     only: str | None,
     wheel_radius_m: float | None,
@@ -144,6 +150,7 @@ def analyze(
         reference_ekf=reference_ekf,
         reference_topic=reference_topic,
         align=align,
+        urdf_file=urdf_file,
         base=base,
     )
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")

@@ -22,6 +22,7 @@ from amr_tool.cli.options import (
     reference_options,
     robot_option,
     topics_option,
+    urdf_option,
 )
 from amr_tool.errors import AmrToolError, ExitCode
 
@@ -92,6 +93,7 @@ def batch() -> None:
 )
 @expect_option("Expectation file for every log [default: X.expect.toml beside X.mcap, if any].")
 @robot_option("Robot description TOML for every log (as `analyze --robot`).")
+@urdf_option("URDF for every log (as `analyze --urdf`).")
 @topics_option("Topic map TOML for every log (as `analyze --topics`).")
 @only_option("Estimators to run (as `analyze --only`).")
 @ekf_option_option("As `analyze`.")
@@ -102,6 +104,7 @@ def batch_analyze(
     out: Path,
     expect: Path | None,
     robot_file: Path | None,
+    urdf_file: Path | None,
     topics_file: Path | None,
     only: str | None,
     ekf_option: tuple[str, ...],
@@ -132,6 +135,7 @@ def batch_analyze(
         ekf_options=ekf_option,
         reference_topic=reference_topic,
         align=align,
+        urdf_file=urdf_file,
     )
     table = run_analyze_batch(
         found,

@@ -32,6 +32,17 @@ def robot_option(help: str, *, dest: str = "robot_file", exists: bool = True) ->
     )
 
 
+def urdf_option(help: str) -> Decorator:
+    """--urdf FILE: a URDF for a robot without a six-mount description, as `urdf_file`."""
+    return click.option(
+        "--urdf",
+        "urdf_file",
+        type=click.Path(exists=True, dir_okay=False, path_type=Path),
+        default=None,
+        help=help,
+    )
+
+
 def topics_option(help: str) -> Decorator:
     """--topics FILE: a topic map TOML, as `topics_file`."""
     return click.option(

@@ -10,6 +10,7 @@ import pandas as pd
 
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot, Wheel
+from amr_tool.datasets.urdf_robot import UrdfRobot
 
 if TYPE_CHECKING:
     from amr_tool.estimators.reference_pose import PoseReference
@@ -23,6 +24,8 @@ class AnalysisInputs:
 
     pose_reference : the trajectory metrics' reference when a topic was named for it
     (--reference); without one they compare against true_odom.
+    urdf : the drive wheels and IMU mount of a robot described by a URDF (--urdf or the log's
+    /robot_description), when `robot` (the six-mount description) is None or --urdf was given.
     """
 
     robot: Robot | None
@@ -39,6 +42,18 @@ class AnalysisInputs:
     controller: dict[str, Any] | None = None
     run: dict[str, str] | None = None  # the log's `topics.META_RUN` record (seed, time step)
     pose_reference: PoseReference | None = None
+    urdf: UrdfRobot | None = None
+
+
+def no_robot_reason(urdf: UrdfRobot | None) -> str:
+    """Why an estimator that needs the six-mount robot description is skipped without one
+    (`urdf`: the inputs' URDF robot, if any)."""
+    if urdf is not None:
+        return (
+            "needs the six-mount robot description (a robot TOML, --robot); the URDF gives only "
+            "the drive wheels and the IMU mount"
+        )
+    return "needs a robot description (log metadata or --robot)"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -20,7 +20,7 @@ from amr_tool.datasets import topics
 from amr_tool.datasets.frames import wrap_rad
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import CASTERS, Robot, Wheel
-from amr_tool.estimators.base import AnalysisInputs, Motion
+from amr_tool.estimators.base import AnalysisInputs, Motion, no_robot_reason
 from amr_tool.estimators.caster_models import (
     CasterGeometry,
     final_angle_exact_rad,
@@ -39,7 +39,7 @@ from amr_tool.sim.scenarios import CASTER_CASES
 NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
 # (tests/estimators/test_analysis_graph.py checks the list against the code).
-READS = frozenset({"robot", "joint_states", "true_casters"})
+READS = frozenset({"robot", "urdf", "joint_states", "true_casters"})
 
 
 # --- comparison --------------------------------------------------------------------------------
@@ -239,7 +239,7 @@ def run(inputs: AnalysisInputs, *, motion: Motion | None = None) -> CasterResult
     """
     robot = inputs.robot
     if robot is None:
-        return CasterResult(skipped="needs a robot description (log metadata or --robot)")
+        return CasterResult(skipped=no_robot_reason(inputs.urdf))
     warnings: list[str] = []
     if motion is None:
         if inputs.joint_states is None:

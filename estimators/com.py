@@ -34,12 +34,12 @@ import pandas as pd
 
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import GRAVITY_MPS2, Robot, rigid_bodies, total_mass_kg
-from amr_tool.estimators.base import AnalysisInputs
+from amr_tool.estimators.base import AnalysisInputs, no_robot_reason
 from amr_tool.estimators.com_windows import ComParams, missing_mounts, window_sums
 
 NAME = "com"
 # The `AnalysisInputs` fields `run` reads (analyze lets go of the others it no longer needs).
-READS = frozenset({"robot", "imu", "joint_states", "mount_wrenches", "true_com"})
+READS = frozenset({"robot", "urdf", "imu", "joint_states", "mount_wrenches", "true_com"})
 SENSED_BODIES = ("chassis", "payload")  # above the mount sensors; every other body hangs below
 
 
@@ -197,7 +197,7 @@ def run(inputs: AnalysisInputs) -> ComResult:
     """
     robot = inputs.robot
     if robot is None:
-        return ComResult(skipped="needs a robot description (log metadata or --robot)")
+        return ComResult(skipped=no_robot_reason(inputs.urdf))
     skip = missing_mounts(inputs)
     if skip:
         return ComResult(skipped=skip)

@@ -44,13 +44,13 @@ from amr_tool.datasets.robot import (
     mount_positions_m,
 )
 from amr_tool.estimators import caster, caster_models, com, com_windows
-from amr_tool.estimators.base import AnalysisInputs, Motion
+from amr_tool.estimators.base import AnalysisInputs, Motion, no_robot_reason
 from amr_tool.estimators.signals import clean_series, interp_angles, interp_columns
 
 NAME = "dissipative"
 # The `AnalysisInputs` fields `run` reads when it is given `com_result` (without it, it runs
 # com, which also reads `com.READS`): analyze lets go of the others before running it.
-READS = frozenset({"robot", "joint_states", "mount_wrenches", "true_casters"})
+READS = frozenset({"robot", "urdf", "joint_states", "mount_wrenches", "true_casters"})
 
 
 def below_mass_kg(robot: Robot, wheel: Wheel) -> float:
@@ -196,7 +196,7 @@ def run(
     """
     robot = inputs.robot
     if robot is None:
-        return DissipativeResult(skipped="needs a robot description (log metadata or --robot)")
+        return DissipativeResult(skipped=no_robot_reason(inputs.urdf))
     skip = com_windows.missing_mounts(inputs)
     if skip:
         return DissipativeResult(skipped=skip)

@@ -391,8 +391,28 @@ def motion_frame(table: pd.DataFrame) -> pd.DataFrame:
 
 
 NAME = "ekf"
+
+
 # The `AnalysisInputs` fields `run` reads.
-READS = frozenset({"robot", "joint_states", "imu", "wheel_odom", "true_odom", "pose_reference"})
+def with_urdf_geometry(options: EkfOptions, inputs: AnalysisInputs) -> EkfOptions:
+    """The options with a URDF robot's wheel radius, half track and wheel joints where they
+    give none, when there is no six-mount description (`inputs.urdf` and no `inputs.robot`)."""
+    urdf = inputs.urdf
+    if urdf is None or inputs.robot is not None:
+        return options
+    given = {
+        "wheel_radius_m": urdf.wheel_radius_m,
+        "half_track_m": urdf.half_track_m,
+        "right_joint": urdf.right.joint,
+        "left_joint": urdf.left.joint,
+    }
+    fill = {k: v for k, v in given.items() if getattr(options, k) is None}
+    return replace(options, **fill) if fill else options
+
+
+READS = frozenset(
+    {"robot", "urdf", "joint_states", "imu", "wheel_odom", "true_odom", "pose_reference"}
+)
 
 
 def run(
@@ -413,7 +433,7 @@ def run(
     """
     from amr_tool.estimators import metrics, reference_pose
 
-    options = options or EkfOptions()
+    options = with_urdf_geometry(options or EkfOptions(), inputs)
     if inputs.joint_states is None and inputs.wheel_odom is None:
         return EkfResult(
             skipped=f"needs {topics.JOINT_STATES} (encoders) or {topics.WHEEL_ODOM} (twist)",
@@ -424,7 +444,8 @@ def run(
     if inputs.wheel_odom is None and not geometry_known:
         return EkfResult(
             skipped="needs the drive-wheel geometry for the encoders: a robot description "
-            "(log metadata or --robot FILE) or --wheel-radius-m and --half-track-m",
+            "(log metadata or --robot FILE), a URDF (--urdf FILE or the log's "
+            "/robot_description) or --wheel-radius-m and --half-track-m",
         )
     prep = prepare(
         robot=inputs.robot,

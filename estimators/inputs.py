@@ -19,6 +19,12 @@ from typing import Any
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import Log, TopicData
 from amr_tool.datasets.robot import WHEELS, Robot, parse_robot
+from amr_tool.datasets.urdf_robot import (
+    ROBOT_DESCRIPTION_TOPIC,
+    STRING_TYPE,
+    UrdfRobot,
+    parse_urdf,
+)
 from amr_tool.errors import LogReadError, UsageError
 from amr_tool.estimators.base import AnalysisInputs
 
@@ -217,11 +223,13 @@ def inputs_from_log(
     topic_map: topics.TopicMap,
     *,
     reference_topic: str | None = None,
+    urdf: UrdfRobot | None = None,
 ) -> AnalysisInputs:
     """Map a log's topics onto canonical names; `robot` (if given) wins over the log's own.
 
     reference_topic : a pose topic for the trajectory metrics (`reference_pose`); UsageError
-    when the log lacks it or it holds no pose.
+    when the log lacks it or it holds no pose. urdf : a URDF robot (--urdf, or the log's
+    /robot_description that the caller parsed: `urdf_from_log`).
     """
     from amr_tool.estimators.reference_pose import reference_trajectory
 
@@ -247,7 +255,21 @@ def inputs_from_log(
         pose_reference=(
             reference_trajectory(log, reference_topic) if reference_topic is not None else None
         ),
+        urdf=urdf,
     )
+
+
+def has_robot_description_topic(topic_types: Mapping[str, str]) -> bool:
+    """True when the log has a std_msgs/String `/robot_description` (a latched URDF)."""
+    kind = topic_types.get(ROBOT_DESCRIPTION_TOPIC)
+    return kind is not None and kind.replace("/msg/", "/") == STRING_TYPE.replace("/msg/", "/")
+
+
+def urdf_from_text(text: str | None, log_path: str) -> UrdfRobot | None:
+    """The URDF robot of a log's /robot_description text (None when it had no message)."""
+    if text is None:
+        return None
+    return parse_urdf(text, f"{log_path} (topic {ROBOT_DESCRIPTION_TOPIC})")
 
 
 def parse_topic_map(text: str, origin: str = "<string>") -> topics.TopicMap:

@@ -3,6 +3,7 @@
 The file (docs/ARCHITECTURE.md, "The analysis configuration file"):
 
     robot = "robots/my_robot.toml"     # relative to this file; default: the log's own
+    urdf = "robots/my_robot.urdf"      # drive wheels and IMU mount from a URDF (--urdf)
     only = ["ekf", "com"]              # default: every estimator
     reference_ekf = false              # the filterpy reference EKF instead of the compiled one
     reference = "/amcl_pose"           # the trajectory metrics' reference pose topic (--reference)
@@ -30,11 +31,12 @@ from typing import Any
 
 from amr_tool.datasets.robot import Robot, load_robot
 from amr_tool.datasets.topics import TopicMap
+from amr_tool.datasets.urdf_robot import UrdfRobot, load_urdf
 from amr_tool.errors import UsageError
 from amr_tool.estimators.ekf import EkfImplementation
 from amr_tool.estimators.ekf_options import EkfOptions, options_from_strings
 
-FILE_KEYS = ("robot", "only", "reference_ekf", "reference", "align", "topics", "ekf")
+FILE_KEYS = ("robot", "urdf", "only", "reference_ekf", "reference", "align", "topics", "ekf")
 ALIGNMENTS = ("none", "origin", "se2")
 DEFAULT_ALIGNMENTS = ("origin", "se2")
 
@@ -99,6 +101,8 @@ class AnalysisConfig:
     reference_topic : the pose topic the trajectory metrics compare against (any of
         `estimators.reference_pose.REFERENCE_TYPES`); None: /ground_truth/odom when present.
     alignments : the ATE's alignments, `ALIGNMENTS` order.
+    urdf : a URDF's drive wheels and IMU mount (--urdf), for a robot without a six-mount
+        description; None: the log's /robot_description when it has one.
     """
 
     robot: Robot | None = None
@@ -109,6 +113,7 @@ class AnalysisConfig:
     reference_ekf: bool = False
     reference_topic: str | None = None
     alignments: tuple[str, ...] = DEFAULT_ALIGNMENTS
+    urdf: UrdfRobot | None = None
 
     def __post_init__(self) -> None:
         # canonical order and type: metrics.json lists `only` in `EstimatorName` order
@@ -133,6 +138,7 @@ class AnalysisConfig:
         reference_ekf: bool = False,
         reference_topic: str | None = None,
         align: str | Sequence[str] | None = None,
+        urdf_file: Path | None = None,
         base: AnalysisConfig | None = None,
     ) -> AnalysisConfig:
         """The configuration `amr-tool analyze`'s options describe, over `base` (a file's,
@@ -172,6 +178,7 @@ class AnalysisConfig:
             reference_ekf=reference_ekf or base.reference_ekf,
             reference_topic=reference_topic if reference_topic else base.reference_topic,
             alignments=base.alignments if align is None else parse_align(align),
+            urdf=load_urdf(str(urdf_file)) if urdf_file is not None else base.urdf,
         )
 
     @classmethod
@@ -220,6 +227,11 @@ class AnalysisConfig:
         ekf = table.get("ekf", {})
         if not isinstance(ekf, dict):
             raise UsageError("[ekf] must be a table of EKF option = value.")
+        urdf = None
+        if "urdf" in table:
+            if not isinstance(table["urdf"], str) or not table["urdf"]:
+                raise UsageError("urdf must be the path of a URDF file.")
+            urdf = load_urdf(str(path.parent / table["urdf"]))
         reference = table.get("reference")
         if reference is not None and (not isinstance(reference, str) or not reference):
             raise UsageError('reference must be a topic name string, e.g. "/amcl_pose".')
@@ -235,6 +247,7 @@ class AnalysisConfig:
             reference_ekf=reference_ekf,
             reference_topic=reference,
             alignments=parse_align(align, "align ="),
+            urdf=urdf,
         )
 
     def key(self) -> dict[str, Any]:
@@ -253,6 +266,8 @@ class AnalysisConfig:
             key["reference_topic"] = self.reference_topic
         if self.alignments != DEFAULT_ALIGNMENTS:
             key["alignments"] = list(self.alignments)
+        if self.urdf is not None:
+            key["urdf"] = self.urdf.to_metrics()
         return key
 
 

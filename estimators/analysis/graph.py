@@ -36,7 +36,7 @@ from amr_tool.estimators.analysis.config import AnalysisConfig, EstimatorName
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult, Motion
 
 # Metadata records are small: they stay for every estimator.
-METADATA_FIELDS = frozenset({"robot", "scenario", "controller", "run"})
+METADATA_FIELDS = frozenset({"robot", "urdf", "scenario", "controller", "run"})
 # The order the estimators after the root run in. replay reads topics (the truth, the mount
 # torques) that dissipative and the caster do not: run before them, those go before they run.
 ORDER = (EstimatorName.COM, EstimatorName.REPLAY, EstimatorName.DISSIPATIVE, EstimatorName.CASTER)

@@ -42,6 +42,7 @@ class LogFacts:
     robot_name, robot_from_log : the robot the estimators got, and whether the log carried
     one. truth : the ground-truth trajectory (written as TUM), None without one.
     topics : which of the log's topics each canonical topic was read from, and how found.
+    urdf : what was taken from a URDF (--urdf or the log's /robot_description), else None.
     """
 
     read_s: float
@@ -51,6 +52,7 @@ class LogFacts:
     robot_from_log: bool
     truth: Planar | None
     topics: TopicAssignment
+    urdf: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -114,6 +116,7 @@ class Analysis:
                 "robot_from": robot_from,
                 "topic_map": dict(config.topic_map.renames),
                 **self._topic_assignment(),
+                **({"urdf": self.facts.urdf} if self.facts.urdf is not None else {}),
                 "only": [str(n) for n in config.only],
                 "ekf_options": dataclasses.asdict(config.ekf_options),
                 "ekf_implementation": str(config.ekf_implementation),
@@ -187,7 +190,12 @@ def read_inputs(
 ) -> tuple[AnalysisInputs, LogFacts]:
     """The log's topics as `AnalysisInputs`, and what the report needs from the log (the log
     itself is let go)."""
-    from amr_tool.estimators.inputs import inputs_from_log
+    from amr_tool.datasets.urdf_robot import ROBOT_DESCRIPTION_TOPIC
+    from amr_tool.estimators.inputs import (
+        has_robot_description_topic,
+        inputs_from_log,
+        urdf_from_text,
+    )
 
     say = progress if progress is not None else (lambda _: None)
     say(f"reading {log} ...")
@@ -199,7 +207,17 @@ def read_inputs(
         config.robot,
         assignment.topic_map(config.topic_map),
         reference_topic=config.reference_topic,
+        urdf=config.urdf,
     )
+    if (
+        inputs.urdf is None
+        and inputs.robot is None
+        and has_robot_description_topic(data.topic_types)
+    ):
+        from amr_tool.datasets.mcap import first_string
+
+        urdf = urdf_from_text(first_string(log, ROBOT_DESCRIPTION_TOPIC), str(log))
+        inputs = dataclasses.replace(inputs, urdf=urdf)
     say(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
     facts = LogFacts(
         read_s=read_s,
@@ -209,6 +227,7 @@ def read_inputs(
         robot_from_log=inputs.robot is not None,
         truth=Planar.from_odometry(inputs.true_odom) if inputs.true_odom is not None else None,
         topics=assignment,
+        urdf=inputs.urdf.to_metrics() if inputs.urdf is not None else None,
     )
     return inputs, facts
 
@@ -249,9 +268,12 @@ def read_assigned(
         }
     )
     options = config.ekf_options
+    urdf = config.urdf
     wheel_joints = (
-        options.right_joint or topics.drive_joint(Wheel.RIGHT_DRIVE),
-        options.left_joint or topics.drive_joint(Wheel.LEFT_DRIVE),
+        options.right_joint
+        or (urdf.right.joint if urdf is not None else topics.drive_joint(Wheel.RIGHT_DRIVE)),
+        options.left_joint
+        or (urdf.left.joint if urdf is not None else topics.drive_joint(Wheel.LEFT_DRIVE)),
     )
     if not candidates:
         return data, discover_topics(data.topic_types, topic_map, wheel_joints=wheel_joints)
