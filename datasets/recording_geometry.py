@@ -1,6 +1,8 @@
 """The plain geometry a recording draws: the wheels' ground contacts, the support polygon
 (their convex hull, casters trailing), the confidence ellipses of a 2D Gaussian, and the extent
-of the trajectories (the floor and the top-down view are sized from it).
+of the trajectories (the floor and the top-down view are sized from it); and the plain body
+(`PlainBody`) drawn for a robot without a six-mount description, from its URDF or as a box on
+two wheels.
 
 Contacts, polygon and ellipses are in base_link (x forward, y left), trajectories in the map
 frame; metres. No rerun here (docs/VIEWER.md, "Code").
@@ -9,11 +11,13 @@ frame; metres. No rerun here (docs/VIEWER.md, "Code").
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
 from amr_tool.datasets.robot import WHEELS, Robot, mount_position_m
+from amr_tool.datasets.urdf_robot import UrdfRobot
 
 
 def _convex_hull(points: np.ndarray) -> np.ndarray:
@@ -84,3 +88,76 @@ def trajectory_bounds_m(trajectories: Mapping[str, pd.DataFrame]) -> tuple[np.nd
     pts = np.concatenate([*xy, np.zeros((1, 2))])
     pts = pts[np.isfinite(pts).all(axis=1)]
     return pts.min(axis=0), pts.max(axis=0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BodyShape:
+    """One solid of a plain body in base_link: kind "box" (size_m = full extents),
+    "cylinder" (radius, length, 0; axis along its z) or "sphere" (radius, 0, 0); position_m
+    (3,), quat_xyzw (4,)."""
+
+    kind: str
+    size_m: tuple[float, float, float]
+    position_m: tuple[float, float, float]
+    quat_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlainBody:
+    """A robot drawn without a six-mount description (a URDF robot, or only its wheel radius
+    and track known): its solids and two drive wheels, in base_link.
+
+    name : shown in the recording. shapes : the chassis solids. right_wheel_m, left_wheel_m :
+    the wheel centres (3,). wheel_radius_m, wheel_width_m : the wheels' cylinder. Derived:
+    axle_height_m, the height of base_link's origin above the floor.
+    """
+
+    name: str
+    shapes: tuple[BodyShape, ...]
+    right_wheel_m: tuple[float, float, float]
+    left_wheel_m: tuple[float, float, float]
+    wheel_radius_m: float
+    wheel_width_m: float
+
+    @property
+    def axle_height_m(self) -> float:
+        """base_link's origin above the floor: the wheel radius less the wheels' mean z."""
+        return self.wheel_radius_m - 0.5 * (self.right_wheel_m[2] + self.left_wheel_m[2])
+
+
+def plain_body(
+    wheel_radius_m: float, wheel_separation_m: float, *, name: str = "robot"
+) -> PlainBody:
+    """A box on two wheels: the box as long as the wheels are apart, 0.8 of that wide (inside
+    the wheels), as tall as a wheel's diameter, centred over the axle."""
+    r, s = float(wheel_radius_m), float(wheel_separation_m)
+    width = 0.8 * s - 0.25 * r
+    box = BodyShape(kind="box", size_m=(s, max(width, 0.2 * s), 2.0 * r), position_m=(0, 0, r / 2))
+    return PlainBody(
+        name=name,
+        shapes=(box,),
+        right_wheel_m=(0.0, -s / 2, 0.0),
+        left_wheel_m=(0.0, s / 2, 0.0),
+        wheel_radius_m=r,
+        wheel_width_m=max(0.2 * r, 0.01),
+    )
+
+
+def body_from_urdf(urdf: UrdfRobot) -> PlainBody:
+    """A URDF robot's visual boxes, cylinders and spheres (not its wheels' own, nor meshes:
+    the wheels are drawn as spinning cylinders); a plain box when it has none."""
+    wheels = {urdf.right.link, urdf.left.link}
+    shapes = tuple(
+        BodyShape(kind=v.kind, size_m=v.size_m, position_m=v.position_m, quat_xyzw=v.quat_xyzw)
+        for v in urdf.visuals
+        if v.link not in wheels
+    )
+    plain = plain_body(urdf.wheel_radius_m, urdf.wheel_separation_m, name=urdf.name or "robot")
+    return PlainBody(
+        name=plain.name,
+        shapes=shapes or plain.shapes,
+        right_wheel_m=urdf.right.position_m,
+        left_wheel_m=urdf.left.position_m,
+        wheel_radius_m=urdf.wheel_radius_m,
+        wheel_width_m=plain.wheel_width_m,
+    )

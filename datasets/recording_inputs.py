@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from amr_tool.datasets.recording_geometry import PlainBody
 from amr_tool.datasets.robot import Robot, Wheel
 
 TRAJECTORY_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad")
@@ -78,6 +79,9 @@ def dissipative_columns(wheel: Wheel) -> tuple[str, str]:
 class RecordingInputs:
     """Everything a recording shows, as plain data. Every DataFrame has an int64 `t_ns`.
 
+    robot : the six-mount robot drawn (wheels, casters, support polygon, true CoM); or body :
+        a plain body for a robot without that description (its solids and two wheels, no
+        support view). Exactly one of the two.
     trajectories : name -> t_ns, x_m, y_m, yaw_rad (base_link in map). Known names get fixed
         colours: reference, truth, ekf, smoother, dead_reckoning.
     pose_source : trajectory that moves the 3D robot; None picks truth, then ekf, then the first.
@@ -102,7 +106,8 @@ class RecordingInputs:
         sensor and halves the 200-300 Hz EKF series. None keeps every sample.
     """
 
-    robot: Robot
+    robot: Robot | None = None
+    body: PlainBody | None = None
     trajectories: Mapping[str, pd.DataFrame] = field(default_factory=dict)
     pose_source: str | None = None
     wheel_angles: pd.DataFrame | None = None
@@ -124,6 +129,8 @@ class RecordingInputs:
     plot_rate_hz: float | None = 100.0
 
     def __post_init__(self) -> None:
+        if (self.robot is None) == (self.body is None):
+            raise ValueError("a recording draws either a six-mount robot or a plain body: give one")
         for name, df in self.trajectories.items():
             _require(df, TRAJECTORY_COLUMNS, f"trajectories[{name!r}]")
         if self.pose_source is not None and self.pose_source not in self.trajectories:

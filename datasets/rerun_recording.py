@@ -45,6 +45,7 @@ import rerun.blueprint as rrb
 
 from amr_tool.datasets.frames import quat_xyzw_from_yaw
 from amr_tool.datasets.recording_geometry import (
+    PlainBody,
     confidence_scale,
     contact_points_m,
     covariance_ellipses,
@@ -138,8 +139,12 @@ class _Logger:
         self.entities: set[str] = set()
         self.values = 0
         self.dropped: dict[str, int] = {}
-        g = inputs.robot.geometry
-        self.floor_z = -g.drive_wheel_radius_m  # the floor in base_link
+        # the floor in base_link
+        if inputs.robot is not None:
+            self.floor_z = -inputs.robot.geometry.drive_wheel_radius_m
+        else:
+            assert inputs.body is not None
+            self.floor_z = -inputs.body.axle_height_m
 
     # -- primitives --
     def finite(self, entity: str, ok: np.ndarray) -> np.ndarray:
@@ -231,14 +236,106 @@ class _Logger:
 
     def log_all(self) -> None:
         self.static("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
-        self.static("support", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
+        if self.inputs.body is None:
+            self.static("support", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
         self.log_floor()
         self.log_trajectories()
-        self.log_robot()
-        self.log_casters()
-        self.log_forces()
-        self.log_com()
+        if self.inputs.body is not None:
+            self.log_body(self.inputs.body)
+        else:
+            self.log_robot()
+            self.log_casters()
+            self.log_forces()
+            self.log_com()
         self.log_series()
+
+    def log_body(self, body: PlainBody) -> None:
+        """A robot without a six-mount description: its solids and two spinning wheels, moved
+        by the pose source (no casters, forces, support polygon or true CoM to show)."""
+        i = self.inputs
+        source = i.chosen_pose_source
+        if source is not None:
+            df = i.trajectories[source]
+            xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
+            ok = self.finite("world/robot", np.isfinite(xyz).all(axis=1))
+            df = df.iloc[self.scene_rows(df["t_ns"].to_numpy(dtype=np.int64), ok)]
+            x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
+            translation = np.stack([x, y, np.full_like(x, body.axle_height_m)], axis=1)
+            self.columns(
+                "world/robot",
+                df["t_ns"].to_numpy(dtype=np.int64),
+                rr.Transform3D.columns(translation=translation, quaternion=quat_xyzw_from_yaw(yaw)),
+                3 * len(df),
+            )
+        else:
+            self.static("world/robot", rr.Transform3D(translation=[0, 0, body.axle_height_m]))
+        for kind, plural in (("box", "boxes"), ("cylinder", "cylinders"), ("sphere", "spheres")):
+            shapes = [sh for sh in body.shapes if sh.kind == kind]
+            if not shapes:
+                continue
+            centers = [sh.position_m for sh in shapes]
+            quats = [sh.quat_xyzw for sh in shapes]
+            color = [(90, 100, 120)]
+            entity = f"world/robot/body/{plural}"
+            if kind == "box":
+                sizes = [sh.size_m for sh in shapes]
+                archetype: rr.AsComponents = rr.Boxes3D(
+                    centers=centers, sizes=sizes, quaternions=quats, colors=color, fill_mode="solid"
+                )
+            elif kind == "cylinder":
+                archetype = rr.Cylinders3D(
+                    centers=centers,
+                    radii=[sh.size_m[0] for sh in shapes],
+                    lengths=[sh.size_m[1] for sh in shapes],
+                    quaternions=quats,
+                    colors=color,
+                    fill_mode="solid",
+                )
+            else:
+                archetype = rr.Ellipsoids3D(
+                    centers=centers,
+                    half_sizes=[[sh.size_m[0]] * 3 for sh in shapes],
+                    colors=color,
+                    fill_mode="solid",
+                )
+            self.static(entity, archetype)
+        wheel_q = [_axis_quat_xyzw(np.array([np.pi / 2]), 0)[0]]  # cylinder axis z -> y
+        for wheel, at in (
+            (DRIVE_WHEELS[0], body.right_wheel_m),
+            (DRIVE_WHEELS[1], body.left_wheel_m),
+        ):
+            base = f"world/robot/{wheel.label}"
+            self.static(base, rr.Transform3D(translation=list(at)))
+            self.static(
+                f"{base}/spin/tire",
+                rr.Cylinders3D(
+                    lengths=[body.wheel_width_m],
+                    radii=[body.wheel_radius_m],
+                    quaternions=wheel_q,
+                    colors=[(40, 40, 40)],
+                    fill_mode="solid",
+                ),
+            )
+            self.static(
+                f"{base}/spin/spoke",
+                rr.Boxes3D(
+                    centers=[[0, 0, 0.5 * body.wheel_radius_m]],
+                    sizes=[[0.02, 1.1 * body.wheel_width_m, 0.9 * body.wheel_radius_m]],
+                    colors=[(230, 200, 40)],
+                    fill_mode="solid",
+                ),
+            )
+            column = drive_column(wheel)
+            if i.wheel_angles is not None and column in i.wheel_angles:
+                angle = i.wheel_angles[column].to_numpy(dtype=np.float64)
+                t = i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)
+                rows = self.scene_rows(t, self.finite(f"{base}/spin", np.isfinite(angle)))
+                self.columns(
+                    f"{base}/spin",
+                    t[rows],
+                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[rows], 1)),  # about y
+                    rows.size,
+                )
 
     def log_floor(self) -> None:
         low_m, high_m = trajectory_bounds_m(self.inputs.trajectories)
@@ -612,6 +709,8 @@ def _blueprint(inputs: RecordingInputs, panels: list[str]) -> rrb.Blueprint:
             rrb.TimeSeriesView(origin=f"plots/{panel}", name=rest.replace("/", " "))
         )
     spatial = rrb.Vertical(scene, rrb.Horizontal(top_down, support), row_shares=[3, 2])
+    if inputs.robot is None:  # a plain body: no support polygon or CoM to show
+        spatial = rrb.Vertical(scene, top_down, row_shares=[3, 2])
     if not tabs:
         return rrb.Blueprint(spatial, collapse_panels=False)
     plots = rrb.Tabs(*(rrb.Vertical(*views, name=tab) for tab, views in tabs.items()))

@@ -189,12 +189,15 @@ def analyze_to_directory(
                 nonlocal builder, truth
                 truth = facts.truth
                 if rrd is not None:
-                    from amr_tool.datasets.robot import thesis_robot
-                    from amr_tool.estimators.analysis.recording import RecordingBuilder
+                    from amr_tool.estimators.analysis.recording import (
+                        RecordingBuilder,
+                        plain_body_for,
+                    )
 
-                    # Without a robot description: the thesis robot's geometry.
-                    fallback = None if inputs.robot is not None else thesis_robot()
-                    builder = RecordingBuilder(inputs, robot=fallback)
+                    # Without a six-mount description: its URDF, or a box on two wheels.
+                    options = config.ekf_options
+                    body = plain_body_for(inputs, options.wheel_radius_m, options.half_track_m)
+                    builder = RecordingBuilder(inputs, body=body)
 
             def on_result(result: EstimatorResult, motion: Motion | None) -> EstimatorResult:
                 """Queue the result's files, hand it to the recording, keep it without tables."""
@@ -239,22 +242,31 @@ def write_log_recording(
     log_path: Path, rrd: Path, robot_path: Path | None, *, progress: Progress
 ) -> tuple[RecordingSummary, bool]:
     """The recording of what the log alone shows, written to `rrd`, and whether the log was
-    damaged. robot_path : a robot description for a log without one (else the thesis robot's
-    geometry is shown). `progress` gets a line per reader warning and one on the fallback."""
+    damaged. robot_path : a robot description for a log without one (else its
+    /robot_description URDF, or a plain body, is drawn). `progress` gets a line per reader
+    warning and one on the fallback."""
     from amr_tool.datasets import topics
-    from amr_tool.datasets.mcap import read_log
+    from amr_tool.datasets.mcap import first_string, read_log
     from amr_tool.datasets.rerun_recording import write_recording
-    from amr_tool.datasets.robot import load_robot, thesis_robot
+    from amr_tool.datasets.robot import load_robot
+    from amr_tool.datasets.urdf_robot import ROBOT_DESCRIPTION_TOPIC
     from amr_tool.estimators.analysis.recording import recording_inputs_from_log
-    from amr_tool.estimators.inputs import canonical_topics, inputs_from_log
+    from amr_tool.estimators.inputs import (
+        canonical_topics,
+        has_robot_description_topic,
+        inputs_from_log,
+        urdf_from_text,
+    )
 
     log = read_log(log_path, topics=canonical_topics())
     for warning in log.warnings:
         progress(f"warning: {warning}")
     robot = load_robot(robot_path) if robot_path is not None else None
     inputs = inputs_from_log(log, robot, topics.TopicMap())
-    fallback = None
     if inputs.robot is None:
-        progress(f"{log_path} carries no robot description: showing thesis_amr")
-        fallback = thesis_robot()
-    return write_recording(rrd, recording_inputs_from_log(inputs, robot=fallback)), log.damaged
+        if has_robot_description_topic(log.topic_types):
+            text = first_string(log_path, ROBOT_DESCRIPTION_TOPIC)
+            inputs = dataclasses.replace(inputs, urdf=urdf_from_text(text, str(log_path)))
+        what = "its URDF" if inputs.urdf is not None else "a plain body on two wheels"
+        progress(f"{log_path} carries no robot description: showing {what}")
+    return write_recording(rrd, recording_inputs_from_log(inputs)), log.damaged

@@ -34,6 +34,7 @@ import pandas as pd
 from amr_tool.datasets import topics
 from amr_tool.datasets.frames import apply_se2, rotate_into_heading, se2_onto, wrap_rad
 from amr_tool.datasets.logdata import TopicData
+from amr_tool.datasets.recording_geometry import PlainBody, body_from_urdf, plain_body
 from amr_tool.datasets.recording_inputs import (
     RecordingInputs,
     caster_column,
@@ -41,7 +42,7 @@ from amr_tool.datasets.recording_inputs import (
     drive_column,
     load_column,
 )
-from amr_tool.datasets.robot import CASTERS, DRIVE_WHEELS, WHEELS, Robot
+from amr_tool.datasets.robot import CASTERS, DRIVE_WHEELS, WHEELS, Robot, Wheel
 from amr_tool.estimators import metrics
 from amr_tool.estimators.base import AnalysisInputs, EstimatorResult, Motion
 from amr_tool.estimators.caster import CasterResult
@@ -75,7 +76,8 @@ def recording_inputs_from_results(
     results : estimator name -> its result (skipped ones are ignored).
     motion : the motion the estimators were given; shown as trajectory "motion" when no EKF
         trajectory is there.
-    robot : used when `inputs.robot` is None; one of the two is required.
+    robot : used when `inputs.robot` is None; without either a plain body is drawn
+        (`plain_body_for`).
     """
     builder = RecordingBuilder(inputs, robot=robot)
     for result in results.values():
@@ -85,17 +87,58 @@ def recording_inputs_from_results(
 
 def recording_inputs_from_analysis(analysis: Analysis) -> RecordingInputs:
     """The recording of an `Analysis` that kept its tables (`run`'s): the log is read again
-    for its part; without a robot description the thesis robot's geometry is shown."""
-    from amr_tool.datasets.robot import thesis_robot
+    for its part; without a robot description a plain body is drawn (`plain_body_for`)."""
     from amr_tool.estimators.analysis.pipeline import read_inputs
 
     if analysis.tables_released:
         raise ValueError("this Analysis let go of its tables (analyze_to_directory wrote them)")
     inputs, _ = read_inputs(analysis.log, analysis.config)
-    fallback = None if inputs.robot is not None else thesis_robot()
-    return recording_inputs_from_results(
-        inputs, dict(analysis.results), analysis.motion, robot=fallback
+    options = analysis.config.ekf_options
+    builder = RecordingBuilder(
+        inputs, body=plain_body_for(inputs, options.wheel_radius_m, options.half_track_m)
     )
+    for result in analysis.results.values():
+        builder.add(result)
+    return builder.build(analysis.motion)
+
+
+# A robot whose geometry nothing gives is drawn with these (a small indoor robot's).
+UNKNOWN_WHEEL_RADIUS_M, UNKNOWN_WHEEL_SEPARATION_M = 0.05, 0.3
+
+
+def plain_body_for(
+    inputs: AnalysisInputs, wheel_radius_m: float | None = None, half_track_m: float | None = None
+) -> PlainBody:
+    """What a recording draws for a robot without a six-mount description: its URDF's solids
+    and wheels (`inputs.urdf`), else a box on two wheels of the given geometry (the EKF's
+    options), else of a nominal one (`UNKNOWN_WHEEL_RADIUS_M`, `UNKNOWN_WHEEL_SEPARATION_M`)."""
+    if inputs.urdf is not None:
+        return body_from_urdf(inputs.urdf)
+    if wheel_radius_m is not None and half_track_m is not None:
+        return plain_body(wheel_radius_m, 2.0 * half_track_m)
+    return plain_body(
+        UNKNOWN_WHEEL_RADIUS_M, UNKNOWN_WHEEL_SEPARATION_M, name="robot (geometry unknown)"
+    )
+
+
+def _wheel_joints(inputs: AnalysisInputs) -> dict[str, str]:
+    """drive_column -> the JointState name of that wheel: the robot's amr-tool names, the
+    URDF's joints, else a name with "wheel" and "right" (or "left") in it."""
+    default = {drive_column(w): topics.drive_joint(w) for w in DRIVE_WHEELS}
+    js = inputs.joint_states
+    if inputs.robot is not None or js is None or all(j in js.names for j in default.values()):
+        return default
+    if inputs.urdf is not None:
+        return {
+            drive_column(Wheel.RIGHT_DRIVE): inputs.urdf.right.joint,
+            drive_column(Wheel.LEFT_DRIVE): inputs.urdf.left.joint,
+        }
+    out = dict(default)
+    for wheel, side in ((Wheel.RIGHT_DRIVE, "right"), (Wheel.LEFT_DRIVE, "left")):
+        named = [n for n in js.names if side in n.lower() and "wheel" in n.lower()]
+        if len(named) == 1:
+            out[drive_column(wheel)] = named[0]
+    return out
 
 
 class RecordingBuilder:
@@ -107,11 +150,18 @@ class RecordingBuilder:
     Adding the same estimator twice keeps the later result.
     """
 
-    def __init__(self, inputs: AnalysisInputs, *, robot: Robot | None = None) -> None:
-        chosen = inputs.robot if inputs.robot is not None else robot
-        if chosen is None:
-            raise ValueError("a recording needs a robot description (inputs.robot or robot=)")
-        self.robot = chosen
+    def __init__(
+        self,
+        inputs: AnalysisInputs,
+        *,
+        robot: Robot | None = None,
+        body: PlainBody | None = None,
+    ) -> None:
+        self.robot = inputs.robot if inputs.robot is not None else robot
+        # without a six-mount robot: a plain body (given, or from the URDF or a nominal one)
+        self.body = None
+        if self.robot is None:
+            self.body = body if body is not None else plain_body_for(inputs)
         self.trajectories: dict[str, pd.DataFrame] = {}
         self.truth = _planar_frame(inputs.true_odom) if inputs.true_odom is not None else None
         if inputs.reference is not None:
@@ -122,10 +172,16 @@ class RecordingBuilder:
             self.trajectories["wheel_odom"] = _planar_frame(inputs.wheel_odom)
         self.log_series: dict[str, pd.DataFrame] = {}  # after the tracking error (at build)
         js = inputs.joint_states
-        if js is not None and len(js.columns.get("effort", ())) > 0:
-            self.log_series["controller/torques"] = _joint_frame(
-                js, "effort", {f"{w.label}_torque_nm": topics.drive_joint(w) for w in DRIVE_WHEELS}
+        joints = _wheel_joints(inputs)
+        effort = js.columns.get("effort") if js is not None else None
+        if js is not None and effort is not None and effort.size > 0:
+            torques = _joint_frame(
+                js,
+                "effort",
+                {f"{w.label}_torque_nm": joints[drive_column(w)] for w in DRIVE_WHEELS},
             )
+            if len(torques.columns) > 1:  # no panel without data
+                self.log_series["controller/torques"] = torques
         if inputs.true_contacts:
             self.log_series["truth/contact_loads"] = _wrench_z(inputs.true_contacts)
         self.measured_casters = None
@@ -142,13 +198,7 @@ class RecordingBuilder:
                 float(np.nanmedian(inputs.true_com.column("point.x"))),
                 float(np.nanmedian(inputs.true_com.column("point.y"))),
             )
-        self.wheel_angles = (
-            _joint_frame(
-                js, "position", {drive_column(w): topics.drive_joint(w) for w in DRIVE_WHEELS}
-            )
-            if js is not None
-            else None
-        )
+        self.wheel_angles = _joint_frame(js, "position", joints) if js is not None else None
         # per estimator: what it adds (filled by `add`)
         self.ekf: _EkfParts | None = None
         self.model_casters: dict[str, pd.DataFrame] = {}
@@ -224,6 +274,7 @@ class RecordingBuilder:
         loads = self.normal_loads if self.normal_loads is not None else self.mount_loads
         return RecordingInputs(
             robot=self.robot,
+            body=self.body,
             trajectories=trajectories,
             wheel_angles=self.wheel_angles,
             caster_angles=caster_angles,

@@ -4,6 +4,7 @@ and from a log's /robot_description, the IMU mount against scipy's rotations, an
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -18,60 +19,13 @@ from amr_tool.errors import ExitCode
 
 TURTLEBOT3_LOG = Path("/work/shared/data/turtlebot3/turtlebot3.mcap")
 # TurtleBot3 Waffle's published figures (its README and e-manual): wheel radius 0.033 m,
-# wheel separation 0.287 m.
+# wheel separation 0.287 m (tests/conftest.py's URDF states them).
 TB3_RADIUS_M, TB3_SEPARATION_M = 0.033, 0.287
+Urdf = Callable[..., str]
 
 
-def _turtlebot3_urdf(imu_bracket: str = "") -> str:
-    """A URDF shaped like the TurtleBot3 Waffle's (root base_footprint, wheels on base_link,
-    casters as fixed spheres, imu_link on a fixed joint), with its published wheel figures."""
-    half = TB3_SEPARATION_M / 2
-    wheel = """
-  <link name="wheel_{side}_link">
-    <visual><origin xyz="0 0 0" rpy="1.57 0 0"/><geometry><mesh filename="tire.stl"/></geometry>
-    </visual>
-    <collision><origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder length="0.018" radius="{r}"/></geometry></collision>
-  </link>
-  <joint name="wheel_{side}_joint" type="continuous">
-    <parent link="base_link"/><child link="wheel_{side}_link"/>
-    <origin xyz="0.0 {y} 0.023" rpy="-1.57 0 0"/><axis xyz="0 0 1"/>
-  </joint>"""
-    imu = (
-        imu_bracket
-        or """
-  <joint name="imu_joint" type="fixed">
-    <parent link="base_link"/><child link="imu_link"/><origin xyz="-0.032 0 0.068" rpy="0 0 0"/>
-  </joint>
-  <link name="imu_link"/>"""
-    )
-    return f"""<?xml version="1.0" ?>
-<robot name="turtlebot3_waffle">
-  <link name="base_footprint"/>
-  <joint name="base_joint" type="fixed">
-    <parent link="base_footprint"/><child link="base_link"/>
-    <origin xyz="0 0 0.010" rpy="0 0 0"/>
-  </joint>
-  <link name="base_link">
-    <visual><origin xyz="-0.064 0 0.0" rpy="0 0 0"/>
-      <geometry><box size="0.266 0.266 0.094"/></geometry></visual>
-  </link>
-  {wheel.format(side="left", y=half, r=TB3_RADIUS_M)}
-  {wheel.format(side="right", y=-half, r=TB3_RADIUS_M)}
-  <joint name="caster_back_right_joint" type="fixed">
-    <parent link="base_link"/><child link="caster_back_right_link"/>
-    <origin xyz="-0.177 -0.064 -0.004" rpy="-1.57 0 0"/>
-  </joint>
-  <link name="caster_back_right_link">
-    <collision><geometry><sphere radius="0.005"/></geometry></collision>
-  </link>
-  {imu}
-</robot>
-"""
-
-
-def test_turtlebot3_wheel_radius_separation_and_imu() -> None:
-    urdf = parse_urdf(_turtlebot3_urdf(), "tb3.urdf")
+def test_turtlebot3_wheel_radius_separation_and_imu(turtlebot3_urdf: Urdf) -> None:
+    urdf = parse_urdf(turtlebot3_urdf(), "tb3.urdf")
     assert urdf.base_link == "base_link"
     assert urdf.right.joint == "wheel_right_joint" and urdf.left.joint == "wheel_left_joint"
     assert urdf.wheel_radius_m == pytest.approx(TB3_RADIUS_M, abs=1e-12)
@@ -85,7 +39,7 @@ def test_turtlebot3_wheel_radius_separation_and_imu() -> None:
     assert kinds == {("base_link", "box")}
 
 
-def test_imu_mount_through_a_rotated_bracket_matches_scipy() -> None:
+def test_imu_mount_through_a_rotated_bracket_matches_scipy(turtlebot3_urdf: Urdf) -> None:
     bracket = """
   <joint name="bracket_joint" type="fixed">
     <parent link="base_link"/><child link="bracket"/><origin xyz="0.1 0.02 0.2" rpy="0.3 -0.2 1.1"/>
@@ -96,7 +50,7 @@ def test_imu_mount_through_a_rotated_bracket_matches_scipy() -> None:
     <origin xyz="0.05 -0.01 0.03" rpy="1.5708 0 -1.5708"/>
   </joint>
   <link name="imu_link"/>"""
-    urdf = parse_urdf(_turtlebot3_urdf(bracket), "bracket.urdf")
+    urdf = parse_urdf(turtlebot3_urdf(bracket), "bracket.urdf")
     # URDF rpy is extrinsic roll about x, then pitch about y, then yaw about z: scipy's "xyz".
     r1 = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
     r2 = Rotation.from_euler("xyz", [1.5708, 0.0, -1.5708])
@@ -108,19 +62,22 @@ def test_imu_mount_through_a_rotated_bracket_matches_scipy() -> None:
 
 
 @pytest.mark.parametrize(
-    ("text", "says"),
+    ("text", "old", "new", "says"),
     [
-        ("<robot><link name='a'>", "not well-formed XML"),
-        ("<model name='x'/>", "not <robot>"),
-        ("<robot><link name='base_link'/></robot>", "found none"),
-        (
-            _turtlebot3_urdf().replace('radius="0.033"', 'radius="0"'),
-            "no cylinder or sphere",
-        ),
-        (_turtlebot3_urdf().replace('xyz="0.0 0.1435 0.023"', 'xyz="0.0 a 0.023"'), "numbers"),
+        ("<robot><link name='a'>", "", "", "not well-formed XML"),
+        ("<model name='x'/>", "", "", "not <robot>"),
+        ("<robot><link name='base_link'/></robot>", "", "", "found none"),
+        (None, 'radius="0.033"', 'radius="0"', "no cylinder or sphere"),
+        (None, 'xyz="0.0 0.1435 0.023"', 'xyz="0.0 a 0.023"', "numbers"),
     ],
 )
-def test_broken_urdf_is_a_one_paragraph_error(text: str, says: str) -> None:
+def test_broken_urdf_is_a_one_paragraph_error(
+    turtlebot3_urdf: Urdf, text: str | None, old: str, new: str, says: str
+) -> None:
+    if text is None:
+        text = turtlebot3_urdf()
+        assert old in text
+        text = text.replace(old, new)
     with pytest.raises(UrdfError, match=says) as exc:
         parse_urdf(text, "bad.urdf")
     assert "\n" not in exc.value.message and "--wheel-radius-m" in exc.value.message
@@ -154,9 +111,11 @@ def _write_log(path: Path, urdf_text: str) -> None:
         writer.finish()
 
 
-def test_the_logs_robot_description_gives_the_ekf_its_geometry(tmp_path: Path) -> None:
+def test_the_logs_robot_description_gives_the_ekf_its_geometry(
+    tmp_path: Path, turtlebot3_urdf: Urdf
+) -> None:
     log = tmp_path / "tb3.mcap"
-    _write_log(log, _turtlebot3_urdf())
+    _write_log(log, turtlebot3_urdf())
     out = tmp_path / "out"
     main(["analyze", str(log), "-o", str(out)])
     report = json.loads((out / "metrics.json").read_text())
@@ -174,10 +133,10 @@ def test_the_logs_robot_description_gives_the_ekf_its_geometry(tmp_path: Path) -
 
 
 def test_a_broken_urdf_file_exits_with_one_paragraph(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], turtlebot3_urdf: Urdf
 ) -> None:
     log = tmp_path / "tb3.mcap"
-    _write_log(log, _turtlebot3_urdf())
+    _write_log(log, turtlebot3_urdf())
     bad = tmp_path / "bad.urdf"
     bad.write_text("<robot><link name='base_link'>")
     with pytest.raises(SystemExit) as exc:
@@ -189,9 +148,9 @@ def test_a_broken_urdf_file_exits_with_one_paragraph(
 
 
 @pytest.mark.skipif(not TURTLEBOT3_LOG.is_file(), reason="the shared TurtleBot3 log is absent")
-def test_turtlebot3_log_with_urdf_equals_the_options(tmp_path: Path) -> None:
+def test_turtlebot3_log_with_urdf_equals_the_options(tmp_path: Path, turtlebot3_urdf: Urdf) -> None:
     urdf = tmp_path / "tb3.urdf"
-    urdf.write_text(_turtlebot3_urdf())
+    urdf.write_text(turtlebot3_urdf())
     a, b = tmp_path / "a", tmp_path / "b"
     main(["analyze", str(TURTLEBOT3_LOG), "-o", str(a), "--only", "ekf", "--urdf", str(urdf)])
     main(

@@ -11,7 +11,12 @@ from scipy.stats import norm
 
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.recording_inputs import caster_column, dissipative_columns, load_column
+from amr_tool.datasets.recording_inputs import (
+    RecordingInputs,
+    caster_column,
+    dissipative_columns,
+    load_column,
+)
 from amr_tool.datasets.robot import CASTERS, WHEELS, Wheel, thesis_robot
 from amr_tool.estimators.analysis.recording import recording_inputs_from_results, tracking_error
 from amr_tool.estimators.base import AnalysisInputs
@@ -239,8 +244,11 @@ def test_unknown_estimators_become_panels_and_skipped_ones_vanish() -> None:
     assert "ekf" not in rec.trajectories
 
 
-def test_a_robot_is_required() -> None:
+def test_without_a_robot_a_plain_body_is_drawn() -> None:
+    # a recording draws a six-mount robot or a plain body, never neither nor both
     with pytest.raises(ValueError, match="robot"):
-        recording_inputs_from_results(AnalysisInputs(robot=None), {})
+        RecordingInputs()
+    rec = recording_inputs_from_results(AnalysisInputs(robot=None), {})
+    assert rec.robot is None and rec.body is not None
     rec = recording_inputs_from_results(AnalysisInputs(robot=None), {}, robot=thesis_robot())
-    assert rec.robot == thesis_robot()
+    assert rec.robot == thesis_robot() and rec.body is None
