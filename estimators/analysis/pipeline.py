@@ -411,12 +411,23 @@ def _ekf_summary(result: EkfResult) -> str:
     rejected = sum(result.rejected_by_gate.values())
     text = f"mode={result.config['mode']}, gated={rejected}"
     if result.trajectory:
+        # origin-aligned when computed, else the first alignment that ran (--align)
+        ran = [
+            a
+            for name in ("ekf", "smoother", "dead_reckoning")
+            for a, ate in result.trajectory.get(name, {}).get("ate", {}).items()
+            if "rmse_m" in ate
+        ]
+        alignment = "origin" if "origin" in ran else (ran[0] if ran else "origin")
         parts = []
         for name in ("ekf", "smoother", "dead_reckoning"):
-            ate = result.trajectory.get(name, {}).get("ate", {}).get("origin")
-            if ate:
+            ate = result.trajectory.get(name, {}).get("ate", {}).get(alignment)
+            if ate and "rmse_m" in ate:
                 parts.append(f"{name} {ate['rmse_m']:.3f} m")
-        text += ", ATE (origin-aligned) " + " / ".join(parts)
+        against = ""
+        if result.trajectory_reference is not None:
+            against = f" vs {result.trajectory_reference['topic']}"
+        text += f", ATE ({alignment}-aligned{against}) " + " / ".join(parts)
     if result.nees is not None:
         smoother = result.nees[1]
         text += f", NEES {smoother.mean:.2f} (dof {smoother.dof})"
