@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -157,3 +158,26 @@ def test_the_key_is_json_and_tells_configurations_apart() -> None:
     assert plain.key() == AnalysisConfig.from_options().key()
     assert plain.key() != tuned.key()
     assert plain.key() != AnalysisConfig(only=(EstimatorName.EKF,)).key()
+
+
+def test_reference_align_and_urdf_from_the_file_and_the_options(
+    tmp_path: Path, turtlebot3_urdf: Callable[..., str]
+) -> None:
+    (tmp_path / "tb3.urdf").write_text(turtlebot3_urdf())
+    path = _toml(tmp_path, 'reference = "/amcl_pose"\nalign = ["se2", "none"]\nurdf = "tb3.urdf"\n')
+    file = AnalysisConfig.from_toml(path)
+    assert file.reference_topic == "/amcl_pose"
+    assert file.alignments == ("none", "se2")  # in ALIGNMENTS order
+    assert file.urdf is not None and file.urdf.wheel_radius_m == pytest.approx(0.033)
+    over = AnalysisConfig.from_options(reference_topic="/gps/fix", align="origin", base=file)
+    assert over.reference_topic == "/gps/fix" and over.alignments == ("origin",)
+    assert over.urdf == file.urdf
+    # the default key is what it was before these settings existed
+    assert "reference_topic" not in AnalysisConfig().key() and "urdf" not in AnalysisConfig().key()
+    assert file.key() != AnalysisConfig().key()
+
+
+@pytest.mark.parametrize("align", ["sim3", ",", "se2,umeyama"])
+def test_unknown_alignments_are_usage_errors(align: str) -> None:
+    with pytest.raises(UsageError, match="none, origin, se2"):
+        AnalysisConfig.from_options(align=align)
