@@ -41,7 +41,8 @@ MCAP_MAGIC = b"\x89MCAP"
     required=False,
 )
 @robot_option(
-    "Robot description TOML for a log without one (default: the log's, else thesis_amr).",
+    "Robot description TOML for a log without one (default: the log's; else its "
+    "/robot_description URDF, else a plain body on two wheels).",
     dest="robot_path",
 )
 @click.option(
