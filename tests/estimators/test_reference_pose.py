@@ -434,3 +434,28 @@ def test_a_missing_reference_topic_is_one_paragraph(
     with pytest.raises(SystemExit) as exc:
         main(["analyze", str(path), "-o", str(tmp_path / "o2"), "--align", "sim3"])
     assert exc.value.code == ExitCode.USAGE
+
+
+def test_pose_stamped_yaw_is_the_zyx_yaw_of_a_tilted_pose() -> None:
+    from scipy.spatial.transform import Rotation
+
+    euler_zyx = np.array([[1.0, 0.2, -0.1], [2.5, -0.3, 0.25], [-2.9, 0.1, 0.4]])
+    q = Rotation.from_euler("ZYX", euler_zyx).as_quat()  # xyzw
+    t = np.array([3, 1, 2], dtype=np.int64) * 1_000_000_000  # out of order: sorted by stamp
+    data = TopicData(
+        topic="/pose",
+        msgtype="geometry_msgs/PoseStamped",  # the ROS 1 spelling is accepted too
+        log_time_ns=t,
+        stamp_ns=t,
+        frame_id="map",
+        columns={
+            "pose.position.x": np.array([3.0, 1.0, 2.0]),
+            "pose.position.y": np.zeros(3),
+            **{f"pose.orientation.{a}": q[:, k] for k, a in enumerate("xyzw")},
+        },
+    )
+    ref = reference_pose.from_topic(data)
+    assert ref.msgtype == "geometry_msgs/msg/PoseStamped" and ref.frame_id == "map"
+    np.testing.assert_array_equal(ref.trajectory.x_m, [1.0, 2.0, 3.0])
+    yaw = np.unwrap(euler_zyx[[1, 2, 0], 0])
+    np.testing.assert_allclose(ref.trajectory.yaw_rad, yaw, atol=1e-12)
