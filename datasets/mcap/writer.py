@@ -271,16 +271,21 @@ class LogWriter:
         window = (log_times - log_times[0]) // self._interval_ns
         per_chunk = max(1, _MAX_CHUNK_BYTES // rec_size)
         window = window * (n // per_chunk + 1) + np.arange(n) // per_chunk
-        starts = np.flatnonzero(np.r_[True, window[1:] != window[:-1]])
-        ends = np.r_[starts[1:], n]
-        for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-            offsets = np.arange(b - a, dtype=np.uint64) * np.uint64(rec_size)
-            index = np.stack([log_times[a:b].astype(np.uint64), offsets], axis=1)
+        # chunk starts: where the window changes (np.r_ costs ~50 us a call, twice per topic
+        # and block in a simulate run)
+        change = np.empty(n, dtype=bool)
+        change[0] = True
+        np.not_equal(window[1:], window[:-1], out=change[1:])
+        starts = np.flatnonzero(change).tolist()
+        for a, b in zip(starts, [*starts[1:], n], strict=True):
+            index = np.empty((b - a, 2), dtype="<u8")  # (log time, offset) pairs
+            index[:, 0] = log_times[a:b]
+            index[:, 1] = np.arange(b - a, dtype=np.uint64) * np.uint64(rec_size)
             self._write_chunk(
                 rec[a:b].tobytes(),
                 int(log_times[a:b].min()),
                 int(log_times[a:b].max()),
-                {cid: index.astype("<u8").tobytes()},
+                {cid: index.tobytes()},
             )
         self._note_times(int(log_times.min()), int(log_times.max()))
 
