@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from amr_tool.datasets import frames
 from amr_tool.sim.reference import ReferenceSample
 from amr_tool.sim.scenarios import Scenario
 
@@ -27,8 +26,10 @@ REFERENCE_COLUMNS = (
 def yaw_from_quat_xyzw(q: np.ndarray) -> float:
     """The controller's yaw of one quaternion q (4,) xyzw: `datasets.frames.yaw_from_quat_xyzw`
     of its components, as a float (replay takes the same function over the logged columns)."""
+    # frames.yaw_from_quat_xyzw's operations on floats (IEEE double either way, the same
+    # order), then numpy's arctan2 as there: the same float, without 0-d arrays (~8 us a call)
     x, y, z, w = (float(v) for v in q)
-    return float(frames.yaw_from_quat_xyzw(x, y, z, w))
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
 def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray:
@@ -47,7 +48,8 @@ def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray
 
 def reference_sample(t_s: float, ref_row: np.ndarray) -> ReferenceSample:
     """A `sim.reference.ReferenceSample` from a `reference_table` row."""
-    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in ref_row)
+    row = ref_row.tolist() if isinstance(ref_row, np.ndarray) else ref_row
+    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in row)
     return ReferenceSample(
         t_s=t_s,
         x_m=x,
