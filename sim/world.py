@@ -85,6 +85,8 @@ with _c_output_to_devnull():
 
 # getLinkStates fields: CoM position, CoM orientation (xyzw), linear and angular velocity
 _LINK_FIELDS = itemgetter(0, 1, 6, 7)
+# getJointStates fields: position, velocity
+_JOINT_FIELDS = itemgetter(0, 1)
 _ZERO_6 = [0.0] * 6
 # rim speed over which the explicit rolling resistance of servo-driven wheels ramps in
 _RESISTANCE_RAMP_MPS = 0.005
@@ -346,6 +348,9 @@ class World:
         base_pose, contact_points = c.getBasePositionAndOrientation, c.getContactPoints
         poses, steps_points = window.base_poses.append, window.points.append
         points: tuple[tuple[Any, ...], ...] = self._last_points or ()
+        # the pose at which the engine evaluates the first step's contacts: the base state's,
+        # when it was read since the last step (the same call's same numbers)
+        pose = None if self._base_cache is None else self._base_cache.__dict__["_pose"]
         for _ in range(n):
             motors(body, joints, pybullet.TORQUE_CONTROL, forces=forces)
             motors(
@@ -356,7 +361,8 @@ class World:
                 forces=limits(points),
             )
             # the pose at which the engine evaluates this step's contacts
-            poses(base_pose(body))
+            poses(base_pose(body) if pose is None else pose)
+            pose = None
             step()
             # (bodyA, bodyB) positional: the keywords cost 1 us a call; the same points
             points = contact_points(body, plane)
@@ -505,7 +511,8 @@ class World:
 
     def _read_base_state(self) -> BaseState:
         c = self._client
-        com, quat = c.getBasePositionAndOrientation(self._body)
+        pose = c.getBasePositionAndOrientation(self._body)
+        com, quat = pose
         v_com, w = c.getBaseVelocity(self._body)
         # one array [com, quat_xyzw, v_com, w] (13,) and one for what is computed from it
         # (`base_state_kernel`), their parts read-only views
@@ -525,6 +532,9 @@ class World:
         # what map_from_base would compute from quat_xyzw; the whole array for the kernels
         state.__dict__["_rot"] = out[0:9].reshape(3, 3)
         state.__dict__["_packed"] = out
+        # pybullet's (com, quat_xyzw) tuples (a mount window's first pose) and the raw array
+        state.__dict__["_pose"] = pose
+        state.__dict__["_raw"] = raw
         return state
 
     def point_velocity_world_mps(self, point_m: np.ndarray) -> np.ndarray:
@@ -541,8 +551,11 @@ class World:
 
     def joints(self) -> JointReadout:
         states = self._client.getJointStates(self._body, self._mount_joints)
-        position = np.array([s[0] for s in states])  # drive [right, left], then swivels
-        velocity = np.array([s[1] for s in states])
+        # [position, velocity] of each joint: drive [right, left], then swivels
+        pv = np.fromiter(
+            chain.from_iterable(map(_JOINT_FIELDS, states)), dtype=np.float64, count=2 * len(states)
+        ).reshape(len(states), 2)
+        position, velocity = pv[:, 0], pv[:, 1]
         return JointReadout(
             drive_position_rad=position[:2],
             drive_velocity_radps=velocity[:2],
@@ -713,13 +726,13 @@ class World:
 
     def com_in_base_m(self) -> np.ndarray:
         """True centre of mass of the whole robot (every link) in base_link, shape (3,)."""
-        c = self._client
-        # link CoMs (inertial frames) in world, one (n + 1, 3) array
+        base = self.base_state()
+        # link CoMs (inertial frames) in world, one (n + 1, 3) array; the base's from the
+        # base state's reading (getBasePositionAndOrientation of this step)
         com_world = np.empty((len(self._all_links) + 1, 3))
-        com_world[0] = c.getBasePositionAndOrientation(self._body)[0]
+        com_world[0] = base.__dict__["_raw"][0:3]
         com_world[1:] = self._link_states()[:, 0:3]
         com = self._masses @ com_world / self._total_mass_kg
-        base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
 
     def energy_j(self) -> tuple[float, float]:
