@@ -4,7 +4,8 @@
 
 The bare run replays the simulated run's drive commands (one motor call per control period,
 then `stepSimulation` for each step), so both worlds move alike: pybullet's cost depends on
-the motion (a robot at rest steps about 3x faster than one driving). Target ratio >= 0.8.
+the motion (a robot at rest steps about 3x faster than one driving). Target ratio >= 0.9,
+median of 5 runs (issue 18; issue 9 asked for 0.8).
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def main() -> None:
     )
     print(
         f"ratio {sim_rate / bare_rate:.2f} wall, {sim_cpu_rate / bare_cpu_rate:.2f} CPU "
-        "(target >= 0.8)"
+        "(target >= 0.9, median of 5 runs)"
     )
     if engine_walls:
         engine_rate = bare_steps / min(engine_walls)
