@@ -48,8 +48,7 @@ def reference_table(scenario: Scenario, n_steps: int, dt_s: float) -> np.ndarray
 
 def reference_sample(t_s: float, ref_row: np.ndarray) -> ReferenceSample:
     """A `sim.reference.ReferenceSample` from a `reference_table` row."""
-    row = ref_row.tolist() if isinstance(ref_row, np.ndarray) else ref_row
-    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in row)
+    x, y, yaw, v, w, v_dot, w_dot = (float(c) for c in ref_row)
     return ReferenceSample(
         t_s=t_s,
         x_m=x,

@@ -85,8 +85,6 @@ with _c_output_to_devnull():
 
 # getLinkStates fields: CoM position, CoM orientation (xyzw), linear and angular velocity
 _LINK_FIELDS = itemgetter(0, 1, 6, 7)
-# getJointStates fields: position, velocity
-_JOINT_FIELDS = itemgetter(0, 1)
 _ZERO_6 = [0.0] * 6
 # rim speed over which the explicit rolling resistance of servo-driven wheels ramps in
 _RESISTANCE_RAMP_MPS = 0.005
@@ -551,11 +549,8 @@ class World:
 
     def joints(self) -> JointReadout:
         states = self._client.getJointStates(self._body, self._mount_joints)
-        # [position, velocity] of each joint: drive [right, left], then swivels
-        pv = np.fromiter(
-            chain.from_iterable(map(_JOINT_FIELDS, states)), dtype=np.float64, count=2 * len(states)
-        ).reshape(len(states), 2)
-        position, velocity = pv[:, 0], pv[:, 1]
+        position = np.array([s[0] for s in states])  # drive [right, left], then swivels
+        velocity = np.array([s[1] for s in states])
         return JointReadout(
             drive_position_rad=position[:2],
             drive_velocity_radps=velocity[:2],
