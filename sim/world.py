@@ -346,6 +346,9 @@ class World:
         base_pose, contact_points = c.getBasePositionAndOrientation, c.getContactPoints
         poses, steps_points = window.base_poses.append, window.points.append
         points: tuple[tuple[Any, ...], ...] = self._last_points or ()
+        # the pose at which the engine evaluates the first step's contacts: the base state's,
+        # when it was read since the last step (the same call's same numbers)
+        pose = None if self._base_cache is None else self._base_cache.__dict__["_pose"]
         for _ in range(n):
             motors(body, joints, pybullet.TORQUE_CONTROL, forces=forces)
             motors(
@@ -356,7 +359,8 @@ class World:
                 forces=limits(points),
             )
             # the pose at which the engine evaluates this step's contacts
-            poses(base_pose(body))
+            poses(base_pose(body) if pose is None else pose)
+            pose = None
             step()
             # (bodyA, bodyB) positional: the keywords cost 1 us a call; the same points
             points = contact_points(body, plane)
@@ -505,7 +509,8 @@ class World:
 
     def _read_base_state(self) -> BaseState:
         c = self._client
-        com, quat = c.getBasePositionAndOrientation(self._body)
+        pose = c.getBasePositionAndOrientation(self._body)
+        com, quat = pose
         v_com, w = c.getBaseVelocity(self._body)
         # one array [com, quat_xyzw, v_com, w] (13,) and one for what is computed from it
         # (`base_state_kernel`), their parts read-only views
@@ -525,6 +530,9 @@ class World:
         # what map_from_base would compute from quat_xyzw; the whole array for the kernels
         state.__dict__["_rot"] = out[0:9].reshape(3, 3)
         state.__dict__["_packed"] = out
+        # pybullet's (com, quat_xyzw) tuples (a mount window's first pose) and the raw array
+        state.__dict__["_pose"] = pose
+        state.__dict__["_raw"] = raw
         return state
 
     def point_velocity_world_mps(self, point_m: np.ndarray) -> np.ndarray:
@@ -713,13 +721,13 @@ class World:
 
     def com_in_base_m(self) -> np.ndarray:
         """True centre of mass of the whole robot (every link) in base_link, shape (3,)."""
-        c = self._client
-        # link CoMs (inertial frames) in world, one (n + 1, 3) array
+        base = self.base_state()
+        # link CoMs (inertial frames) in world, one (n + 1, 3) array; the base's from the
+        # base state's reading (getBasePositionAndOrientation of this step)
         com_world = np.empty((len(self._all_links) + 1, 3))
-        com_world[0] = c.getBasePositionAndOrientation(self._body)[0]
+        com_world[0] = base.__dict__["_raw"][0:3]
         com_world[1:] = self._link_states()[:, 0:3]
         com = self._masses @ com_world / self._total_mass_kg
-        base = self.base_state()
         return np.asarray(base.map_from_base.T @ (com - base.position_m))
 
     def energy_j(self) -> tuple[float, float]:
