@@ -32,7 +32,8 @@ def _progress(message: str) -> None:
     "config_file",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     default=None,
-    help="Analysis configuration TOML (robot, only, reference_ekf, [topics], [ekf]); the "
+    help="Analysis configuration TOML (robot, only, reference_ekf, strict_frames, [topics], "
+    "[ekf]); the "
     "options below win over it.",
 )
 @robot_option("Robot description TOML; overrides the one stored in the log's metadata.")
@@ -69,6 +70,13 @@ def _progress(message: str) -> None:
     is_flag=True,
     help="Run the filterpy reference EKF instead of the compiled one (slow; for checking).",
 )
+@click.option(
+    "--strict-frames",
+    is_flag=True,
+    help="A sensor frame (the IMU's header.frame_id) with no transform to base_link in "
+    "/tf_static, /tf or the robot description is an error (default: a warning, identity "
+    "assumed).",
+)
 def analyze(
     log: Path,
     output_dir: Path | None,
@@ -80,6 +88,7 @@ def analyze(
     half_track_m: float | None,
     ekf_option: tuple[str, ...],
     reference_ekf: bool,
+    strict_frames: bool,
     rrd_file: Path | None,
 ) -> None:
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
@@ -133,6 +142,7 @@ def analyze(
         half_track_m=half_track_m,
         ekf_options=ekf_option,
         reference_ekf=reference_ekf,
+        strict_frames=strict_frames,
         base=base,
     )
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")

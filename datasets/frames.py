@@ -94,3 +94,52 @@ def rotate_into_heading(
     R(yaw)^T (dx, dy), i.e. (along the heading, to its left). Shapes broadcast."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return c * dx + s * dy, -s * dx + c * dy
+
+
+def quat_xyzw_multiply(a_xyzw: ArrayLike, b_xyzw: ArrayLike) -> np.ndarray:
+    """Hamilton products a * b of quaternions (..., 4) xyzw (broadcast): the rotation b, then a."""
+    a, b = np.asarray(a_xyzw, dtype=float), np.asarray(b_xyzw, dtype=float)
+    ax, ay, az, aw = (a[..., i] for i in range(4))
+    bx, by, bz, bw = (b[..., i] for i in range(4))
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def quat_xyzw_conjugate(q_xyzw: ArrayLike) -> np.ndarray:
+    """Conjugates (..., 4) xyzw: the inverse rotations of unit quaternions."""
+    q = np.array(q_xyzw, dtype=float)
+    q[..., :3] *= -1.0
+    return q
+
+
+def quat_xyzw_from_rpy(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """The unit quaternion (4,) xyzw of fixed-axis roll about x, then pitch about y, then yaw
+    about z (R = Rz(yaw) Ry(pitch) Rx(roll), as URDF's rpy and tf2's setRPY)."""
+    cr, sr = np.cos(roll_rad / 2), np.sin(roll_rad / 2)
+    cp, sp = np.cos(pitch_rad / 2), np.sin(pitch_rad / 2)
+    cy, sy = np.cos(yaw_rad / 2), np.sin(yaw_rad / 2)
+    return np.array(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def rpy_from_quat_xyzw(q_xyzw: ArrayLike) -> np.ndarray:
+    """(roll, pitch, yaw) rad (3,) of a unit quaternion (4,) xyzw, the inverse of
+    `quat_xyzw_from_rpy` (pitch in [-pi/2, pi/2])."""
+    x, y, z, w = (float(c) for c in np.asarray(q_xyzw, dtype=float))
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])

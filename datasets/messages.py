@@ -35,6 +35,13 @@ _FIELDS: dict[str, str] = {
         "float64[9] angular_velocity_covariance\ngeometry_msgs/Vector3 linear_acceleration\n"
         "float64[9] linear_acceleration_covariance\n"
     ),
+    "geometry_msgs/Transform": (
+        "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"
+    ),
+    "geometry_msgs/TransformStamped": (
+        "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n"
+    ),
+    "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms\n",
     "nav_msgs/Odometry": (
         "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
         "geometry_msgs/TwistWithCovariance twist\n"
@@ -80,4 +87,4 @@ MESSAGE_TYPES: tuple[str, ...] = (
     topics.POINT_TYPE,
 )
 
-MSGDEFS: dict[str, str] = {t: msgdef(t) for t in MESSAGE_TYPES}
+MSGDEFS: dict[str, str] = {t: msgdef(t) for t in (*MESSAGE_TYPES, topics.TF_TYPE)}

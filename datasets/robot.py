@@ -149,6 +149,9 @@ class Imu:
     accel_noise_density_mps2_per_sqrthz: float = _spec(_non_negative, "must be zero or positive")
     accel_bias_random_walk_mps3_per_sqrthz: float = _spec(_non_negative, "must be zero or positive")
     accel_bias_initial_std_mps2: float = _spec(_non_negative, "must be zero or positive")
+    # The IMU frame's orientation in base_link, fixed-axis roll, pitch, yaw (rad), for logs
+    # without /tf_static; None: imu_link's axes are base_link's.
+    mount_rpy_rad: Vec3 | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -74,6 +74,12 @@ IMU_TYPE = "sensor_msgs/msg/Imu"
 WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 POINT_TYPE = "geometry_msgs/msg/PointStamped"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+
+# Transforms (tf2): /tf_static holds the fixed ones (latched; a log may hold several messages),
+# /tf the moving ones; a /tf transform that never changes counts as fixed.
+TF = "/tf"
+TF_STATIC = "/tf_static"
 
 TOPIC_TYPES: dict[str, str] = {
     JOINT_STATES: JOINT_STATE_TYPE,

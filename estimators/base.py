@@ -10,6 +10,7 @@ import pandas as pd
 
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot, Wheel
+from amr_tool.estimators.sensor_frames import SensorFrame
 
 MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
@@ -31,6 +32,8 @@ class AnalysisInputs:
     scenario: dict[str, Any] | None = None
     controller: dict[str, Any] | None = None
     run: dict[str, str] | None = None  # the log's `topics.META_RUN` record (seed, time step)
+    # The transform each sensor topic was rotated into base_link by (`sensor_frames`).
+    sensor_frames: tuple[SensorFrame, ...] = ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

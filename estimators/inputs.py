@@ -19,26 +19,22 @@ from typing import Any
 from amr_tool.datasets import topics
 from amr_tool.datasets.logdata import Log, TopicData
 from amr_tool.datasets.robot import WHEELS, Robot, parse_robot
+from amr_tool.datasets.transforms import fixed_transforms
 from amr_tool.errors import LogReadError, UsageError
 from amr_tool.estimators.base import AnalysisInputs
+from amr_tool.estimators.sensor_frames import SensorFrame, imu_in_base, imu_mount
 
 # Fields no estimator and no recording panel reads: left out by the reader (an hour's
-# Odometry and Imu covariances are 0.7 GB of memory; the IMU's orientation, the out-of-plane
-# rates and accelerations and the odometry's out-of-plane components another ~75 MB). The
-# robot is planar: yaw comes from the odometry's quaternion, rates about z, accelerations in x-y.
+# Odometry and Imu covariances are 0.7 GB of memory; the odometry's out-of-plane components
+# another ~40 MB). The robot is planar: yaw comes from the odometry's quaternion. The IMU's
+# three axes and its orientation are read: an IMU mounted rotated has base_link's yaw rate on
+# another axis (`estimators/sensor_frames.py` rotates them into base_link).
 UNREAD_FIELDS = (
     "pose.covariance",
     "twist.covariance",
     "orientation_covariance",
     "angular_velocity_covariance",
     "linear_acceleration_covariance",
-    "orientation.x",
-    "orientation.y",
-    "orientation.z",
-    "orientation.w",
-    "angular_velocity.x",
-    "angular_velocity.y",
-    "linear_acceleration.z",
     "pose.pose.position.z",
     "twist.twist.linear.y",
     "twist.twist.linear.z",
@@ -59,6 +55,8 @@ def canonical_topics() -> tuple[str, ...]:
         topics.TRUE_CASTERS,
         topics.TRUE_COM,
         *topics.TRUE_CONTACTS,
+        topics.TF_STATIC,
+        topics.TF,
     )
 
 
@@ -211,18 +209,36 @@ def robot_from_log(log: Log) -> Robot | None:
     return parse_robot(record["toml"], f"{log.path} (metadata record {topics.META_ROBOT})")
 
 
-def inputs_from_log(log: Log, robot: Robot | None, topic_map: topics.TopicMap) -> AnalysisInputs:
-    """Map a log's topics onto canonical names; `robot` (if given) wins over the log's own."""
+def inputs_from_log(
+    log: Log, robot: Robot | None, topic_map: topics.TopicMap, *, strict_frames: bool = False
+) -> AnalysisInputs:
+    """Map a log's topics onto canonical names; `robot` (if given) wins over the log's own.
+
+    The IMU's readings are rotated from its header.frame_id into base_link
+    (`sensor_frames.imu_mount`: the log's fixed transforms, else the description's mount); a
+    named frame without a transform is a warning with identity assumed, or, with
+    `strict_frames`, a UsageError.
+    """
 
     def get(canonical: str) -> TopicData | None:
         return log.get(topic_map.actual(canonical))
 
+    if robot is None:
+        robot = robot_from_log(log)
+    imu = get(topics.IMU)
+    mounts: tuple[SensorFrame, ...] = ()
+    if imu is not None:
+        tree = fixed_transforms(get(topics.TF_STATIC), get(topics.TF))
+        mount = imu_mount(imu.topic, imu.frame_id, tree, robot, strict=strict_frames)
+        imu = imu_in_base(imu, mount)
+        mounts = (mount,)
+
     wrenches = {w: d for w in WHEELS if (d := get(topics.mount_wrench_topic(w))) is not None}
     contacts = {w: d for w in WHEELS if (d := get(topics.contact_wrench_topic(w))) is not None}
     return AnalysisInputs(
-        robot=robot if robot is not None else robot_from_log(log),
+        robot=robot,
         joint_states=get(topics.JOINT_STATES),
-        imu=get(topics.IMU),
+        imu=imu,
         wheel_odom=get(topics.WHEEL_ODOM),
         mount_wrenches=wrenches,
         reference=get(topics.REFERENCE),
@@ -233,6 +249,7 @@ def inputs_from_log(log: Log, robot: Robot | None, topic_map: topics.TopicMap) -
         scenario=_json_record(log, topics.META_SCENARIO),
         controller=_json_record(log, topics.META_CONTROLLER),
         run=log.metadata.get(topics.META_RUN),
+        sensor_frames=mounts,
     )
 
 

@@ -28,7 +28,9 @@ from amr_tool.datasets.mcap.damage import check_usable, finish_warnings
 from amr_tool.datasets.mcap.decode import Gatherer, assemble
 from amr_tool.datasets.mcap.generic import decode_generic
 from amr_tool.datasets.mcap.records import FileState
+from amr_tool.datasets.mcap.tf import decode_tf
 from amr_tool.datasets.mcap.walk import gc_paused, walk
+from amr_tool.datasets.topics import TF_TYPE
 
 
 def read_log(
@@ -79,8 +81,11 @@ def _read_file(
         for cid in sorted(gather.pending):
             left = gather.pending.pop(cid)
             info = state.channels[cid]
-            payloads = [row.tobytes() for rows in left.rows for row in rows]
             times = np.concatenate(left.times)
+            if info.msgtype == TF_TYPE:
+                by_topic[info.topic].extend(decode_tf(info, left.rows, times, state))
+                continue
+            payloads = [row.tobytes() for rows in left.rows for row in rows]
             by_topic[info.topic].extend(decode_generic(info, payloads, times, state))
     finish_warnings(state)
     msgtypes = {c.topic: c.msgtype for c in state.channels.values()}

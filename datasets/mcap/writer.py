@@ -284,6 +284,34 @@ class LogWriter:
             )
         self._note_times(int(log_times.min()), int(log_times.max()))
 
+    def write_transforms(
+        self,
+        topic: str,
+        t_ns: int,
+        transforms: Sequence[tuple[str, str, Sequence[float], Sequence[float]]],
+    ) -> None:
+        """Write one tf2_msgs/msg/TFMessage (e.g. the /tf_static of a log) at t_ns.
+
+        transforms : (parent frame, child frame, translation xyz m (3,), rotation xyzw (4,))
+            per transform, each stamped t_ns.
+        """
+        payload = tf_message_cdr(t_ns, transforms)
+        channel = self._channel(topic, topics.TF_TYPE)
+        cid = channel.id
+        seq = self._sequence[cid]
+        rec = (
+            REC.pack(Opcode.MESSAGE, 22 + len(payload))
+            + U16.pack(cid)
+            + U32.pack(seq & 0xFFFFFFFF)
+            + U64.pack(t_ns)
+            + U64.pack(t_ns)
+            + payload
+        )
+        self._sequence[cid] = seq + 1
+        self._message_counts[cid] += 1
+        self._write_chunk(rec, t_ns, t_ns, {cid: struct.pack("<QQ", t_ns, 0)})
+        self._note_times(t_ns, t_ns)
+
     # --- internals ---
 
     def _layout(
@@ -458,6 +486,33 @@ def _column_block(topic: str, c: Column, value: Any, n: int) -> np.ndarray:
     if arr.shape == (n, c.width):
         return arr
     raise ValueError(f"{topic}: column {c.name} has shape {arr.shape}; expected ({n}, {c.width})")
+
+
+def tf_message_cdr(
+    t_ns: int, transforms: Sequence[tuple[str, str, Sequence[float], Sequence[float]]]
+) -> bytes:
+    """The CDR payload (little-endian, with its encapsulation header) of a TFMessage whose
+    transforms (parent, child, translation (3,), rotation xyzw (4,)) are all stamped t_ns."""
+    body = bytearray()
+
+    def align(n: int) -> None:
+        body.extend(b"\0" * (-len(body) % n))
+
+    def string(text: str) -> None:
+        raw = text.encode("utf-8") + b"\0"
+        align(4)
+        body.extend(U32.pack(len(raw)) + raw)
+
+    sec, nsec = divmod(int(t_ns), NS)
+    body.extend(U32.pack(len(transforms)))
+    for parent, child, xyz, q in transforms:
+        align(4)
+        body.extend(struct.pack("<iI", sec, nsec))
+        string(parent)
+        string(child)
+        align(8)
+        body.extend(struct.pack("<7d", *(float(v) for v in (*xyz, *q))))
+    return b"\0\1\0\0" + bytes(body)
 
 
 def run_metadata(*, seed: int | None, created_by: str) -> dict[str, str]:

@@ -32,7 +32,7 @@ from amr_tool.errors import UsageError
 from amr_tool.estimators.ekf import EkfImplementation
 from amr_tool.estimators.ekf_options import EkfOptions, options_from_strings
 
-FILE_KEYS = ("robot", "only", "reference_ekf", "topics", "ekf")
+FILE_KEYS = ("robot", "only", "reference_ekf", "strict_frames", "topics", "ekf")
 
 
 class EstimatorName(StrEnum):
@@ -75,6 +75,8 @@ class AnalysisConfig:
         EKF runs in any case: the others take its motion).
     ekf_options : the EKF's tuning. reference_ekf : the filterpy reference EKF instead of the
         compiled one (slow; for checking).
+    strict_frames : a sensor frame without a known transform to base_link is an error
+        (default: a warning, identity assumed; `estimators/sensor_frames.py`).
     """
 
     robot: Robot | None = None
@@ -83,6 +85,7 @@ class AnalysisConfig:
     only: tuple[EstimatorName, ...] = tuple(EstimatorName)
     ekf_options: EkfOptions = field(default_factory=EkfOptions)
     reference_ekf: bool = False
+    strict_frames: bool = False
 
     def __post_init__(self) -> None:
         # canonical order and type: metrics.json lists `only` in `EstimatorName` order
@@ -104,6 +107,7 @@ class AnalysisConfig:
         half_track_m: float | None = None,
         ekf_options: Sequence[str] = (),
         reference_ekf: bool = False,
+        strict_frames: bool = False,
         base: AnalysisConfig | None = None,
     ) -> AnalysisConfig:
         """The configuration `amr-tool analyze`'s options describe, over `base` (a file's,
@@ -141,6 +145,7 @@ class AnalysisConfig:
                 pairs, dataclasses.replace(base.ekf_options, **geometry)
             ),
             reference_ekf=reference_ekf or base.reference_ekf,
+            strict_frames=strict_frames or base.strict_frames,
         )
 
     @classmethod
@@ -183,6 +188,9 @@ class AnalysisConfig:
         reference_ekf = table.get("reference_ekf", False)
         if not isinstance(reference_ekf, bool):
             raise UsageError(f"reference_ekf must be true or false (got {reference_ekf!r}).")
+        strict_frames = table.get("strict_frames", False)
+        if not isinstance(strict_frames, bool):
+            raise UsageError(f"strict_frames must be true or false (got {strict_frames!r}).")
         topics = table.get("topics", {})
         if not isinstance(topics, dict):
             raise UsageError("[topics] must be a table of canonical name = actual name.")
@@ -196,6 +204,7 @@ class AnalysisConfig:
             only=parse_only(only, "only ="),
             ekf_options=options_from_strings({k: _option_text(k, v) for k, v in ekf.items()}),
             reference_ekf=reference_ekf,
+            strict_frames=strict_frames,
         )
 
     def key(self) -> dict[str, Any]:
@@ -208,6 +217,8 @@ class AnalysisConfig:
             "only": [str(n) for n in self.only],
             "ekf_options": _plain(dataclasses.asdict(self.ekf_options)),
             "reference_ekf": self.reference_ekf,
+            # only when set: the keys of earlier analyses (batch's resume records) stay valid
+            **({"strict_frames": True} if self.strict_frames else {}),
         }
 
 

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from amr_tool.estimators.ekf import EkfResult
     from amr_tool.estimators.inputs import TopicAssignment
     from amr_tool.estimators.replay import ReplayResult
+    from amr_tool.estimators.sensor_frames import SensorFrame
 
 METRICS_NAME = "metrics.json"
 # The topics the run summary reads (`estimators.run_summary`), by their `datasets.topics` names.
@@ -42,6 +43,7 @@ class LogFacts:
     robot_name, robot_from_log : the robot the estimators got, and whether the log carried
     one. truth : the ground-truth trajectory (written as TUM), None without one.
     topics : which of the log's topics each canonical topic was read from, and how found.
+    sensor_frames : the transform each sensor topic was rotated into base_link by.
     """
 
     read_s: float
@@ -51,6 +53,7 @@ class LogFacts:
     robot_from_log: bool
     truth: Planar | None
     topics: TopicAssignment
+    sensor_frames: tuple[SensorFrame, ...] = ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -114,6 +117,7 @@ class Analysis:
                 "robot_from": robot_from,
                 "topic_map": dict(config.topic_map.renames),
                 **self._topic_assignment(),
+                "sensor_frames": {f.topic: f.to_metrics() for f in self.facts.sensor_frames},
                 "only": [str(n) for n in config.only],
                 "ekf_options": dataclasses.asdict(config.ekf_options),
                 "ekf_implementation": str(config.ekf_implementation),
@@ -194,16 +198,26 @@ def read_inputs(
     t0 = time.perf_counter()
     data, assignment = read_assigned(log, config)
     read_s = time.perf_counter() - t0
-    inputs = inputs_from_log(data, config.robot, assignment.topic_map(config.topic_map))
+    inputs = inputs_from_log(
+        data,
+        config.robot,
+        assignment.topic_map(config.topic_map),
+        strict_frames=config.strict_frames,
+    )
     say(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
     facts = LogFacts(
         read_s=read_s,
-        warnings=(*data.warnings, *gap_warnings(data)),
+        warnings=(
+            *data.warnings,
+            *gap_warnings(data),
+            *(f.warning for f in inputs.sensor_frames if f.warning is not None),
+        ),
         damage="; ".join(data.warnings) if data.damaged else None,
         robot_name=inputs.robot.name if inputs.robot is not None else None,
         robot_from_log=inputs.robot is not None,
         truth=Planar.from_odometry(inputs.true_odom) if inputs.true_odom is not None else None,
         topics=assignment,
+        sensor_frames=inputs.sensor_frames,
     )
     return inputs, facts
 
