@@ -49,6 +49,15 @@ from amr_tool.errors import UsageError
 @seed_option()
 @output_file_option("out_path", "Output MCAP log.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option(
+    "--imu-mount-rpy-deg",
+    "imu_mount_rpy",
+    default=None,
+    metavar="ROLL,PITCH,YAW",
+    help="Mount the IMU rotated (fixed-axis roll, pitch, yaw in degrees, e.g. 90,0,-90): "
+    "/imu/data is then in the rotated imu_link axes and /tf_static states the mount "
+    "[default: aligned with base_link, no /tf_static].",
+)
 def simulate(
     scenario_name: str,
     duration_s: float | None,
@@ -59,6 +68,7 @@ def simulate(
     seed: int,
     out_path: Path,
     overwrite: bool,
+    imu_mount_rpy: str | None,
 ) -> None:
     """Simulate the robot in pybullet and write an MCAP log.
 
@@ -66,6 +76,7 @@ def simulate(
     caster_turn_s0, caster_turn_s344, caster_straight_after_s0, caster_straight_after_s344.
     """
     from amr_tool.sim.control import ControllerConfig
+    from amr_tool.sim.log_writer import ExtraOutputs
     from amr_tool.sim.run import simulate as run_simulation
     from amr_tool.sim.scenarios import scenario as make_scenario
 
@@ -76,6 +87,7 @@ def simulate(
         duration_s = scenario.duration_s
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise UsageError(f"--duration must be positive, finite seconds (got {duration_s}).")
+    extras = ExtraOutputs(imu_mount_rpy_rad=_rpy_rad(imu_mount_rpy))
     controller_config = None
     if not scenario.open_loop:
         controller_config = ControllerConfig(force_feedback=(controller_kind == "ff"))
@@ -118,6 +130,7 @@ def simulate(
             out_path=out_path,
             progress=progress,
             overwrite=overwrite,
+            extras=extras,
         )
     click.echo(
         f"{summary.out_path}: {scenario.name}, {summary.duration_s:.1f} s simulated in "
@@ -125,6 +138,23 @@ def simulate(
         f"{summary.messages} messages, {summary.distance_m:.2f} m driven, "
         f"tracking RMSE {summary.tracking_rmse_m * 1000:.1f} mm"
     )
+
+
+def _rpy_rad(text: str | None) -> tuple[float, float, float] | None:
+    """--imu-mount-rpy-deg's "roll,pitch,yaw" degrees as radians; None when not given."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise UsageError(
+            f"--imu-mount-rpy-deg {text!r}: give three finite angles in degrees, roll,pitch,yaw "
+            "(e.g. 90,0,-90)."
+        )
+    return (math.radians(values[0]), math.radians(values[1]), math.radians(values[2]))
 
 
 def _shown(text: str | None) -> str | None:

@@ -9,6 +9,7 @@ records with `write_log`. No pybullet.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,30 @@ import numpy as np
 from amr_tool.datasets import frames
 from amr_tool.datasets.robot import WHEELS, mount_positions_m
 from amr_tool.sim.record import EPOCH_NS, SimRecord
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ExtraOutputs:
+    """What `simulate` writes besides its default topics, each off by default (a default run's
+    log is byte-for-byte what it was before these existed).
+
+    imu_mount_rpy_rad : the IMU frame's orientation in base_link, fixed-axis roll, pitch, yaw
+        (rad): /imu/data is then in the rotated imu_link axes, and /tf_static states the mount
+        (base_link <- imu_link, at the description's IMU position). The noise is drawn in
+        base_link axes as in a default run and rotated with the signal, so a rotated run equals
+        the default run of the same seed up to the rotation's round-off.
+    """
+
+    imu_mount_rpy_rad: tuple[float, float, float] | None = None
+
+    def imu_mount_xyzw(self) -> np.ndarray | None:
+        """q_base_imu (4,) xyzw, None when the IMU is not rotated."""
+        if self.imu_mount_rpy_rad is None:
+            return None
+        return frames.quat_xyzw_from_rpy(*self.imu_mount_rpy_rad)
+
+
+NO_EXTRAS = ExtraOutputs()
 
 
 def _ns(t_s: np.ndarray) -> np.ndarray:
@@ -43,22 +68,29 @@ def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarr
     return cols
 
 
-def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = False) -> int:
+def write_log(
+    record: SimRecord,
+    out_path: str | Path,
+    *,
+    overwrite: bool = False,
+    extras: ExtraOutputs = NO_EXTRAS,
+) -> int:
     """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
     count. Written in bulk, one topic at a time. An interrupted record is left as
     `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
     from amr_tool.datasets.mcap import LogWriter
 
     with LogWriter(out_path, overwrite=overwrite) as log:
-        write_header(log, record)
-        count = write_block(log, record)
+        write_header(log, record, extras)
+        count = write_block(log, record, extras)
         if record.interrupted:
             log.abandon()
     return count
 
 
-def write_header(log: Any, r: SimRecord) -> None:
-    """Metadata and the URDF attachment: everything but the messages."""
+def write_header(log: Any, r: SimRecord, extras: ExtraOutputs = NO_EXTRAS) -> None:
+    """Metadata and the URDF attachment: everything but the sensor messages (and /tf_static,
+    when `extras` mounts the IMU rotated)."""
     from amr_tool.datasets import topics as tp
     from amr_tool.datasets.mcap import run_metadata
 
@@ -70,9 +102,16 @@ def write_header(log: Any, r: SimRecord) -> None:
     log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
     log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
     log.add_attachment(tp.URDF_ATTACHMENT, r.urdf.encode(), "application/xml", log_time_ns=EPOCH_NS)
+    q = extras.imu_mount_xyzw()
+    if q is not None:
+        log.write_transforms(
+            tp.TF_STATIC,
+            EPOCH_NS,
+            [(tp.BASE_FRAME, tp.IMU_FRAME, r.robot.sensors.imu.position_m, tuple(q))],
+        )
 
 
-def write_block(log: Any, r: SimRecord) -> int:
+def write_block(log: Any, r: SimRecord, extras: ExtraOutputs = NO_EXTRAS) -> int:
     """Every topic of a record (the whole run or one block of it), vectorised per topic;
     returns the message count."""
     from amr_tool.datasets import topics as tp
@@ -129,10 +168,14 @@ def write_block(log: Any, r: SimRecord) -> int:
         },
         names=tp.DRIVE_JOINTS,
     )
-    imu_cols = {f"angular_velocity.{a}": r.imu_gyro_radps[:, i] for i, a in enumerate("xyz")}
-    imu_cols.update(
-        {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
-    )
+    gyro, accel = r.imu_gyro_radps, r.imu_accel_mps2
+    q_mount = extras.imu_mount_xyzw()
+    if q_mount is not None:
+        # v_imu = R^T v_base, R = imu_link's orientation in base_link; rows: v_base @ R.
+        rot = frames.matrix_from_quat_xyzw(q_mount)
+        gyro, accel = gyro @ rot, accel @ rot
+    imu_cols = {f"angular_velocity.{a}": gyro[:, i] for i, a in enumerate("xyz")}
+    imu_cols.update({f"linear_acceleration.{a}": accel[:, i] for i, a in enumerate("xyz")})
     n_i = r.imu_t_s.shape[0]
     log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
     count += r.enc_t_s.shape[0] + n_i

@@ -21,7 +21,7 @@ import numpy as np
 
 from amr_tool.datasets.robot import Robot
 from amr_tool.sim import sensors
-from amr_tool.sim.log_writer import write_block, write_header
+from amr_tool.sim.log_writer import ExtraOutputs, write_block, write_header
 from amr_tool.sim.record import PoseSource, Progress, SimRecord
 from amr_tool.sim.record_blocks import RECORD_LISTS, RecordBlocks, trim_groups
 from amr_tool.sim.replay_inputs import reference_sample, reference_table, yaw_from_quat_xyzw
@@ -280,6 +280,7 @@ def simulate(
     progress: Progress | None = None,
     overwrite: bool = False,
     pose_source: PoseSource | None = None,
+    extras: ExtraOutputs | None = None,
 ) -> SimSummary:
     """Simulate `scenario` and stream the MCAP log to out_path as the run goes.
 
@@ -290,6 +291,7 @@ def simulate(
 
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
     pose_source : see `run_world` (None: the controller sees the true pose).
+    extras : opt-in outputs (`sim.log_writer.ExtraOutputs`; None: none, the default log).
     """
     from amr_tool.datasets.mcap import LogWriter
     from amr_tool.sim.urdf import robot_urdf
@@ -312,11 +314,12 @@ def simulate(
     )
     messages = 0
     with LogWriter(out_path, overwrite=overwrite) as log:
-        write_header(log, header)
+        outputs = extras if extras is not None else ExtraOutputs()
+        write_header(log, header, outputs)
 
         def sink(block: SimRecord) -> None:
             nonlocal messages
-            messages += write_block(log, block)
+            messages += write_block(log, block, outputs)
 
         record = run_world(
             scenario,
