@@ -55,9 +55,7 @@ def test_our_tf_static_reads_back_through_mcap_ros2_with_the_same_numbers(tmp_pa
     with LogWriter(path) as w:
         w.write_transforms(topics.TF_STATIC, T0, items)
     with open(path, "rb") as f:
-        decoded = list(
-            make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
-        )
+        decoded = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
     assert len(decoded) == 1
     schema, channel, message, msg = decoded[0]
     assert channel.topic == topics.TF_STATIC and schema.name == topics.TF_TYPE
@@ -104,13 +102,10 @@ def test_tf_written_by_mcap_ros2_is_read_latched_and_unchanging_tf_counts_as_fix
             log_time=T0 + 5,
         )
         for k in range(20):  # /tf: odom -> base_link moves, base_link -> caster never changes
-            w.write_message(
-                topics.TF,
-                schema,
-                _ros2_tf(T0 + k * 10_000_000, [("odom", "base_link", (0.01 * k, 0, 0), (0, 0, 0, 1)),
-                                               ("base_link", "caster", (-0.3, 0, 0), q_wheel)]),
-                log_time=T0 + k * 10_000_000,
-            )  # fmt: skip
+            t = T0 + k * 10_000_000
+            moving = ("odom", "base_link", (0.01 * k, 0, 0), (0, 0, 0, 1))
+            fixed = ("base_link", "caster", (-0.3, 0, 0), q_wheel)
+            w.write_message(topics.TF, schema, _ros2_tf(t, [moving, fixed]), log_time=t)
         w.finish()
     log = read_log(path)
     assert not log.warnings
