@@ -58,6 +58,18 @@ from amr_tool.errors import UsageError
     "/imu/data is then in the rotated imu_link axes and /tf_static states the mount "
     "[default: aligned with base_link, no /tf_static].",
 )
+@click.option(
+    "--imu-orientation",
+    is_flag=True,
+    help="/imu/data also carries an AHRS-like orientation (true roll and pitch plus noise, yaw "
+    "with a slow random-walk drift) and all its covariances.",
+)
+@click.option(
+    "--wheel-odom",
+    is_flag=True,
+    help="Also write /odom from the encoders, as ros2_control's diff_drive_controller "
+    "publishes it (pose, twist, covariances).",
+)
 def simulate(
     scenario_name: str,
     duration_s: float | None,
@@ -69,6 +81,8 @@ def simulate(
     out_path: Path,
     overwrite: bool,
     imu_mount_rpy: str | None,
+    imu_orientation: bool,
+    wheel_odom: bool,
 ) -> None:
     """Simulate the robot in pybullet and write an MCAP log.
 
@@ -76,7 +90,7 @@ def simulate(
     caster_turn_s0, caster_turn_s344, caster_straight_after_s0, caster_straight_after_s344.
     """
     from amr_tool.sim.control import ControllerConfig
-    from amr_tool.sim.log_writer import ExtraOutputs
+    from amr_tool.sim.extra_outputs import ExtraOutputs
     from amr_tool.sim.run import simulate as run_simulation
     from amr_tool.sim.scenarios import scenario as make_scenario
 
@@ -87,7 +101,11 @@ def simulate(
         duration_s = scenario.duration_s
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise UsageError(f"--duration must be positive, finite seconds (got {duration_s}).")
-    extras = ExtraOutputs(imu_mount_rpy_rad=_rpy_rad(imu_mount_rpy))
+    extras = ExtraOutputs(
+        imu_mount_rpy_rad=_rpy_rad(imu_mount_rpy),
+        imu_orientation=imu_orientation,
+        wheel_odom=wheel_odom,
+    )
     controller_config = None
     if not scenario.open_loop:
         controller_config = ControllerConfig(force_feedback=(controller_kind == "ff"))
@@ -130,7 +148,7 @@ def simulate(
             out_path=out_path,
             progress=progress,
             overwrite=overwrite,
-            extras=extras,
+            extras=extras if extras != ExtraOutputs() else None,
         )
     click.echo(
         f"{summary.out_path}: {scenario.name}, {summary.duration_s:.1f} s simulated in "

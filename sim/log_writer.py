@@ -9,7 +9,6 @@ records with `write_log`. No pybullet.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,31 +16,8 @@ import numpy as np
 
 from amr_tool.datasets import frames
 from amr_tool.datasets.robot import WHEELS, mount_positions_m
+from amr_tool.sim.extra_outputs import NO_EXTRAS, ExtraOutputs, ExtraWriter
 from amr_tool.sim.record import EPOCH_NS, SimRecord
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class ExtraOutputs:
-    """What `simulate` writes besides its default topics, each off by default (a default run's
-    log is byte-for-byte what it was before these existed).
-
-    imu_mount_rpy_rad : the IMU frame's orientation in base_link, fixed-axis roll, pitch, yaw
-        (rad): /imu/data is then in the rotated imu_link axes, and /tf_static states the mount
-        (base_link <- imu_link, at the description's IMU position). The noise is drawn in
-        base_link axes as in a default run and rotated with the signal, so a rotated run equals
-        the default run of the same seed up to the rotation's round-off.
-    """
-
-    imu_mount_rpy_rad: tuple[float, float, float] | None = None
-
-    def imu_mount_xyzw(self) -> np.ndarray | None:
-        """q_base_imu (4,) xyzw, None when the IMU is not rotated."""
-        if self.imu_mount_rpy_rad is None:
-            return None
-        return frames.quat_xyzw_from_rpy(*self.imu_mount_rpy_rad)
-
-
-NO_EXTRAS = ExtraOutputs()
 
 
 def _ns(t_s: np.ndarray) -> np.ndarray:
@@ -82,7 +58,7 @@ def write_log(
 
     with LogWriter(out_path, overwrite=overwrite) as log:
         write_header(log, record, extras)
-        count = write_block(log, record, extras)
+        count = write_block(log, record, ExtraWriter(extras, record.robot, record.seed))
         if record.interrupted:
             log.abandon()
     return count
@@ -111,9 +87,11 @@ def write_header(log: Any, r: SimRecord, extras: ExtraOutputs = NO_EXTRAS) -> No
         )
 
 
-def write_block(log: Any, r: SimRecord, extras: ExtraOutputs = NO_EXTRAS) -> int:
+def write_block(log: Any, r: SimRecord, extras: ExtraWriter | None = None) -> int:
     """Every topic of a record (the whole run or one block of it), vectorised per topic;
-    returns the message count."""
+    returns the message count. extras : the opt-in outputs with their state across blocks
+    (one `ExtraWriter` per log; None: none)."""
+    opted = extras.extras if extras is not None else NO_EXTRAS
     from amr_tool.datasets import topics as tp
 
     count = 0
@@ -169,16 +147,28 @@ def write_block(log: Any, r: SimRecord, extras: ExtraOutputs = NO_EXTRAS) -> int
         names=tp.DRIVE_JOINTS,
     )
     gyro, accel = r.imu_gyro_radps, r.imu_accel_mps2
-    q_mount = extras.imu_mount_xyzw()
+    q_mount = opted.imu_mount_xyzw()
     if q_mount is not None:
         # v_imu = R^T v_base, R = imu_link's orientation in base_link; rows: v_base @ R.
         rot = frames.matrix_from_quat_xyzw(q_mount)
         gyro, accel = gyro @ rot, accel @ rot
     imu_cols = {f"angular_velocity.{a}": gyro[:, i] for i, a in enumerate("xyz")}
     imu_cols.update({f"linear_acceleration.{a}": accel[:, i] for i, a in enumerate("xyz")})
+    if extras is not None and opted.imu_orientation:
+        imu_cols.update(extras.imu_orientation(r))
     n_i = r.imu_t_s.shape[0]
     log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
     count += r.enc_t_s.shape[0] + n_i
+    if extras is not None and opted.wheel_odom and r.enc_t_s.shape[0]:
+        log.write_columns(
+            tp.WHEEL_ODOM,
+            tp.ODOM_TYPE,
+            _ns(r.enc_t_s),
+            extras.wheel_odom(r),
+            frame_id=tp.ODOM_FRAME,
+            child_frame_id=tp.BASE_FRAME,
+        )
+        count += r.enc_t_s.shape[0]
 
     t_g = _ns(r.gt_t_s)
     if t_g.shape[0] == 0:

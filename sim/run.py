@@ -21,7 +21,8 @@ import numpy as np
 
 from amr_tool.datasets.robot import Robot
 from amr_tool.sim import sensors
-from amr_tool.sim.log_writer import ExtraOutputs, write_block, write_header
+from amr_tool.sim.extra_outputs import ExtraOutputs, ExtraWriter
+from amr_tool.sim.log_writer import write_block, write_header
 from amr_tool.sim.record import PoseSource, Progress, SimRecord
 from amr_tool.sim.record_blocks import RECORD_LISTS, RecordBlocks, trim_groups
 from amr_tool.sim.replay_inputs import reference_sample, reference_table, yaw_from_quat_xyzw
@@ -291,7 +292,7 @@ def simulate(
 
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
     pose_source : see `run_world` (None: the controller sees the true pose).
-    extras : opt-in outputs (`sim.log_writer.ExtraOutputs`; None: none, the default log).
+    extras : opt-in outputs (`sim.extra_outputs.ExtraOutputs`; None: none, the default log).
     """
     from amr_tool.datasets.mcap import LogWriter
     from amr_tool.sim.urdf import robot_urdf
@@ -316,10 +317,11 @@ def simulate(
     with LogWriter(out_path, overwrite=overwrite) as log:
         outputs = extras if extras is not None else ExtraOutputs()
         write_header(log, header, outputs)
+        state = ExtraWriter(outputs, robot, seed) if extras is not None else None
 
         def sink(block: SimRecord) -> None:
             nonlocal messages
-            messages += write_block(log, block, outputs)
+            messages += write_block(log, block, state)
 
         record = run_world(
             scenario,

@@ -17,7 +17,8 @@ from amr_tool.estimators import ekf
 from amr_tool.estimators.analysis import AnalysisConfig
 from amr_tool.estimators.analysis.pipeline import read_inputs
 from amr_tool.sim.control import ControllerConfig
-from amr_tool.sim.log_writer import ExtraOutputs, write_log
+from amr_tool.sim.extra_outputs import ExtraOutputs
+from amr_tool.sim.log_writer import write_log
 from amr_tool.sim.run import ClosedLoop, run_world
 from amr_tool.sim.scenarios import circle
 
