@@ -84,7 +84,9 @@ def run_world(
     """
     wall0 = time.perf_counter()
     if world_config is None:
-        world_config = WorldConfig(start_xy_yaw=scenario.start_pose_xy_yaw)
+        world_config = WorldConfig(
+            start_xy_yaw=scenario.start_pose_xy_yaw, floor_patches=scenario.patch_rows()
+        )
     rng = np.random.default_rng(seed)
     s = robot.sensors
     dt = world_config.time_step_s
@@ -300,7 +302,9 @@ def simulate(
     controller = None
     if controller_config is not None and not scenario.open_loop:
         controller = ClosedLoop(controller_config, robot)
-    world_config = WorldConfig(start_xy_yaw=scenario.start_pose_xy_yaw)
+    world_config = WorldConfig(
+        start_xy_yaw=scenario.start_pose_xy_yaw, floor_patches=scenario.patch_rows()
+    )
     header = SimRecord(
         robot=robot,
         scenario=scenario,

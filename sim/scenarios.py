@@ -57,6 +57,34 @@ class Segment:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class FloorPatch:
+    """A low-friction floor rectangle in the map (m): a wheel whose centre is over it has the
+    Coulomb coefficient `friction` (the floor's elsewhere is the description's)."""
+
+    x_min_m: float
+    x_max_m: float
+    y_min_m: float
+    y_max_m: float
+    friction: float
+
+    def __post_init__(self) -> None:
+        if not (self.x_min_m < self.x_max_m and self.y_min_m < self.y_max_m):
+            raise UsageError(f"Floor patch {self}: give x_min < x_max and y_min < y_max.")
+        if not self.friction > 0:
+            raise UsageError(f"Floor patch {self}: the friction must be positive.")
+
+    def row(self) -> tuple[float, float, float, float, float]:
+        return (self.x_min_m, self.x_max_m, self.y_min_m, self.y_max_m, self.friction)
+
+    def contains(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """True where points (any shape) lie over the patch, edges included."""
+        x, y = np.asarray(x_m), np.asarray(y_m)
+        return np.asarray(
+            (x >= self.x_min_m) & (x <= self.x_max_m) & (y >= self.y_min_m) & (y <= self.y_max_m)
+        )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     """A named twist profile.
 
@@ -72,10 +100,15 @@ class Scenario:
     ramp_s: float = 0.5
     start_pose_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
     params: dict[str, float] = field(default_factory=dict, compare=False)
+    floor_patches: tuple[FloorPatch, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.segments:
             raise UsageError(f"Scenario {self.name!r} has no segments; give it at least one.")
+
+    def patch_rows(self) -> tuple[tuple[float, float, float, float, float], ...]:
+        """The floor patches as `WorldConfig.floor_patches` rows."""
+        return tuple(p.row() for p in self.floor_patches)
 
     @property
     def duration_s(self) -> float:
@@ -136,11 +169,17 @@ class Scenario:
             "start_pose_xy_yaw": list(self.start_pose_xy_yaw),
             "params": dict(self.params),
             "segments": [[s.duration_s, s.speed_mps, s.yaw_rate_radps] for s in self.segments],
-        }
+            # only when there are some: the scenarios without keep their logged JSON
+            **({"floor_patches": [list(p.row()) for p in self.floor_patches]}
+               if self.floor_patches else {}),
+        }  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Scenario:
-        known = {"name", "description", "open_loop", "ramp_s", "start_pose_xy_yaw", "params"}
+        known = {
+            "name", "description", "open_loop", "ramp_s", "start_pose_xy_yaw", "params",
+            "floor_patches",
+        }  # fmt: skip
         unknown = sorted(set(data) - known - {"segments"})
         if unknown:
             raise UsageError(
@@ -158,7 +197,14 @@ class Scenario:
                 Segment(duration_s=float(d), speed_mps=float(v), yaw_rate_radps=float(w))
                 for d, v, w in data["segments"]
             ),
-        )
+            floor_patches=tuple(
+                FloorPatch(
+                    x_min_m=float(a), x_max_m=float(b), y_min_m=float(c), y_max_m=float(d),
+                    friction=float(mu),
+                )
+                for a, b, c, d, mu in data.get("floor_patches", ())
+            ),
+        )  # fmt: skip
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -231,6 +277,26 @@ def stop_and_go(speed_mps: float = 1.0, go_s: float = 3.0, stop_s: float = 3.0) 
         # 3.1 m/s^2, and the wheels would spin at the torque limit.
         ramp_s=1.5,
         params={"speed_mps": speed_mps, "go_s": go_s, "stop_s": stop_s},
+    )
+
+
+def slip_patches(friction: float = 0.05) -> Scenario:
+    """Straight at 0.3 m/s, then up to 1 m/s over a low-friction patch, then back to 0.3 m/s
+    past it: the drive wheels spin on the patch (the thesis's future work, section 7.2)."""
+    return Scenario(
+        name="slip_patches",
+        description=(
+            f"0.3 m/s, accelerating to 1 m/s over a floor patch of friction {friction} "
+            "(x 0.4 to 1.2 m), then 0.3 m/s"
+        ),
+        segments=(_seg(2.0, 0.3, 0.0), _seg(3.0, 1.0, 0.0), _seg(3.0, 0.3, 0.0)),
+        # a 1 s ramp: a peak acceleration of 1.1 m/s^2, within the drive wheels' grip off the
+        # patch (about 1.6 m/s^2) and far past it on the patch (about 0.25 m/s^2 at mu 0.05)
+        ramp_s=1.0,
+        params={"friction": friction},
+        floor_patches=(
+            FloorPatch(x_min_m=0.4, x_max_m=1.2, y_min_m=-1.0, y_max_m=1.0, friction=friction),
+        ),
     )
 
 
@@ -355,6 +421,7 @@ SCENARIOS = {
     "straight": straight,
     "stop_and_go": stop_and_go,
     "reverse": reverse,
+    "slip_patches": slip_patches,
     "caster_turn_s0": lambda: caster_turn(0.0, straight_after=False),
     "caster_turn_s344": lambda: caster_turn(0.344, straight_after=False),
     "caster_straight_after_s0": lambda: caster_turn(0.0, straight_after=True),

@@ -197,6 +197,12 @@ class World:
         self._servo_torque_sum = [0.0, 0.0]
         self._servo_steps = 0
         self._motion_at_reading: tuple[int, AssemblyMotion] | None = None
+        self._patches = np.array(self.config.floor_patches, dtype=np.float64).reshape(-1, 5)
+        self._wheel_mu = [
+            (robot.caster_contact if w.is_caster else robot.drive_contact).static_friction
+            for w in WHEELS
+        ]
+        self._default_mu = list(self._wheel_mu)
         self._set_start()
 
     # --- construction ----------------------------------------------------------------------
@@ -313,8 +319,31 @@ class World:
 
     # --- stepping --------------------------------------------------------------------------
 
+    def _apply_floor_patches(self) -> None:
+        """Each wheel's friction from the floor patch under its centre (the description's off
+        the patches); changed in the engine only where it changes."""
+        states = self._client.getLinkStates(self._body, self._wheel_links)
+        xy = np.array([s[0][:2] for s in states])
+        p = self._patches
+        inside = (
+            (xy[:, :1] >= p[:, 0]) & (xy[:, :1] <= p[:, 1])
+            & (xy[:, 1:] >= p[:, 2]) & (xy[:, 1:] <= p[:, 3])
+        )  # fmt: skip
+        for i, link in enumerate(self._wheel_links):
+            hits = np.flatnonzero(inside[i])
+            mu = float(p[hits[0], 4]) if hits.size else self._default_mu[i]
+            if mu != self._wheel_mu[i]:
+                self._client.changeDynamics(self._body, link, lateralFriction=mu)
+                self._wheel_mu[i] = mu
+
+    def wheel_friction(self) -> np.ndarray:
+        """The Coulomb coefficient each wheel has now (6,), `Wheel` order (floor patches)."""
+        return np.array(self._wheel_mu)
+
     def step(self, torques_nm: np.ndarray, n: int = 1) -> None:
         """Apply drive torques [right, left] (N m) for `n` steps; torque mode lasts one step."""
+        if self._patches.shape[0]:
+            self._apply_floor_patches()
         c = self._client
         forces = [float(torques_nm[0]), float(torques_nm[1])]
         if self._window is not None and n > 0:
@@ -392,6 +421,8 @@ class World:
     def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
         """Drive the wheels [right, left] with pybullet's implicit velocity servo, torque limited
         by the motors' max_torque_nm, for `n` steps (open-loop wheel commands)."""
+        if self._patches.shape[0]:
+            self._apply_floor_patches()
         c = self._client
         limit = self.robot.motors.max_torque_nm
         c.setJointMotorControlArray(

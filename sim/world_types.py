@@ -23,12 +23,16 @@ class WorldConfig:
     solver_iterations : pybullet's constraint-solver iterations per step.
     start_xy_yaw : initial base_link pose in the map (x_m, y_m, yaw_rad).
     start_swivel_rad : initial caster swivel angles, `CASTERS` order; 0 is trailing.
+    floor_patches : low-friction floor rectangles (x_min, x_max, y_min, y_max in map m, the
+        wheels' Coulomb coefficient there); a wheel whose centre is over one has that friction
+        instead of its description's, switched at the start of each `World.step` call.
     """
 
     time_step_s: float = 1e-3
     solver_iterations: int = 50
     start_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_swivel_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    floor_patches: tuple[tuple[float, float, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not 0 < self.time_step_s <= 0.01:
