@@ -87,7 +87,7 @@ def simulate(
     """Simulate the robot in pybullet and write an MCAP log.
 
     Built-in scenarios: circle, thesis_circle, figure_eight, straight, stop_and_go, reverse,
-    slip_patches,
+    slip_patches, ramp,
     caster_turn_s0, caster_turn_s344, caster_straight_after_s0, caster_straight_after_s344.
     """
     from amr_tool.sim.control import ControllerConfig

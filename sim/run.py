@@ -85,7 +85,9 @@ def run_world(
     wall0 = time.perf_counter()
     if world_config is None:
         world_config = WorldConfig(
-            start_xy_yaw=scenario.start_pose_xy_yaw, floor_patches=scenario.patch_rows()
+            start_xy_yaw=scenario.start_pose_xy_yaw,
+            floor_patches=scenario.patch_rows(),
+            floor_pitch_rad=scenario.floor_pitch_rad,
         )
     rng = np.random.default_rng(seed)
     s = robot.sensors
@@ -303,7 +305,9 @@ def simulate(
     if controller_config is not None and not scenario.open_loop:
         controller = ClosedLoop(controller_config, robot)
     world_config = WorldConfig(
-        start_xy_yaw=scenario.start_pose_xy_yaw, floor_patches=scenario.patch_rows()
+        start_xy_yaw=scenario.start_pose_xy_yaw,
+        floor_patches=scenario.patch_rows(),
+        floor_pitch_rad=scenario.floor_pitch_rad,
     )
     header = SimRecord(
         robot=robot,

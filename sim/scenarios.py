@@ -101,6 +101,7 @@ class Scenario:
     start_pose_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
     params: dict[str, float] = field(default_factory=dict, compare=False)
     floor_patches: tuple[FloorPatch, ...] = ()
+    floor_pitch_rad: float = 0.0  # a ramp: the floor rises towards the map's +x
 
     def __post_init__(self) -> None:
         if not self.segments:
@@ -172,13 +173,14 @@ class Scenario:
             # only when there are some: the scenarios without keep their logged JSON
             **({"floor_patches": [list(p.row()) for p in self.floor_patches]}
                if self.floor_patches else {}),
+            **({"floor_pitch_rad": self.floor_pitch_rad} if self.floor_pitch_rad else {}),
         }  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Scenario:
         known = {
             "name", "description", "open_loop", "ramp_s", "start_pose_xy_yaw", "params",
-            "floor_patches",
+            "floor_patches", "floor_pitch_rad",
         }  # fmt: skip
         unknown = sorted(set(data) - known - {"segments"})
         if unknown:
@@ -204,6 +206,7 @@ class Scenario:
                 )
                 for a, b, c, d, mu in data.get("floor_patches", ())
             ),
+            floor_pitch_rad=float(data.get("floor_pitch_rad", 0.0)),
         )  # fmt: skip
 
     def to_json(self) -> str:
@@ -297,6 +300,20 @@ def slip_patches(friction: float = 0.05) -> Scenario:
         floor_patches=(
             FloorPatch(x_min_m=0.4, x_max_m=1.2, y_min_m=-1.0, y_max_m=1.0, friction=friction),
         ),
+    )
+
+
+def ramp(pitch_deg: float = 10.0, speed_mps: float = 0.3) -> Scenario:
+    """Straight up a floor tilted by `pitch_deg` (rising towards +x) at `speed_mps`."""
+    return Scenario(
+        name="ramp",
+        description=f"straight up a {pitch_deg} deg ramp at {speed_mps} m/s",
+        segments=(_seg(10.0, speed_mps, 0.0),),
+        # 3 s: a peak acceleration of 0.16 m/s^2. On 10 deg the thesis robot's drive wheels
+        # push at most 134 N (their torque limit), m g sin(10 deg) = 118 N of it holds it up.
+        ramp_s=3.0,
+        params={"pitch_deg": pitch_deg, "speed_mps": speed_mps},
+        floor_pitch_rad=float(np.radians(pitch_deg)),
     )
 
 
@@ -422,6 +439,7 @@ SCENARIOS = {
     "stop_and_go": stop_and_go,
     "reverse": reverse,
     "slip_patches": slip_patches,
+    "ramp": ramp,
     "caster_turn_s0": lambda: caster_turn(0.0, straight_after=False),
     "caster_turn_s344": lambda: caster_turn(0.344, straight_after=False),
     "caster_straight_after_s0": lambda: caster_turn(0.0, straight_after=True),

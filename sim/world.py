@@ -210,7 +210,14 @@ class World:
     def _make_floor(self) -> int:
         c = self._client
         shape = c.createCollisionShape(pybullet.GEOM_PLANE)
-        plane = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
+        if self.config.floor_pitch_rad:
+            # a ramp: the plane turned about y by -pitch, so that it rises towards +x
+            tilt = c.getQuaternionFromEuler([0.0, -self.config.floor_pitch_rad, 0.0])
+            plane = c.createMultiBody(
+                baseMass=0.0, baseCollisionShapeIndex=shape, baseOrientation=tilt
+            )
+        else:
+            plane = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
         # Lateral friction combines as a product, rolling and spinning as rolling_a * mu_b +
         # rolling_b * mu_a: a floor with mu = 1 and no rolling friction leaves the wheels' values.
         c.changeDynamics(
@@ -226,10 +233,17 @@ class World:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(self.urdf)
             x, y, yaw = self.config.start_xy_yaw
+            position = [x, y, g.drive_wheel_radius_m]
+            orientation = c.getQuaternionFromEuler([0.0, 0.0, yaw])
+            if self.config.floor_pitch_rad:
+                # on the ramp: the level pose turned with the floor
+                tilt = c.getQuaternionFromEuler([0.0, -self.config.floor_pitch_rad, 0.0])
+                position = list(matrix_from_quat_xyzw(np.array(tilt)) @ np.array(position))
+                orientation = c.multiplyTransforms([0, 0, 0], tilt, [0, 0, 0], orientation)[1]
             body = c.loadURDF(
                 path,
-                basePosition=[x, y, g.drive_wheel_radius_m],
-                baseOrientation=c.getQuaternionFromEuler([0.0, 0.0, yaw]),
+                basePosition=position,
+                baseOrientation=orientation,
                 flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
             )
         finally:
@@ -501,8 +515,14 @@ class World:
         self.t_s = self.steps * self.time_step_s
 
     def settle(self, duration_s: float) -> None:
-        """Let the robot sink into its compliant contacts with zero torque; time restarts at 0."""
-        self.step(np.zeros(2), round(duration_s / self.time_step_s))
+        """Let the robot sink into its compliant contacts with zero torque; time restarts at 0.
+        On a ramp the drive wheels are held at zero speed instead (it would roll back)."""
+        if self.config.floor_pitch_rad:
+            self.step_velocity(np.zeros(2), round(duration_s / self.time_step_s))
+            self._servo_torque_sum = [0.0, 0.0]
+            self._servo_steps = 0
+        else:
+            self.step(np.zeros(2), round(duration_s / self.time_step_s))
         self._motion_at_reading = None
         self.steps = 0
         self.t_s = 0.0

@@ -26,6 +26,8 @@ class WorldConfig:
     floor_patches : low-friction floor rectangles (x_min, x_max, y_min, y_max in map m, the
         wheels' Coulomb coefficient there); a wheel whose centre is over one has that friction
         instead of its description's, switched at the start of each `World.step` call.
+    floor_pitch_rad : the floor tilted about the map's y axis, rising towards +x (a ramp);
+        0: level. The start pose is then on the tilted floor (x, y along it).
     """
 
     time_step_s: float = 1e-3
@@ -33,6 +35,7 @@ class WorldConfig:
     start_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_swivel_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     floor_patches: tuple[tuple[float, float, float, float, float], ...] = ()
+    floor_pitch_rad: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 < self.time_step_s <= 0.01:
