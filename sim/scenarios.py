@@ -238,7 +238,7 @@ def thesis_circle() -> Scenario:
         # A 4 s run-in with 3 s ramps: the peak acceleration pi v / (2 ramp) = 1.05 m/s^2 stays
         # within the drive wheels' grip (mu 0.4 on the about 340 N they carry: 1.7 m/s^2).
         segments=(_seg(4.0, 2.0, 0.0), s.segments[1]),
-        ramp_s=3.0,
+        ramp_s=4.0,
         params=s.params,
     )
 
@@ -303,15 +303,17 @@ def slip_patches(friction: float = 0.05) -> Scenario:
     )
 
 
-def ramp(pitch_deg: float = 10.0, speed_mps: float = 0.3) -> Scenario:
+def ramp(pitch_deg: float = 10.0, speed_mps: float = 0.2) -> Scenario:
     """Straight up a floor tilted by `pitch_deg` (rising towards +x) at `speed_mps`."""
     return Scenario(
         name="ramp",
         description=f"straight up a {pitch_deg} deg ramp at {speed_mps} m/s",
         segments=(_seg(10.0, speed_mps, 0.0),),
-        # 3 s: a peak acceleration of 0.16 m/s^2. On 10 deg the thesis robot's drive wheels
-        # push at most 134 N (their torque limit), m g sin(10 deg) = 118 N of it holds it up.
-        ramp_s=3.0,
+        # 4 s: a peak acceleration of 0.08 m/s^2. On 10 deg the thesis robot's drive wheels
+        # push at most 134 N (their torque limit), m g sin(10 deg) = 118 N of it holds it up;
+        # at 0.3 m/s with a 3 s ramp the controller saturated, yawed and the robot slid
+        # sideways down the slope (half its weight is on the casters, which roll any way).
+        ramp_s=4.0,
         params={"pitch_deg": pitch_deg, "speed_mps": speed_mps},
         floor_pitch_rad=float(np.radians(pitch_deg)),
     )

@@ -1,6 +1,6 @@
-"""The ramp scenario: the floor tilted 10 deg. Newton's law for the whole robot in base_link's
-x: the floor's forces on the wheels sum to m a + m g sin(pitch), and at rest to m g sin and
-m g cos; the drive wheels carry the gravity component."""
+"""The ramp scenario: the floor tilted 10 deg. At rest the floor's forces on the wheels sum to
+m g sin and m g cos in base_link; climbing, the chassis's mount forces sum to
+m_s (a + g sin(pitch)) along x, pushed by the drive wheels."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import pytest
 from amr_tool.datasets import topics
 from amr_tool.datasets.mcap import read_log
 from amr_tool.datasets.robot import GRAVITY_MPS2, WHEELS, Wheel, thesis_robot, total_mass_kg
+from amr_tool.datasets.synthetic import sprung_body
 from amr_tool.sim.control import ControllerConfig
 from amr_tool.sim.log_writer import write_log
 from amr_tool.sim.run import ClosedLoop, run_world
@@ -33,9 +34,8 @@ def log(tmp_path_factory: pytest.TempPathFactory):
     return read_log(path)
 
 
-def _sum(log, axis: str, wheels=WHEELS) -> np.ndarray:
-    return sum(log.topics[topics.contact_wrench_topic(w)].column(f"wrench.force.{axis}")
-               for w in wheels)  # fmt: skip
+def _sum(log, axis: str, topic=topics.contact_wrench_topic, wheels=WHEELS) -> np.ndarray:
+    return sum(log.topics[topic(w)].column(f"wrench.force.{axis}") for w in wheels)
 
 
 def test_the_ramp_is_in_the_log_and_the_robot_is_pitched_by_it(log) -> None:
@@ -50,22 +50,31 @@ def test_the_ramp_is_in_the_log_and_the_robot_is_pitched_by_it(log) -> None:
     assert np.all(np.diff(truth.column("pose.pose.position.z")[-50:]) > 0)  # it climbs
 
 
-def test_the_floor_carries_gravity_along_the_slope(log) -> None:
-    m_g = total_mass_kg(thesis_robot()) * GRAVITY_MPS2
-    fx, fz = _sum(log, "x"), _sum(log, "z")
-    # held at rest at t = 0 (drive wheels at zero speed): m g sin and m g cos, base axes
-    assert fx[0] == pytest.approx(m_g * np.sin(PITCH), rel=0.005)
-    assert fz[0] == pytest.approx(m_g * np.cos(PITCH), rel=0.005)
-    # climbing: sum F_x - m a_x = m g sin(pitch), a_x the mean over the window (v's change)
+def test_gravity_along_the_slope_is_carried_by_the_floor_and_pushed_by_the_drive_wheels(
+    log,
+) -> None:
+    robot = thesis_robot()
+    g_sin, g_cos = GRAVITY_MPS2 * np.sin(PITCH), GRAVITY_MPS2 * np.cos(PITCH)
+    m = total_mass_kg(robot)
+    # Held at rest at t = 0 (drive wheels at zero speed): the floor's forces on the wheels
+    # are m g sin and m g cos in base_link axes.
+    assert _sum(log, "x")[0] == pytest.approx(m * g_sin, rel=0.005)
+    assert _sum(log, "z")[0] == pytest.approx(m * g_cos, rel=0.005)
+    # Climbing: Newton for the chassis (the sprung mass, on its six mounts, whose readouts
+    # are means over each sample period): sum F_x = m_s (a_x + g sin), a_x the window's mean
+    # (v's change over it).
+    m_s, _ = sprung_body(robot)
     truth = log.topics[topics.TRUE_ODOM]
     t = (truth.stamp_ns - truth.stamp_ns[0]) * 1e-9
     v = truth.column("twist.twist.linear.x")
     window = (t >= 0.75) & (t <= 2.0)
     i0, i1 = np.flatnonzero(window)[[0, -1]]
     a_mean = (v[i1] - v[i0]) / (t[i1] - t[i0])
-    assert a_mean > 0.05  # it accelerates up the slope
-    m = total_mass_kg(thesis_robot())
-    assert fx[window].mean() - m * a_mean == pytest.approx(m_g * np.sin(PITCH), rel=0.01)
-    # the gravity component is in the drive push (the casters only resist)
-    drive = _sum(log, "x", (Wheel.RIGHT_DRIVE, Wheel.LEFT_DRIVE))
-    assert np.all(drive[window] - m * a_mean > m_g * np.sin(PITCH))
+    assert a_mean > 0.03  # it accelerates up the slope
+    mounts = _sum(log, "x", topics.mount_wrench_topic)
+    assert mounts[window].mean() == pytest.approx(m_s * (a_mean + g_sin), rel=0.005)
+    # The gravity component is in the drive push: the drive wheels' mounts push the chassis
+    # with more than m_s (a + g sin); the casters' only hold it back.
+    drive = _sum(log, "x", topics.mount_wrench_topic, (Wheel.RIGHT_DRIVE, Wheel.LEFT_DRIVE))
+    assert drive[window].mean() > m_s * (a_mean + g_sin)
+    assert (mounts - drive)[window].mean() < 0
