@@ -25,7 +25,7 @@ from amr_tool.errors import UsageError
     "--scenario",
     "scenario_name",
     required=True,
-    help="Scenario name, twist:FILE.csv or waypoints:FILE.csv.",
+    help="Scenario name, ramp:DEG, twist:FILE.csv or waypoints:FILE.csv.",
 )
 @click.option(
     "--duration",

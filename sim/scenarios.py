@@ -455,10 +455,20 @@ def scenario(name: str) -> Scenario:
         return from_twist_csv(name.removeprefix("twist:"))
     if name.startswith("waypoints:"):
         return from_waypoints_csv(name.removeprefix("waypoints:"))
+    if name.startswith("ramp:"):
+        text = name.removeprefix("ramp:")
+        try:
+            pitch_deg = float(text)
+        except ValueError:
+            pitch_deg = float("nan")
+        if not 0 < pitch_deg < 45:
+            raise UsageError(f"Scenario {name!r}: give ramp:DEG with 0 < DEG < 45 (e.g. ramp:5).")
+        return ramp(pitch_deg)
     try:
         return SCENARIOS[name]()  # type: ignore[no-untyped-call]
     except KeyError:
         raise UsageError(
-            f"Unknown scenario {name!r}. Known: {', '.join(SCENARIOS)}; or twist:FILE.csv "
-            "(columns t_s, speed_mps, yaw_rate_radps) or waypoints:FILE.csv (columns x_m, y_m)."
+            f"Unknown scenario {name!r}. Known: {', '.join(SCENARIOS)}; or ramp:DEG, "
+            "twist:FILE.csv (columns t_s, speed_mps, yaw_rate_radps) or waypoints:FILE.csv "
+            "(columns x_m, y_m)."
         ) from None
