@@ -34,8 +34,8 @@ def _progress(message: str) -> None:
     "config_file",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     default=None,
-    help="Analysis configuration TOML (robot, only, reference_ekf, [topics], [ekf]); the "
-    "options below win over it.",
+    help="Analysis configuration TOML (robot, urdf, only, reference_ekf, reference, align, "
+    "strict_frames, [topics], [ekf]); the options below win over it.",
 )
 @robot_option("Robot description TOML; overrides the one stored in the log's metadata.")
 @urdf_option(
@@ -76,6 +76,13 @@ def _progress(message: str) -> None:
     is_flag=True,
     help="Run the filterpy reference EKF instead of the compiled one (slow; for checking).",
 )
+@click.option(
+    "--strict-frames",
+    is_flag=True,
+    help="A sensor frame (the IMU's header.frame_id) with no transform to base_link in "
+    "/tf_static, /tf or the robot description is an error (default: a warning, identity "
+    "assumed).",
+)
 def analyze(
     log: Path,
     output_dir: Path | None,
@@ -90,6 +97,7 @@ def analyze(
     reference_ekf: bool,
     reference_topic: str | None,
     align: str | None,
+    strict_frames: bool,
     rrd_file: Path | None,
 ) -> None:
     """Run the estimators over LOG and write metrics.json, tables and trajectories to a directory.
@@ -151,6 +159,7 @@ def analyze(
         reference_topic=reference_topic,
         align=align,
         urdf_file=urdf_file,
+        strict_frames=strict_frames,
         base=base,
     )
     out = output_dir if output_dir is not None else log.with_name(log.stem + "_analysis")

@@ -25,7 +25,7 @@ from amr_tool.errors import UsageError
     "--scenario",
     "scenario_name",
     required=True,
-    help="Scenario name, twist:FILE.csv or waypoints:FILE.csv.",
+    help="Scenario name, ramp:DEG, twist:FILE.csv or waypoints:FILE.csv.",
 )
 @click.option(
     "--duration",
@@ -49,6 +49,27 @@ from amr_tool.errors import UsageError
 @seed_option()
 @output_file_option("out_path", "Output MCAP log.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option(
+    "--imu-mount-rpy-deg",
+    "imu_mount_rpy",
+    default=None,
+    metavar="ROLL,PITCH,YAW",
+    help="Mount the IMU rotated (fixed-axis roll, pitch, yaw in degrees, e.g. 90,0,-90): "
+    "/imu/data is then in the rotated imu_link axes and /tf_static states the mount "
+    "[default: aligned with base_link, no /tf_static].",
+)
+@click.option(
+    "--imu-orientation",
+    is_flag=True,
+    help="/imu/data also carries an AHRS-like orientation (true roll and pitch plus noise, yaw "
+    "with a slow random-walk drift) and all its covariances.",
+)
+@click.option(
+    "--wheel-odom",
+    is_flag=True,
+    help="Also write /odom from the encoders, as ros2_control's diff_drive_controller "
+    "publishes it (pose, twist, covariances).",
+)
 def simulate(
     scenario_name: str,
     duration_s: float | None,
@@ -59,13 +80,18 @@ def simulate(
     seed: int,
     out_path: Path,
     overwrite: bool,
+    imu_mount_rpy: str | None,
+    imu_orientation: bool,
+    wheel_odom: bool,
 ) -> None:
     """Simulate the robot in pybullet and write an MCAP log.
 
     Built-in scenarios: circle, thesis_circle, figure_eight, straight, stop_and_go, reverse,
+    slip_patches, ramp,
     caster_turn_s0, caster_turn_s344, caster_straight_after_s0, caster_straight_after_s344.
     """
     from amr_tool.sim.control import ControllerConfig
+    from amr_tool.sim.extra_outputs import ExtraOutputs
     from amr_tool.sim.run import simulate as run_simulation
     from amr_tool.sim.scenarios import scenario as make_scenario
 
@@ -76,6 +102,11 @@ def simulate(
         duration_s = scenario.duration_s
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise UsageError(f"--duration must be positive, finite seconds (got {duration_s}).")
+    extras = ExtraOutputs(
+        imu_mount_rpy_rad=_rpy_rad(imu_mount_rpy),
+        imu_orientation=imu_orientation,
+        wheel_odom=wheel_odom,
+    )
     controller_config = None
     if not scenario.open_loop:
         controller_config = ControllerConfig(force_feedback=(controller_kind == "ff"))
@@ -118,6 +149,7 @@ def simulate(
             out_path=out_path,
             progress=progress,
             overwrite=overwrite,
+            extras=extras if extras != ExtraOutputs() else None,
         )
     click.echo(
         f"{summary.out_path}: {scenario.name}, {summary.duration_s:.1f} s simulated in "
@@ -125,6 +157,23 @@ def simulate(
         f"{summary.messages} messages, {summary.distance_m:.2f} m driven, "
         f"tracking RMSE {summary.tracking_rmse_m * 1000:.1f} mm"
     )
+
+
+def _rpy_rad(text: str | None) -> tuple[float, float, float] | None:
+    """--imu-mount-rpy-deg's "roll,pitch,yaw" degrees as radians; None when not given."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise UsageError(
+            f"--imu-mount-rpy-deg {text!r}: give three finite angles in degrees, roll,pitch,yaw "
+            "(e.g. 90,0,-90)."
+        )
+    return (math.radians(values[0]), math.radians(values[1]), math.radians(values[2]))
 
 
 def _shown(text: str | None) -> str | None:

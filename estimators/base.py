@@ -14,6 +14,7 @@ from amr_tool.datasets.urdf_robot import UrdfRobot
 
 if TYPE_CHECKING:
     from amr_tool.estimators.reference_pose import PoseReference
+from amr_tool.estimators.sensor_frames import SensorFrame
 
 MOTION_COLUMNS = ("t_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
@@ -43,6 +44,8 @@ class AnalysisInputs:
     run: dict[str, str] | None = None  # the log's `topics.META_RUN` record (seed, time step)
     pose_reference: PoseReference | None = None
     urdf: UrdfRobot | None = None
+    # The transform each sensor topic was rotated into base_link by (`sensor_frames`).
+    sensor_frames: tuple[SensorFrame, ...] = ()
 
 
 def no_robot_reason(urdf: UrdfRobot | None) -> str:

@@ -16,6 +16,7 @@ import numpy as np
 
 from amr_tool.datasets import frames
 from amr_tool.datasets.robot import WHEELS, mount_positions_m
+from amr_tool.sim.extra_outputs import NO_EXTRAS, ExtraOutputs, ExtraWriter
 from amr_tool.sim.record import EPOCH_NS, SimRecord
 
 
@@ -43,22 +44,29 @@ def _wrench_columns(force: np.ndarray, torque: np.ndarray) -> dict[str, np.ndarr
     return cols
 
 
-def write_log(record: SimRecord, out_path: str | Path, *, overwrite: bool = False) -> int:
+def write_log(
+    record: SimRecord,
+    out_path: str | Path,
+    *,
+    overwrite: bool = False,
+    extras: ExtraOutputs = NO_EXTRAS,
+) -> int:
     """Write a record as an MCAP log (topics from `datasets/topics.py`); returns the message
     count. Written in bulk, one topic at a time. An interrupted record is left as
     `out_path + ".partial"` (no summary; the reader's streaming path reads it)."""
     from amr_tool.datasets.mcap import LogWriter
 
     with LogWriter(out_path, overwrite=overwrite) as log:
-        write_header(log, record)
-        count = write_block(log, record)
+        write_header(log, record, extras)
+        count = write_block(log, record, ExtraWriter(extras, record.robot, record.seed))
         if record.interrupted:
             log.abandon()
     return count
 
 
-def write_header(log: Any, r: SimRecord) -> None:
-    """Metadata and the URDF attachment: everything but the messages."""
+def write_header(log: Any, r: SimRecord, extras: ExtraOutputs = NO_EXTRAS) -> None:
+    """Metadata and the URDF attachment: everything but the sensor messages (and /tf_static,
+    when `extras` mounts the IMU rotated)."""
     from amr_tool.datasets import topics as tp
     from amr_tool.datasets.mcap import run_metadata
 
@@ -70,11 +78,20 @@ def write_header(log: Any, r: SimRecord) -> None:
     log.add_metadata(tp.META_SCENARIO, {"json": r.scenario.to_json()})
     log.add_metadata(tp.META_CONTROLLER, {"json": json.dumps(r.controller, sort_keys=True)})
     log.add_attachment(tp.URDF_ATTACHMENT, r.urdf.encode(), "application/xml", log_time_ns=EPOCH_NS)
+    q = extras.imu_mount_xyzw()
+    if q is not None:
+        log.write_transforms(
+            tp.TF_STATIC,
+            EPOCH_NS,
+            [(tp.BASE_FRAME, tp.IMU_FRAME, r.robot.sensors.imu.position_m, tuple(q))],
+        )
 
 
-def write_block(log: Any, r: SimRecord) -> int:
+def write_block(log: Any, r: SimRecord, extras: ExtraWriter | None = None) -> int:
     """Every topic of a record (the whole run or one block of it), vectorised per topic;
-    returns the message count."""
+    returns the message count. extras : the opt-in outputs with their state across blocks
+    (one `ExtraWriter` per log; None: none)."""
+    opted = extras.extras if extras is not None else NO_EXTRAS
     from amr_tool.datasets import topics as tp
 
     count = 0
@@ -129,13 +146,29 @@ def write_block(log: Any, r: SimRecord) -> int:
         },
         names=tp.DRIVE_JOINTS,
     )
-    imu_cols = {f"angular_velocity.{a}": r.imu_gyro_radps[:, i] for i, a in enumerate("xyz")}
-    imu_cols.update(
-        {f"linear_acceleration.{a}": r.imu_accel_mps2[:, i] for i, a in enumerate("xyz")}
-    )
+    gyro, accel = r.imu_gyro_radps, r.imu_accel_mps2
+    q_mount = opted.imu_mount_xyzw()
+    if q_mount is not None:
+        # v_imu = R^T v_base, R = imu_link's orientation in base_link; rows: v_base @ R.
+        rot = frames.matrix_from_quat_xyzw(q_mount)
+        gyro, accel = gyro @ rot, accel @ rot
+    imu_cols = {f"angular_velocity.{a}": gyro[:, i] for i, a in enumerate("xyz")}
+    imu_cols.update({f"linear_acceleration.{a}": accel[:, i] for i, a in enumerate("xyz")})
+    if extras is not None and opted.imu_orientation:
+        imu_cols.update(extras.imu_orientation(r))
     n_i = r.imu_t_s.shape[0]
     log.write_columns(tp.IMU, tp.IMU_TYPE, _ns(r.imu_t_s), imu_cols, frame_id=tp.IMU_FRAME)
     count += r.enc_t_s.shape[0] + n_i
+    if extras is not None and opted.wheel_odom and r.enc_t_s.shape[0]:
+        log.write_columns(
+            tp.WHEEL_ODOM,
+            tp.ODOM_TYPE,
+            _ns(r.enc_t_s),
+            extras.wheel_odom(r),
+            frame_id=tp.ODOM_FRAME,
+            child_frame_id=tp.BASE_FRAME,
+        )
+        count += r.enc_t_s.shape[0]
 
     t_g = _ns(r.gt_t_s)
     if t_g.shape[0] == 0:

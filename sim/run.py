@@ -21,6 +21,7 @@ import numpy as np
 
 from amr_tool.datasets.robot import Robot
 from amr_tool.sim import sensors
+from amr_tool.sim.extra_outputs import ExtraOutputs, ExtraWriter
 from amr_tool.sim.log_writer import write_block, write_header
 from amr_tool.sim.record import PoseSource, Progress, SimRecord
 from amr_tool.sim.record_blocks import RECORD_LISTS, RecordBlocks, trim_groups
@@ -83,7 +84,11 @@ def run_world(
     """
     wall0 = time.perf_counter()
     if world_config is None:
-        world_config = WorldConfig(start_xy_yaw=scenario.start_pose_xy_yaw)
+        world_config = WorldConfig(
+            start_xy_yaw=scenario.start_pose_xy_yaw,
+            floor_patches=scenario.patch_rows(),
+            floor_pitch_rad=scenario.floor_pitch_rad,
+        )
     rng = np.random.default_rng(seed)
     s = robot.sensors
     dt = world_config.time_step_s
@@ -280,6 +285,7 @@ def simulate(
     progress: Progress | None = None,
     overwrite: bool = False,
     pose_source: PoseSource | None = None,
+    extras: ExtraOutputs | None = None,
 ) -> SimSummary:
     """Simulate `scenario` and stream the MCAP log to out_path as the run goes.
 
@@ -290,6 +296,7 @@ def simulate(
 
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
     pose_source : see `run_world` (None: the controller sees the true pose).
+    extras : opt-in outputs (`sim.extra_outputs.ExtraOutputs`; None: none, the default log).
     """
     from amr_tool.datasets.mcap import LogWriter
     from amr_tool.sim.urdf import robot_urdf
@@ -297,7 +304,11 @@ def simulate(
     controller = None
     if controller_config is not None and not scenario.open_loop:
         controller = ClosedLoop(controller_config, robot)
-    world_config = WorldConfig(start_xy_yaw=scenario.start_pose_xy_yaw)
+    world_config = WorldConfig(
+        start_xy_yaw=scenario.start_pose_xy_yaw,
+        floor_patches=scenario.patch_rows(),
+        floor_pitch_rad=scenario.floor_pitch_rad,
+    )
     header = SimRecord(
         robot=robot,
         scenario=scenario,
@@ -312,11 +323,13 @@ def simulate(
     )
     messages = 0
     with LogWriter(out_path, overwrite=overwrite) as log:
-        write_header(log, header)
+        outputs = extras if extras is not None else ExtraOutputs()
+        write_header(log, header, outputs)
+        state = ExtraWriter(outputs, robot, seed) if extras is not None else None
 
         def sink(block: SimRecord) -> None:
             nonlocal messages
-            messages += write_block(log, block)
+            messages += write_block(log, block, state)
 
         record = run_world(
             scenario,

@@ -197,6 +197,12 @@ class World:
         self._servo_torque_sum = [0.0, 0.0]
         self._servo_steps = 0
         self._motion_at_reading: tuple[int, AssemblyMotion] | None = None
+        self._patches = np.array(self.config.floor_patches, dtype=np.float64).reshape(-1, 5)
+        self._wheel_mu = [
+            (robot.caster_contact if w.is_caster else robot.drive_contact).static_friction
+            for w in WHEELS
+        ]
+        self._default_mu = list(self._wheel_mu)
         self._set_start()
 
     # --- construction ----------------------------------------------------------------------
@@ -204,7 +210,14 @@ class World:
     def _make_floor(self) -> int:
         c = self._client
         shape = c.createCollisionShape(pybullet.GEOM_PLANE)
-        plane = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
+        if self.config.floor_pitch_rad:
+            # a ramp: the plane turned about y by -pitch, so that it rises towards +x
+            tilt = c.getQuaternionFromEuler([0.0, -self.config.floor_pitch_rad, 0.0])
+            plane = c.createMultiBody(
+                baseMass=0.0, baseCollisionShapeIndex=shape, baseOrientation=tilt
+            )
+        else:
+            plane = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
         # Lateral friction combines as a product, rolling and spinning as rolling_a * mu_b +
         # rolling_b * mu_a: a floor with mu = 1 and no rolling friction leaves the wheels' values.
         c.changeDynamics(
@@ -220,10 +233,17 @@ class World:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(self.urdf)
             x, y, yaw = self.config.start_xy_yaw
+            position = [x, y, g.drive_wheel_radius_m]
+            orientation = c.getQuaternionFromEuler([0.0, 0.0, yaw])
+            if self.config.floor_pitch_rad:
+                # on the ramp: the level pose turned with the floor
+                tilt = c.getQuaternionFromEuler([0.0, -self.config.floor_pitch_rad, 0.0])
+                position = list(matrix_from_quat_xyzw(np.array(tilt)) @ np.array(position))
+                orientation = c.multiplyTransforms([0, 0, 0], tilt, [0, 0, 0], orientation)[1]
             body = c.loadURDF(
                 path,
-                basePosition=[x, y, g.drive_wheel_radius_m],
-                baseOrientation=c.getQuaternionFromEuler([0.0, 0.0, yaw]),
+                basePosition=position,
+                baseOrientation=orientation,
                 flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
             )
         finally:
@@ -313,8 +333,31 @@ class World:
 
     # --- stepping --------------------------------------------------------------------------
 
+    def _apply_floor_patches(self) -> None:
+        """Each wheel's friction from the floor patch under its centre (the description's off
+        the patches); changed in the engine only where it changes."""
+        states = self._client.getLinkStates(self._body, self._wheel_links)
+        xy = np.array([s[0][:2] for s in states])
+        p = self._patches
+        inside = (
+            (xy[:, :1] >= p[:, 0]) & (xy[:, :1] <= p[:, 1])
+            & (xy[:, 1:] >= p[:, 2]) & (xy[:, 1:] <= p[:, 3])
+        )  # fmt: skip
+        for i, link in enumerate(self._wheel_links):
+            hits = np.flatnonzero(inside[i])
+            mu = float(p[hits[0], 4]) if hits.size else self._default_mu[i]
+            if mu != self._wheel_mu[i]:
+                self._client.changeDynamics(self._body, link, lateralFriction=mu)
+                self._wheel_mu[i] = mu
+
+    def wheel_friction(self) -> np.ndarray:
+        """The Coulomb coefficient each wheel has now (6,), `Wheel` order (floor patches)."""
+        return np.array(self._wheel_mu)
+
     def step(self, torques_nm: np.ndarray, n: int = 1) -> None:
         """Apply drive torques [right, left] (N m) for `n` steps; torque mode lasts one step."""
+        if self._patches.shape[0]:
+            self._apply_floor_patches()
         c = self._client
         forces = [float(torques_nm[0]), float(torques_nm[1])]
         if self._window is not None and n > 0:
@@ -396,6 +439,8 @@ class World:
     def step_velocity(self, target_radps: np.ndarray, n: int = 1) -> None:
         """Drive the wheels [right, left] with pybullet's implicit velocity servo, torque limited
         by the motors' max_torque_nm, for `n` steps (open-loop wheel commands)."""
+        if self._patches.shape[0]:
+            self._apply_floor_patches()
         c = self._client
         limit = self.robot.motors.max_torque_nm
         c.setJointMotorControlArray(
@@ -474,8 +519,14 @@ class World:
         self.t_s = self.steps * self.time_step_s
 
     def settle(self, duration_s: float) -> None:
-        """Let the robot sink into its compliant contacts with zero torque; time restarts at 0."""
-        self.step(np.zeros(2), round(duration_s / self.time_step_s))
+        """Let the robot sink into its compliant contacts with zero torque; time restarts at 0.
+        On a ramp the drive wheels are held at zero speed instead (it would roll back)."""
+        if self.config.floor_pitch_rad:
+            self.step_velocity(np.zeros(2), round(duration_s / self.time_step_s))
+            self._servo_torque_sum = [0.0, 0.0]
+            self._servo_steps = 0
+        else:
+            self.step(np.zeros(2), round(duration_s / self.time_step_s))
         self._motion_at_reading = None
         self.steps = 0
         self.t_s = 0.0

@@ -8,6 +8,7 @@ The file (docs/ARCHITECTURE.md, "The analysis configuration file"):
     reference_ekf = false              # the filterpy reference EKF instead of the compiled one
     reference = "/amcl_pose"           # the trajectory metrics' reference pose topic (--reference)
     align = ["origin", "se2"]          # the ATE's alignments: none, origin, se2 (--align)
+    strict_frames = false              # a sensor frame without transform is an error
 
     [topics]                           # canonical name = the name in the log (as --topics)
     "/imu/data" = "/imu"
@@ -36,7 +37,17 @@ from amr_tool.errors import UsageError
 from amr_tool.estimators.ekf import EkfImplementation
 from amr_tool.estimators.ekf_options import EkfOptions, options_from_strings
 
-FILE_KEYS = ("robot", "urdf", "only", "reference_ekf", "reference", "align", "topics", "ekf")
+FILE_KEYS = (
+    "robot",
+    "urdf",
+    "only",
+    "reference_ekf",
+    "reference",
+    "align",
+    "strict_frames",
+    "topics",
+    "ekf",
+)
 ALIGNMENTS = ("none", "origin", "se2")
 DEFAULT_ALIGNMENTS = ("origin", "se2")
 
@@ -103,6 +114,8 @@ class AnalysisConfig:
     alignments : the ATE's alignments, `ALIGNMENTS` order.
     urdf : a URDF's drive wheels and IMU mount (--urdf), for a robot without a six-mount
         description; None: the log's /robot_description when it has one.
+    strict_frames : a sensor frame without a known transform to base_link is an error
+        (default: a warning, identity assumed; `estimators/sensor_frames.py`).
     """
 
     robot: Robot | None = None
@@ -114,6 +127,7 @@ class AnalysisConfig:
     reference_topic: str | None = None
     alignments: tuple[str, ...] = DEFAULT_ALIGNMENTS
     urdf: UrdfRobot | None = None
+    strict_frames: bool = False
 
     def __post_init__(self) -> None:
         # canonical order and type: metrics.json lists `only` in `EstimatorName` order
@@ -139,6 +153,7 @@ class AnalysisConfig:
         reference_topic: str | None = None,
         align: str | Sequence[str] | None = None,
         urdf_file: Path | None = None,
+        strict_frames: bool = False,
         base: AnalysisConfig | None = None,
     ) -> AnalysisConfig:
         """The configuration `amr-tool analyze`'s options describe, over `base` (a file's,
@@ -179,6 +194,7 @@ class AnalysisConfig:
             reference_topic=reference_topic if reference_topic else base.reference_topic,
             alignments=base.alignments if align is None else parse_align(align),
             urdf=load_urdf(str(urdf_file)) if urdf_file is not None else base.urdf,
+            strict_frames=strict_frames or base.strict_frames,
         )
 
     @classmethod
@@ -221,6 +237,9 @@ class AnalysisConfig:
         reference_ekf = table.get("reference_ekf", False)
         if not isinstance(reference_ekf, bool):
             raise UsageError(f"reference_ekf must be true or false (got {reference_ekf!r}).")
+        strict_frames = table.get("strict_frames", False)
+        if not isinstance(strict_frames, bool):
+            raise UsageError(f"strict_frames must be true or false (got {strict_frames!r}).")
         topics = table.get("topics", {})
         if not isinstance(topics, dict):
             raise UsageError("[topics] must be a table of canonical name = actual name.")
@@ -248,6 +267,7 @@ class AnalysisConfig:
             reference_topic=reference,
             alignments=parse_align(align, "align ="),
             urdf=urdf,
+            strict_frames=strict_frames,
         )
 
     def key(self) -> dict[str, Any]:
@@ -260,6 +280,8 @@ class AnalysisConfig:
             "only": [str(n) for n in self.only],
             "ekf_options": _plain(dataclasses.asdict(self.ekf_options)),
             "reference_ekf": self.reference_ekf,
+            # only when set: the keys of earlier analyses (batch's resume records) stay valid
+            **({"strict_frames": True} if self.strict_frames else {}),
         }
         # only when set: the keys of analyses made before these settings existed still match
         if self.reference_topic is not None:

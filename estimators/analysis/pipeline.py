@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from amr_tool.estimators.ekf import EkfResult
     from amr_tool.estimators.inputs import TopicAssignment
     from amr_tool.estimators.replay import ReplayResult
+    from amr_tool.estimators.sensor_frames import SensorFrame
 
 METRICS_NAME = "metrics.json"
 # The topics the run summary reads (`estimators.run_summary`), by their `datasets.topics` names.
@@ -43,6 +44,7 @@ class LogFacts:
     one. truth : the ground-truth trajectory (written as TUM), None without one.
     topics : which of the log's topics each canonical topic was read from, and how found.
     urdf : what was taken from a URDF (--urdf or the log's /robot_description), else None.
+    sensor_frames : the transform each sensor topic was rotated into base_link by.
     """
 
     read_s: float
@@ -53,6 +55,7 @@ class LogFacts:
     truth: Planar | None
     topics: TopicAssignment
     urdf: dict[str, Any] | None = None
+    sensor_frames: tuple[SensorFrame, ...] = ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -117,6 +120,7 @@ class Analysis:
                 "topic_map": dict(config.topic_map.renames),
                 **self._topic_assignment(),
                 **({"urdf": self.facts.urdf} if self.facts.urdf is not None else {}),
+                "sensor_frames": {f.topic: f.to_metrics() for f in self.facts.sensor_frames},
                 "only": [str(n) for n in config.only],
                 "ekf_options": dataclasses.asdict(config.ekf_options),
                 "ekf_implementation": str(config.ekf_implementation),
@@ -194,6 +198,7 @@ def read_inputs(
     from amr_tool.estimators.inputs import (
         has_robot_description_topic,
         inputs_from_log,
+        robot_from_log,
         urdf_from_text,
     )
 
@@ -202,32 +207,40 @@ def read_inputs(
     t0 = time.perf_counter()
     data, assignment = read_assigned(log, config)
     read_s = time.perf_counter() - t0
+    urdf = config.urdf
+    if (
+        urdf is None
+        and config.robot is None
+        and robot_from_log(data) is None
+        and has_robot_description_topic(data.topic_types)
+    ):
+        # before the inputs: the URDF's IMU link is one of the IMU mount's sources
+        from amr_tool.datasets.mcap import first_string
+
+        urdf = urdf_from_text(first_string(log, ROBOT_DESCRIPTION_TOPIC), str(log))
     inputs = inputs_from_log(
         data,
         config.robot,
         assignment.topic_map(config.topic_map),
         reference_topic=config.reference_topic,
-        urdf=config.urdf,
+        urdf=urdf,
+        strict_frames=config.strict_frames,
     )
-    if (
-        inputs.urdf is None
-        and inputs.robot is None
-        and has_robot_description_topic(data.topic_types)
-    ):
-        from amr_tool.datasets.mcap import first_string
-
-        urdf = urdf_from_text(first_string(log, ROBOT_DESCRIPTION_TOPIC), str(log))
-        inputs = dataclasses.replace(inputs, urdf=urdf)
     say(f"read {sum(len(t) for t in data.topics.values())} messages in {read_s:.2f} s")
     facts = LogFacts(
         read_s=read_s,
-        warnings=(*data.warnings, *gap_warnings(data)),
+        warnings=(
+            *data.warnings,
+            *gap_warnings(data),
+            *(f.warning for f in inputs.sensor_frames if f.warning is not None),
+        ),
         damage="; ".join(data.warnings) if data.damaged else None,
         robot_name=inputs.robot.name if inputs.robot is not None else None,
         robot_from_log=inputs.robot is not None,
         truth=Planar.from_odometry(inputs.true_odom) if inputs.true_odom is not None else None,
         topics=assignment,
         urdf=inputs.urdf.to_metrics() if inputs.urdf is not None else None,
+        sensor_frames=inputs.sensor_frames,
     )
     return inputs, facts
 
