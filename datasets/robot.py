@@ -164,10 +164,15 @@ class GroundTruth:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Sensors:
+    """swivel_encoders : whether the casters' swivel angles are measured (published on
+    `/caster_joint_states`); optional, false by default: most AMRs have none, and the
+    estimators then predict the angles from the platform motion."""
+
     encoders: Encoders
     imu: Imu
     force: ForceSensors
     ground_truth: GroundTruth
+    swivel_encoders: bool = False
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -357,6 +362,10 @@ def _convert(hint: Any, value: Any, origin: str, key: str) -> Any:
         if not np.isfinite(value):
             raise RobotDescriptionError(origin, key, f"must be finite (got {value!r})")
         return float(value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise RobotDescriptionError(origin, key, f"must be true or false (got {value!r})")
+        return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise RobotDescriptionError(origin, key, f"must be a whole number (got {value!r})")
@@ -413,6 +422,8 @@ def to_toml(robot: Robot) -> str:
     lines: list[str] = []
 
     def scalar(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
         if isinstance(v, tuple):
@@ -431,6 +442,8 @@ def to_toml(robot: Robot) -> str:
         for f in plain:
             v = getattr(obj, f.name)
             if v is None or f.name == "source":
+                continue
+            if v is False and f.default is False:  # optional flags: absent unless set
                 continue
             lines.append(f"{f.name} = {scalar(v)}")
         for f in nested:

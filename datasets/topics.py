@@ -44,6 +44,9 @@ SWIVEL_JOINTS: tuple[str, ...] = tuple(swivel_joint(w) for w in CASTERS)
 JOINT_STATES = "/joint_states"  # sensor_msgs/msg/JointState: encoders; effort = commanded torque
 IMU = "/imu/data"  # sensor_msgs/msg/Imu, frame imu_link
 WHEEL_ODOM = "/odom"  # nav_msgs/msg/Odometry: a robot's own odometry, if it publishes one
+# sensor_msgs/msg/JointState: swivel encoders (position, rad), read only when the robot
+# description says it has them (`sensors.swivel_encoders`); SWIVEL_JOINTS names.
+CASTER_JOINT_STATES = "/caster_joint_states"
 
 
 def mount_wrench_topic(wheel: Wheel) -> str:
@@ -78,6 +81,7 @@ POINT_TYPE = "geometry_msgs/msg/PointStamped"
 TOPIC_TYPES: dict[str, str] = {
     JOINT_STATES: JOINT_STATE_TYPE,
     IMU: IMU_TYPE,
+    CASTER_JOINT_STATES: JOINT_STATE_TYPE,
     WHEEL_ODOM: ODOM_TYPE,
     REFERENCE: ODOM_TYPE,
     TRUE_ODOM: ODOM_TYPE,

@@ -22,6 +22,7 @@ class AnalysisInputs:
     joint_states: TopicData | None = None
     imu: TopicData | None = None
     wheel_odom: TopicData | None = None
+    caster_joint_states: TopicData | None = None  # swivel encoders, if the robot has them
     mount_wrenches: dict[Wheel, TopicData] = field(default_factory=dict)
     reference: TopicData | None = None
     true_odom: TopicData | None = None

@@ -25,6 +25,7 @@ from amr_tool.estimators.caster_models import (
     CasterGeometry,
     final_angle_exact_rad,
     final_angle_thesis_rad,
+    initial_angles_rad,
     integrate_exact,
 )
 from amr_tool.estimators.caster_thesis import (
@@ -39,7 +40,8 @@ from amr_tool.sim.scenarios import CASTER_CASES
 NAME = "caster"
 # The `AnalysisInputs` fields `run` reads: analyze lets go of the others before running it
 # (tests/estimators/test_analysis_graph.py checks the list against the code).
-READS = frozenset({"robot", "joint_states", "true_casters"})
+# Ground truth (`true_casters`) only scores the predictions; they start from an estimated angle.
+READS = frozenset({"robot", "joint_states", "true_casters", "caster_joint_states"})
 
 
 # --- comparison --------------------------------------------------------------------------------
@@ -127,12 +129,12 @@ def caster_scenario_table(
 ) -> pd.DataFrame:
     """The thesis's Fig. 3.5 in numbers: one row per scenario and caster.
 
-    Both models are integrated over the whole run from neutral (psi = 0) or from the measured
-    angle at the first sample; figures are over the phase after `t_change_ns`. Columns: the
-    angle at the change and at the end of the run (measured, thesis model, exact ODE), the
-    closed-form steady angles (eq. 3.23, exact) for the final motion, the RMSE of each model
-    against the measured angle, and the time to `fraction` of the way from the angle at the
-    change to the final angle.
+    Both models are integrated over the whole run from `initial_angles_rad` (never from the
+    measured angle, which only scores them); figures are over the phase after `t_change_ns`.
+    Columns: the angle at the change and at the end of the run (measured, thesis model, exact
+    ODE), the closed-form steady angles (eq. 3.23, exact) for the final motion, the RMSE of
+    each model against the measured angle, and the time to `fraction` of the way from the
+    angle at the change to the final angle.
     """
     geometry = CasterGeometry.from_robot(robot)
     rows: list[dict[str, object]] = []
@@ -142,7 +144,7 @@ def caster_scenario_table(
         t_s = (t_ns - t_ns[0]) * 1e-9
         v = m["v_mps"].to_numpy(float)
         w = m["omega_radps"].to_numpy(float)
-        psi0 = None if run.measured_rad is None else run.measured_rad[0]
+        psi0, _ = initial_angles_rad(v, w, geometry)
         exact = wrap_rad(integrate_exact(t_s, v, w, geometry, psi0))
         thesis = predict_thesis(t_s, v, w, geometry, psi0)
         after = t_ns >= run.t_change_ns
@@ -205,6 +207,14 @@ def motion_from_joint_states(joint_states: TopicData, robot: Robot) -> Motion:
     )
 
 
+def swivel_encoders(robot: Robot | None, readings: TopicData | None) -> TopicData | None:
+    """A log's swivel-angle readings (`topics.CASTER_JOINT_STATES`, `readings`) only when the
+    robot's description says it has swivel encoders (`sensors.swivel_encoders`), else None."""
+    if robot is None or not robot.sensors.swivel_encoders:
+        return None
+    return readings
+
+
 def measured_angles(true_casters: TopicData) -> CleanSeries:
     """Swivel angles (N, 4) in `CASTERS` order from a JointState topic, cleaned."""
     cols = np.stack([true_casters.joint("position", name) for name in topics.SWIVEL_JOINTS], 1)
@@ -265,16 +275,19 @@ def run(inputs: AnalysisInputs, *, motion: Motion | None = None) -> CasterResult
         return CasterResult(skipped="needs at least two motion samples")
     t_ns = frame["t_ns"].to_numpy(np.int64)
 
+    # What scores the predictions: the simulator's truth, else a robot's own swivel encoders.
     measured: np.ndarray | None = None
-    if inputs.true_casters is not None:
-        meas = measured_angles(inputs.true_casters)
+    scored_on = inputs.true_casters
+    if scored_on is None:
+        scored_on = swivel_encoders(robot, inputs.caster_joint_states)
+    if scored_on is not None:
+        meas = measured_angles(scored_on)
         warnings.extend(meas.warnings)
         if meas.t_ns.size >= 2:
             measured = interp_angles(t_ns, meas.t_ns, meas.values)
-    psi0 = None
-    if measured is not None and np.isfinite(measured[0]).all():
-        psi0 = measured[0]
-    seg = segment_motion(frame["v_mps"].to_numpy(float), frame["omega_radps"].to_numpy(float))
+    v_f, w_f = frame["v_mps"].to_numpy(float), frame["omega_radps"].to_numpy(float)
+    psi0, psi0_source = initial_angles_rad(v_f, w_f, CasterGeometry.from_robot(robot))
+    seg = segment_motion(v_f, w_f)
     thesis, exact = predict_angles(frame, robot, psi0, segments=seg)
 
     columns: dict[str, np.ndarray] = {"t_ns": t_ns}
@@ -313,12 +326,14 @@ def run(inputs: AnalysisInputs, *, motion: Motion | None = None) -> CasterResult
         }
         rmse_all_rad = {model: _rms(sq.ravel()) for model, sq in d2.items()}
     else:
-        warnings.append(f"no {topics.TRUE_CASTERS}: predictions only, no RMSE")
+        warnings.append(
+            f"no {topics.TRUE_CASTERS} (nor swivel encoders): predictions only, no RMSE"
+        )
     return CasterResult(
         angles=angles,
         segments=pd.DataFrame(seg_table),
         motion_source=source,
-        psi0="measured" if psi0 is not None else "neutral",
+        psi0=psi0_source,
         n_segments=len(seg),
         rmse_rad=rmse_rad,
         rmse_all_rad=rmse_all_rad,
@@ -333,8 +348,8 @@ class CasterResult:
     angles : per motion sample the thesis and exact predictions of each swivel angle (and the
         measured one, when the log has it). segments : one row per manoeuvre segment and
         caster, with the RMSE of each model there.
-    motion_source : "motion" or "joint_states"; psi0 : the initial angles, "measured" or
-        "neutral"; n_segments : the manoeuvre segments.
+    motion_source : "motion" or "joint_states"; psi0 : how the initial angles were estimated
+        (`initial_angles_rad`: "rest_prior" or "settled"); n_segments : the manoeuvre segments.
     rmse_rad : model -> caster -> RMSE over the log; rmse_all_rad : model -> RMSE over every
         caster (both None without measured angles).
     """

@@ -102,6 +102,37 @@ def final_angle_exact_rad(
     return np.asarray(wrap_rad(np.where(turning, psi, straight)))
 
 
+def initial_angles_rad(
+    v_mps: np.ndarray, omega_radps: np.ndarray, geometry: CasterGeometry, moving_mps: float = 0.02
+) -> tuple[np.ndarray, str]:
+    """Swivel angles at a motion's first sample, estimated without measuring them, shape (n_c,).
+
+    A log that starts at rest (every pivot slower than `moving_mps`) gets the prior 0, the
+    neutral trailing pose a caster is left in when the robot last drove forward: "rest_prior".
+    A log that starts in motion gets the steady angle of its first sample's motion
+    (`final_angle_exact_rad`; eq. 3.23's where the ICR lies inside the trail circle), i.e. the
+    casters taken as already settled into the motion the log starts in: "settled". Either
+    estimate is forgotten as the robot rolls: the no-slip ODE pulls every start towards the same
+    angle within a few trails of travel (tan(psi/2) decays as exp(-s / trail) on a straight).
+    """
+    v = np.asarray(v_mps, dtype=float)
+    w = np.asarray(omega_radps, dtype=float)
+    n_c = geometry.pivots_m.shape[0]
+    if v.size == 0:
+        return np.zeros(n_c), "rest_prior"
+    v0, w0 = float(v[0]), float(w[0])
+    speeds = np.array(
+        [np.hypot(*pivot_velocity_base(np.array(v0), np.array(w0), p)) for p in geometry.pivots_m]
+    )
+    if not np.isfinite(speeds).all() or (speeds < moving_mps).all():
+        return np.zeros(n_c), "rest_prior"
+    psi = np.array(
+        [float(final_angle_exact_rad(v0, w0, p, geometry.trail_m)) for p in geometry.pivots_m]
+    )
+    fallback = np.array([float(final_angle_thesis_rad(v0, w0, p)) for p in geometry.pivots_m])
+    return np.where(np.isfinite(psi), psi, fallback), "settled"
+
+
 def unfolded_sin(psi_rad: np.ndarray | float) -> np.ndarray:
     """sin psi, continued monotonically past +-90 deg: 2 sign(psi) - sin psi there, in (-2, 2)."""
     psi = wrap_rad(psi_rad)

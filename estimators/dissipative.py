@@ -50,7 +50,9 @@ from amr_tool.estimators.signals import clean_series, interp_angles, interp_colu
 NAME = "dissipative"
 # The `AnalysisInputs` fields `run` reads when it is given `com_result` (without it, it runs
 # com, which also reads `com.READS`): analyze lets go of the others before running it.
-READS = frozenset({"robot", "joint_states", "mount_wrenches", "true_casters"})
+# No ground truth: swivel angles come from the robot's own encoders when it has them
+# (`caster.swivel_encoders`), else from the no-slip model driven by the motion.
+READS = frozenset({"robot", "joint_states", "mount_wrenches", "caster_joint_states"})
 
 
 def below_mass_kg(robot: Robot, wheel: Wheel) -> float:
@@ -255,22 +257,23 @@ def run(
             for values in (motion.v_mps, motion.omega_radps)
         )
 
-    # Swivel angles: measured when the log has them, else the exact no-slip model.
+    # Swivel angles: the robot's swivel encoders when its description says it has them, else
+    # the exact no-slip model from estimated initial angles (no ground truth either way).
     geometry = caster_models.CasterGeometry.from_robot(robot)
-    if inputs.true_casters is not None:
-        meas = caster.measured_angles(inputs.true_casters)
+    encoders = caster.swivel_encoders(robot, inputs.caster_joint_states)
+    if encoders is not None:
+        meas = caster.measured_angles(encoders)
         warnings.extend(meas.warnings)
         psi = interp_angles(t_ns, meas.t_ns, meas.values)
         del meas
-        psi_source = "measured"
+        psi_source = "swivel_encoders"
     else:
         ok = np.isfinite(v) & np.isfinite(w)
         psi = np.full((n, len(CASTERS)), np.nan)
-        psi[ok] = wrap_rad(
-            caster_models.integrate_exact(t_s[ok], v[ok], w[ok], geometry, np.zeros(len(CASTERS)))
-        )
+        if ok.any():
+            psi0, _ = caster_models.initial_angles_rad(v[ok], w[ok], geometry)
+            psi[ok] = wrap_rad(caster_models.integrate_exact(t_s[ok], v[ok], w[ok], geometry, psi0))
         psi_source = "exact_model"
-        warnings.append(f"no {topics.TRUE_CASTERS}: swivel angles from the no-slip model")
 
     # Steady-window bins.
     window_ns = round(params.window_s * 1e9)
@@ -463,7 +466,8 @@ class DissipativeResult:
         row per wheel (`coefficients` as a table).
     coefficients : the rolling-resistance coefficient per wheel, `WHEELS` order.
     confidence : the t-intervals' confidence. yaw_moment_casters_* : mean and RMS of eq. 4.12.
-    swivel_angles : "measured" or "exact_model"; motion_source : "motion" or "joint_states";
+    swivel_angles : "swivel_encoders" or "exact_model" (predicted from the motion);
+    motion_source : "motion" or "joint_states";
     com_source : "mount_loads" (com's estimate) or "description".
     """
 

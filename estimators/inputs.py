@@ -53,6 +53,7 @@ def canonical_topics() -> tuple[str, ...]:
         topics.JOINT_STATES,
         topics.IMU,
         topics.WHEEL_ODOM,
+        topics.CASTER_JOINT_STATES,
         *topics.MOUNT_WRENCHES,
         topics.REFERENCE,
         topics.TRUE_ODOM,
@@ -219,11 +220,15 @@ def inputs_from_log(log: Log, robot: Robot | None, topic_map: topics.TopicMap) -
 
     wrenches = {w: d for w in WHEELS if (d := get(topics.mount_wrench_topic(w))) is not None}
     contacts = {w: d for w in WHEELS if (d := get(topics.contact_wrench_topic(w))) is not None}
+    robot = robot if robot is not None else robot_from_log(log)
+    # Swivel angles are a sensor only on a robot that says it has swivel encoders.
+    swivels = robot is not None and robot.sensors.swivel_encoders
     return AnalysisInputs(
-        robot=robot if robot is not None else robot_from_log(log),
+        robot=robot,
         joint_states=get(topics.JOINT_STATES),
         imu=get(topics.IMU),
         wheel_odom=get(topics.WHEEL_ODOM),
+        caster_joint_states=get(topics.CASTER_JOINT_STATES) if swivels else None,
         mount_wrenches=wrenches,
         reference=get(topics.REFERENCE),
         true_odom=get(topics.TRUE_ODOM),

@@ -181,3 +181,23 @@ def test_payload_moves_the_centre_of_mass_by_the_lever_rule() -> None:
     np.testing.assert_allclose(c1, (m0 * c0 + 20.0 * p) / (m0 + 20.0), atol=1e-12)
     assert total_mass_kg(loaded) == pytest.approx(m0 + 20.0)
     assert sum(1 for name, _, _ in rigid_bodies(loaded) if name == "payload") == 1
+
+
+def test_swivel_encoders_are_optional_and_off_by_default() -> None:
+    """The key may be absent (false, and then not written, so existing logs' descriptions stay
+    the same text); true reads back; anything but a boolean is an error naming the key."""
+    import dataclasses
+
+    from amr_tool.datasets.robot import RobotDescriptionError, parse_robot, to_toml
+
+    robot = thesis_robot()
+    assert robot.sensors.swivel_encoders is False
+    assert "swivel_encoders" not in to_toml(robot)
+    with_enc = dataclasses.replace(
+        robot, sensors=dataclasses.replace(robot.sensors, swivel_encoders=True)
+    )
+    text = to_toml(with_enc)
+    assert "swivel_encoders = true" in text
+    assert parse_robot(text).sensors.swivel_encoders is True
+    with pytest.raises(RobotDescriptionError, match=re.escape("sensors.swivel_encoders")):
+        parse_robot(text.replace("swivel_encoders = true", "swivel_encoders = 1"))

@@ -267,3 +267,62 @@ def test_dissipative_uses_coms_estimate_and_falls_back_to_the_description(
     skipped = dissipative.run(log_inputs, com_result=com.ComResult(skipped="no loads"))
     assert skipped.com_source == "description"
     assert skipped.yaw_moment_casters_mean_nm != given.yaw_moment_casters_mean_nm
+
+
+# --- ground truth only scores ------------------------------------------------------------------
+
+GROUND_TRUTH_FIELDS = frozenset({"true_odom", "true_casters", "true_com", "true_contacts"})
+# Which ground truth each estimator may read, and why: only to score its estimate, except the
+# replay, which reproduces the simulator's controller from the pose that controller was fed.
+SCORES_WITH = {
+    ekf: {"true_odom"},  # NEES and trajectory errors
+    com: {"true_com"},  # CoM error
+    caster: {"true_casters"},  # swivel-angle RMSE
+    dissipative: set(),
+    replay: {"true_odom"},
+}
+
+
+def test_no_estimator_reads_ground_truth_except_to_score() -> None:
+    """Every estimator that declares READS is listed, each with only its scoring truth; and
+    no estimator module names a /ground_truth topic or field it has not declared."""
+    import pkgutil
+
+    import amr_tool.estimators as package
+
+    declared = set()
+    for info in pkgutil.iter_modules(package.__path__):
+        module = __import__(f"amr_tool.estimators.{info.name}", fromlist=["READS"])
+        if hasattr(module, "READS"):
+            declared.add(module)
+    assert declared == set(SCORES_WITH), declared ^ set(SCORES_WITH)
+    for module, allowed in SCORES_WITH.items():
+        assert module.READS & GROUND_TRUTH_FIELDS == allowed, module.__name__
+        source = Path(module.__file__).read_text(encoding="utf-8")
+        tree = ast.parse(source)
+        used = {
+            node.attr
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Attribute) and node.attr in GROUND_TRUTH_FIELDS
+        }
+        assert used <= allowed, (module.__name__, used - allowed)
+        if not allowed:
+            assert "ground_truth" not in source and "TRUE_" not in source, module.__name__
+
+
+def test_estimates_are_the_same_without_ground_truth(log_inputs: AnalysisInputs) -> None:
+    """With every ground-truth topic removed, the estimates are unchanged (only the scores go)."""
+    blind = dataclasses.replace(
+        log_inputs, true_odom=None, true_casters=None, true_com=None, true_contacts={}
+    )
+    seen, unseen = ekf.run(log_inputs), ekf.run(blind)
+    motion = seen.motion()
+    pd.testing.assert_frame_equal(motion.frame(), unseen.motion().frame())
+    a, b = com.run(log_inputs), com.run(blind)
+    assert a.estimate is not None and b.estimate is not None
+    np.testing.assert_array_equal(a.estimate.com_m, b.estimate.com_m)
+    a_c, b_c = caster.run(log_inputs, motion=motion), caster.run(blind, motion=motion)
+    assert a_c.angles is not None and b_c.angles is not None
+    predicted = [c for c in a_c.angles.columns if not c.endswith("_measured_rad")]
+    pd.testing.assert_frame_equal(a_c.angles[predicted], b_c.angles[predicted])
+    _same(dissipative.run(log_inputs, motion=motion), dissipative.run(blind, motion=motion))

@@ -201,7 +201,9 @@ def _true_casters(t_ns: np.ndarray, psi: np.ndarray) -> TopicData:
 
 
 def test_run_against_closed_form_measurements() -> None:
-    """Straight at 0.3 m/s from 1 rad: measured = closed form; both models track it."""
+    """Straight at 0.3 m/s, the casters really starting at up to 1 rad: the estimator cannot
+    know that (it never reads the true start), so it starts settled (0) and its RMSE is the
+    closed form's own distance from 0; the true angle decays onto the prediction."""
     t = np.arange(0, 3.0, 0.01)
     t_ns = np.round(t * 1e9).astype(np.int64)
     psi0 = np.array([1.0, -1.0, 0.5, -0.5])
@@ -219,11 +221,39 @@ def test_run_against_closed_form_measurements() -> None:
     inputs = AnalysisInputs(robot=ROBOT, true_casters=_true_casters(t_ns, measured_noisy))
     result = caster.run(inputs, motion=motion)
     assert result.skipped is None
-    assert max(result.to_metrics()["rmse_exact_rad"].values()) < 1e-6
-    assert max(result.to_metrics()["rmse_thesis_rad"].values()) < 1e-6
+    metrics = result.to_metrics()
+    assert metrics["psi0"] == "settled"
+    angles = result.tables()["angles"]
+    for j, wheel in enumerate(CASTERS):
+        np.testing.assert_allclose(angles[f"{wheel.label}_exact_rad"], 0.0, atol=1e-9)
+        expected = np.sqrt(np.mean(measured[:, j] ** 2))
+        assert metrics["rmse_exact_rad"][wheel.label] == pytest.approx(expected, rel=1e-6)
+    # after 0.3 m (many trails) the true angle has forgotten its start
+    late = 0.3 * t > 0.3
+    assert np.abs(measured[late]).max() < 1e-3
     assert any("dropped 1 samples with NaN" in w for w in result.warnings)
     seg = result.tables()["segments"]
     assert len(seg) == len(CASTERS)  # one straight segment, four casters
+
+
+def test_initial_angles_without_measuring_them() -> None:
+    """At rest: the trailing prior 0. Turning on the spot from the first sample: the ODE's
+    fixed point, i.e. the exact no-slip rate is zero there (checked on the ODE directly)."""
+    psi0, how = caster_models.initial_angles_rad(np.zeros(5), np.zeros(5), GEOMETRY)
+    assert how == "rest_prior"
+    np.testing.assert_array_equal(psi0, 0.0)
+    w = 0.5
+    psi0, how = caster_models.initial_angles_rad(np.zeros(5), np.full(5, w), GEOMETRY)
+    assert how == "settled"
+    for j, (px, py) in enumerate(GEOMETRY.pivots_m):
+        # psi_dot = (v_P . n(psi)) / e - omega with v_P = (-w py, w px), n = (-sin, cos)
+        c, s_ = np.cos(psi0[j]), np.sin(psi0[j])
+        rate = ((-w * py) * -s_ + (w * px) * c) / E - w
+        assert rate == pytest.approx(0.0, abs=1e-9)
+        # the stable (trailing) fixed point: the contact point lags behind the pivot
+        contact = np.array([px, py]) - E * np.array([c, s_])
+        vel_contact = np.array([-w * contact[1], w * contact[0]])
+        assert vel_contact @ np.array([c, s_]) > 0
 
 
 def test_run_skips_without_motion_or_joint_states() -> None:

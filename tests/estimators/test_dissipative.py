@@ -3,6 +3,8 @@ product, coefficients on synthetic steady rolling, and the simulator against its
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -14,6 +16,7 @@ from amr_tool.datasets.robot import (
     GRAVITY_MPS2,
     WHEELS,
     Payload,
+    Robot,
     com_in_base_m,
     thesis_robot,
 )
@@ -24,6 +27,13 @@ from amr_tool.estimators.base import AnalysisInputs
 ROBOT = thesis_robot().with_payload(
     Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
 )
+
+
+def with_swivel_encoders(robot: Robot) -> Robot:
+    """The same robot, described as having swivel encoders (`sensors.swivel_encoders`)."""
+    return dataclasses.replace(
+        robot, sensors=dataclasses.replace(robot.sensors, swivel_encoders=True)
+    )
 
 
 def test_eq_4_15_sign_convention_on_wheel_dynamics() -> None:
@@ -66,8 +76,13 @@ def _one_window_inputs(force_n: np.ndarray, psi_rad: np.ndarray) -> AnalysisInpu
     }
     idle = {q: np.zeros((n, 2)) for q in ("position", "velocity", "effort")}
     js = _td(topics.JOINT_STATES, t_ns, idle, topics.DRIVE_JOINTS)
-    casters = _td(topics.TRUE_CASTERS, t_ns, {"position": psi_rad}, topics.SWIVEL_JOINTS)
-    return AnalysisInputs(robot=ROBOT, joint_states=js, mount_wrenches=mounts, true_casters=casters)
+    casters = _td(topics.CASTER_JOINT_STATES, t_ns, {"position": psi_rad}, topics.SWIVEL_JOINTS)
+    return AnalysisInputs(
+        robot=with_swivel_encoders(ROBOT),
+        joint_states=js,
+        mount_wrenches=mounts,
+        caster_joint_states=casters,
+    )
 
 
 def _motion(n: int, v_mps: float, omega_radps: float) -> pd.DataFrame:
@@ -219,11 +234,16 @@ def steady_rolling_inputs(
         topics.DRIVE_JOINTS,
     )
     swivel = (
-        _td(topics.TRUE_CASTERS, t_ns, {"position": np.zeros((n, 4))}, topics.SWIVEL_JOINTS)
+        _td(topics.CASTER_JOINT_STATES, t_ns, {"position": np.zeros((n, 4))}, topics.SWIVEL_JOINTS)
         if with_swivel
         else None
     )
-    return AnalysisInputs(robot=robot, joint_states=js, mount_wrenches=mounts, true_casters=swivel)
+    return AnalysisInputs(
+        robot=with_swivel_encoders(robot) if with_swivel else robot,
+        joint_states=js,
+        mount_wrenches=mounts,
+        caster_joint_states=swivel,
+    )
 
 
 @pytest.mark.parametrize("with_swivel", [True, False])
@@ -236,7 +256,31 @@ def test_coefficients_recover_the_synthetic_rolling_resistance(with_swivel: bool
         assert row["coefficient"] == pytest.approx(truth, abs=5e-4)
         assert row["ci_low"] <= truth <= row["ci_high"]
         assert row["windows"] == 20
-    assert result.to_metrics()["swivel_angles"] == ("measured" if with_swivel else "exact_model")
+    assert result.to_metrics()["swivel_angles"] == (
+        "swivel_encoders" if with_swivel else "exact_model"
+    )
+
+
+def test_swivel_angles_are_never_taken_from_ground_truth() -> None:
+    """Without swivel encoders in the description, a log's true angles and its
+    /caster_joint_states are both ignored: the angles are predicted, the result unchanged."""
+    plain = steady_rolling_inputs(0.015, 0.03, with_swivel=False)
+    n = len(plain.mount_wrenches[WHEELS[0]])
+    t_ns = plain.mount_wrenches[WHEELS[0]].stamp_ns
+    wrong = {"position": np.full((n, 4), 1.0)}  # 57 deg off the trailing pose the motion gives
+    tainted = dataclasses.replace(
+        plain,
+        true_casters=_td(topics.TRUE_CASTERS, t_ns, wrong, topics.SWIVEL_JOINTS),
+        caster_joint_states=_td(topics.CASTER_JOINT_STATES, t_ns, wrong, topics.SWIVEL_JOINTS),
+    )
+    a, b = dissipative.run(plain), dissipative.run(tainted)
+    assert b.swivel_angles == "exact_model"
+    pd.testing.assert_frame_equal(a.tables()["coefficients"], b.tables()["coefficients"])
+    # with encoders declared, the same readings are used (and move the caster figures)
+    declared = dataclasses.replace(tainted, robot=with_swivel_encoders(plain.robot))
+    c = dissipative.run(declared)
+    assert c.swivel_angles == "swivel_encoders"
+    assert not c.tables()["coefficients"].equals(a.tables()["coefficients"])
 
 
 def test_speed_fit_separates_viscous_losses() -> None:
