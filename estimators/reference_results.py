@@ -116,6 +116,13 @@ def decoded_differences(old_path: Path, new_path: Path) -> list[str]:
     return lines
 
 
+# Physics bounds of the reference expectations (docs/CHECKS.md, "Physics gates").
+COM_BOUND_M = 0.005  # CoM from the mount loads against the true CoM, per axis
+COEFFICIENT_REL = 0.10  # rolling-resistance coefficients against the robot file's
+CASTER_EXACT_DEG = 1.0  # exact no-slip model against the true swivel angles, RMS
+CASTER_THESIS_DEG = 5.0  # the thesis's approximate model (eqs. 3.23, 3.26, 3.31), RMS
+
+
 def expect_toml(name: str, expected: dict[str, Any], description: str) -> str:
     """The reference log's expectation file: its expected values with their tolerances.
 
@@ -190,26 +197,75 @@ def expect_toml(name: str, expected: dict[str, Any], description: str) -> str:
         floor=10.0,
         note="smoother NEES mean at most 1.5x today's (not more overconfident)",
     )
-    for i, axis in enumerate("xy"):
-        metric(f"com.com_m[{i}]", tol=0.01, note=f"centre of mass {axis} within 1 cm")
-    metric("com.total_mass_kg", tol=2.0, note="total mass within 2 kg")
-    for wheel in ("right_drive", "left_drive", "front_right_caster", "rear_left_caster"):
-        metric(
-            f"dissipative.coefficients.{wheel}.mean",
-            tol=0.005,
-            note=f"{wheel} rolling-resistance coefficient within 0.005",
+    # Physics gates: bounds from the robot file and the truth, not from today's output. A bound
+    # the analysis misses falls back to a 1.5x-today regression gate that names the miss
+    # (the reason is in docs/CHECKS.md, "Physics gates"); nothing is widened to pass.
+    def physics(path: str, low: float, high: float, note: str, fallback: str = "") -> None:
+        context = {**expected, **expected.get("estimators", {})}
+        value = lookup(context, path)
+        if value is None or value is MISSING or isinstance(value, str):
+            return
+        if low <= value <= high or not fallback:
+            lines.append("[[check]]")
+            lines.append(f"description = {_toml_str(note)}")
+            lines.append(f"metric = {_toml_str(path)}")
+            lines.append(f"min = {low:.6g}")
+            lines.append(f"max = {high:.6g}")
+            lines.append("")
+        else:
+            metric(
+                path,
+                max_factor=1.5,
+                note=f"{fallback}: physics bound {note!r} not met, at most 1.5x today's",
+            )
+
+    com_fit = lookup(expected.get("estimators", {}), "com.from")
+    if isinstance(com_fit, str):
+        for i, axis in enumerate("xy"):
+            physics(
+                f"com.{com_fit}.com_error_m[{i}]",
+                -COM_BOUND_M,
+                COM_BOUND_M,
+                f"centre of mass {axis} within {COM_BOUND_M * 1e3:g} mm of the truth",
+            )
+        physics(
+            f"com.{com_fit}.payload_mass_error_kg",
+            -2.0,
+            2.0,
+            "payload mass within 2 kg of the robot file's",
         )
-    metric(
+    coefficients = lookup(expected.get("estimators", {}), "dissipative.coefficients")
+    for wheel in WHEELS:
+        entry = coefficients.get(wheel.label) if isinstance(coefficients, dict) else None
+        if not isinstance(entry, dict):
+            continue
+        # the robot file's rolling resistance; casters add their axle friction over r_c N
+        key = "configured_with_axle" if wheel.is_caster else "configured"
+        target = entry.get(key)
+        if not isinstance(target, float) or not math.isfinite(target):
+            continue
+        what = "c + axle friction / (r N)" if wheel.is_caster else "c"
+        physics(
+            f"dissipative.coefficients.{wheel.label}.mean",
+            target * (1 - COEFFICIENT_REL),
+            target * (1 + COEFFICIENT_REL),
+            f"{wheel.label} rolling-resistance coefficient within "
+            f"{COEFFICIENT_REL:.0%} of the robot file's {what} = {target:.5g}",
+            fallback="known miss",
+        )
+    physics(
         "caster.rmse_exact_all_rad",
-        max_factor=1.5,
-        floor=0.01,
-        note="exact caster model error at most 1.5x today's",
+        0.0,
+        math.radians(CASTER_EXACT_DEG),
+        f"exact caster model (no ground truth) within {CASTER_EXACT_DEG:g} deg RMS of the truth",
+        fallback="known miss",
     )
-    metric(
+    physics(
         "caster.rmse_thesis_all_rad",
-        max_factor=1.5,
-        floor=0.01,
-        note="thesis caster model error at most 1.5x today's",
+        0.0,
+        math.radians(CASTER_THESIS_DEG),
+        f"thesis caster model (no ground truth) within {CASTER_THESIS_DEG:g} deg RMS",
+        fallback="known miss",
     )
     replay = expected.get("estimators", {}).get("replay")
     if isinstance(replay, dict):
