@@ -33,13 +33,31 @@ import numpy as np
 import pandas as pd
 
 from amr_tool.datasets.logdata import TopicData
-from amr_tool.datasets.robot import GRAVITY_MPS2, Robot, rigid_bodies, total_mass_kg
+from amr_tool.datasets.robot import (
+    CASTERS,
+    GRAVITY_MPS2,
+    WHEELS,
+    Robot,
+    mount_positions_m,
+    rigid_bodies,
+    total_mass_kg,
+)
+from amr_tool.estimators import caster, caster_models
 from amr_tool.estimators.base import AnalysisInputs
-from amr_tool.estimators.com_windows import ComParams, missing_mounts, window_sums
+from amr_tool.estimators.com_windows import (
+    ComParams,
+    WindowSums,
+    missing_mounts,
+    mount_columns,
+    window_sums,
+)
+from amr_tool.estimators.signals import interp_angles
 
 NAME = "com"
 # The `AnalysisInputs` fields `run` reads (analyze lets go of the others it no longer needs).
-READS = frozenset({"robot", "imu", "joint_states", "mount_wrenches", "true_com"})
+READS = frozenset(
+    {"robot", "imu", "joint_states", "mount_wrenches", "true_com", "caster_joint_states"}
+)
 SENSED_BODIES = ("chassis", "payload")  # above the mount sensors; every other body hangs below
 
 
@@ -155,6 +173,105 @@ def estimate_com(
     )
 
 
+def contact_points_m(robot: Robot, psi_rad: np.ndarray) -> np.ndarray:
+    """Where each wheel's vertical load acts, (N, 6, 2) x, y in base_link, `WHEELS` order:
+    the drive wheels under their axles, each caster `trail` behind its pivot along its
+    rolling direction, pivot - e (cos psi, sin psi). psi_rad (N, 4) in `CASTERS` order."""
+    psi = np.asarray(psi_rad, dtype=float)
+    points = np.broadcast_to(mount_positions_m(robot)[:, :2], (psi.shape[0], len(WHEELS), 2))
+    points = points.copy()
+    e = robot.geometry.caster_trail_m
+    for j, wheel in enumerate(CASTERS):
+        k = WHEELS.index(wheel)
+        points[:, k, 0] -= e * np.cos(psi[:, j])
+        points[:, k, 1] -= e * np.sin(psi[:, j])
+    return points
+
+
+def _predicted_swivel_rad(inputs: AnalysisInputs, robot: Robot, t_ns: np.ndarray) -> np.ndarray:
+    """Swivel angles (N, 4) on t_ns without ground truth: the robot's swivel encoders when its
+    description has them, else the exact no-slip model on the drive-wheel speeds from an
+    estimated start (`caster_models.initial_angles_rad`; the rest prior, 0, with no encoders)."""
+    encoders = caster.swivel_encoders(robot, inputs.caster_joint_states)
+    if encoders is not None:
+        meas = caster.measured_angles(encoders)
+        if meas.t_ns.size >= 2:
+            return np.nan_to_num(interp_angles(t_ns, meas.t_ns, meas.values))
+    js = inputs.joint_states
+    if js is None or "velocity" not in js.columns:
+        return np.zeros((t_ns.size, len(CASTERS)))
+    motion = caster.motion_from_joint_states(js, robot)
+    if motion.t_ns.size < 2:
+        return np.zeros((t_ns.size, len(CASTERS)))
+    geometry = caster_models.CasterGeometry.from_robot(robot)
+    t_s = (motion.t_ns - motion.t_ns[0]) * 1e-9
+    psi0, _ = caster_models.initial_angles_rad(motion.v_mps, motion.omega_radps, geometry)
+    psi = caster_models.integrate_exact(t_s, motion.v_mps, motion.omega_radps, geometry, psi0)
+    # before the first encoder sample: the start; after the last: the last angle
+    out = interp_angles(t_ns, motion.t_ns, psi)
+    first = t_ns < motion.t_ns[0]
+    out[first] = psi0
+    out[t_ns > motion.t_ns[-1]] = psi[-1]
+    return np.asarray(out)
+
+
+def forces_only_at_rest(
+    inputs: AnalysisInputs, robot: Robot, ws: WindowSums, sensed_height_m: float
+) -> ComEstimate | None:
+    """The thesis's CoM from the vertical loads alone (no mount moments), over the windows at
+    rest: c = sum_i F_z,i q_i / sum_i F_z,i with q_i where wheel i's load acts
+    (`contact_points_m`, casters at their predicted angles). None without two rest windows.
+
+    The loads of what hangs below the sensors act at their own centres, not at q_i: about
+    0.8 kg x g x (a few cm) per caster against the whole load, below 0.1 mm.
+    """
+    rest = ws.kind == "rest"
+    if rest.sum() < 2:
+        return None
+    cols = mount_columns(inputs.mount_wrenches, with_torque=False)
+    t_ns = cols.t_ns
+    k = np.searchsorted(ws.t_start_ns, t_ns, side="right") - 1
+    inside = (k >= 0) & (t_ns < ws.t_end_ns[np.clip(k, 0, None)])
+    inside &= rest[np.clip(k, 0, None)]
+    if not inside.any():
+        return None
+    at = np.flatnonzero(inside)
+    fz = np.stack([cols.force_n[i][2][at] for i in range(len(WHEELS))], 1)  # (n, 6)
+    points = contact_points_m(robot, _predicted_swivel_rad(inputs, robot, t_ns[at]))
+    s_z = fz.sum(axis=1)
+    xy = np.einsum("ni,nia->na", fz, points) / s_z[:, None]
+    window = k[at]
+    ids, index = np.unique(window, return_inverse=True)
+    counts = np.bincount(index).astype(float)
+    per_window = np.stack(
+        [np.bincount(index, weights=xy[:, a]) / counts for a in range(2)]
+        + [np.bincount(index, weights=s_z) / counts],
+        1,
+    )
+    n_w = ids.size
+    sensed = np.array([per_window[:, 0].mean(), per_window[:, 1].mean(), sensed_height_m])
+    sensed_std = np.array(
+        [*(per_window[:, :2].std(axis=0, ddof=1) / np.sqrt(n_w)), np.nan]
+        if n_w > 1
+        else [np.nan] * 3
+    )
+    masses = per_window[:, 2] / GRAVITY_MPS2
+    m_s = float(masses.mean())
+    whole, total = _sensed_to_whole(robot, sensed, m_s)
+    unloaded = total_mass_kg(robot.with_payload(None))
+    return ComEstimate(
+        com_m=whole,
+        com_std_m=sensed_std * m_s / total,
+        sensed_com_m=sensed,
+        sensed_mass_kg=m_s,
+        sensed_mass_std_kg=float(masses.std(ddof=1) / np.sqrt(n_w)) if n_w > 1 else float("nan"),
+        total_mass_kg=total,
+        payload_mass_kg=total - unloaded,
+        height_observed=False,
+        n_windows=n_w,
+    )
+
+
 def _truth_mean(true_com: TopicData | None, t0_ns: int, t1_ns: int) -> np.ndarray | None:
     if true_com is None:
         return None
@@ -235,6 +352,9 @@ def run(inputs: AnalysisInputs) -> ComResult:
         )
         fits["rest"] = _metrics(rest, rest_truth, robot)
         best = rest
+        forces_only = forces_only_at_rest(inputs, robot, ws, float(rest.sensed_com_m[2]))
+        if forces_only is not None:
+            fits["rest_forces_only"] = _metrics(forces_only, rest_truth, robot)
     else:
         warnings.append("no windows at rest: mass and CoM from moving windows only")
     if not everything.height_observed:
@@ -284,7 +404,8 @@ class ComResult:
     windows : one row per window (its kind, sums and the apparent and corrected CoM).
     estimate : the reported fit: over the windows at rest when there are two or more
         (`source` "rest"), else over all windows ("driving").
-    fits : "driving" (and "rest") -> that fit's figures and its errors against the truth.
+    fits : "driving" (and "rest", and "rest_forces_only": the thesis's vertical loads alone,
+        `forces_only_at_rest`) -> that fit's figures and its errors against the truth.
     height_m, height_std_m : the whole robot's CoM height from load transfer; None when too
         little acceleration made it unobservable (the estimate then carries the description's).
     motor_reaction : how the mounts carry the drive motors' reaction ("added", "in_sensor").

@@ -197,6 +197,7 @@ def expect_toml(name: str, expected: dict[str, Any], description: str) -> str:
         floor=10.0,
         note="smoother NEES mean at most 1.5x today's (not more overconfident)",
     )
+
     # Physics gates: bounds from the robot file and the truth, not from today's output. A bound
     # the analysis misses falls back to a 1.5x-today regression gate that names the miss
     # (the reason is in docs/CHECKS.md, "Physics gates"); nothing is widened to pass.
@@ -228,6 +229,20 @@ def expect_toml(name: str, expected: dict[str, Any], description: str) -> str:
                 COM_BOUND_M,
                 f"centre of mass {axis} within {COM_BOUND_M * 1e3:g} mm of the truth",
             )
+        physics(
+            "com.rest_forces_only.com_error_m[0]",
+            -COM_BOUND_M,
+            COM_BOUND_M,
+            f"forces-only CoM at rest (loads at the caster contacts) x within "
+            f"{COM_BOUND_M * 1e3:g} mm of the truth",
+        )
+        physics(
+            "com.rest_forces_only.com_error_m[1]",
+            -COM_BOUND_M,
+            COM_BOUND_M,
+            f"forces-only CoM at rest (loads at the caster contacts) y within "
+            f"{COM_BOUND_M * 1e3:g} mm of the truth",
+        )
         physics(
             f"com.{com_fit}.payload_mass_error_kg",
             -2.0,
