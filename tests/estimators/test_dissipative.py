@@ -366,3 +366,77 @@ def test_simulator_caster_coefficients_match_its_contact_forces(sim_inputs: Anal
         row = table.loc[wheel.label]
         assert row["windows"] >= 5
         assert row["coefficient"] == pytest.approx(reference, rel=0.15)
+
+
+def _accelerating_log(robot: Robot) -> tuple[AnalysisInputs, np.ndarray]:
+    """A straight run in closed form with known masses and inertias, 100 Hz, noise-free:
+    v = 0.5 + 0.3 sin(pi t) m/s, so a = 0.3 pi cos(pi t) (up to 0.94 m/s^2) throughout.
+
+    Casters (trailing) pass on the floor's resistance c N + axle / r_c and their own inertia
+    (m_c + I_c / r_c^2) a; the sensed body (chassis, payload) needs m_s a in all; the two
+    drive mounts share the rest. Each drive wheel's torque then follows from its spin and
+    translation: tau = r (F_h + F_loss) + (I + m_w r^2) theta_ddot. Returns the inputs and the
+    drive wheels' loss force F_loss (2,), N.
+    """
+    g, m, dc, cc = robot.geometry, robot.mass, robot.drive_contact, robot.caster_contact
+    r, r_c = g.drive_wheel_radius_m, g.caster_wheel_radius_m
+    t = np.arange(0.0, 8.0, 0.01)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    v = 0.5 + 0.3 * np.sin(np.pi * t)
+    a = 0.3 * np.pi * np.cos(np.pi * t)
+    theta_dot, theta_ddot = v / r, a / r
+    n_drive, n_caster = 260.0, 60.0  # normal loads, N
+    below = np.array([dissipative.below_mass_kg(robot, w) for w in WHEELS])
+    normal = np.array([n_drive, n_drive, n_caster, n_caster, n_caster, n_caster])
+    mount_fz = normal - below * GRAVITY_MPS2
+    caster_fx = (
+        -(cc.rolling_resistance * n_caster + cc.axle_friction_nm / r_c)
+        - (m.caster_fork_kg + m.caster_wheel_kg + m.caster_wheel_inertia_kgm2[1] / r_c**2) * a
+    )
+    sensed_kg = m.chassis_kg + (robot.payload.mass_kg if robot.payload else 0.0)
+    drive_fh = (sensed_kg * a - 4 * caster_fx) / 2  # each drive mount's F_x
+    loss = dc.rolling_resistance * n_drive + dc.axle_friction_nm / r
+    tau = r * (drive_fh + loss) + (m.drive_wheel_inertia_kgm2[1] + m.drive_wheel_kg * r**2) * (
+        theta_ddot
+    )
+    fx = np.column_stack([drive_fh, drive_fh, *(caster_fx for _ in range(4))])
+    force = np.stack([fx, np.zeros_like(fx), np.broadcast_to(mount_fz, fx.shape)], -1)
+    mounts = {
+        w: _td(
+            topics.mount_wrench_topic(w),
+            t_ns,
+            {f"wrench.force.{ax}": force[:, i, k] for k, ax in enumerate("xyz")},
+        )
+        for i, w in enumerate(WHEELS)
+    }
+    theta = np.cumsum(theta_dot) * 0.01
+    js = _td(
+        topics.JOINT_STATES,
+        t_ns,
+        {
+            "position": np.column_stack([theta, theta]),
+            "velocity": np.column_stack([theta_dot, theta_dot]),
+            "effort": np.column_stack([tau, tau]),
+        },
+        topics.DRIVE_JOINTS,
+    )
+    return AnalysisInputs(robot=robot, joint_states=js, mount_wrenches=mounts), np.array(
+        [loss, loss]
+    )
+
+
+def test_whole_estimator_under_acceleration_against_the_closed_form() -> None:
+    """`dissipative.run` on a log that accelerates all the time: every sample's drive-wheel
+    dissipative force is the loss alone. The inertial share (I / r + m_w r) theta_ddot is up
+    to 4.2 N here; one sample late it is off by up to 0.13 N, removed by all of it, while the
+    numerical derivative errs by about 1e-3 N: the bound 0.02 N tells them apart (both bugs
+    were planted in `dissipative.run` and failed this test, and only this one)."""
+    robot = ROBOT
+    inputs, loss = _accelerating_log(robot)
+    result = dissipative.run(inputs)
+    assert result.skipped is None
+    samples = result.tables()["samples"]
+    inner = slice(2, -2)  # np.gradient's one-sided ends
+    for j, wheel in enumerate(WHEELS[:2]):
+        f_d = samples[f"{wheel.label}_dissipative_n"].to_numpy()[inner]
+        np.testing.assert_allclose(f_d, loss[j], atol=0.02)
