@@ -81,7 +81,7 @@ def test_straight_after_scenarios_within_1_deg(name: str) -> None:
 @pytest.mark.parametrize("name", ["caster_straight_after_s0", "caster_straight_after_s344"])
 def test_model_on_the_true_motion_is_exact(name: str) -> None:
     """What the misses above are not: the no-slip model from the estimated start, driven by
-    the true twist, follows the simulator within 0.3 deg (measured 0.08 and 0.10 deg)."""
+    the true twist, follows the simulator within 0.3 deg (measured 0.15 and 0.10 deg)."""
     inputs = inputs_from_log(read_log(REFERENCE / f"{name}.mcap"), None, topics.TopicMap())
     odom = inputs.true_odom
     assert odom is not None
