@@ -71,3 +71,19 @@ def test_robot_from_metadata_unless_given() -> None:
 def test_bad_topic_maps_are_rejected(text: str) -> None:
     with pytest.raises(UsageError):
         parse_topic_map(text, "map.toml")
+
+
+def test_caster_joint_states_are_read_only_with_swivel_encoders() -> None:
+    """/caster_joint_states is a sensor only on a robot whose description says it has swivel
+    encoders; otherwise the analysis does not read it at all."""
+    log = _log()
+    log.topics[topics.CASTER_JOINT_STATES] = _topic(
+        topics.CASTER_JOINT_STATES, topics.JOINT_STATE_TYPE
+    )
+    plain = thesis_robot()
+    assert inputs_from_log(log, plain, topics.TopicMap()).caster_joint_states is None
+    with_encoders = dataclasses.replace(
+        plain, sensors=dataclasses.replace(plain.sensors, swivel_encoders=True)
+    )
+    read = inputs_from_log(log, with_encoders, topics.TopicMap()).caster_joint_states
+    assert read is not None and read.topic == topics.CASTER_JOINT_STATES
