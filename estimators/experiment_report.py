@@ -72,6 +72,7 @@ def thesis_tables(runs: Sequence[ex.ThesisRun]) -> tuple[pd.DataFrame, pd.DataFr
     err = ex.errors_table(runs)
     shown = pd.DataFrame(
         {
+            "tuning": err["tuning"],
             "pose": err["pose"],
             "load": err["load"],
             "controller": err["controller"],
@@ -87,6 +88,33 @@ def thesis_tables(runs: Sequence[ex.ThesisRun]) -> tuple[pd.DataFrame, pd.DataFr
     return shown, ex.growth_table(runs)
 
 
+def thesis_markdown(runs: Sequence[ex.ThesisRun]) -> str:
+    """The section 5.2 tables as markdown, one section per tuning (Table 5.2's first, then
+    "our gains, not the thesis's"): tracking errors, growth beside the thesis's figures, and
+    the measurements that explain them (`sim.experiments.run_measurements`)."""
+    shown, growth = thesis_tables(runs)
+    measured = ex.measurements_table(runs)
+    out: list[str] = []
+    for tuning in dict.fromkeys(r.tuning for r in runs):
+        label = ex.TUNING_LABELS.get(tuning, tuning)
+        sel = shown["tuning"] == tuning
+        out += [
+            f"### {label}: tracking errors",
+            "",
+            _md_table(shown[sel].drop(columns="tuning"), ".2f"),
+            "",
+            f"### {label}: growth of the RMSE to the off-centre load, beside the thesis",
+            "",
+            _md_table(growth[growth["tuning"] == tuning].drop(columns="tuning"), ".1f"),
+            "",
+            f"### {label}: measured on the runs",
+            "",
+            _md_table(measured[measured["tuning"] == tuning].drop(columns="tuning"), ".2f"),
+            "",
+        ]
+    return "\n".join(out)
+
+
 def write_thesis_report(
     directory: OutputDirectory,
     runs: Sequence[ex.ThesisRun],
@@ -94,18 +122,24 @@ def write_thesis_report(
     duration_s: float,
     seed: int,
     scenario_text: str,
+    command: str = "",
 ) -> dict[str, Any]:
-    """report.md, errors/growth tables, figures, and a recording; returns the metrics."""
+    """report.md, errors/growth/measurement tables, figures, and a recording; returns the
+    metrics."""
     from amr_tool.datasets.recording_inputs import RecordingInputs
     from amr_tool.datasets.rerun_recording import write_recording
 
     shown, growth = thesis_tables(runs)
+    measured = ex.measurements_table(runs)
     directory.write_table("thesis_errors", shown)
     directory.write_table("thesis_growth", growth)
+    directory.write_table("thesis_measurements", measured)
     plt = _figure()
     figures = []
-    for pose in dict.fromkeys(r.pose for r in runs):
-        sel = [r for r in runs if r.pose == pose]
+    for tuning, pose in dict.fromkeys((r.tuning, r.pose) for r in runs):
+        sel = [r for r in runs if r.pose == pose and r.tuning == tuning]
+        suffix = pose if tuning == "thesis" else f"{pose}_{tuning}"
+        what = f"{pose} pose in the loop, {ex.TUNING_LABELS.get(tuning, tuning)}"
         fig, ax = plt.subplots(figsize=(6, 6))
         ref = sel[0].record.ref
         ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
@@ -115,9 +149,9 @@ def write_thesis_report(
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.set_title(f"section 5.2 paths ({pose} pose in the loop)")
+        ax.set_title(f"section 5.2 paths\n({what})")
         ax.legend(fontsize=8)
-        figures.append(_png(directory, f"paths_{pose}.png", fig))
+        figures.append(_png(directory, f"paths_{suffix}.png", fig))
         fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         for r in sel:
             e = _errors(r.record)
@@ -127,12 +161,12 @@ def write_thesis_report(
         for ax, lab in zip(axes, ("e_x [mm]", "e_y [mm]", "e_yaw [mrad]"), strict=True):
             ax.set_ylabel(lab)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8, ncol=2)
+        axes[0].legend(fontsize=8, ncol=3)
         axes[-1].set_xlabel("t [s]")
-        axes[0].set_title(f"tracking errors, world frame ({pose} pose in the loop)")
-        figures.append(_png(directory, f"errors_{pose}.png", fig))
+        axes[0].set_title(f"tracking errors, world frame ({what})")
+        figures.append(_png(directory, f"errors_{suffix}.png", fig))
 
-    robot = ex.thesis_robots()["loaded"]
+    robot = ex.thesis_robots()["offcentre"]
     first = runs[0].record
     trajectories = {"reference": _traj(first.ctrl_t_s, first.ref[:, :3])}
     series: dict[str, pd.DataFrame] = {}
@@ -143,37 +177,37 @@ def write_thesis_report(
         series[f"tracking/{r.label}"] = pd.DataFrame(
             {"t_ns": t_ns, "e_x_m": e[:, 0], "e_y_m": e[:, 1], "e_yaw_rad": e[:, 2]}
         )
-    loaded_ff = next((r.label for r in runs if r.load == "loaded"), runs[0].label)
+    shown_run = next((r.label for r in runs if r.load == "offcentre"), runs[0].label)
     rec = write_recording(
         directory.path / "thesis.rrd",
         RecordingInputs(
-            robot=robot, trajectories=trajectories, pose_source=loaded_ff, series=series
+            robot=robot, trajectories=trajectories, pose_source=shown_run, series=series
         ),
         application_id="amr_tool_experiment_thesis",
     )
     directory.written.append(rec.path)
 
+    off, central = ex.THESIS_PAYLOAD, ex.THESIS_CENTRAL_PAYLOAD
     lines = [
         "# Section 5.2 reproduced: tracking with and without force feedback",
         "",
-        f"Scenario: {scenario_text}; {duration_s:.1f} s per run, seed {seed}, Table 5.2 gains.",
-        "Load: 20 kg at (0.4, 0.2) m in base_link (400 mm ahead of o', 200 mm to the left).",
+        *([f"Command: `{command}`", ""] if command else []),
+        f"Scenario: {scenario_text}; {duration_s:.1f} s per run, seed {seed}.",
+        f"Loads: baseline {central.mass_kg:g} kg centred on o' (the thesis's central load); "
+        f"off-centre {off.mass_kg:g} kg at ({off.position_m[0]:g}, {off.position_m[1]:g}) m "
+        "in base_link (400 mm ahead of o', 200 mm to the left); unloaded as an extra row.",
         "Tracking error: reference minus the true pose of o' at each control instant, in the "
         "world frame (x, y) and wrapped yaw; RMSE and max |e| over the whole run. "
-        f"stable: the position error stayed below {ex.STABLE_MAX_POSITION_M} m.",
+        f"stable: the position error stayed below {ex.STABLE_MAX_POSITION_M} m. "
+        "Growth: RMSE off-centre / RMSE baseline - 1; the headline baseline is the central "
+        "load, rows with baseline `unloaded` are the extra comparison.",
         "",
-        "## Tracking errors",
-        "",
-        _md_table(shown, ".2f"),
-        "",
-        "## Growth from unloaded to loaded (RMSE), beside the thesis",
-        "",
-        _md_table(growth, ".1f"),
-        "",
-        "The thesis (Simscape, true pose): without FF +60 % in x and +48 % in y, with FF "
-        "+12.8 % and +7 %; orientation about the same. See docs/EXPERIMENTS.md for why ours "
+        "The thesis (Simscape, true pose, Table 5.2 gains): without FF +60 % in x and +48 % in "
+        "y, with FF +12.8 % and +7 %; orientation about the same. Its text gives no absolute "
+        "errors (they are in its figures 5.2 and 5.3). See docs/EXPERIMENTS.md for why ours "
         "differ.",
         "",
+        thesis_markdown(runs),
         "## Figures",
         "",
         *[f"![{f}]({f})" for f in figures],
@@ -185,8 +219,10 @@ def write_thesis_report(
     return {
         "errors": shown.to_dict(orient="records"),
         "growth": growth.to_dict(orient="records"),
+        "measurements": measured.to_dict(orient="records"),
         "duration_s": duration_s,
         "seed": seed,
+        "command": command,
     }
 
 

@@ -16,6 +16,7 @@ runs without loading the simulator.
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -36,10 +37,26 @@ from amr_tool.sim.scenarios import CASTER_CASES, Scenario, caster_turn, thesis_c
 
 # Section 5.2: 20 kg, 400 mm ahead of and 200 mm beside o' (left: +y; the text gives no side).
 THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 0.2))
-# Growth of the tracking error from unloaded to loaded, percent (section 5.2).
+# Its baseline, "the load placed at the origin of the frame M": the same 20 kg centred on o'
+# (the text names no mass for it; the same load moved is the comparison it describes).
+THESIS_CENTRAL_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.0, 0.0), size_m=(0.3, 0.3, 0.2))
+# Growth of the tracking error from the centrally loaded baseline to the off-centre load,
+# percent (section 5.2, the paragraph after Table 5.2; orientation: "about the same").
 THESIS_GROWTH_PCT = {"noff": {"x": 60.0, "y": 48.0}, "ff": {"x": 12.8, "y": 7.0}}
 CONTROLLERS = ("ff", "noff")
+# Loads in run order: the baseline, the off-centre load, and unloaded (an extra row).
+LOADS = ("central", "offcentre", "unloaded")
+BASELINE_LOAD = "central"
 STABLE_MAX_POSITION_M = 0.25
+# Controller gains of the experiment. "thesis": Table 5.2 (ControllerConfig's defaults).
+# "ours": NOT the thesis's: the critically damped Kanayama gains of docs/MODEL.md (k1 = 1 1/s,
+# k2 = 4 1/m^2, k3 = 4 1/m), with which the pose loop corrects an error in seconds instead of
+# the ~10 minutes of Table 5.2's k1 = k2 = 0.008; the dynamic level keeps Table 5.2.
+TUNINGS: dict[str, dict[str, Any]] = {
+    "thesis": {},
+    "ours": {"k1": 1.0, "k2": 4.0, "k3": 4.0},
+}
+TUNING_LABELS = {"thesis": "Table 5.2 gains (the thesis's)", "ours": "our gains, not the thesis's"}
 
 PoseSourceFactory = Callable[[Robot], PoseSource | None]
 
@@ -196,22 +213,29 @@ def resimulate(
 class ThesisRun:
     """One of the section 5.2 runs."""
 
-    load: str  # "unloaded" | "loaded"
+    load: str  # one of LOADS: "central" | "offcentre" | "unloaded"
     controller: str  # "ff" | "noff"
     pose: str  # "truth" | the pose source's name
     record: SimRecord
     errors: TrackingErrors
+    tuning: str = "thesis"  # a TUNINGS key
 
     @property
     def label(self) -> str:
-        return f"{self.load}_{self.controller}_{self.pose}"
+        base = f"{self.load}_{self.controller}_{self.pose}"
+        return base if self.tuning == "thesis" else f"{base}_{self.tuning}"
 
 
 def thesis_robots() -> dict[str, Robot]:
+    """The robots of section 5.2 by load (`LOADS` order): 20 kg centred on o', 20 kg at
+    (0.4, 0.2) m, unloaded."""
     base = thesis_robot().with_payload(None)
-    loaded = thesis_robot().with_payload(THESIS_PAYLOAD)
-    # re-parse the rendered description so every consistency check applies
-    return {"unloaded": base, "loaded": parse_robot(loaded.source, "section 5.2 payload")}
+    out = {}
+    for load, payload in (("central", THESIS_CENTRAL_PAYLOAD), ("offcentre", THESIS_PAYLOAD)):
+        # re-parse the rendered description so every consistency check applies
+        out[load] = parse_robot(base.with_payload(payload).source, f"section 5.2 {load} payload")
+    out["unloaded"] = base
+    return out
 
 
 def thesis_runs(
@@ -222,27 +246,39 @@ def thesis_runs(
     scenario: Scenario | None = None,
     progress: Callable[[str], None] | None = None,
     overrides: Mapping[str, Any] | None = None,
+    tuning: str = "thesis",
+    loads: Sequence[str] = LOADS,
+    robots: Mapping[str, Robot] | None = None,
 ) -> list[ThesisRun]:
-    """The four runs (unloaded/loaded x FF/no-FF) for each pose source.
+    """The runs (each of `loads` x FF/no-FF) for each pose source.
 
     pose_sources : name -> factory of an online estimator for a robot (None: the true pose).
         Default {"truth": None}.
     scenario : default `scenarios.thesis_circle()` (5 m at 2 m/s; see its notes).
-    overrides : `ControllerConfig` settings other than Table 5.2's (e.g. {"k5": 0.0}).
+    overrides : `ControllerConfig` settings on top of the tuning's (e.g. {"k5": 0.0}).
+    tuning : a `TUNINGS` key: "thesis" (Table 5.2) or "ours" (not the thesis's).
+    loads : a subset of `LOADS`.
+    robots : load -> robot, default `thesis_robots()` (benchmarks vary the physics with it).
     """
+    if tuning not in TUNINGS:
+        raise UsageError(f"Unknown tuning {tuning!r}; choose one of {sorted(TUNINGS)}.")
+    unknown = sorted(set(loads) - set(LOADS))
+    if unknown:
+        raise UsageError(f"Unknown load {unknown[0]!r}; choose from {list(LOADS)}.")
     from amr_tool.sim.run import ClosedLoop, run_world
 
     scen = scenario or thesis_circle()
     duration = duration_s if duration_s is not None else scen.duration_s
     out: list[ThesisRun] = []
+    robots = dict(robots) if robots is not None else thesis_robots()
+    settings = {**TUNINGS[tuning], **dict(overrides or {})}
     for pose, factory in (pose_sources or {"truth": None}).items():
-        for load, robot in thesis_robots().items():
+        for load in loads:
+            robot = robots[load]
             for ctrl in CONTROLLERS:
                 if progress is not None:
-                    progress(f"{load} {ctrl} ({pose} pose), {duration:.1f} s")
-                config = ControllerConfig(
-                    **{**dict(overrides or {}), "force_feedback": ctrl == "ff"}
-                )
+                    progress(f"{load} {ctrl} ({pose} pose, {tuning} gains), {duration:.1f} s")
+                config = ControllerConfig(**{**settings, "force_feedback": ctrl == "ff"})
                 record = run_world(
                     scen,
                     robot,
@@ -258,6 +294,7 @@ def thesis_runs(
                         pose=pose,
                         record=record,
                         errors=record_errors(record),
+                        tuning=tuning,
                     )
                 )
     return out
@@ -266,34 +303,146 @@ def thesis_runs(
 def errors_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
     """One row per run: pose, load, controller and the `TrackingErrors` fields."""
     return pd.DataFrame(
-        [{"pose": r.pose, "load": r.load, "controller": r.controller, **r.errors.to_dict(),
-          "stable": r.errors.stable} for r in runs]
+        [{"tuning": r.tuning, "pose": r.pose, "load": r.load, "controller": r.controller,
+          **r.errors.to_dict(), "stable": r.errors.stable} for r in runs]
     )  # fmt: skip
 
 
 def growth_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
-    """Growth (%) of the RMSE from unloaded to loaded per pose source and controller, beside
-    the thesis's figures (x, y; it gives none for yaw: "about the same")."""
-    by = {(r.pose, r.load, r.controller): r.errors for r in runs}
+    """Growth (%) of the RMSE from a baseline to the off-centre load per pose source and
+    controller, beside the thesis's figures (x, y; it gives none for yaw: "about the same").
+
+    The headline rows have baseline "central" (20 kg on o', the thesis's baseline); rows with
+    baseline "unloaded" follow when those runs exist (the thesis's figure 5.2 is captioned
+    "unloaded" while its text describes the central load, so both are shown).
+    """
+    by = {(r.tuning, r.pose, r.load, r.controller): r.errors for r in runs}
     rows = []
-    for pose in dict.fromkeys(r.pose for r in runs):
-        for ctrl in CONTROLLERS:
-            u, lo = by.get((pose, "unloaded", ctrl)), by.get((pose, "loaded", ctrl))
-            if u is None or lo is None:
-                continue
-            rows.append(
-                {
-                    "pose": pose,
-                    "controller": ctrl,
-                    "growth_x_pct": 100.0 * (lo.rmse_x_m / u.rmse_x_m - 1.0),
-                    "growth_y_pct": 100.0 * (lo.rmse_y_m / u.rmse_y_m - 1.0),
-                    "growth_yaw_pct": 100.0 * (lo.rmse_yaw_rad / u.rmse_yaw_rad - 1.0),
-                    "thesis_growth_x_pct": THESIS_GROWTH_PCT[ctrl]["x"],
-                    "thesis_growth_y_pct": THESIS_GROWTH_PCT[ctrl]["y"],
-                    "both_stable": u.stable and lo.stable,
-                }
-            )
-    return pd.DataFrame(rows)
+    keys = dict.fromkeys((r.tuning, r.pose) for r in runs)
+    for (tuning, pose), baseline, ctrl in itertools.product(
+        keys, (BASELINE_LOAD, "unloaded"), CONTROLLERS
+    ):
+        u = by.get((tuning, pose, baseline, ctrl))
+        lo = by.get((tuning, pose, "offcentre", ctrl))
+        if u is None or lo is None:
+            continue
+        rows.append(
+            {
+                "tuning": tuning,
+                "pose": pose,
+                "baseline": baseline,
+                "controller": ctrl,
+                "growth_x_pct": 100.0 * (lo.rmse_x_m / u.rmse_x_m - 1.0),
+                "growth_y_pct": 100.0 * (lo.rmse_y_m / u.rmse_y_m - 1.0),
+                "growth_yaw_pct": 100.0 * (lo.rmse_yaw_rad / u.rmse_yaw_rad - 1.0),
+                "thesis_growth_x_pct": THESIS_GROWTH_PCT[ctrl]["x"],
+                "thesis_growth_y_pct": THESIS_GROWTH_PCT[ctrl]["y"],
+                "both_stable": u.stable and lo.stable,
+            }
+        )
+    columns = [
+        "tuning",
+        "pose",
+        "baseline",
+        "controller",
+        "growth_x_pct",
+        "growth_y_pct",
+        "growth_yaw_pct",
+        "thesis_growth_x_pct",
+        "thesis_growth_y_pct",
+        "both_stable",
+    ]
+    return pd.DataFrame(rows, columns=columns)  # fmt: skip
+
+
+def steady_start_s(record: SimRecord) -> float:
+    """First control instant from which the reference twist (v, w) no longer changes: the end
+    of the last ramp (7 s on thesis_circle: 4 s run-in, then a 3 s ramp into the turn)."""
+    twist = record.ref[:, 3:5]
+    changing = np.flatnonzero(np.any(np.abs(twist - twist[-1]) > 1e-9, axis=1))
+    i = int(changing[-1]) + 1 if changing.size else 0
+    return float(record.ctrl_t_s[min(i, len(record.ctrl_t_s) - 1)])
+
+
+def run_measurements(run: ThesisRun) -> dict[str, Any]:
+    """What explains a run's errors, measured on its record (no model of ours in between).
+
+    Over the steady lap (t >= `steady_start_s`): the true CoM in base_link (mm), the CoM the
+    controller's model used (FF: from the force sensors; no-FF: o'), the mean floor-on-wheel
+    vertical loads (N: right/left drive, the four casters summed), the rolling losses the robot
+    file configures on those loads (coefficient x load, plus each caster's axle friction over
+    its radius; N) against the drive push sum(tau) / r_d (N). Over the whole run: the share of
+    control steps with a torque at the motor limit (%), max |tau| (N m), the drive wheels'
+    largest friction use max |F_horizontal| / F_z (the floor's static friction is 0.4) and the
+    share of ground-truth samples with a drive wheel within 2.5 % of it (%), and the position
+    RMSE during the ramps (t < steady) and over the lap (mm). Over the lap too: the mean
+    differential torque tau_right - tau_left (N m; it holds the yaw moment of the lateral
+    forces about the CoM), the controller's mean heading-velocity error e_v (mm/s, its
+    diagnostics) and mean switching gain k5.
+    """
+    rec, robot = run.record, run.record.robot
+    g = robot.geometry
+    t_steady = steady_start_s(rec)
+    lap_g = rec.gt_t_s >= t_steady
+    lap_c = rec.ctrl_t_s >= t_steady
+    fz = rec.gt_contact_force_n[:, :, 2]
+    fz_lap = fz[lap_g].mean(axis=0)
+    budget = (
+        robot.drive_contact.rolling_resistance * fz[lap_g, :2].sum(axis=1)
+        + robot.caster_contact.rolling_resistance * fz[lap_g, 2:].sum(axis=1)
+        + 4.0 * robot.caster_contact.axle_friction_nm / g.caster_wheel_radius_m
+        + 2.0 * robot.drive_contact.axle_friction_nm / g.drive_wheel_radius_m
+    )
+    push = rec.torque_nm[lap_c].sum(axis=1) / g.drive_wheel_radius_m
+    limit = robot.motors.max_torque_nm
+    at_limit = np.any(np.abs(rec.torque_nm) >= limit * (1.0 - 1e-9), axis=1)
+    drive = rec.gt_contact_force_n[:, :2, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mu = np.hypot(drive[..., 0], drive[..., 1]) / drive[..., 2]
+    mu = np.where(drive[..., 2] > 1.0, mu, np.nan)
+    at_grip = np.any(mu >= 0.975 * robot.drive_contact.static_friction, axis=1)
+    e = rec.ref[:, :2] - rec.base_position_m[:, :2]
+    d2 = np.sum(e**2, axis=1)
+    com_true = rec.gt_com_m[lap_g].mean(axis=0)
+    diag = rec.diagnostics
+
+    def lap_mean(name: str, scale: float = 1.0) -> float:
+        if name not in diag or not lap_c.any():
+            return float("nan")
+        return scale * float(np.mean(diag[name][lap_c]))
+
+    return {
+        "pose": run.pose,
+        "tuning": run.tuning,
+        "load": run.load,
+        "controller": run.controller,
+        "com_x_mm": 1e3 * float(com_true[0]),
+        "com_y_mm": 1e3 * float(com_true[1]),
+        "model_com_x_mm": lap_mean("com_x_m", 1e3),
+        "model_com_y_mm": lap_mean("com_y_m", 1e3),
+        "fz_right_n": float(fz_lap[0]),
+        "fz_left_n": float(fz_lap[1]),
+        "fz_casters_n": float(fz_lap[2:].sum()),
+        "loss_configured_n": float(np.mean(budget)) if lap_g.any() else float("nan"),
+        "push_n": float(np.mean(push)) if lap_c.any() else float("nan"),
+        "at_limit_pct": 100.0 * float(np.mean(at_limit)),
+        "max_abs_tau_nm": float(np.max(np.abs(rec.torque_nm))),
+        "max_drive_mu": float(np.nanmax(mu)) if np.isfinite(mu).any() else float("nan"),
+        "at_grip_pct": 100.0 * float(np.mean(at_grip)),
+        "tau_diff_nm": float(np.mean(rec.torque_nm[lap_c, 0] - rec.torque_nm[lap_c, 1]))
+        if lap_c.any() else float("nan"),
+        "e_v_mm_s": lap_mean("e_v_mps", 1e3),
+        "k5": lap_mean("k5"),
+        "rmse_pos_ramps_mm": 1e3 * float(np.sqrt(np.mean(d2[~lap_c]))) if (~lap_c).any()
+        else float("nan"),
+        "rmse_pos_lap_mm": 1e3 * float(np.sqrt(np.mean(d2[lap_c]))) if lap_c.any()
+        else float("nan"),
+    }  # fmt: skip
+
+
+def measurements_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
+    """`run_measurements` of every run, one row each."""
+    return pd.DataFrame([run_measurements(r) for r in runs])
 
 
 # --- section 3.3.3: the caster scenarios ---------------------------------------------------------

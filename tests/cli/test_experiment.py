@@ -26,20 +26,26 @@ def test_thesis_experiment_runs_end_to_end(tmp_path, capsys):
     for name in ("report.md", "metrics.json", "thesis.rrd", "paths_truth.png", "errors_ekf.png"):
         assert (out / name).stat().st_size > 0, name
     errors = pd.read_parquet(out / "thesis_errors.parquet")
-    assert len(errors) == 8  # {truth, ekf} x {unloaded, loaded} x {ff, noff}
+    assert len(errors) == 12  # {truth, ekf} x {central, offcentre, unloaded} x {ff, noff}
+    assert set(errors["tuning"]) == {"thesis"}  # our gains only when asked for
     growth = pd.read_parquet(out / "thesis_growth.parquet")
     assert set(growth["thesis_growth_x_pct"]) == {60.0, 12.8}
-    # growth is the ratio of the listed RMSEs
+    # growth is the ratio of the listed RMSEs, from the central load
     e = errors.set_index(["pose", "load", "controller"])
-    g = growth.set_index(["pose", "controller"])
-    expect = 100 * (e.loc[("truth", "loaded", "ff"), "rmse_x_mm"]
-                    / e.loc[("truth", "unloaded", "ff"), "rmse_x_mm"] - 1)  # fmt: skip
-    assert g.loc[("truth", "ff"), "growth_x_pct"] == pytest.approx(expect, rel=1e-12)
+    g = growth.set_index(["pose", "baseline", "controller"])
+    expect = 100 * (e.loc[("truth", "offcentre", "ff"), "rmse_x_mm"]
+                    / e.loc[("truth", "central", "ff"), "rmse_x_mm"] - 1)  # fmt: skip
+    assert g.loc[("truth", "central", "ff"), "growth_x_pct"] == pytest.approx(expect, rel=1e-12)
+    assert len(pd.read_parquet(out / "thesis_measurements.parquet")) == 12
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["duration_s"] == 0.6
+    command = "amr-tool experiment thesis -o " + str(out) + " --duration 0.6 --seed 0"
+    assert metrics["command"] == command + " --pose truth --pose ekf --tuning thesis"
     printed = capsys.readouterr().out
-    assert "thesis_growth_x_pct" in printed and "+60.0" in printed
-    assert "+60 %" in (out / "report.md").read_text()
+    assert printed.startswith(f"`{metrics['command']}`")
+    assert "| thesis_growth_x_pct |" in printed and "| 60.0 | 48.0 |" in printed
+    report_md = (out / "report.md").read_text()
+    assert "+60 %" in report_md and metrics["command"] in report_md
 
 
 def test_tracking_errors_against_a_hand_computed_case():
