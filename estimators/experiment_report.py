@@ -203,9 +203,9 @@ def write_thesis_report(
         "load, rows with baseline `unloaded` are the extra comparison.",
         "",
         "The thesis (Simscape, true pose, Table 5.2 gains): without FF +60 % in x and +48 % in "
-        "y, with FF +12.8 % and +7 %; orientation about the same. Its text gives no absolute "
-        "errors (they are in its figures 5.2 and 5.3). See docs/EXPERIMENTS.md for why ours "
-        "differ.",
+        "y, with FF +12.8 % and +7 %; no figure for orientation (without FF it 'fluctuates', "
+        "with FF it 'remains closer to zero'). Its text gives no absolute errors (they are in "
+        "its figures 5.2 and 5.3). See docs/EXPERIMENTS.md for why ours differ.",
         "",
         thesis_markdown(runs),
         "## Figures",

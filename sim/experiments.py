@@ -41,7 +41,7 @@ THESIS_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.4, 0.2), size_m=(0.3, 0.3, 
 # (the text names no mass for it; the same load moved is the comparison it describes).
 THESIS_CENTRAL_PAYLOAD = Payload(mass_kg=20.0, position_m=(0.0, 0.0), size_m=(0.3, 0.3, 0.2))
 # Growth of the tracking error from the centrally loaded baseline to the off-centre load,
-# percent (section 5.2, the paragraph after Table 5.2; orientation: "about the same").
+# percent (section 5.2, the paragraph after Table 5.2; no figure for orientation).
 THESIS_GROWTH_PCT = {"noff": {"x": 60.0, "y": 48.0}, "ff": {"x": 12.8, "y": 7.0}}
 CONTROLLERS = ("ff", "noff")
 # Loads in run order: the baseline, the off-centre load, and unloaded (an extra row).
@@ -310,7 +310,7 @@ def errors_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
 
 def growth_table(runs: Sequence[ThesisRun]) -> pd.DataFrame:
     """Growth (%) of the RMSE from a baseline to the off-centre load per pose source and
-    controller, beside the thesis's figures (x, y; it gives none for yaw: "about the same").
+    controller, beside the thesis's figures (x, y; it gives none for yaw).
 
     The headline rows have baseline "central" (20 kg on o', the thesis's baseline); rows with
     baseline "unloaded" follow when those runs exist (the thesis's figure 5.2 is captioned
