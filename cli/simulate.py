@@ -6,6 +6,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -18,6 +19,9 @@ from amr_tool.cli.options import (
 )
 from amr_tool.datasets.robot import load_robot, thesis_robot
 from amr_tool.errors import UsageError
+
+if TYPE_CHECKING:
+    from amr_tool.sim.truth import SensorTruth
 
 
 @click.command("simulate")
@@ -49,6 +53,34 @@ from amr_tool.errors import UsageError
 @seed_option()
 @output_file_option("out_path", "Output MCAP log.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option(
+    "--true-wheel-radii-m",
+    "true_radii",
+    default=None,
+    metavar="L,R",
+    help="The true left and right drive-wheel radii (m), when they differ from the "
+    "description's; the log keeps the description and records the truth (for calibrate).",
+)
+@click.option(
+    "--true-track-m",
+    type=float,
+    default=None,
+    help="The true effective track (m), when it differs from the description's.",
+)
+@click.option(
+    "--imu-delay-ms",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="The IMU's stamps are this late (its clock against the encoders').",
+)
+@click.option(
+    "--true-gyro-scale",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="The gyro reports this times the true yaw rate.",
+)
 def simulate(
     scenario_name: str,
     duration_s: float | None,
@@ -59,11 +91,18 @@ def simulate(
     seed: int,
     out_path: Path,
     overwrite: bool,
+    true_radii: str | None,
+    true_track_m: float | None,
+    imu_delay_ms: float,
+    true_gyro_scale: float,
 ) -> None:
     """Simulate the robot in pybullet and write an MCAP log.
 
     Built-in scenarios: circle, thesis_circle, figure_eight, straight, stop_and_go, reverse,
     caster_turn_s0, caster_turn_s344, caster_straight_after_s0, caster_straight_after_s344.
+
+    The --true-* and --imu-delay-ms options simulate sensors that differ from the robot
+    description (a mis-calibrated robot); without them the log is as before.
     """
     from amr_tool.sim.control import ControllerConfig
     from amr_tool.sim.run import simulate as run_simulation
@@ -80,6 +119,7 @@ def simulate(
     if not scenario.open_loop:
         controller_config = ControllerConfig(force_feedback=(controller_kind == "ff"))
 
+    truth = _truth(true_radii, true_track_m, imu_delay_ms, true_gyro_scale)
     started = time.perf_counter()
     total_ms = round(duration_s * 1000)
     with click.progressbar(
@@ -118,12 +158,31 @@ def simulate(
             out_path=out_path,
             progress=progress,
             overwrite=overwrite,
+            truth=truth,
         )
     click.echo(
         f"{summary.out_path}: {scenario.name}, {summary.duration_s:.1f} s simulated in "
         f"{summary.wall_s:.1f} s ({summary.real_time_factor:.1f}x real time), "
         f"{summary.messages} messages, {summary.distance_m:.2f} m driven, "
         f"tracking RMSE {summary.tracking_rmse_m * 1000:.1f} mm"
+    )
+
+
+def _truth(
+    radii: str | None, track_m: float | None, imu_delay_ms: float, gyro_scale: float
+) -> SensorTruth | None:
+    """The true sensors the options give, or None when they are the description's."""
+    from amr_tool.sim.truth import SensorTruth, parse_radii
+
+    if radii is None and track_m is None and imu_delay_ms == 0.0 and gyro_scale == 1.0:
+        return None
+    left, right = parse_radii(radii) if radii is not None else (None, None)
+    return SensorTruth(
+        left_radius_m=left,
+        right_radius_m=right,
+        track_m=track_m,
+        imu_delay_s=imu_delay_ms * 1e-3,
+        gyro_scale=gyro_scale,
     )
 
 

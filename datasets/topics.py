@@ -92,6 +92,8 @@ META_RUN = "amr_tool.run"  # tool_version, log_format_version, seed, created_by
 META_ROBOT = "amr_tool.robot"  # {"toml": robot description text}
 META_SCENARIO = "amr_tool.scenario"  # {"json": scenario configuration}
 META_CONTROLLER = "amr_tool.controller"  # {"json": controller configuration}
+# {"json": the true sensors of a simulated run whose wheels or IMU differ from its description}
+META_TRUTH = "amr_tool.truth"
 URDF_ATTACHMENT = "robot.urdf"
 
 

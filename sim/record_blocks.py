@@ -19,6 +19,7 @@ from amr_tool.sim import sensors
 from amr_tool.sim.record import SimRecord
 from amr_tool.sim.replay_inputs import REFERENCE_COLUMNS
 from amr_tool.sim.scenarios import Scenario
+from amr_tool.sim.truth import SensorTruth
 
 # Trailing shape of one sample of each record list.
 _TAIL: dict[str, tuple[int, ...]] = {
@@ -83,6 +84,7 @@ class RecordBlocks:
         diagnostics: list[Any],
         sink: Callable[[SimRecord], None] | None,
         wall0: float,
+        truth: SensorTruth | None = None,
     ) -> None:
         self._fixed: dict[str, Any] = {
             "robot": robot,
@@ -99,6 +101,7 @@ class RecordBlocks:
         self._diagnostics = diagnostics
         self._sink = sink
         self._wall0 = wall0
+        self._truth = truth
         self._start = dict.fromkeys(RECORD_LISTS, 0)
         self._enc_prev: np.ndarray | None = None
         self._blocks: list[SimRecord] = []
@@ -114,6 +117,10 @@ class RecordBlocks:
 
         s = self._fixed["robot"].sensors
         enc_true = a["enc_pos"]
+        truth = self._truth
+        if truth is not None and truth.changes_encoders:
+            g = self._fixed["robot"].geometry
+            enc_true = truth.encoder_angles(enc_true, g.drive_wheel_radius_m, g.half_track_m)
         if self._enc_prev is not None:
             enc = sensors.encoders(
                 np.vstack([self._enc_prev, enc_true]), self._enc_dt_s, s.encoders
@@ -129,7 +136,12 @@ class RecordBlocks:
         else:
             f_true = np.zeros((0, 3))
         noise = sensors.ImuNoise(*(part[n_i0:n_i1] for part in self._noise))
-        imu = sensors.imu_with_noise(a["imu_w"], f_true, noise)
+        imu_w, imu_t = a["imu_w"], a["imu_t"]
+        if truth is not None:
+            imu_w = imu_w.copy()
+            imu_w[:, 2] *= truth.gyro_scale
+            imu_t = imu_t + truth.imu_delay_s
+        imu = sensors.imu_with_noise(imu_w, f_true, noise)
         # imu_link axes are those of base_link (description), so body rates need no rotation.
         block = SimRecord(
             **self._fixed,
@@ -146,7 +158,7 @@ class RecordBlocks:
             enc_position_rad=enc_pos,
             enc_velocity_radps=enc_vel,
             enc_effort_nm=a["enc_eff"],
-            imu_t_s=a["imu_t"],
+            imu_t_s=imu_t,
             imu_gyro_radps=imu.angular_velocity_radps,
             imu_accel_mps2=imu.linear_acceleration_mps2,
             gt_t_s=a["gt_t"],

@@ -26,6 +26,7 @@ from amr_tool.sim.record import PoseSource, Progress, SimRecord
 from amr_tool.sim.record_blocks import RECORD_LISTS, RecordBlocks, trim_groups
 from amr_tool.sim.replay_inputs import reference_sample, reference_table, yaw_from_quat_xyzw
 from amr_tool.sim.scenarios import Scenario
+from amr_tool.sim.truth import SensorTruth
 from amr_tool.sim.world import World
 from amr_tool.sim.world_types import WorldConfig
 
@@ -65,6 +66,7 @@ def run_world(
     pose_source: PoseSource | None = None,
     block_sink: Callable[[SimRecord], None] | None = None,
     block_s: float = 1.0,
+    truth: SensorTruth | None = None,
 ) -> SimRecord:
     """Step the world for duration_s and sample every sensor; see `SimRecord`.
 
@@ -80,6 +82,8 @@ def run_world(
         [i block_s, (i + 1) block_s)) as the run goes, and with the rest at the end (also
         when interrupted); `simulate` writes each to the log at once. The returned record is
         the concatenation of the blocks, so it holds exactly what the sink was given.
+    truth : the true encoders and IMU when they differ from the description (`sim/truth.py`;
+        the logged sensors only: an online pose source sees the nominal ones).
     """
     wall0 = time.perf_counter()
     if world_config is None:
@@ -143,6 +147,7 @@ def run_world(
             diagnostics=getattr(controller, "diagnostics", []),
             sink=block_sink,
             wall0=wall0,
+            truth=truth,
         )
         next_block_s = block_s
         world.settle(SETTLE_S)
@@ -280,6 +285,7 @@ def simulate(
     progress: Progress | None = None,
     overwrite: bool = False,
     pose_source: PoseSource | None = None,
+    truth: SensorTruth | None = None,
 ) -> SimSummary:
     """Simulate `scenario` and stream the MCAP log to out_path as the run goes.
 
@@ -290,6 +296,7 @@ def simulate(
 
     controller_config : a `sim.control.ControllerConfig`, or None (open-loop scenarios only).
     pose_source : see `run_world` (None: the controller sees the true pose).
+    truth : see `run_world`; recorded in the log's metadata (`topics.META_TRUTH`).
     """
     from amr_tool.datasets.mcap import LogWriter
     from amr_tool.sim.urdf import robot_urdf
@@ -313,6 +320,13 @@ def simulate(
     messages = 0
     with LogWriter(out_path, overwrite=overwrite) as log:
         write_header(log, header)
+        if truth is not None:
+            from amr_tool.datasets import topics
+
+            g = robot.geometry
+            log.add_metadata(
+                topics.META_TRUTH, truth.to_metadata(g.drive_wheel_radius_m, g.half_track_m)
+            )
 
         def sink(block: SimRecord) -> None:
             nonlocal messages
@@ -328,6 +342,7 @@ def simulate(
             progress=progress,
             pose_source=pose_source,
             block_sink=sink,
+            truth=truth,
         )
         if record.interrupted:
             log.abandon()
