@@ -178,6 +178,26 @@ class Payload:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class Calibration:
+    """Calibrated odometry (`amr-tool calibrate --write-robot`): what the encoders and the gyro
+    are, as measured, beside the geometry's nominal values (which stay the physical layout the
+    mounts and masses use). The EKF and its dead reckoning read these when present.
+
+    right/left_wheel_radius_m : rolling radii; effective_track_m : the track the wheels'
+    difference turns about (with casters or skid, not the tape-measured one); gyro z reads
+    gyro_scale * yaw rate + gyro_bias_radps; imu_time_offset_s : the IMU's stamps are this
+    late against the encoders' (stamp = time + offset).
+    """
+
+    right_wheel_radius_m: float = _spec()
+    left_wheel_radius_m: float = _spec()
+    effective_track_m: float = _spec()
+    gyro_scale: float = _spec()
+    gyro_bias_radps: float = _spec(check=None)
+    imu_time_offset_s: float = _spec(check=None)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Robot:
     """A whole robot description. `source` is the TOML text it was loaded from."""
 
@@ -191,6 +211,7 @@ class Robot:
     motors: Motors
     sensors: Sensors
     payload: Payload | None = None
+    calibration: Calibration | None = None
     source: str = field(default="", compare=False, repr=False)
 
     def with_payload(self, payload: Payload | None) -> Robot:

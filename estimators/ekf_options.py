@@ -71,6 +71,10 @@ class EkfOptions:
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
+    imu_time_offset_s : the IMU's stamps are this late against the encoders' (the gyro is read
+        at stamp - offset); None: the robot's [calibration] table, else 0.
+    gyro_scale : the gyro reads this times the yaw rate (divided out); None: the robot's
+        [calibration] table, else 1.
     """
 
     wheel_radius_m: float | None = None
@@ -95,9 +99,13 @@ class EkfOptions:
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None
     left_joint: str | None = None
+    imu_time_offset_s: float | None = None
+    gyro_scale: float | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
+            if f.name == "imu_time_offset_s":  # either sign
+                continue
             value = getattr(self, f.name)
             numbers = value if isinstance(value, tuple) else (value,)
             floats = [v for v in numbers if isinstance(v, float)]
@@ -105,6 +113,11 @@ class EkfOptions:
                 raise UsageError(
                     f"EKF {f.name} must be a finite number, zero or positive (got {value})."
                 )
+        offset = self.imu_time_offset_s
+        if offset is not None and not (math.isfinite(offset) and abs(offset) < 1.0):
+            raise UsageError(f"EKF imu_time_offset_s must be seconds within +-1 (got {offset}).")
+        if self.gyro_scale is not None and not self.gyro_scale > 0.0:
+            raise UsageError(f"EKF gyro_scale must be positive (got {self.gyro_scale}).")
         for name in ("wheel_radius_m", "half_track_m"):
             value = getattr(self, name)
             if value is not None and not value > 0.0:

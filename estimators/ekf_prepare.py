@@ -8,6 +8,7 @@ the `Param` vector both filter implementations (`ekf_compiled`, `ekf_reference`)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -123,9 +124,24 @@ def prepare(
     """
     radius = options.wheel_radius_m
     half_track = options.half_track_m
+    cal = robot.calibration if robot is not None else None
+    # A calibrated robot's encoders: the mean rolling radius and the effective track, the
+    # wheels' radii apart folded into the angles below (unless the options name a geometry).
+    wheel_factors = (1.0, 1.0)
+    if cal is not None and radius is None:
+        radius = 0.5 * (cal.right_wheel_radius_m + cal.left_wheel_radius_m)
+        wheel_factors = (cal.right_wheel_radius_m / radius, cal.left_wheel_radius_m / radius)
+    if cal is not None and half_track is None:
+        half_track = 0.5 * cal.effective_track_m
     if robot is not None:
         radius = radius if radius is not None else robot.geometry.drive_wheel_radius_m
         half_track = half_track if half_track is not None else robot.geometry.half_track_m
+    imu_offset_s = options.imu_time_offset_s
+    if imu_offset_s is None:
+        imu_offset_s = cal.imu_time_offset_s if cal is not None else 0.0
+    gyro_scale = options.gyro_scale
+    if gyro_scale is None:
+        gyro_scale = cal.gyro_scale if cal is not None else 1.0
     geometry_known = radius is not None and half_track is not None
     twist_use = options.use_odom_twist
     use_enc = joint_states is not None and twist_use != OdomTwistUse.ALWAYS
@@ -151,6 +167,12 @@ def prepare(
         inc = wheel_increments(
             joint_states, right_joint=options.right_joint, left_joint=options.left_joint
         )
+        if wheel_factors != (1.0, 1.0):
+            inc = dataclasses.replace(
+                inc,
+                dtheta_right_rad=inc.dtheta_right_rad * wheel_factors[0],
+                dtheta_left_rad=inc.dtheta_left_rad * wheel_factors[1],
+            )
         increments = inc
         dropped["joint_states samples (non-finite or out of order)"] = inc.dropped
         dt = (inc.t1_ns - inc.t0_ns) * 1e-9
@@ -175,13 +197,18 @@ def prepare(
     gyro_std = options.gyro_std_radps
     if imu is not None:
         g = imu.column("angular_velocity.z")
+        if gyro_scale != 1.0:
+            g = g / gyro_scale
         ok = np.isfinite(g)
         dropped["imu samples (non-finite)"] = int((~ok).sum())
         if gyro_std is None:
             rate = 1.0 / _median_period_s(imu.stamp_ns)
             density = robot.sensors.imu.gyro_noise_density_radps_per_sqrthz if robot else 2.4e-4
             gyro_std = density * np.sqrt(rate)
-        parts_t.append(imu.stamp_ns[ok].astype(np.int64))
+        t_imu = imu.stamp_ns[ok].astype(np.int64)
+        if imu_offset_s != 0.0:
+            t_imu = t_imu - np.int64(round(imu_offset_s * 1e9))
+        parts_t.append(t_imu)
         parts_k.append(np.full(int(ok.sum()), Sensor.GYRO, dtype=np.int64))
         parts_z.append(np.column_stack([g[ok], np.zeros(int(ok.sum()))]))
         parts_r.append(np.tile([gyro_std**2, 0.0], (int(ok.sum()), 1)))
@@ -254,6 +281,13 @@ def prepare(
         "radius_scale": radius_mode if idx_r >= 0 else RadiusScale.OFF,
         "states": [s.name.lower() for s in setup.states],
     }
+    if (imu_offset_s, gyro_scale, wheel_factors) != (0.0, 1.0, (1.0, 1.0)):
+        # a calibrated robot (or options): said only then, so other outputs stay as they were
+        resolved["calibration"] = {
+            "imu_time_offset_s": imu_offset_s,
+            "gyro_scale": gyro_scale,
+            "wheel_radius_factors_right_left": list(wheel_factors),
+        }
     return PreparedInputs(
         events=events,
         setup=setup,
