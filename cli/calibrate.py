@@ -174,3 +174,10 @@ def _print(result: object, ate: dict[str, object] | None) -> None:
                 f"  encoder-only ATE (origin): nominal {before['origin']['rmse_m']:.4f} m, "
                 f"calibrated {after['origin']['rmse_m']:.4f} m"
             )
+        gyro = ate.get("encoder_distance_gyro_heading")
+        if isinstance(gyro, dict) and "origin" in gyro["nominal"]:
+            click.echo(
+                "  encoder distance + gyro heading ATE (origin): nominal "
+                f"{gyro['nominal']['origin']['rmse_m']:.4f} m, calibrated "
+                f"{gyro['calibrated']['origin']['rmse_m']:.4f} m"
+            )

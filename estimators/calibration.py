@@ -311,7 +311,6 @@ def _residual_groups(p: np.ndarray, q: _Prepared, with_ref: bool) -> dict[str, n
         dx, dy = pb[:, 0] - pa[:, 0], pb[:, 1] - pa[:, 1]
         ref = np.column_stack([c * dx + s * dy, -s * dx + c * dy, pb[:, 2] - pa[:, 2]])
         out["dx_m"] = enc[:, 0] - ref[:, 0]
-        out["dy_m"] = enc[:, 1] - ref[:, 1]
         out["encoder_yaw_rad"] = enc[:, 2] - ref[:, 2]
         yaw_truth = ref[:, 2]
     if q.gyro_t_s is not None and q.gyro_int is not None:
@@ -665,14 +664,13 @@ def _null_parameters(jac: np.ndarray) -> tuple[float, list[int]]:
 
 
 def _covariance(sol: Any) -> tuple[np.ndarray, float]:
-    """s^2 (J^T J)^-1 with s^2 the robust variance of the normalised residuals."""
+    """s^2 (J^T J)^-1, J the robust loss's Jacobian at the solution and s^2 the robust
+    variance (1.4826 MAD, squared) of the normalised residuals; also returns s^2."""
     jac = np.asarray(sol.jac)
-    n = jac.shape[1]
-    if n == 0:
+    if jac.shape[1] == 0:
         return np.zeros((0, 0)), 1.0
     s2 = _mad_sigma(np.asarray(sol.fun)) ** 2
-    cov = s2 * np.linalg.pinv(jac.T @ jac)
-    return cov, s2
+    return s2 * np.linalg.pinv(jac.T @ jac), s2
 
 
 def _derived_ratios(

@@ -131,6 +131,33 @@ def encoder_odometry(inputs: CalibrationInputs, geometry: np.ndarray) -> Planar:
     return Planar(t_ns=inputs.encoders.t_ns, x_m=x, y_m=y, yaw_rad=psi)
 
 
+def gyro_heading_odometry(
+    inputs: CalibrationInputs,
+    geometry: np.ndarray,
+    gyro_scale: float,
+    gyro_bias_radps: float,
+    imu_time_offset_s: float,
+) -> Planar | None:
+    """The encoders' distance along the gyro's integrated heading (corrected for scale, bias
+    and delay), from the origin; None without a gyro."""
+    if inputs.gyro is None:
+        return None
+    t0 = inputs.encoders.t_ns[0]
+    t = (inputs.encoders.t_ns - t0) * 1e-9
+    tg = (inputs.gyro.t_ns - t0) * 1e-9
+    g = (inputs.gyro.values - gyro_bias_radps) / gyro_scale
+    heading_g = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(tg))])
+    psi = np.interp(t + imu_time_offset_s, tg, heading_g)
+    psi = psi - psi[0]
+    d = np.diff(inputs.encoders.values, axis=0)
+    r_r, r_l, _ = map(float, geometry)
+    ds = (r_r * d[:, 0] + r_l * d[:, 1]) / 2
+    mid = 0.5 * (psi[1:] + psi[:-1])
+    x = np.concatenate([[0.0], np.cumsum(ds * np.cos(mid))])
+    y = np.concatenate([[0.0], np.cumsum(ds * np.sin(mid))])
+    return Planar(t_ns=inputs.encoders.t_ns, x_m=x, y_m=y, yaw_rad=psi)
+
+
 def ate(est: Planar, truth: Series) -> dict[str, Any]:
     """ATE of `est` against the pose `truth` (origin and SE(2) alignment)."""
     ref = Planar(
@@ -145,15 +172,33 @@ def ate(est: Planar, truth: Series) -> dict[str, Any]:
 def ate_before_after(
     inputs: CalibrationInputs, result: CalibrationResult, truth: Series
 ) -> dict[str, Any]:
-    """Encoder-only dead reckoning's ATE with the nominal and the calibrated geometry."""
+    """Encoder-only dead reckoning's ATE with the nominal and the calibrated geometry; and the
+    encoders' distance along the gyro's heading, raw (nominal radius, no bias, no delay) and
+    calibrated."""
     r, b = inputs.nominal_radius_m, inputs.nominal_track_m
     before = ate(encoder_odometry(inputs, np.array([r, r, b])), truth)
-    after = ate(encoder_odometry(inputs, odometry_params(result, inputs)), truth)
+    # calibrated: the reference on the encoders' clock too (its stamps less its offset)
+    shift = np.int64(round(result.value("reference_time_offset_s") * 1e9))
+    truth_after = Series(t_ns=truth.t_ns - shift, values=truth.values)
+    after = ate(encoder_odometry(inputs, odometry_params(result, inputs)), truth_after)
     out: dict[str, Any] = {"nominal": before, "calibrated": after}
     try:
         out["ratio_origin"] = before["origin"]["rmse_m"] / max(after["origin"]["rmse_m"], 1e-12)
     except KeyError:
         pass
+    gyro_before = gyro_heading_odometry(inputs, np.array([r, r, b]), 1.0, 0.0, 0.0)
+    gyro_after = gyro_heading_odometry(
+        inputs,
+        odometry_params(result, inputs),
+        result.value("gyro_scale"),
+        result.value("gyro_bias_radps"),
+        result.value("imu_time_offset_s"),
+    )
+    if gyro_before is not None and gyro_after is not None:
+        out["encoder_distance_gyro_heading"] = {
+            "nominal": ate(gyro_before, truth),
+            "calibrated": ate(gyro_after, truth_after),
+        }
     return out
 
 
