@@ -12,8 +12,11 @@ and left joint angles change by dR, dL (rad); with radii rR, rL and effective tr
 integrated with the midpoint heading. The log is cut into contiguous windows (`window_s`)
 at encoder stamps; each window gives residuals in its start frame:
 
-- with a pose reference: the encoders' (dx, dy, dpsi) minus the reference's, whose stamps
-  are shifted by the reference time offset (reference stamp = encoder-clock time + offset);
+- with a pose reference: the encoders' forward displacement dx and yaw change dpsi minus the
+  reference's, whose stamps are shifted by the reference time offset (reference stamp =
+  encoder-clock time + offset). The lateral displacement is left out: the body's side slip
+  in turns (real, and in the simulator) is not in the kinematic model, and fitting it biased
+  the track by 0.1 %;
 - gyro: the gyro integrated over the window (gyro stamps = encoder time + IMU offset)
   minus bias * duration minus scale * dpsi, where dpsi is the reference's (with one) or the
   encoders' (without).

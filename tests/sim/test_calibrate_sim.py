@@ -145,7 +145,7 @@ def test_ekf_delay_correction_removes_the_delay_error(ekf_ate: dict[str, float])
     strict=True,
     reason="the smoother's ATE here is about 1.3 mm and moves by up to 30 % when the gyro is "
     "shifted 0.1 ms (its 200 Hz stamps tie with the encoders' interval midpoints); the offset "
-    "estimate's own 95 % interval is +-0.6 ms, so 5 % is out of reach (docs/CALIBRATION.md)",
+    "estimate's own 95 % interval is +-0.4 ms, so 5 % is out of reach (docs/CALIBRATION.md)",
 )
 def test_ekf_after_correction_within_5_percent_of_zero_delay(ekf_ate: dict[str, float]) -> None:
     assert ekf_ate["corrected"] == pytest.approx(ekf_ate["zero_delay"], rel=0.05)
