@@ -18,8 +18,9 @@ from amr_tool.cli.options import output_dir_option, robot_option, topics_option
     "reference_topic",
     default=None,
     metavar="TOPIC",
-    help="A pose reference (nav_msgs/Odometry, e.g. /ground_truth/odom): with it every "
-    "parameter can be identified; without it only ratios (see docs/CALIBRATION.md).",
+    help="A pose reference (Odometry, PoseStamped or PoseWithCovarianceStamped, e.g. "
+    "/ground_truth/odom): with it every parameter can be identified; without it only ratios "
+    "(see docs/CALIBRATION.md).",
 )
 @robot_option("Robot description TOML: the nominal values (default: the log's own).")
 @topics_option("Topic map TOML, as analyze's --topics.")
@@ -124,7 +125,7 @@ def calibrate(
     score_topic = reference_topic
     if score_topic is None and data.get(topics.TRUE_ODOM) is not None:
         score_topic = topics.TRUE_ODOM  # scored against, not fitted to
-    truth_pose = rep._reference_xy_yaw(data, score_topic) if score_topic is not None else None
+    truth_pose = rep.reference_xy_yaw(data, score_topic) if score_topic is not None else None
     ate = rep.ate_before_after(inputs, result, truth_pose) if truth_pose is not None else None
     sources = rep.Sources(
         joint_states=joint_states.topic,

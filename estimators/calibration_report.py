@@ -28,26 +28,23 @@ from amr_tool.estimators.calibration import (
 )
 from amr_tool.estimators.deadreckoning import wheel_increments
 from amr_tool.estimators.metrics import Planar, absolute_error, associate
+from amr_tool.estimators.reference_pose import reference_trajectory
 
 
-def _reference_xy_yaw(log: Log, topic: str) -> Series:
-    """The pose reference on `topic` (nav_msgs/Odometry): x_m, y_m, yaw_rad (unwrapped) at its
-    header stamps, sorted. To be replaced by the shared reference reader (`--reference`, issue
-    16 item 8), which also reads PoseStamped, PoseWithCovarianceStamped and NavSatFix."""
-    data = log.get(topic)
-    if data is None:
-        odometry = sorted(t for t, k in log.topic_types.items() if k == topics.ODOM_TYPE)
+def reference_xy_yaw(log: Log, topic: str) -> Series:
+    """The pose reference on `topic`: x_m, y_m, yaw_rad (unwrapped) at its header stamps,
+    sorted, one sample per stamp. Any pose type the trajectory metrics accept
+    (`reference_pose.REFERENCE_TYPES`: Odometry, PoseStamped, PoseWithCovarianceStamped) that
+    carries a heading; a NavSatFix has none and is refused."""
+    reference = reference_trajectory(log, topic)
+    if not reference.has_yaw:
         raise UsageError(
-            f"The reference topic {topic} is not in {log.path} or has no messages; the log's "
-            f"nav_msgs/Odometry topics are: {', '.join(odometry) or 'none'}. Name one with "
-            "--reference TOPIC, or leave --reference out to calibrate without a reference."
+            f"The reference topic {topic} is a {reference.msgtype}, which has no heading; "
+            "calibrate needs a pose with a heading (Odometry, PoseStamped or "
+            "PoseWithCovarianceStamped). Name such a topic with --reference, or leave "
+            "--reference out to calibrate from the gyro and encoders alone."
         )
-    if data.msgtype != topics.ODOM_TYPE:
-        raise UsageError(
-            f"The reference topic {topic} is a {data.msgtype}; calibrate reads a "
-            f"{topics.ODOM_TYPE} pose as the reference for now. Name an Odometry topic."
-        )
-    planar = Planar.from_odometry(data)
+    planar = reference.trajectory
     keep = np.concatenate([[True], np.diff(planar.t_ns) > 0])
     values = np.column_stack([planar.x_m, planar.y_m, planar.yaw_rad])[keep]
     return Series(t_ns=planar.t_ns[keep], values=values)
@@ -101,7 +98,7 @@ def calibration_inputs(
         ok = np.isfinite(w) & np.concatenate([[True], np.diff(to) > 0])
         if ok.sum() > 10:
             odom = Series(t_ns=to[ok], values=w[ok])
-    reference = _reference_xy_yaw(log, reference_topic) if reference_topic is not None else None
+    reference = reference_xy_yaw(log, reference_topic) if reference_topic is not None else None
     return CalibrationInputs(
         encoders=Series(t_ns=t, values=th),
         gyro=gyro,

@@ -187,5 +187,5 @@ def test_unknown_reference_topic_is_one_paragraph(
         capsys,
     )
     assert code == ExitCode.USAGE
-    assert err.startswith("amr-tool: error: The reference topic /nope")
+    assert err.startswith("amr-tool: error: The log has no topic /nope to use as --reference")
     assert "/ground_truth/odom" in err and "Traceback" not in err
