@@ -301,6 +301,53 @@ def run_lean(
     )
 
 
+ENCODER_KINDS = (Sensor.ENCODERS, Sensor.ENC_SPEED, Sensor.ENC_YAW_RATE)
+SLIP_COLUMNS = ("start_s", "end_s", "kind", "peak_nis", "events")
+
+
+def slip_intervals(
+    t_ns: np.ndarray,
+    kind: np.ndarray,
+    nis: np.ndarray,
+    accepted: np.ndarray,
+    t0_ns: int,
+    *,
+    max_gap_s: float = 0.1,
+) -> pd.DataFrame:
+    """The wheels' slip intervals: runs of encoder measurements the NIS gate rejected.
+
+    Per encoder kind, rejected events (N,) closer than max_gap_s to the previous rejected one
+    join its interval. Returns one row per interval: start_s, end_s (s after t0_ns, the first
+    and last rejected stamp), kind (the Sensor name in lower case), peak_nis and events.
+    """
+    rows: list[pd.DataFrame] = []
+    for sensor in ENCODER_KINDS:
+        sel = np.flatnonzero((kind == sensor) & ~accepted)
+        if sel.size == 0:
+            continue
+        t = (t_ns[sel] - t0_ns) * 1e-9
+        new = np.concatenate([[True], np.diff(t) > max_gap_s])
+        group = np.cumsum(new) - 1
+        starts = np.flatnonzero(new)
+        ends = np.concatenate([starts[1:], [sel.size]]) - 1
+        rows.append(
+            pd.DataFrame(
+                {
+                    "start_s": t[starts],
+                    "end_s": t[ends],
+                    "kind": sensor.name.lower(),
+                    "peak_nis": np.maximum.reduceat(nis[sel], starts),
+                    "events": np.bincount(group),
+                }
+            )
+        )
+    if not rows:
+        return pd.DataFrame({c: pd.Series(dtype=float) for c in SLIP_COLUMNS}).astype(
+            {"kind": object, "events": np.int64}
+        )
+    return pd.concat(rows, ignore_index=True).sort_values("start_s", ignore_index=True)
+
+
 class _Inline:
     """A one-thread stand-in for ThreadPoolExecutor: runs each submitted call at once."""
 
@@ -479,6 +526,7 @@ def run(
                     "rejected by the NIS gate"
                 )
     warnings += [f"{n} {what} dropped" for what, n in prep.dropped.items() if n]
+    slips = slip_intervals(ev.t_ns, kinds, nis_all, accepted, int(ev.t_ns[0]) if len(ev) else 0)
     nis_stats = {
         Sensor(k).name.lower(): chi_square_stat(nis_all[kinds == k], MEASUREMENT_DOF[Sensor(k)])
         for k in np.unique(kinds)
@@ -505,6 +553,8 @@ def run(
         nees_components=comps if nees_stats is not None else (),
         nees=nees_stats,
         trajectory=trajectory,
+        slip=slips,
+        slip_count=len(slips),
         warnings=tuple(warnings),
     )
 
@@ -523,6 +573,8 @@ class EkfResult:
         statistics; () and None without a ground truth.
     trajectory : ATE and drift of the filter, smoother and dead reckoning against the ground
         truth (`metrics.compare_trajectories`); None without one.
+    slip : the wheels' slip intervals (`slip_intervals`: start_s, end_s, kind, peak_nis,
+        events), the `slip_intervals` table; slip_count, their number, is in metrics.json.
     """
 
     skipped: str | None = None
@@ -538,6 +590,8 @@ class EkfResult:
     nees_components: tuple[State, ...] = ()
     nees: tuple[ChiSquareStat, ChiSquareStat] | None = None
     trajectory: dict[str, Any] | None = None
+    slip: pd.DataFrame | None = None
+    slip_count: int = 0
 
     @property
     def name(self) -> str:
@@ -561,6 +615,7 @@ class EkfResult:
             "nis": {sensor: stat.to_dict() for sensor, stat in self.nis.items()},
             "final_state": self.final_state,
         }
+        m["slip_intervals"] = self.slip_count
         if self.nees is not None:
             m["nees"] = {
                 "components": [c.name.lower() for c in self.nees_components],
@@ -576,8 +631,9 @@ class EkfResult:
             "filter": self.filter,
             "smoother": self.smoother,
             "dead_reckoning": self.dead_reckoning,
+            "slip_intervals": self.slip,
         }
         return {name: df for name, df in named.items() if df is not None}
 
     def without_tables(self) -> EkfResult:
-        return replace(self, filter=None, smoother=None, dead_reckoning=None)
+        return replace(self, filter=None, smoother=None, dead_reckoning=None, slip=None)

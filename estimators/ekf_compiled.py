@@ -42,9 +42,11 @@ CORE_STATES = int(State.GYRO_BIAS_RADPS) + 1
 class Sensor(IntEnum):
     """Measurement kinds, in the `ekf_prepare.Events.kind` column."""
 
-    ENCODERS = 0
+    ENCODERS = 0  # both wheel rates, one 2-dof measurement ("joint" encoder fusion)
     GYRO = 1
     ODOM_TWIST = 2
+    ENC_SPEED = 3  # the wheel rates' half sum (wR + wL) / 2 = v / r, 1 dof
+    ENC_YAW_RATE = 4  # their half difference (wR - wL) / 2 = omega c / r, 1 dof
 
 
 class Param(IntEnum):
@@ -60,17 +62,20 @@ class Param(IntEnum):
     GATE_2DOF = 7  # NIS gate of a 2-dof measurement (encoders, odometry twist)
     RADIUS_UNOBSERVED = 8  # 1.0: the radius scale scales the travel, not the encoder model
     RADIUS_SCALE_PSD_1PS = 9
+    GATE_ENC_1DOF = 10  # NIS gate of one encoder component (ENC_SPEED, ENC_YAW_RATE)
 
 
 # The layouts as plain ints: compile-time constants in the kernels.
 X, Y, YAW = int(State.X_M), int(State.Y_M), int(State.YAW_RAD)
 V, W, B = int(State.V_MPS), int(State.OMEGA_RADPS), int(State.GYRO_BIAS_RADPS)
 GYRO, ODOM_TWIST = int(Sensor.GYRO), int(Sensor.ODOM_TWIST)
+ENC_SPEED, ENC_YAW_RATE = int(Sensor.ENC_SPEED), int(Sensor.ENC_YAW_RATE)
 _RADIUS, _HALF_TRACK = int(Param.WHEEL_RADIUS_M), int(Param.HALF_TRACK_M)
 _ACCEL_PSD, _YAW_ACCEL_PSD = int(Param.ACCEL_PSD_M2PS3), int(Param.YAW_ACCEL_PSD_RAD2PS3)
 _BIAS_PSD, _TRACK_PSD = int(Param.GYRO_BIAS_PSD_RAD2PS3), int(Param.TRACK_SCALE_PSD_1PS)
 _GATE_1DOF, _GATE_2DOF = int(Param.GATE_1DOF), int(Param.GATE_2DOF)
 _UNOBSERVED, _RADIUS_PSD = int(Param.RADIUS_UNOBSERVED), int(Param.RADIUS_SCALE_PSD_1PS)
+_GATE_ENC_1DOF = int(Param.GATE_ENC_1DOF)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -199,6 +204,20 @@ def _measure(
     r = params[_RADIUS] * kr
     c = params[_HALF_TRACK] * kt
     v, w = x[V], x[W]
+    if kind == ENC_SPEED:
+        h[0] = v / r
+        H[0, V] = 1.0 / r
+        if ir >= 0 and not unobserved:
+            H[0, ir] = -h[0] / kr
+        return 1
+    if kind == ENC_YAW_RATE:
+        h[0] = w * c / r
+        H[0, W] = c / r
+        if ir >= 0 and not unobserved:
+            H[0, ir] = -h[0] / kr
+        if it >= 0:
+            H[0, it] = w * params[_HALF_TRACK] / r
+        return 1
     h[0] = (v + w * c) / r
     h[1] = (v - w * c) / r
     H[0, V] = 1.0 / r
@@ -378,7 +397,10 @@ def filter_range(
             for j in range(m):
                 q += y[i] * SI[i, j] * y[j]
         nis[k] = q
-        if q > params[_GATE_1DOF if m == 1 else _GATE_2DOF]:
+        gate = params[_GATE_2DOF]
+        if m == 1:
+            gate = params[_GATE_ENC_1DOF if kind[k] >= ENC_SPEED else _GATE_1DOF]
+        if q > gate:
             acc[k] = False
         else:
             for i in range(n):

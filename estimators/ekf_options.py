@@ -31,6 +31,14 @@ class OdomTwistUse(StrEnum):
     ALWAYS = "always"
 
 
+class EncoderFusion(StrEnum):
+    """How the two wheel rates enter the filter (`EkfOptions.encoder_fusion`)."""
+
+    AUTO = "auto"  # joint with a robot description, components without one
+    COMPONENTS = "components"  # speed and yaw-rate components, each 1 dof with its own gate
+    JOINT = "joint"  # both rates as one 2-dof measurement, gated together
+
+
 class FusionMode(StrEnum):
     """What measures the wheel motion: the encoders or the odometry twist."""
 
@@ -68,6 +76,19 @@ class EkfOptions:
         sigma): when the drive wheels slip in a turn the encoders drag omega off before their
         own gate trips, and a 3.9-sigma gyro gate would then reject the one sensor that is
         right (docs/ESTIMATORS.md, "Gating").
+    encoder_fusion : "components": the wheel rates' half sum (the speed) and half difference
+        (the yaw rate), uncorrelated for equal wheel noise, each fused and gated on its own, so
+        a skidding yaw rate does not take the speed with it; "joint": both rates as one 2-dof
+        measurement (one gate); "auto" (default): joint when a robot description gives the
+        encoder model (its wheels' slip is characterised), components for a robot known only
+        by --wheel-radius-m/--half-track-m (a third-party log, skid unknown).
+    encoder_yaw_slip_fraction : components only: the yaw-rate component's noise std grows by
+        this fraction of the mean wheel rate, (|wR| + |wL|) / 2: skid and slip make the wheels'
+        yaw rate wrong in proportion to how fast they turn, and the error is correlated in
+        time (white noise of the measured size, 0.06, still let it pull the gyro bias: the
+        TurtleBot3 log's ATE 1.11 m). The default 10 makes the wheels' yaw rate count only
+        near rest: the gyro carries the yaw while the robot moves, the encoders calibrate the
+        gyro bias when the wheels stop, and their speed is fused as before.
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
@@ -92,6 +113,8 @@ class EkfOptions:
     scale_initial_std: float = 0.05
     gate_probability: float = 0.9999
     gyro_gate_probability: float | None = 1.0 - 1e-9
+    encoder_fusion: EncoderFusion = EncoderFusion.AUTO
+    encoder_yaw_slip_fraction: float = 10.0
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None
     left_joint: str | None = None
@@ -121,7 +144,11 @@ class EkfOptions:
             )
         # A mode given by its value (as options_from_strings does) becomes the enum member.
         mode: type[StrEnum]
-        for name, mode in (("radius_scale", RadiusScale), ("use_odom_twist", OdomTwistUse)):
+        for name, mode in (
+            ("radius_scale", RadiusScale),
+            ("use_odom_twist", OdomTwistUse),
+            ("encoder_fusion", EncoderFusion),
+        ):
             value = getattr(self, name)
             try:
                 object.__setattr__(self, name, mode(value))

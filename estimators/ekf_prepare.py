@@ -8,6 +8,7 @@ the `Param` vector both filter implementations (`ekf_compiled`, `ekf_reference`)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -19,9 +20,21 @@ from amr_tool.errors import UsageError
 from amr_tool.estimators.consistency import chi2_ppf
 from amr_tool.estimators.deadreckoning import WheelIncrements, wheel_increments
 from amr_tool.estimators.ekf_compiled import CORE_STATES, Param, Sensor, State
-from amr_tool.estimators.ekf_options import EkfOptions, FusionMode, OdomTwistUse, RadiusScale
+from amr_tool.estimators.ekf_options import (
+    EkfOptions,
+    EncoderFusion,
+    FusionMode,
+    OdomTwistUse,
+    RadiusScale,
+)
 
-MEASUREMENT_DOF = {Sensor.ENCODERS: 2, Sensor.GYRO: 1, Sensor.ODOM_TWIST: 2}
+MEASUREMENT_DOF = {
+    Sensor.ENCODERS: 2,
+    Sensor.GYRO: 1,
+    Sensor.ODOM_TWIST: 2,
+    Sensor.ENC_SPEED: 1,
+    Sensor.ENC_YAW_RATE: 1,
+}
 
 _F = TypeVar("_F", float, np.ndarray)
 
@@ -87,6 +100,49 @@ def encoder_rate_var(dt_s: _F, counts_per_rev: int, slip_std_radps: float) -> _F
     return (q / dt_s) ** 2 / 6.0 + slip_std_radps**2
 
 
+def resolve_encoder_fusion(options: EkfOptions, robot: Robot | None) -> EkfOptions:
+    """Options with encoder_fusion "auto" settled: joint with a robot description, else
+    components (`EkfOptions.encoder_fusion`)."""
+    if options.encoder_fusion != EncoderFusion.AUTO:
+        return options
+    mode = EncoderFusion.JOINT if robot is not None else EncoderFusion.COMPONENTS
+    return dataclasses.replace(options, encoder_fusion=mode)
+
+
+def encoder_measurements(
+    rate_right: np.ndarray, rate_left: np.ndarray, var: np.ndarray, options: EkfOptions
+) -> list[tuple[Sensor, np.ndarray, np.ndarray]]:
+    """The encoder events of wheel rates (M,) rad/s with per-wheel variance var (M,).
+
+    "joint" (and "auto", which `resolve_encoder_fusion` settles first): one 2-dof ENCODERS
+    event per interval. "components": an ENC_SPEED event
+    z = (wR + wL) / 2 and an ENC_YAW_RATE event z = (wR - wL) / 2, in this order; for two
+    independent wheels of equal variance the two are uncorrelated, each with variance var / 2,
+    and the yaw rate's gets (encoder_yaw_slip_fraction (|wR| + |wL|) / 2)^2 on top. Returns
+    (kind, z (M, 2), r_var (M, 2)) per kind, the unused second column 0.
+    """
+    zero = np.zeros(rate_right.shape[0])
+    if options.encoder_fusion != EncoderFusion.COMPONENTS:
+        return [
+            (
+                Sensor.ENCODERS,
+                np.column_stack([rate_right, rate_left]),
+                np.column_stack([var, var]),
+            )
+        ]
+    half_sum = 0.5 * (rate_right + rate_left)
+    half_diff = 0.5 * (rate_right - rate_left)
+    slip = options.encoder_yaw_slip_fraction * 0.5 * (np.abs(rate_right) + np.abs(rate_left))
+    return [
+        (Sensor.ENC_SPEED, np.column_stack([half_sum, zero]), np.column_stack([0.5 * var, zero])),
+        (
+            Sensor.ENC_YAW_RATE,
+            np.column_stack([half_diff, zero]),
+            np.column_stack([0.5 * var + slip**2, zero]),
+        ),
+    ]
+
+
 def _median_period_s(t_ns: np.ndarray) -> float:
     d = np.diff(t_ns)
     d = d[d > 0]
@@ -121,6 +177,7 @@ def prepare(
     Mode "auto": the encoders when the geometry is known (robot or options), else the odometry
     twist. Raises UsageError when only encoders are usable and no geometry is given.
     """
+    options = resolve_encoder_fusion(options, robot)
     radius = options.wheel_radius_m
     half_track = options.half_track_m
     if robot is not None:
@@ -157,10 +214,13 @@ def prepare(
         z = np.column_stack([inc.dtheta_right_rad / dt, inc.dtheta_left_rad / dt])
         counts = robot.sensors.encoders.counts_per_rev if robot is not None else 4096
         var = encoder_rate_var(dt, counts, options.encoder_slip_std_radps)
-        parts_t.append(inc.t0_ns + (inc.t1_ns - inc.t0_ns) // 2)
-        parts_k.append(np.full(len(dt), Sensor.ENCODERS, dtype=np.int64))
-        parts_z.append(z)
-        parts_r.append(np.column_stack([var, var]))
+        var = np.broadcast_to(var, dt.shape)
+        t_mid = inc.t0_ns + (inc.t1_ns - inc.t0_ns) // 2
+        for kind, zk, rk in encoder_measurements(z[:, 0], z[:, 1], var, options):
+            parts_t.append(t_mid)
+            parts_k.append(np.full(len(dt), kind, dtype=np.int64))
+            parts_z.append(zk)
+            parts_r.append(rk)
     if use_twist:
         assert wheel_odom is not None
         v = wheel_odom.column("twist.twist.linear.x")
@@ -223,6 +283,7 @@ def prepare(
     gate = [np.inf, np.inf]
     if options.gate_probability < 1.0:
         gate = [float(chi2_ppf(options.gate_probability, d)) for d in (1, 2)]
+    gate_enc_1dof = gate[0]  # the encoder components': gate_probability at 1 dof
     p_gyro = options.gyro_gate_probability
     if p_gyro is not None:  # the 1-dof gate is the gyro's (the only 1-dof measurement)
         gate[0] = float(chi2_ppf(p_gyro, 1)) if p_gyro < 1.0 else np.inf
@@ -237,6 +298,7 @@ def prepare(
         Param.GATE_2DOF: gate[1],
         Param.RADIUS_UNOBSERVED: 1.0 if radius_mode == RadiusScale.UNOBSERVED else 0.0,
         Param.RADIUS_SCALE_PSD_1PS: options.radius_scale_psd_1ps,
+        Param.GATE_ENC_1DOF: gate_enc_1dof,
     }
     params = np.array([values[p] for p in Param])
     setup = FilterSetup(
@@ -252,6 +314,12 @@ def prepare(
         "gate_probability": options.gate_probability,
         "gyro_gate_probability": options.gyro_gate_probability,
         "radius_scale": radius_mode if idx_r >= 0 else RadiusScale.OFF,
+        "encoder_fusion": options.encoder_fusion if use_enc else None,
+        "encoder_yaw_slip_fraction": (
+            options.encoder_yaw_slip_fraction
+            if use_enc and options.encoder_fusion == EncoderFusion.COMPONENTS
+            else None
+        ),
         "states": [s.name.lower() for s in setup.states],
     }
     return PreparedInputs(

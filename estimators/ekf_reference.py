@@ -118,6 +118,20 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
     kt = x[setup.idx_track] if setup.idx_track >= 0 else 1.0
     r, c = r0 * kr, c0 * kt
     v, w = x[State.V_MPS], x[State.OMEGA_RADPS]
+    if kind in (Sensor.ENC_SPEED, Sensor.ENC_YAW_RATE):
+        # The decorrelated components: half sum v / r and half difference omega c / r.
+        H = np.zeros((1, n))
+        if kind == Sensor.ENC_SPEED:
+            h1 = v / r
+            H[0, State.V_MPS] = 1.0 / r
+        else:
+            h1 = w * c / r
+            H[0, State.OMEGA_RADPS] = c / r
+            if setup.idx_track >= 0:
+                H[0, setup.idx_track] = w * c0 / r
+        if observed:
+            H[0, setup.idx_radius] = -h1 / kr
+        return np.array([h1]), H
     # Right wheel faster -> positive yaw, wheel 1 right (docs/PHYSICS_NOTES.md, "Conventions");
     # the thesis's eq. 3.6 with its yaw terms restored ("Kinematics (chapter 3)").
     h = np.array([(v + w * c) / r, (v - w * c) / r])
@@ -133,6 +147,16 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
         H[0, setup.idx_track] = w * c0 / r
         H[1, setup.idx_track] = -w * c0 / r
     return h, H
+
+
+def gate_of(setup: FilterSetup, kind: int) -> float:
+    """The NIS gate of a measurement kind: its dimension's, the encoder components' own."""
+    p = setup.params
+    if MEASUREMENT_DOF[Sensor(kind)] == 2:
+        return float(p[Param.GATE_2DOF])
+    if kind in (Sensor.ENC_SPEED, Sensor.ENC_YAW_RATE):
+        return float(p[Param.GATE_ENC_1DOF])
+    return float(p[Param.GATE_1DOF])
 
 
 # --- the reference implementation: filterpy ----------------------------------------------------
@@ -177,7 +201,7 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         y = z - h[:, None]
         S = H @ ekf.P @ H.T + R
         nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
-        if nis[k] > setup.params[Param.GATE_1DOF if m == 1 else Param.GATE_2DOF]:
+        if nis[k] > gate_of(setup, kind):
             accepted[k] = False
         else:
             ekf.dim_z = m

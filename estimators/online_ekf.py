@@ -22,7 +22,12 @@ from amr_tool.errors import UsageError
 from amr_tool.estimators import ekf_compiled
 from amr_tool.estimators.ekf_compiled import Param, Sensor, State
 from amr_tool.estimators.ekf_options import EkfOptions
-from amr_tool.estimators.ekf_prepare import encoder_rate_var, prepare
+from amr_tool.estimators.ekf_prepare import (
+    encoder_measurements,
+    encoder_rate_var,
+    prepare,
+    resolve_encoder_fusion,
+)
 
 # A measurement far outside any gate: `filter_loop` predicts from its first event's stamp, so
 # each batch starts with a copy of the previous batch's last stamp carrying this value, which
@@ -74,6 +79,7 @@ class OnlineEkf:
         self.gyro_var = float(prep.events.r_var[prep.events.kind == Sensor.GYRO][0, 0])
         self._counts_per_rev = s.encoders.counts_per_rev
         self._slip_std = options.encoder_slip_std_radps
+        self._options = resolve_encoder_fusion(options, robot)
         self.x = self.setup.x0.copy()
         self.P = self.setup.P0.copy()
         self._last_ns: int | None = None
@@ -96,8 +102,14 @@ class OnlineEkf:
             dt = (t_ns - t0) * 1e-9
             d = pos - p0
             var = encoder_rate_var(dt, self._counts_per_rev, self._slip_std)
-            # prepare() sorts encoders before the gyro at equal stamps (stable, enc first)
-            self._add(t0 + (t_ns - t0) // 2, 0, Sensor.ENCODERS, (d[0] / dt, d[1] / dt), (var, var))
+            # prepare() sorts encoders before the gyro at equal stamps (stable, enc first), and
+            # the encoder kinds in `encoder_measurements`' order (their kind numbers ascend).
+            rates = d / dt
+            for kind, z, r in encoder_measurements(
+                rates[:1], rates[1:], np.array([var]), self._options
+            ):
+                zr = (float(z[0, 0]), float(z[0, 1]))
+                self._add(t0 + (t_ns - t0) // 2, 0, kind, zr, (float(r[0, 0]), float(r[0, 1])))
         self._prev_enc = (t_ns, pos)
 
     def gyro(self, t_s: float, rate_z_radps: float) -> None:

@@ -13,7 +13,7 @@ from scipy.stats import chi2
 
 from amr_tool.estimators import ekf, ekf_compiled, ekf_prepare, ekf_reference
 from amr_tool.estimators.ekf_compiled import Param, Sensor, State
-from amr_tool.estimators.ekf_options import EkfOptions, OdomTwistUse, RadiusScale
+from amr_tool.estimators.ekf_options import EkfOptions, EncoderFusion, OdomTwistUse, RadiusScale
 
 SyntheticRun = Any  # conftest.SyntheticRun (conftest modules are not importable by name)
 
@@ -43,6 +43,7 @@ def _matched_options(run: SyntheticRun, **kw: object) -> EkfOptions:
         "encoder_slip_std_radps": run.encoder_std_radps,
         "gyro_bias_psd_rad2ps3": 1e-14,
         "gyro_bias_initial_std_radps": 0.02,
+        "encoder_fusion": EncoderFusion.JOINT,
     }
     base.update(kw)
     return EkfOptions(**base)  # type: ignore[arg-type]
@@ -113,6 +114,25 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
             None,
         ),
         (_matched_options(run, use_odom_twist=OdomTwistUse.ALWAYS), _twist_topic(run)),
+        (
+            _matched_options(
+                run,
+                radius_scale=RadiusScale.ESTIMATE,
+                estimate_track_scale=True,
+                encoder_fusion=EncoderFusion.COMPONENTS,
+                encoder_yaw_slip_fraction=0.05,
+            ),
+            None,
+        ),
+        (
+            _matched_options(
+                run,
+                radius_scale=RadiusScale.UNOBSERVED,
+                estimate_track_scale=True,
+                encoder_fusion=EncoderFusion.COMPONENTS,
+            ),
+            None,
+        ),
     ):
         i = run.inputs
         prep = ekf_prepare.prepare(
