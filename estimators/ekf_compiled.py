@@ -63,6 +63,7 @@ class Param(IntEnum):
     RADIUS_UNOBSERVED = 8  # 1.0: the radius scale scales the travel, not the encoder model
     RADIUS_SCALE_PSD_1PS = 9
     GATE_ENC_1DOF = 10  # NIS gate of one encoder component (ENC_SPEED, ENC_YAW_RATE)
+    WHEEL_FALLBACK = 11  # > 0: a gated 2-dof ENCODERS event fuses a wheel whose NIS is below it
 
 
 # The layouts as plain ints: compile-time constants in the kernels.
@@ -75,7 +76,8 @@ _ACCEL_PSD, _YAW_ACCEL_PSD = int(Param.ACCEL_PSD_M2PS3), int(Param.YAW_ACCEL_PSD
 _BIAS_PSD, _TRACK_PSD = int(Param.GYRO_BIAS_PSD_RAD2PS3), int(Param.TRACK_SCALE_PSD_1PS)
 _GATE_1DOF, _GATE_2DOF = int(Param.GATE_1DOF), int(Param.GATE_2DOF)
 _UNOBSERVED, _RADIUS_PSD = int(Param.RADIUS_UNOBSERVED), int(Param.RADIUS_SCALE_PSD_1PS)
-_GATE_ENC_1DOF = int(Param.GATE_ENC_1DOF)
+_GATE_ENC_1DOF, _WHEEL_FALLBACK = int(Param.GATE_ENC_1DOF), int(Param.WHEEL_FALLBACK)
+ENCODERS = int(Sensor.ENCODERS)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -352,6 +354,7 @@ def filter_range(
     SI = np.zeros((2, 2))
     K = np.zeros((n, 2))
     y = np.zeros(2)
+    rv = np.zeros(2)
     HP = np.zeros((2, n))
     TH = np.zeros((n, 2))
     T = np.empty((n, n))
@@ -379,6 +382,7 @@ def filter_range(
                 nh += 1
         for i in range(m):
             y[i] = z[k, i] - h[i]
+            rv[i] = r_var[k, i]
         for i in range(n):
             for j in range(m):
                 a = 0.0
@@ -390,7 +394,7 @@ def filter_range(
                 a = 0.0
                 for t in range(nh):
                     a += H[i, hc[t]] * PHT[hc[t], j]
-                S[i, j] = a + (r_var[k, i] if i == j else 0.0)
+                S[i, j] = a + (rv[i] if i == j else 0.0)
         _inv_small(S, m, SI)
         q = 0.0
         for i in range(m):
@@ -400,9 +404,32 @@ def filter_range(
         gate = params[_GATE_2DOF]
         if m == 1:
             gate = params[_GATE_ENC_1DOF if kind[k] >= ENC_SPEED else _GATE_1DOF]
-        if q > gate:
+        fuse = q <= gate
+        if not fuse:
             acc[k] = False
-        else:
+            if kind[k] == ENCODERS and params[_WHEEL_FALLBACK] > 0.0:
+                # One wheel spinning or locked: fuse the other alone when it passes the
+                # fallback's 1-dof gate (the one with the smaller NIS when both do).
+                g1 = params[_WHEEL_FALLBACK]
+                q0 = y[0] * y[0] / S[0, 0]
+                q1 = y[1] * y[1] / S[1, 1]
+                pick = -1
+                if q0 <= g1 and (q0 <= q1 or q1 > g1):
+                    pick = 0
+                elif q1 <= g1:
+                    pick = 1
+                if pick >= 0:
+                    if pick == 1:
+                        for c in range(n):
+                            H[0, c] = H[1, c]
+                            PHT[c, 0] = PHT[c, 1]
+                        y[0] = y[1]
+                        rv[0] = rv[1]
+                        S[0, 0] = S[1, 1]
+                    m = 1
+                    _inv_small(S, m, SI)
+                    fuse = True
+        if fuse:
             for i in range(n):
                 for j in range(m):
                     a = 0.0
@@ -440,7 +467,7 @@ def filter_range(
                     krk = 0.0
                     for l in range(m):
                         a += TH[i, l] * K[j, l]
-                        krk += K[i, l] * r_var[k, l] * K[j, l]
+                        krk += K[i, l] * rv[l] * K[j, l]
                     P[i, j] = T[i, j] - a + krk
         xs[k - k0] = x
         Ps[k - k0] = P

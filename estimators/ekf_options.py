@@ -89,6 +89,12 @@ class EkfOptions:
         TurtleBot3 log's ATE 1.11 m). The default 10 makes the wheels' yaw rate count only
         near rest: the gyro carries the yaw while the robot moves, the encoders calibrate the
         gyro bias when the wheels stop, and their speed is fused as before.
+    encoder_wheel_fallback : joint only: when the 2-dof encoder measurement fails its gate
+        (one wheel spinning past its grip or locked), fuse the wheel that passes its own
+        1-dof gate alone, so the speed stays measured; the event still counts as rejected.
+    wheel_fallback_gate_probability : that wheel's gate (chi-square, 1 dof). Tighter than the
+        measurement gates: when both wheels spin, one passes a 3.9-sigma gate whenever its
+        error crosses zero, and each such pass pulls the speed.
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
@@ -115,6 +121,8 @@ class EkfOptions:
     gyro_gate_probability: float | None = 1.0 - 1e-9
     encoder_fusion: EncoderFusion = EncoderFusion.AUTO
     encoder_yaw_slip_fraction: float = 10.0
+    encoder_wheel_fallback: bool = True
+    wheel_fallback_gate_probability: float = 0.99
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None
     left_joint: str | None = None
@@ -132,6 +140,12 @@ class EkfOptions:
             value = getattr(self, name)
             if value is not None and not value > 0.0:
                 raise UsageError(f"EKF {name} must be positive metres (got {value}).")
+        if not 0.0 < self.wheel_fallback_gate_probability < 1.0:
+            raise UsageError(
+                "EKF wheel_fallback_gate_probability must be in (0, 1) (got "
+                f"{self.wheel_fallback_gate_probability}); encoder_wheel_fallback=false "
+                "switches the fallback off."
+            )
         if not 0.0 < self.gate_probability <= 1.0:
             raise UsageError(
                 f"EKF gate_probability must be in (0, 1] (got {self.gate_probability}); "

@@ -299,6 +299,11 @@ def prepare(
         Param.RADIUS_UNOBSERVED: 1.0 if radius_mode == RadiusScale.UNOBSERVED else 0.0,
         Param.RADIUS_SCALE_PSD_1PS: options.radius_scale_psd_1ps,
         Param.GATE_ENC_1DOF: gate_enc_1dof,
+        Param.WHEEL_FALLBACK: (
+            float(chi2_ppf(options.wheel_fallback_gate_probability, 1))
+            if options.encoder_wheel_fallback
+            else 0.0
+        ),
     }
     params = np.array([values[p] for p in Param])
     setup = FilterSetup(
@@ -315,6 +320,11 @@ def prepare(
         "gyro_gate_probability": options.gyro_gate_probability,
         "radius_scale": radius_mode if idx_r >= 0 else RadiusScale.OFF,
         "encoder_fusion": options.encoder_fusion if use_enc else None,
+        "encoder_wheel_fallback": (
+            options.encoder_wheel_fallback
+            if use_enc and options.encoder_fusion == EncoderFusion.JOINT
+            else None
+        ),
         "encoder_yaw_slip_fraction": (
             options.encoder_yaw_slip_fraction
             if use_enc and options.encoder_fusion == EncoderFusion.COMPONENTS

@@ -159,6 +159,19 @@ def gate_of(setup: FilterSetup, kind: int) -> float:
     return float(p[Param.GATE_1DOF])
 
 
+def wheel_fallback(setup: FilterSetup, kind: int, y: np.ndarray, S: np.ndarray) -> int:
+    """For a gated 2-dof ENCODERS event: the wheel (0 right, 1 left) fused alone, the one
+    whose 1-dof NIS passes the fallback's gate (the smaller when both do), or -1 (none, or
+    no fallback)."""
+    if kind != Sensor.ENCODERS or not setup.params[Param.WHEEL_FALLBACK] > 0.0:
+        return -1
+    g1 = setup.params[Param.WHEEL_FALLBACK]
+    q0, q1 = y[0] ** 2 / S[0, 0], y[1] ** 2 / S[1, 1]
+    if q0 <= g1 and (q0 <= q1 or q1 > g1):
+        return 0
+    return 1 if q1 <= g1 else -1
+
+
 # --- the reference implementation: filterpy ----------------------------------------------------
 
 
@@ -201,17 +214,20 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         y = z - h[:, None]
         S = H @ ekf.P @ H.T + R
         nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
+        rows = slice(0, m)
         if nis[k] > gate_of(setup, kind):
             accepted[k] = False
-        else:
-            ekf.dim_z = m
+            pick = wheel_fallback(setup, kind, y[:, 0], S)
+            rows = slice(pick, pick + 1) if pick >= 0 else slice(0, 0)
+        if rows.stop > rows.start:
+            ekf.dim_z = rows.stop - rows.start
             ekf.update(
-                z,
-                lambda x, kind: measure(setup, kind, x[:, 0])[1],
-                lambda x, kind: measure(setup, kind, x[:, 0])[0][:, None],
-                R=R,
-                args=(kind,),
-                hx_args=(kind,),
+                z[rows],
+                lambda x, kind, rows: measure(setup, kind, x[:, 0])[1][rows],
+                lambda x, kind, rows: measure(setup, kind, x[:, 0])[0][rows][:, None],
+                R=R[rows, rows],
+                args=(kind, rows),
+                hx_args=(kind, rows),
             )
         xs[k] = ekf.x[:, 0]
         Ps[k] = ekf.P

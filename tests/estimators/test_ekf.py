@@ -106,7 +106,13 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
     gyro = imu.columns["angular_velocity.z"].copy()
     gyro[100:110] += 1.0
     imu = dataclasses.replace(imu, columns={"angular_velocity.z": gyro})
-    run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu))
+    # One wheel spinning for 0.1 s (the right one 2 rad/s fast): the joint gate's wheel fallback.
+    js = run.inputs.joint_states
+    assert js is not None
+    pos = js.columns["position"].copy()
+    pos[:, 0] += 2.0 * np.clip(js.stamp_ns * 1e-9 - 2.0, 0.0, 0.1)
+    js = dataclasses.replace(js, columns={"position": pos})
+    run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu, joint_states=js))
     for options, odom in (
         (_matched_options(run, radius_scale=RadiusScale.ESTIMATE, estimate_track_scale=True), None),
         (
@@ -141,6 +147,9 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
         ref = ekf_reference.run_reference(prep.events, prep.setup)
         fast, s_fast = _compiled_runs(prep)
         assert (~ref.accepted).sum() >= 10
+        if options.encoder_fusion == EncoderFusion.JOINT and odom is None:
+            enc = prep.events.kind == Sensor.ENCODERS
+            assert (~ref.accepted[enc]).sum() >= 5  # the fallback's branch ran
         np.testing.assert_array_equal(fast.accepted, ref.accepted)
         np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-9)

@@ -188,3 +188,30 @@ def test_turtlebot3_encoders_follow_the_gyro_as_the_no_filter_sum() -> None:
     assert ate <= 1.1 * sum_ate, (ate, sum_ate)
     assert ate_joint > 25 * ate, (ate, ate_joint)
     assert abs(result.final_state["gyro_bias_radps"]) < 1e-3
+
+
+def test_one_spinning_wheel_leaves_the_speed_measured(make_run) -> None:
+    """The right wheel spins 3 rad/s faster than the ground for 0.4 s (what the loaded no-FF
+    circle does): the joint gate rejects those intervals, and the wheel fallback fuses the
+    left wheel alone, whose rate with the gyro's yaw rate gives the speed (v = r wL + omega c):
+    the speed error inside the spin is a tenth of the error without the fallback, where the
+    speed is not measured and drifts with the robot's acceleration."""
+    run = make_run(8, 6.0, accel_psd=0.5, yaw_accel_psd=0.05, gyro_bias_radps=0.0)
+    js = run.inputs.joint_states
+    t_s = js.stamp_ns * 1e-9
+    pos = js.columns["position"].copy()
+    pos[:, 0] += 3.0 * np.clip(t_s - 3.0, 0.0, 0.4)
+    spoiled = _with_positions(run, pos)
+    err = {}
+    for fallback in (True, False):
+        opts = _options(run, encoder_fusion=EncoderFusion.JOINT, encoder_wheel_fallback=fallback)
+        prep, x, _, _, _, acc = _filter(spoiled, opts)
+        t = prep.events.t_ns * 1e-9
+        inside = (t > 3.0) & (t < 3.4)
+        enc = prep.events.kind == Sensor.ENCODERS
+        assert (~acc[enc & inside]).sum() >= 35  # of 40: the joint gate trips
+        true = ekf.truth_on(prep.events.t_ns, spoiled.inputs.true_odom)
+        err[fallback] = float(np.sqrt(np.mean((x[inside, State.V_MPS] - true[inside, 3]) ** 2)))
+    # Measured 0.044 against 0.49 m/s: the first intervals of the spin pass the joint gate
+    # (their innovation still small) and pull the speed before it trips.
+    assert err[True] < 0.05 and err[True] < 0.1 * err[False], err
