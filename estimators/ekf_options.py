@@ -85,13 +85,16 @@ class EkfOptions:
     encoder_yaw_slip_fraction : components only: the yaw-rate component's noise std grows by
         this fraction of the mean wheel rate, (|wR| + |wL|) / 2: skid and slip make the wheels'
         yaw rate wrong in proportion to how fast they turn, and the error is correlated in
-        time (white noise of the measured size, 0.06, still let it pull the gyro bias: the
-        TurtleBot3 log's ATE 1.11 m). The default 10 makes the wheels' yaw rate count only
+        time (white noise near the measured size, 0.05, still let it pull the gyro bias: the
+        TurtleBot3 log's filter ATE 1.11 m). The default 10 makes the wheels' yaw rate count only
         near rest: the gyro carries the yaw while the robot moves, the encoders calibrate the
         gyro bias when the wheels stop, and their speed is fused as before.
     encoder_wheel_fallback : joint only: when the 2-dof encoder measurement fails its gate
         (one wheel spinning past its grip or locked), fuse the wheel that passes its own
         1-dof gate alone, so the speed stays measured; the event still counts as rejected.
+        Off by default: on the loaded circles it cuts the ATE 30-fold, but when both wheels
+        spin (the reference `reverse`) the wheel it lets through now and then makes the
+        filter overconfident (NEES mean 2.9 -> 67; docs/ESTIMATORS.md).
     wheel_fallback_gate_probability : that wheel's gate (chi-square, 1 dof). Tighter than the
         measurement gates: when both wheels spin, one passes a 3.9-sigma gate whenever its
         error crosses zero, and each such pass pulls the speed.
@@ -121,7 +124,7 @@ class EkfOptions:
     gyro_gate_probability: float | None = 1.0 - 1e-9
     encoder_fusion: EncoderFusion = EncoderFusion.AUTO
     encoder_yaw_slip_fraction: float = 10.0
-    encoder_wheel_fallback: bool = True
+    encoder_wheel_fallback: bool = False
     wheel_fallback_gate_probability: float = 0.99
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None

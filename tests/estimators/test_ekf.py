@@ -44,6 +44,7 @@ def _matched_options(run: SyntheticRun, **kw: object) -> EkfOptions:
         "gyro_bias_psd_rad2ps3": 1e-14,
         "gyro_bias_initial_std_radps": 0.02,
         "encoder_fusion": EncoderFusion.JOINT,
+        "encoder_wheel_fallback": True,
     }
     base.update(kw)
     return EkfOptions(**base)  # type: ignore[arg-type]
