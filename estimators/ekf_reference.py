@@ -118,6 +118,20 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
     kt = x[setup.idx_track] if setup.idx_track >= 0 else 1.0
     r, c = r0 * kr, c0 * kt
     v, w = x[State.V_MPS], x[State.OMEGA_RADPS]
+    if kind in (Sensor.ENC_SPEED, Sensor.ENC_YAW_RATE):
+        # The decorrelated components: half sum v / r and half difference omega c / r.
+        H = np.zeros((1, n))
+        if kind == Sensor.ENC_SPEED:
+            h1 = v / r
+            H[0, State.V_MPS] = 1.0 / r
+        else:
+            h1 = w * c / r
+            H[0, State.OMEGA_RADPS] = c / r
+            if setup.idx_track >= 0:
+                H[0, setup.idx_track] = w * c0 / r
+        if observed:
+            H[0, setup.idx_radius] = -h1 / kr
+        return np.array([h1]), H
     # Right wheel faster -> positive yaw, wheel 1 right (docs/PHYSICS_NOTES.md, "Conventions");
     # the thesis's eq. 3.6 with its yaw terms restored ("Kinematics (chapter 3)").
     h = np.array([(v + w * c) / r, (v - w * c) / r])
@@ -133,6 +147,29 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
         H[0, setup.idx_track] = w * c0 / r
         H[1, setup.idx_track] = -w * c0 / r
     return h, H
+
+
+def gate_of(setup: FilterSetup, kind: int) -> float:
+    """The NIS gate of a measurement kind: its dimension's, the encoder components' own."""
+    p = setup.params
+    if MEASUREMENT_DOF[Sensor(kind)] == 2:
+        return float(p[Param.GATE_2DOF])
+    if kind in (Sensor.ENC_SPEED, Sensor.ENC_YAW_RATE):
+        return float(p[Param.GATE_ENC_1DOF])
+    return float(p[Param.GATE_1DOF])
+
+
+def wheel_fallback(setup: FilterSetup, kind: int, y: np.ndarray, S: np.ndarray) -> int:
+    """For a gated 2-dof ENCODERS event: the wheel (0 right, 1 left) fused alone, the one
+    whose 1-dof NIS passes the fallback's gate (the smaller when both do), or -1 (none, or
+    no fallback)."""
+    if kind != Sensor.ENCODERS or not setup.params[Param.WHEEL_FALLBACK] > 0.0:
+        return -1
+    g1 = setup.params[Param.WHEEL_FALLBACK]
+    q0, q1 = y[0] ** 2 / S[0, 0], y[1] ** 2 / S[1, 1]
+    if q0 <= g1 and (q0 <= q1 or q1 > g1):
+        return 0
+    return 1 if q1 <= g1 else -1
 
 
 # --- the reference implementation: filterpy ----------------------------------------------------
@@ -177,17 +214,20 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         y = z - h[:, None]
         S = H @ ekf.P @ H.T + R
         nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
-        if nis[k] > setup.params[Param.GATE_1DOF if m == 1 else Param.GATE_2DOF]:
+        rows = slice(0, m)
+        if nis[k] > gate_of(setup, kind):
             accepted[k] = False
-        else:
-            ekf.dim_z = m
+            pick = wheel_fallback(setup, kind, y[:, 0], S)
+            rows = slice(pick, pick + 1) if pick >= 0 else slice(0, 0)
+        if rows.stop > rows.start:
+            ekf.dim_z = rows.stop - rows.start
             ekf.update(
-                z,
-                lambda x, kind: measure(setup, kind, x[:, 0])[1],
-                lambda x, kind: measure(setup, kind, x[:, 0])[0][:, None],
-                R=R,
-                args=(kind,),
-                hx_args=(kind,),
+                z[rows],
+                lambda x, kind, rows: measure(setup, kind, x[:, 0])[1][rows],
+                lambda x, kind, rows: measure(setup, kind, x[:, 0])[0][rows][:, None],
+                R=R[rows, rows],
+                args=(kind, rows),
+                hx_args=(kind, rows),
             )
         xs[k] = ekf.x[:, 0]
         Ps[k] = ekf.P

@@ -13,7 +13,7 @@ from scipy.stats import chi2
 
 from amr_tool.estimators import ekf, ekf_compiled, ekf_prepare, ekf_reference
 from amr_tool.estimators.ekf_compiled import Param, Sensor, State
-from amr_tool.estimators.ekf_options import EkfOptions, OdomTwistUse, RadiusScale
+from amr_tool.estimators.ekf_options import EkfOptions, EncoderFusion, OdomTwistUse, RadiusScale
 
 SyntheticRun = Any  # conftest.SyntheticRun (conftest modules are not importable by name)
 
@@ -43,6 +43,8 @@ def _matched_options(run: SyntheticRun, **kw: object) -> EkfOptions:
         "encoder_slip_std_radps": run.encoder_std_radps,
         "gyro_bias_psd_rad2ps3": 1e-14,
         "gyro_bias_initial_std_radps": 0.02,
+        "encoder_fusion": EncoderFusion.JOINT,
+        "encoder_wheel_fallback": True,
     }
     base.update(kw)
     return EkfOptions(**base)  # type: ignore[arg-type]
@@ -105,7 +107,13 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
     gyro = imu.columns["angular_velocity.z"].copy()
     gyro[100:110] += 1.0
     imu = dataclasses.replace(imu, columns={"angular_velocity.z": gyro})
-    run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu))
+    # One wheel spinning for 0.1 s (the right one 2 rad/s fast): the joint gate's wheel fallback.
+    js = run.inputs.joint_states
+    assert js is not None
+    pos = js.columns["position"].copy()
+    pos[:, 0] += 2.0 * np.clip(js.stamp_ns * 1e-9 - 2.0, 0.0, 0.1)
+    js = dataclasses.replace(js, columns={"position": pos})
+    run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu, joint_states=js))
     for options, odom in (
         (_matched_options(run, radius_scale=RadiusScale.ESTIMATE, estimate_track_scale=True), None),
         (
@@ -113,6 +121,25 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
             None,
         ),
         (_matched_options(run, use_odom_twist=OdomTwistUse.ALWAYS), _twist_topic(run)),
+        (
+            _matched_options(
+                run,
+                radius_scale=RadiusScale.ESTIMATE,
+                estimate_track_scale=True,
+                encoder_fusion=EncoderFusion.COMPONENTS,
+                encoder_yaw_slip_fraction=0.05,
+            ),
+            None,
+        ),
+        (
+            _matched_options(
+                run,
+                radius_scale=RadiusScale.UNOBSERVED,
+                estimate_track_scale=True,
+                encoder_fusion=EncoderFusion.COMPONENTS,
+            ),
+            None,
+        ),
     ):
         i = run.inputs
         prep = ekf_prepare.prepare(
@@ -121,6 +148,9 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
         ref = ekf_reference.run_reference(prep.events, prep.setup)
         fast, s_fast = _compiled_runs(prep)
         assert (~ref.accepted).sum() >= 10
+        if options.encoder_fusion == EncoderFusion.JOINT and odom is None:
+            enc = prep.events.kind == Sensor.ENCODERS
+            assert (~ref.accepted[enc]).sum() >= 5  # the fallback's branch ran
         np.testing.assert_array_equal(fast.accepted, ref.accepted)
         np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-9)
