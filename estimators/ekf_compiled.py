@@ -9,6 +9,11 @@ The layouts (`State`, `Sensor`, `Param`) are defined here, next to the kernels, 
 freezes a kernel's globals into the cached machine code and keys that cache on the kernel's
 own source file: a layout defined in another module could change while the cached kernels
 kept the old indices.
+
+Copies between arrays are element loops, not slice assignments (`x[:] = xn`): numba 0.68
+compiles a formatted shape-mismatch message (str, join) into every array-valued slice
+assignment, which was 7 of the 13 s CPU of `filter_range`'s first compile
+(docs/PERFORMANCE.md, "First run"); the loops copy the same values.
 """
 
 from __future__ import annotations
@@ -346,9 +351,12 @@ def filter_range(
         if dt > 0.0:
             _jacobian(x, dt, F, ik)
             _predict_state(x, dt, xn, ik)
-            x[:] = xn
+            for i in range(n):  # element loops, not slice copies (module docstring)
+                x[i] = xn[i]
             _fpft_q(F, P, params, dt, ir, it, Pn)
-            P[:, :] = Pn
+            for i in range(n):
+                for j in range(n):
+                    P[i, j] = Pn[i, j]
         m = _measure(kind[k], x, params, ir, it, h, H)
         # H's non-zero columns (2 to 4 of n): the products below skip its exact zeros, whose
         # terms add nothing (+-0.0 to a sum that starts at +0.0), so the sums equal the dense
@@ -420,8 +428,10 @@ def filter_range(
                         a += TH[i, l] * K[j, l]
                         krk += K[i, l] * r_var[k, l] * K[j, l]
                     P[i, j] = T[i, j] - a + krk
-        xs[k - k0] = x
-        Ps[k - k0] = P
+        for i in range(n):
+            xs[k - k0, i] = x[i]
+            for j in range(n):
+                Ps[k - k0, i, j] = P[i, j]
 
 
 @njit(cache=True, nogil=True)
