@@ -32,6 +32,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "experiment": ("amr_tool.cli.experiment", "experiment", "Run the thesis's experiments."),
     "check": ("amr_tool.cli.check", "check", "Check logs against expectation files (CI gates)."),
     "batch": ("amr_tool.cli.batch", "batch", "Analyze many logs or run sweeps on Dask."),
+    "precompile": (
+        "amr_tool.cli.precompile",
+        "precompile",
+        "Compile analyze's numba kernels into the cache (once per install).",
+    ),
 }
 
 
