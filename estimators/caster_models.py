@@ -153,7 +153,11 @@ def _integrate_rk4(
     px, py = pivots[:, 0].copy(), pivots[:, 1].copy()
     y = psi0.copy()
     k1, k2, k3, k4 = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
-    out[0] = y
+    # Rows copied by element loops, not `out[k] = y`: numba compiles a formatted
+    # shape-mismatch message (str, join) into every array-valued slice assignment, most of
+    # this kernel's first compile (docs/PERFORMANCE.md, "First run"). The same values.
+    for j in range(m):
+        out[0, j] = y[j]
     for k in range(n - 1):
         dt = t_s[k + 1] - t_s[k]
         v0, v1, w0, w1 = v[k], v[k + 1], w[k], w[k + 1]
@@ -182,7 +186,8 @@ def _integrate_rk4(
                 k4[j] = _psi_rate(y[j] + h * k3[j], vb, wb, px[j], py[j], e)
             for j in range(m):
                 y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        out[k + 1] = y
+        for j in range(m):
+            out[k + 1, j] = y[j]
     return out
 
 
