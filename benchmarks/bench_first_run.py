@@ -37,32 +37,44 @@ DEMO += ["--payload-at", "0.4,0.2", "--seed", "1"]
 _KERNEL_TIMER = """
 import collections, sys, time
 import numba.core.dispatcher as d
-spent, depth, orig = collections.Counter(), [0], d.Dispatcher.compile
+import threading
+spent, cpu, depth = collections.Counter(), collections.Counter(), threading.local()
+orig = d.Dispatcher.compile
 def compile(self, sig):
-    t0 = time.perf_counter(); depth[0] += 1
+    t0, c0 = time.perf_counter(), time.thread_time()
+    depth.n = getattr(depth, "n", 0) + 1
     try:
         return orig(self, sig)
     finally:
-        depth[0] -= 1
-        if depth[0] == 0:
+        depth.n -= 1
+        if depth.n == 0:
             f = self.py_func
             spent[f"{f.__module__}.{f.__qualname__}"] += time.perf_counter() - t0
+            cpu[f"{f.__module__}.{f.__qualname__}"] += time.thread_time() - c0
 d.Dispatcher.compile = compile
 from amr_tool.cli.main import cli
 try:
     cli.main(sys.argv[1:], standalone_mode=False)
 finally:
     for name, s in spent.most_common():
-        print(f"KERNEL {s:8.2f} {name}", file=sys.stderr)
+        print(f"KERNEL {s:8.2f} {cpu[name]:8.2f} {name}", file=sys.stderr)
 """
 
 
 def _analyze(
-    log: Path, cache: Path, *, kernels: bool = False, precompile: bool = False
+    log: Path,
+    cache: Path,
+    *,
+    kernels: bool = False,
+    precompile: bool = False,
+    package: Path | None = None,
 ) -> tuple[float, float, str]:
     """One analyze (or, with precompile, `amr-tool precompile`) process with
-    NUMBA_CACHE_DIR=cache: (wall s, CPU s, its stderr)."""
+    NUMBA_CACHE_DIR=cache, importing amr_tool from `package` when given: (wall s, CPU s,
+    its stderr)."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    if package is not None:
+        env["PYTHONPATH"] = str(package)
     with tempfile.TemporaryDirectory() as out:
         args = ["analyze", str(log), "-o", f"{out}/analysis", "--rrd", f"{out}/demo.rrd"]
         if precompile:
@@ -97,6 +109,13 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3, help="cold and warm runs each")
     parser.add_argument("--kernels", action="store_true", help="time each kernel's compile")
     parser.add_argument("--no-precompile", action="store_true", help="skip the precompile runs")
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="DIR",
+        help="a directory holding another revision's amr_tool package (e.g. `git archive REV` "
+        "extracted into DIR/amr_tool): its cold and warm runs alternate with this tree's",
+    )
     args = parser.parse_args()
     log = args.log or _demo_log(args.logs)
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; log {log}")
@@ -105,6 +124,8 @@ def main() -> None:
         "warm": [],
         "precompile": [],
         "installed": [],
+        "baseline cold": [],
+        "baseline warm": [],
     }
     for _ in range(args.repeat):  # the kinds alternate: all see the same machine
         with tempfile.TemporaryDirectory() as cache:
@@ -114,11 +135,18 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as cache:
                 runs["precompile"].append(_analyze(log, Path(cache), precompile=True))
                 runs["installed"].append(_analyze(log, Path(cache)))
+        if args.baseline is not None:
+            with tempfile.TemporaryDirectory() as cache:
+                base = args.baseline.resolve()
+                runs["baseline cold"].append(_analyze(log, Path(cache), package=base))
+                runs["baseline warm"].append(_analyze(log, Path(cache), package=base))
     what = {
         "cold": "empty NUMBA_CACHE_DIR",
         "warm": "the cache the cold run filled",
         "precompile": "`amr-tool precompile` into an empty cache",
         "installed": "the first analyze after that precompile",
+        "baseline cold": "--baseline, empty cache",
+        "baseline warm": "--baseline, its filled cache",
     }
     runs = {name: rs for name, rs in runs.items() if rs}
     med = {}
@@ -135,15 +163,23 @@ def main() -> None:
     if "installed" in med:
         iw, ic = med["installed"]
         print(f"first analyze after precompile / warm = {iw / ww:.2f} wall, {ic / wc:.2f} CPU")
+    if "baseline cold" in med:
+        (bw, bc), (bww, bwc) = med["baseline cold"], med["baseline warm"]
+        print(
+            f"baseline: cold / warm = {bw / bww:.2f} wall, {bc / bwc:.2f} CPU; this tree's "
+            f"cold / baseline's cold = {cw / bw:.2f} wall, {cc / bc:.2f} CPU"
+        )
     if args.kernels:
         with tempfile.TemporaryDirectory() as cache:
             wall, _, err = _analyze(log, Path(cache), kernels=True)
         lines = err.splitlines()
-        rows = [line.split(maxsplit=2)[1:] for line in lines if line.startswith("KERNEL")]
+        rows = [line.split(maxsplit=3)[1:] for line in lines if line.startswith("KERNEL")]
         print(f"first compile of each kernel (one more cold run, {wall:.2f} s wall):")
-        for seconds, name in rows:
-            print(f"  {float(seconds):6.2f} s  {name}")
-        print(f"  {sum(float(s) for s, _ in rows):6.2f} s  in all")
+        print("  wall_s  cpu_s  kernel (cpu: the compiling thread's CPU time)")
+        for seconds, cpu_s, name in rows:
+            print(f"  {float(seconds):6.2f} {float(cpu_s):6.2f}  {name}")
+        total, total_cpu = sum(float(r[0]) for r in rows), sum(float(r[1]) for r in rows)
+        print(f"  {total:6.2f} {total_cpu:6.2f}  in all")
 
 
 if __name__ == "__main__":
