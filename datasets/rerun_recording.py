@@ -73,6 +73,7 @@ from amr_tool.datasets.robot import (
     CASTERS,
     DRIVE_WHEELS,
     WHEELS,
+    Wheel,
     com_in_base_m,
     mount_position_m,
     payload_com_m,
@@ -486,19 +487,22 @@ class _Logger:
                 np.c_[contacts, np.zeros(len(contacts))],
                 radii=[0.02],
                 colors=[(40, 40, 40)],
-                labels=[w.label for w in WHEELS],
+                labels=[support_label(w) for w in WHEELS],
             ),
         )
         true_xy = i.com_true_m if i.com_true_m is not None else tuple(com_in_base_m(i.robot)[:2])
         for entity in ("support/com/true", "world/robot/com/true"):
-            z = 0.0 if entity.startswith("support") else self.floor_z + 0.003
+            support = entity.startswith("support")
+            z = 0.0 if support else self.floor_z + 0.003
             self.static(
                 entity,
                 rr.Points3D(
                     [[true_xy[0], true_xy[1], z]],
                     radii=[0.025],
                     colors=[(40, 180, 60)],
-                    labels=["true CoM"],
+                    # the support view says its colours in its name: a true and an estimated
+                    # CoM a millimetre apart would print their labels over each other
+                    labels=None if support else ["true CoM"],
                 ),
             )
         scale = confidence_scale(i.com_confidence)
@@ -506,9 +510,7 @@ class _Logger:
             fx, fy = i.com_final_m
             self.static(
                 "support/com/final",
-                rr.Points3D(
-                    [[fx, fy, 0.002]], radii=[0.025], colors=[(230, 70, 50)], labels=["estimate"]
-                ),
+                rr.Points3D([[fx, fy, 0.002]], radii=[0.025], colors=[(230, 70, 50)]),
             )
             if i.com_final_cov_m2 is not None:
                 xx, xy, yy = (np.array([v]) for v in i.com_final_cov_m2)
@@ -582,12 +584,42 @@ class _Logger:
             )
 
 
+SUPPORT_VIEW_NAME = "Support polygon, CoM (green true, red estimate)"
+
+
+def support_label(wheel: Wheel) -> str:
+    """A wheel's short name in the support view: FL, FR, RL, RR for the casters, L, R for the
+    drive wheels (the full names, 17 characters, overlapped at the polygon's corners)."""
+    words = wheel.label.split("_")
+    return (
+        "".join(w[0].upper() for w in words[:-1]) if words[-1] == "caster" else words[0][0].upper()
+    )
+
+
+def scene_eye(low_m: np.ndarray, high_m: np.ndarray) -> rrb.EyeControls3D:
+    """The 3D scene's opening camera: from behind-left and above the path's box (corners
+    low_m, high_m (2,), m), looking at its centre on the floor, z up. Its distance is 1.2x the
+    box's diagonal (at least 2 m): the box fits in the viewer's 3D field of view, so the view
+    opens on the robot and its path rather than on the whole floor."""
+    center = (low_m + high_m) / 2
+    distance = max(2.0, 1.2 * float(np.hypot(*(high_m - low_m))))
+    # elevation 35 deg, azimuth from -x, -y (225 deg)
+    horizontal, up = distance * np.cos(np.radians(35.0)), distance * np.sin(np.radians(35.0))
+    return rrb.EyeControls3D(
+        position=[center[0] - horizontal / np.sqrt(2), center[1] - horizontal / np.sqrt(2), up],
+        look_target=[center[0], center[1], 0.0],
+        eye_up=[0.0, 0.0, 1.0],
+    )
+
+
 def _blueprint(inputs: RecordingInputs, panels: list[str]) -> rrb.Blueprint:
     """3D scene, top-down map and support view on the left; time series tabbed by estimator."""
     low_m, high_m = trajectory_bounds_m(inputs.trajectories)
     center = (low_m + high_m) / 2
     height = max(3.0, 1.2 * float((high_m - low_m).max()))
-    scene = rrb.Spatial3DView(origin="world", name="Robot (3D)")
+    scene = rrb.Spatial3DView(
+        origin="world", name="Robot (3D)", eye_controls=scene_eye(low_m, high_m)
+    )
     top_down = rrb.Spatial3DView(
         origin="world",
         contents=["+ $origin/floor", "+ $origin/trajectories/**", "+ $origin/poses/**"],
@@ -598,11 +630,17 @@ def _blueprint(inputs: RecordingInputs, panels: list[str]) -> rrb.Blueprint:
             eye_up=[0.0, 1.0, 0.0],
         ),
     )
+    polygon = support_polygon_m(inputs.robot)
+    mid = (polygon.min(axis=0) + polygon.max(axis=0)) / 2
     support = rrb.Spatial3DView(
         origin="support",
-        name="Support polygon and CoM",
+        name=SUPPORT_VIEW_NAME,
         eye_controls=rrb.EyeControls3D(
-            position=[0.0, 0.0, 2.5], look_target=[0.0, 0.0, 0.0], eye_up=[1.0, 0.0, 0.0]
+            # straight down from 1.6x the polygon's longest side (at least 1 m): the polygon
+            # fills about two thirds of the panel, the wheel labels stay apart
+            position=[mid[0], mid[1], max(1.0, 1.6 * float(np.ptp(polygon, axis=0).max()))],
+            look_target=[mid[0], mid[1], 0.0],
+            eye_up=[1.0, 0.0, 0.0],
         ),
     )
     tabs: dict[str, list[rrb.TimeSeriesView]] = {}

@@ -11,6 +11,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -446,3 +447,48 @@ def test_plots_above_100_hz_keep_the_first_sample_of_each_10_ms(tmp_path: Path) 
     full = dataclasses.replace(inputs, plot_rate_hz=None)
     rrec.write_recording(tmp_path / "f.rrd", full)
     assert len(_read(tmp_path / "f.rrd")["plots/ekf/nis_gyro"].times()) == 40
+
+
+# --- how the recording opens (issue 18) ----------------------------------------------------
+
+
+def _vec(batch: Any) -> np.ndarray:
+    """A blueprint property's one 3-vector (a rerun component batch) as a numpy array."""
+    return np.asarray(batch.as_arrow_array().to_pylist()[0], dtype=float)
+
+
+def test_the_3d_scene_opens_framed_on_the_path() -> None:
+    """The opening camera looks at the path box's centre, and every corner of the box is
+    within 25 degrees of its line of sight (any 3D viewer's field of view of 50 degrees or more
+    shows the whole path), from above the floor."""
+    low, high = np.array([-1.0, -0.5]), np.array([3.0, 2.5])
+    eye = rrec.scene_eye(low, high)
+    position, target = _vec(eye.position), _vec(eye.look_target)
+    np.testing.assert_allclose(target, [1.0, 1.0, 0.0])
+    assert position[2] > 0.5
+    sight = (target - position) / np.linalg.norm(target - position)
+    for x in (low[0], high[0]):
+        for y in (low[1], high[1]):
+            ray = np.array([x, y, 0.0]) - position
+            angle = np.degrees(np.arccos(ray @ sight / np.linalg.norm(ray)))
+            assert angle < 25.0, (x, y, angle)
+    # a 10 m path is seen from further away than a 1 m one, so it is still whole
+    near = _vec(rrec.scene_eye(np.zeros(2), np.ones(2)).position)
+    far = _vec(rrec.scene_eye(np.zeros(2), 10 * np.ones(2)).position)
+    assert np.linalg.norm(far - [5.0, 5.0, 0.0]) > 5 * np.linalg.norm(near - [0.5, 0.5, 0.0])
+
+
+def test_support_view_labels_are_short_and_the_com_points_unlabelled(
+    recording: tuple[RecordingSummary, dict[str, Decoded], Path],
+) -> None:
+    """The support view's labels cannot overlap one another: one or two letters per wheel
+    contact (the 17-character names overlapped at the polygon's corners), none on the true
+    and estimated CoM (a millimetre apart on a good fit); the colours are in the view's name."""
+    _, entities, _ = recording
+    labels = entities["support/contacts"].static_components["Points3D:labels"]
+    flat = [str(v) for part in labels for row in part for v in row]
+    assert flat == ["R", "L", "FR", "FL", "RR", "RL"]  # Table 4.1's order, by hand
+    assert "Points3D:labels" not in entities["support/com/true"].static_components
+    assert "Points3D:labels" not in entities["support/com/estimate"].components
+    assert "Points3D:labels" in entities["world/robot/com/true"].static_components
+    assert "green true, red estimate" in rrec.SUPPORT_VIEW_NAME
