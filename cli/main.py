@@ -37,6 +37,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "calibrate",
         "Calibrate wheel radii, track, gyro and time offsets from a log.",
     ),
+    "precompile": (
+        "amr_tool.cli.precompile",
+        "precompile",
+        "Compile analyze's numba kernels into the cache (once per install).",
+    ),
 }
 
 
