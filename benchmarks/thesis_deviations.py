@@ -1,6 +1,6 @@
 """The measurements behind docs/EXPERIMENTS.md's account of section 5.2's deviations.
 
-    .venv/bin/python benchmarks/thesis_deviations.py [--only lossless,seed]
+    .venv/bin/python benchmarks/thesis_deviations.py [--only lossless,seed,comtorque]
 
 True pose in the loop, Table 5.2 gains, full thesis_circle (19.7 s), the central and the
 off-centre 20 kg loads, FF and no-FF (`sim.experiments.thesis_runs`):
@@ -8,10 +8,12 @@ off-centre 20 kg loads, FF and no-FF (`sim.experiments.thesis_runs`):
 - lossless: the same robot with every rolling resistance and axle friction set to zero (what
   the no-FF model assumes: no dissipative forces), against the configured robot;
 - seed: seeds 1 and 2 against seed 0 (the force-sensor noise FF reads; the no-FF runs with
-  the true pose read no noisy sensor and must not change).
+  the true pose read no noisy sensor and must not change);
+- comtorque: FF's CoM from the mount forces and torques (`com_from_mount_torques`), which
+  removes the casters' trail from its estimate, against the forces-only default.
 
-Prints each variant's tracking errors and `run_measurements` as markdown; about 16 runs, some
-four minutes on a free core.
+Prints each variant's tracking errors and `run_measurements` as markdown; 16 runs, some
+five minutes on a free core.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ def lossless(robot: Robot) -> Robot:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="lossless,seed")
+    ap.add_argument("--only", default="lossless,seed,comtorque")
     only = set(ap.parse_args().only.split(","))
     started = time.perf_counter()
     if "lossless" in only:
@@ -58,6 +60,11 @@ def main() -> None:
             runs = [dataclasses.replace(r, tuning=f"seed {seed}") for r in runs]
             print(f"## Seed {seed} (Table 5.2 gains)\n")
             print(thesis_markdown(runs))
+    if "comtorque" in only:
+        runs = ex.thesis_runs(loads=LOADS, overrides={"com_from_mount_torques": True})
+        runs = [dataclasses.replace(r, tuning="com from mount torques") for r in runs]
+        print("## FF's CoM from mount forces and torques (Table 5.2 gains, seed 0)\n")
+        print(thesis_markdown(runs))
     print(f"wall {time.perf_counter() - started:.0f} s")
 
 
