@@ -109,6 +109,7 @@ def batch_analyze(
     only: str | None,
     ekf_option: tuple[str, ...],
     reference_topic: str | None,
+    reference_time_offset_s: float | None,
     align: str | None,
     scheduler: str | None,
     workers: int | None,
@@ -134,6 +135,7 @@ def batch_analyze(
         only=only,
         ekf_options=ekf_option,
         reference_topic=reference_topic,
+        reference_time_offset_s=reference_time_offset_s,
         align=align,
         urdf_file=urdf_file,
     )

@@ -140,7 +140,8 @@ def calibrate(
     with OutputDirectory(out, protect=[log]) as od:
         od.write_json("calibration.json", report)
         od.write_bytes(
-            "calibrated_analysis.toml", rep.analysis_config_toml(result, inputs).encode()
+            "calibrated_analysis.toml",
+            rep.analysis_config_toml(result, inputs, reference_topic=sources.reference).encode(),
         )
         if png is not None:
             od.write_bytes("calibration.png", png)

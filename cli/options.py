@@ -65,7 +65,18 @@ def ekf_option_option(help: str) -> Decorator:
 
 
 def reference_options(fn: Any) -> Any:
-    """--reference TOPIC and --align LIST: the trajectory metrics' reference and alignments."""
+    """--reference TOPIC, --reference-time-offset-s and --align LIST: the trajectory
+    metrics' reference, its clock offset and the alignments."""
+    fn = click.option(
+        "--reference-time-offset-s",
+        "reference_time_offset_s",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="The --reference topic's stamps are this much later than the encoders' clock "
+        "(reference stamp = encoder time + offset; `amr-tool calibrate` estimates it); its "
+        "samples are compared at stamp - offset, as evo's --t_offset [default: 0].",
+    )(fn)
     fn = click.option(
         "--align",
         default=None,

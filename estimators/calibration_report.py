@@ -215,13 +215,25 @@ def calibrated_robot(base: Robot, result: CalibrationResult, inputs: Calibration
     return dataclasses.replace(robot, source=to_toml(robot))
 
 
-def analysis_config_toml(result: CalibrationResult, inputs: CalibrationInputs) -> str:
+def analysis_config_toml(
+    result: CalibrationResult, inputs: CalibrationInputs, *, reference_topic: str | None = None
+) -> str:
     """An `analyze --config` file with the calibrated EKF geometry, for logs without a robot
     description (TurtleBot3): the mean radius, half the track, the gyro scale and IMU offset.
-    (The wheels' radii apart need a robot description's [calibration] table.)"""
+    (The wheels' radii apart need a robot description's [calibration] table.)
+
+    With the reference topic it was calibrated against, the file also names it as analyze's
+    reference with its time offset: the EKF then runs on the encoders' clock (the IMU moved
+    onto it), and the reference must be moved onto that clock too to be compared."""
     r_r, r_l, track = odometry_params(result, inputs)
-    lines = [
-        "# written by amr-tool calibrate: analyze --config FILE uses the calibrated values",
+    lines = ["# written by amr-tool calibrate: analyze --config FILE uses the calibrated values"]
+    offset = result.estimates.get("reference_time_offset_s")
+    if reference_topic is not None and offset is not None and offset.value is not None:
+        lines += [
+            f"reference = {json.dumps(reference_topic)}",
+            f"reference_time_offset_s = {offset.value!r}",
+        ]
+    lines += [
         "[ekf]",
         f"wheel_radius_m = {float((r_r + r_l) / 2)!r}",
         f"half_track_m = {float(track / 2)!r}",

@@ -222,13 +222,15 @@ def inputs_from_log(
     topic_map: topics.TopicMap,
     *,
     reference_topic: str | None = None,
+    reference_time_offset_s: float = 0.0,
     urdf: UrdfRobot | None = None,
     strict_frames: bool = False,
 ) -> AnalysisInputs:
     """Map a log's topics onto canonical names; `robot` (if given) wins over the log's own.
 
     reference_topic : a pose topic for the trajectory metrics (`reference_pose`); UsageError
-    when the log lacks it or it holds no pose. urdf : a URDF robot (--urdf, or the log's
+    when the log lacks it or it holds no pose; reference_time_offset_s : its stamps minus
+    the encoders' clock (s), taken off its stamps. urdf : a URDF robot (--urdf, or the log's
     /robot_description that the caller parsed: `urdf_from_log`).
 
     The IMU's readings are rotated from its header.frame_id into base_link
@@ -272,7 +274,9 @@ def inputs_from_log(
         controller=_json_record(log, topics.META_CONTROLLER),
         run=log.metadata.get(topics.META_RUN),
         pose_reference=(
-            reference_trajectory(log, reference_topic) if reference_topic is not None else None
+            reference_trajectory(log, reference_topic).shifted(reference_time_offset_s)
+            if reference_topic is not None
+            else None
         ),
         urdf=urdf,
         sensor_frames=mounts,

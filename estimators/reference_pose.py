@@ -20,6 +20,7 @@ The alignments (`metrics.aligned`: none, origin, se2) and the errors
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -71,6 +72,7 @@ class PoseReference:
     has_yaw: bool
     dropped: int = 0
     origin_lla: tuple[float, float, float] | None = None
+    time_offset_s: float = 0.0  # subtracted from the stamps (`shifted`)
 
     def to_metrics(self) -> dict[str, object]:
         """metrics.json's record of the reference (its topic, type, frame, sync rule)."""
@@ -85,7 +87,20 @@ class PoseReference:
         }
         if self.origin_lla is not None:
             out["enu_origin_lat_lon_alt"] = list(self.origin_lla)
+        if self.time_offset_s != 0.0:
+            out["time_offset_s"] = self.time_offset_s
         return out
+
+    def shifted(self, offset_s: float) -> PoseReference:
+        """The reference on the encoders' clock, when its stamps are `offset_s` later:
+        t_ns - round(offset_s * 1e9). Zero returns self."""
+        if offset_s == 0.0:
+            return self
+        t = self.trajectory
+        moved = dataclasses.replace(t, t_ns=t.t_ns - np.int64(round(offset_s * 1e9)))
+        return dataclasses.replace(
+            self, trajectory=moved, time_offset_s=self.time_offset_s + offset_s
+        )
 
 
 def ecef_from_geodetic(

@@ -5,6 +5,7 @@ Which transform base_link <- sensor frame applies (`imu_mount`), in this order:
 1. the frame is base_link, or the message names none: identity;
 2. the log's fixed transforms (/tf_static, unchanging /tf) connect the two frames;
 2b. a URDF (--urdf, the log's /robot_description) has the frame as its IMU link;
+2c. the frame is base_footprint (REP 120: base_link's axes on a planar robot): identity;
 3. the robot description states the mount (`[sensors.imu] mount_rpy_rad`, with `position_m`);
 4. the frame is the description's own IMU frame (`imu_link`, axes aligned with base_link);
 5. otherwise identity, with a warning (an error when `strict`).
@@ -30,6 +31,8 @@ from amr_tool.datasets.robot import Robot
 from amr_tool.datasets.transforms import Transform, resolve
 from amr_tool.datasets.urdf_robot import UrdfRobot
 from amr_tool.errors import UsageError
+
+FOOTPRINT_FRAME = "base_footprint"  # REP 120
 
 _VECTORS = ("angular_velocity", "linear_acceleration")
 _COVARIANCES = ("angular_velocity_covariance", "linear_acceleration_covariance")
@@ -102,6 +105,10 @@ def imu_mount(
             rotation_xyzw=urdf.imu_quat_xyzw,
             translation_m=urdf.imu_position_m or (0.0, 0.0, 0.0),
         )
+    if frame_id == FOOTPRINT_FRAME:
+        # REP 120: base_footprint is base_link projected on the floor, with base_link's yaw;
+        # on a planar robot their axes coincide (the TurtleBot3's IMU is published in it)
+        return SensorFrame(topic=topic, frame_id=frame_id, source="REP 120 base_footprint")
     if robot is not None:
         spec = robot.sensors.imu
         if spec.mount_rpy_rad is not None:

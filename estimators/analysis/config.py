@@ -24,6 +24,7 @@ the file, the file over the defaults.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -43,6 +44,7 @@ FILE_KEYS = (
     "only",
     "reference_ekf",
     "reference",
+    "reference_time_offset_s",
     "align",
     "strict_frames",
     "topics",
@@ -111,6 +113,8 @@ class AnalysisConfig:
         compiled one (slow; for checking).
     reference_topic : the pose topic the trajectory metrics compare against (any of
         `estimators.reference_pose.REFERENCE_TYPES`); None: /ground_truth/odom when present.
+    reference_time_offset_s : the reference topic's stamps minus the encoders' clock (s);
+        its samples are compared at stamp - offset (only with reference_topic).
     alignments : the ATE's alignments, `ALIGNMENTS` order.
     urdf : a URDF's drive wheels and IMU mount (--urdf), for a robot without a six-mount
         description; None: the log's /robot_description when it has one.
@@ -125,6 +129,7 @@ class AnalysisConfig:
     ekf_options: EkfOptions = field(default_factory=EkfOptions)
     reference_ekf: bool = False
     reference_topic: str | None = None
+    reference_time_offset_s: float = 0.0
     alignments: tuple[str, ...] = DEFAULT_ALIGNMENTS
     urdf: UrdfRobot | None = None
     strict_frames: bool = False
@@ -133,6 +138,14 @@ class AnalysisConfig:
         # canonical order and type: metrics.json lists `only` in `EstimatorName` order
         object.__setattr__(self, "only", parse_only(tuple(self.only), "only"))
         object.__setattr__(self, "alignments", parse_align(tuple(self.alignments), "align"))
+        if not math.isfinite(self.reference_time_offset_s):
+            raise UsageError("reference_time_offset_s must be a finite number of seconds.")
+        if self.reference_time_offset_s != 0.0 and self.reference_topic is None:
+            raise UsageError(
+                "--reference-time-offset-s applies to a --reference topic: name the topic whose "
+                "stamps are offset with --reference TOPIC (the default ground truth is on the "
+                "simulator's own clock)."
+            )
 
     @property
     def ekf_implementation(self) -> EkfImplementation:
@@ -151,6 +164,7 @@ class AnalysisConfig:
         ekf_options: Sequence[str] = (),
         reference_ekf: bool = False,
         reference_topic: str | None = None,
+        reference_time_offset_s: float | None = None,
         align: str | Sequence[str] | None = None,
         urdf_file: Path | None = None,
         strict_frames: bool = False,
@@ -192,6 +206,11 @@ class AnalysisConfig:
             ),
             reference_ekf=reference_ekf or base.reference_ekf,
             reference_topic=reference_topic if reference_topic else base.reference_topic,
+            reference_time_offset_s=(
+                base.reference_time_offset_s
+                if reference_time_offset_s is None
+                else reference_time_offset_s
+            ),
             alignments=base.alignments if align is None else parse_align(align),
             urdf=load_urdf(str(urdf_file)) if urdf_file is not None else base.urdf,
             strict_frames=strict_frames or base.strict_frames,
@@ -254,6 +273,11 @@ class AnalysisConfig:
         reference = table.get("reference")
         if reference is not None and (not isinstance(reference, str) or not reference):
             raise UsageError('reference must be a topic name string, e.g. "/amcl_pose".')
+        offset = table.get("reference_time_offset_s", 0.0)
+        if isinstance(offset, bool) or not isinstance(offset, int | float):
+            raise UsageError(
+                f"reference_time_offset_s must be a number of seconds (got {offset!r})."
+            )
         align = table.get("align")
         if align is not None and not isinstance(align, str | list):
             raise UsageError('align must be a list of alignments, e.g. ["origin", "se2"].')
@@ -265,6 +289,7 @@ class AnalysisConfig:
             ekf_options=options_from_strings({k: _option_text(k, v) for k, v in ekf.items()}),
             reference_ekf=reference_ekf,
             reference_topic=reference,
+            reference_time_offset_s=float(offset),
             alignments=parse_align(align, "align ="),
             urdf=urdf,
             strict_frames=strict_frames,
@@ -286,6 +311,8 @@ class AnalysisConfig:
         # only when set: the keys of analyses made before these settings existed still match
         if self.reference_topic is not None:
             key["reference_topic"] = self.reference_topic
+        if self.reference_time_offset_s != 0.0:
+            key["reference_time_offset_s"] = self.reference_time_offset_s
         if self.alignments != DEFAULT_ALIGNMENTS:
             key["alignments"] = list(self.alignments)
         if self.urdf is not None:

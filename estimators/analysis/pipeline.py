@@ -223,6 +223,7 @@ def read_inputs(
         config.robot,
         assignment.topic_map(config.topic_map),
         reference_topic=config.reference_topic,
+        reference_time_offset_s=config.reference_time_offset_s,
         urdf=urdf,
         strict_frames=config.strict_frames,
     )

@@ -459,3 +459,40 @@ def test_pose_stamped_yaw_is_the_zyx_yaw_of_a_tilted_pose() -> None:
     np.testing.assert_array_equal(ref.trajectory.x_m, [1.0, 2.0, 3.0])
     yaw = np.unwrap(euler_zyx[[1, 2, 0], 0])
     np.testing.assert_allclose(ref.trajectory.yaw_rad, yaw, atol=1e-12)
+
+
+def test_a_late_reference_moved_back_by_its_offset_scores_as_the_punctual_one() -> None:
+    """A reference stamped 40 ms late (its clock against the estimate's), shifted by
+    --reference-time-offset-s 0.04, gives the punctual reference's figures exactly; unshifted,
+    the lag shows as error."""
+    import dataclasses
+
+    import pandas as pd
+
+    estimate, reference = _arrays()
+    frame = pd.DataFrame(
+        {"t_ns": estimate.t_ns, "x_m": estimate.x_m, "y_m": estimate.y_m,
+         "yaw_rad": estimate.yaw_rad}
+    )  # fmt: skip
+    punctual = reference_pose.PoseReference(
+        topic="/amcl_pose", msgtype=PWCS, frame_id="map", trajectory=reference, has_yaw=True
+    )
+    late_t = dataclasses.replace(reference, t_ns=reference.t_ns + 40_000_000)
+    late = dataclasses.replace(punctual, trajectory=late_t)
+    want = reference_pose.compare_at_reference({"est": frame}, punctual)
+    got = reference_pose.compare_at_reference({"est": frame}, late.shifted(0.04))
+    assert got == want
+    lagged = reference_pose.compare_at_reference({"est": frame}, late)
+    assert lagged["est"]["ate"]["se2"]["rmse_m"] != want["est"]["ate"]["se2"]["rmse_m"]
+    assert late.shifted(0.04).to_metrics()["time_offset_s"] == 0.04
+    assert late.shifted(0.0) is late
+
+
+def test_a_reference_time_offset_needs_a_reference_topic() -> None:
+    from amr_tool.estimators.analysis.config import AnalysisConfig
+
+    with pytest.raises(UsageError, match="--reference TOPIC"):
+        AnalysisConfig.from_options(reference_time_offset_s=0.05)
+    config = AnalysisConfig.from_options(reference_topic="/odom", reference_time_offset_s=0.05)
+    assert config.key()["reference_time_offset_s"] == 0.05
+    assert "reference_time_offset_s" not in AnalysisConfig().key()

@@ -156,3 +156,16 @@ def test_a_urdf_imu_link_is_the_mount_when_the_log_has_no_transform(
     np.testing.assert_allclose(w, w_base, atol=1e-12)
     # the log's own transform wins over the URDF's
     assert imu_mount(imu.topic, imu.frame_id, _tree(), None, urdf=urdf).source == topics.TF_STATIC
+
+
+def test_base_footprint_is_base_links_axes_unless_the_log_says_otherwise() -> None:
+    imu, _, _ = _imu(np.random.default_rng(4), 10, topics.IMU_FRAME)
+    mount = imu_mount(imu.topic, "base_footprint", {}, None, strict=True)
+    assert mount.source == "REP 120 base_footprint" and mount.warning is None
+    assert mount.rotation_xyzw == (0.0, 0.0, 0.0, 1.0)
+    tilted = Transform(
+        parent=topics.BASE_FRAME, child="base_footprint", translation_m=(0.0, 0.0, -0.01),
+        rotation_xyzw=(0.0, 0.0, 0.7071067811865476, 0.7071067811865476), source=topics.TF_STATIC,
+    )  # fmt: skip
+    stated = imu_mount(imu.topic, "base_footprint", {"base_footprint": tilted}, None)
+    assert stated.source == topics.TF_STATIC
