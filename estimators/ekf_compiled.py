@@ -52,6 +52,9 @@ class Sensor(IntEnum):
     ODOM_TWIST = 2
     ENC_SPEED = 3  # the wheel rates' half sum (wR + wL) / 2 = v / r, 1 dof
     ENC_YAW_RATE = 4  # their half difference (wR - wL) / 2 = omega c / r, 1 dof
+    ODOM_SPEED = 5  # the odometry twist's linear x (m/s), 1 dof ("components" twist fusion)
+    ODOM_YAW_RATE = 6  # the odometry twist's angular z (rad/s), 1 dof
+    IMU_YAW = 7  # the IMU orientation's yaw (rad), 1 dof, innovation wrapped to [-pi, pi)
 
 
 class Param(IntEnum):
@@ -83,6 +86,8 @@ _GATE_1DOF, _GATE_2DOF = int(Param.GATE_1DOF), int(Param.GATE_2DOF)
 _UNOBSERVED, _RADIUS_PSD = int(Param.RADIUS_UNOBSERVED), int(Param.RADIUS_SCALE_PSD_1PS)
 _GATE_ENC_1DOF, _WHEEL_FALLBACK = int(Param.GATE_ENC_1DOF), int(Param.WHEEL_FALLBACK)
 ENCODERS = int(Sensor.ENCODERS)
+ODOM_SPEED, ODOM_YAW_RATE = int(Sensor.ODOM_SPEED), int(Sensor.ODOM_YAW_RATE)
+IMU_YAW = int(Sensor.IMU_YAW)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -205,6 +210,18 @@ def _measure(
         H[0, V] = 1.0
         H[1, W] = 1.0
         return 2
+    if kind == ODOM_SPEED:
+        h[0] = x[V]
+        H[0, V] = 1.0
+        return 1
+    if kind == ODOM_YAW_RATE:
+        h[0] = x[W]
+        H[0, W] = 1.0
+        return 1
+    if kind == IMU_YAW:
+        h[0] = x[YAW]
+        H[0, YAW] = 1.0
+        return 1
     unobserved = ir >= 0 and params[_UNOBSERVED] > 0.0
     kr = x[ir] if ir >= 0 and not unobserved else 1.0
     kt = x[it] if it >= 0 else 1.0
@@ -391,6 +408,8 @@ def filter_range(
         for i in range(m):
             y[i] = z[k, i] - h[i]
             rv[i] = r_var[k, i]
+        if kind[k] == IMU_YAW:  # an angle: the innovation wrapped as datasets/frames.py wrap_rad
+            y[0] = (y[0] + np.pi) % (2.0 * np.pi) - np.pi
         for i in range(n):
             for j in range(m):
                 a = 0.0

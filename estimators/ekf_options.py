@@ -39,6 +39,21 @@ class EncoderFusion(StrEnum):
     JOINT = "joint"  # both rates as one 2-dof measurement, gated together
 
 
+class CovarianceSource(StrEnum):
+    """Where measurement variances come from (`EkfOptions.covariance`)."""
+
+    MESSAGE = "message"  # the messages' covariances, robot_localization's conventions
+    OPTIONS = "options"  # the options' values only, as before the messages were read
+
+
+class ImuOrientation(StrEnum):
+    """How a published IMU orientation's yaw is fused (`EkfOptions.imu_orientation`)."""
+
+    ABSOLUTE = "absolute"  # REP 103 ENU: the odom frame's initial yaw is the IMU's first yaw
+    RELATIVE = "relative"  # the first orientation is yaw zero
+    OFF = "off"  # not fused (the gyro rate only)
+
+
 class FusionMode(StrEnum):
     """What measures the wheel motion: the encoders or the odometry twist."""
 
@@ -99,6 +114,27 @@ class EkfOptions:
         measurement gates: when both wheels spin, one passes a 3.9-sigma gate whenever its
         error crosses zero, and each such pass pulls the speed.
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
+    odom_twist_fusion : "components": the twist's speed (linear x) and yaw rate (angular z) as
+        two 1-dof measurements, each with its own variance and gate, so one not measured
+        (a covariance >= 1e3) or off (a skidding yaw rate) does not take the other with it;
+        "joint": one 2-dof measurement; "auto" (default): components when the messages state
+        the twist's variances (`covariance` "message" and a non-zero diagonal), else joint.
+    covariance : "message" (default): each measurement's variance from its message, with
+        robot_localization's conventions: a covariance whose first element is -1 is absent
+        and a zero variance is unknown (both: the option's value below), a variance >= 1e3
+        (in the component's unit squared) means not measured (the component is not fused),
+        any other is used, floored at `covariance_floor`. "options": the options' values
+        only. The twist's speed and yaw rate (odom_twist_std), the gyro (gyro_std_radps) and
+        the IMU orientation's yaw (imu_yaw_std_rad) are read; metrics.json's
+        `config.covariance` says per sensor which source was used.
+    covariance_floor : the smallest message variance used (unit^2), against a stated zero
+        that is not "unknown" but a round-off (1e-9, as robot_localization's).
+    imu_orientation : "absolute" (default): a published IMU orientation (its covariance's
+        first element not -1) fuses its yaw, a 1-dof measurement of the heading with the
+        innovation wrapped to [-pi, pi), and the filter's initial yaw is the IMU's first yaw
+        (REP 103: the odom frame is ENU, so x points east); "relative": the first orientation
+        is yaw zero (the heading starts at 0 as without orientation); "off": not fused.
+    imu_yaw_std_rad : the yaw's noise when the message states none (a zero covariance).
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
     imu_time_offset_s : the IMU's stamps are this late against the encoders' (the gyro is read
@@ -131,6 +167,11 @@ class EkfOptions:
     encoder_wheel_fallback: bool = False
     wheel_fallback_gate_probability: float = 0.99
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
+    odom_twist_fusion: EncoderFusion = EncoderFusion.AUTO
+    covariance: CovarianceSource = CovarianceSource.MESSAGE
+    covariance_floor: float = 1e-9
+    imu_orientation: ImuOrientation = ImuOrientation.ABSOLUTE
+    imu_yaw_std_rad: float = 0.05
     right_joint: str | None = None
     left_joint: str | None = None
     imu_time_offset_s: float | None = None
@@ -178,6 +219,9 @@ class EkfOptions:
             ("radius_scale", RadiusScale),
             ("use_odom_twist", OdomTwistUse),
             ("encoder_fusion", EncoderFusion),
+            ("odom_twist_fusion", EncoderFusion),
+            ("covariance", CovarianceSource),
+            ("imu_orientation", ImuOrientation),
         ):
             value = getattr(self, name)
             try:

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from amr_tool.datasets.frames import wrap_rad, yaw_from_quat_xyzw
 from amr_tool.datasets.logdata import TopicData
 from amr_tool.datasets.robot import Robot
 from amr_tool.errors import UsageError
@@ -21,9 +22,11 @@ from amr_tool.estimators.consistency import chi2_ppf
 from amr_tool.estimators.deadreckoning import WheelIncrements, wheel_increments
 from amr_tool.estimators.ekf_compiled import CORE_STATES, Param, Sensor, State
 from amr_tool.estimators.ekf_options import (
+    CovarianceSource,
     EkfOptions,
     EncoderFusion,
     FusionMode,
+    ImuOrientation,
     OdomTwistUse,
     RadiusScale,
 )
@@ -34,7 +37,86 @@ MEASUREMENT_DOF = {
     Sensor.ODOM_TWIST: 2,
     Sensor.ENC_SPEED: 1,
     Sensor.ENC_YAW_RATE: 1,
+    Sensor.ODOM_SPEED: 1,
+    Sensor.ODOM_YAW_RATE: 1,
+    Sensor.IMU_YAW: 1,
 }
+
+NOT_MEASURED_VARIANCE = 1e3  # robot_localization: a variance this large: "not measured"
+# Diagonal elements of the covariances the EKF reads, in the full row-major arrays; the reader
+# may hold just these (inputs.UNREAD_FIELDS: "field[i,j]" reads elements i, j only).
+_TWIST_ELEMENTS = {"v": 0, "omega": 35}
+_IMU_ELEMENTS = {"x": 0, "y": 4, "z": 8}
+
+
+def covariance_element(
+    topic: TopicData, field: str, full: dict[str, int], name: str
+) -> np.ndarray | None:
+    """One diagonal element (N,) of a row-major covariance column (full width, or only the
+    elements of `full`, in its order, as the reader's element subsets give), and its first
+    element's absent marker folded in (NaN where element 0 is -1); None: not read."""
+    cov = topic.columns.get(field)
+    if cov is None or cov.ndim != 2 or cov.shape[1] == 0:
+        return None
+    keys = list(full)
+    if cov.shape[1] == len(keys):
+        col = keys.index(name)
+    elif cov.shape[1] > full[name]:
+        col = full[name]
+    else:
+        return None
+    out = cov[:, col].astype(np.float64, copy=True)
+    out[cov[:, 0] == -1.0] = np.nan
+    return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Variances:
+    """Per-sample variances of one measured component under `EkfOptions.covariance`.
+
+    var : float64 (N,), the variance to fuse with; measured : bool (N,), False where the
+    message says the component is not measured (>= 1e3); counts : how many samples took each
+    source (message, options: absent or unknown, not_measured)."""
+
+    var: np.ndarray
+    measured: np.ndarray
+    counts: dict[str, int]
+
+    @property
+    def source(self) -> str:
+        """ "message", "options" or "message+options" (mixed), for metrics.json."""
+        used = [k for k in ("message", "options") if self.counts[k]]
+        return "+".join(used) if used else "options"
+
+
+def message_variances(
+    stated: np.ndarray | None, fallback: float, n: int, options: EkfOptions
+) -> Variances:
+    """robot_localization's conventions on stated variances (N,) (NaN: the covariance is absent,
+    its first element -1): absent, zero or non-finite -> the option's `fallback`; >= 1e3 ->
+    not measured; else the message's, floored at `options.covariance_floor`. With covariance
+    "options", or nothing read (None): `fallback` everywhere."""
+    var = np.full(n, fallback)
+    if stated is None or options.covariance == CovarianceSource.OPTIONS:
+        return Variances(
+            var=var,
+            measured=np.ones(n, dtype=bool),
+            counts={"message": 0, "options": n, "not_measured": 0},
+        )
+    finite = np.isfinite(stated)
+    not_measured = finite & (stated >= NOT_MEASURED_VARIANCE)
+    use = finite & (stated > 0.0) & ~not_measured
+    var[use] = np.maximum(stated[use], options.covariance_floor)
+    return Variances(
+        var=var,
+        measured=~not_measured,
+        counts={
+            "message": int(use.sum()),
+            "options": int((~use & ~not_measured).sum()),
+            "not_measured": int(not_measured.sum()),
+        },
+    )
+
 
 _F = TypeVar("_F", float, np.ndarray)
 
@@ -143,6 +225,40 @@ def encoder_measurements(
     ]
 
 
+def orientation_yaw(
+    imu: TopicData, t_ns: np.ndarray, options: EkfOptions
+) -> tuple[np.ndarray, np.ndarray, Variances, float] | None:
+    """The IMU orientation's yaw events: stamps (M,), yaw z (M,) rad, its `Variances` and the
+    first yaw (rad), or None when the orientation is not fused (option "off", no orientation
+    read, its covariance's first element -1 on every sample, or no valid quaternion).
+
+    The orientation is base_link's in the world (`sensor_frames.imu_in_base` rotated it).
+    "absolute": z is the yaw itself (ENU); "relative": the yaw minus the first one, wrapped.
+    Samples whose covariance is absent (-1) or whose quaternion is not unit (|q| off by 1e-3
+    or more) are left out.
+    """
+    if options.imu_orientation == ImuOrientation.OFF:
+        return None
+    names = [f"orientation.{a}" for a in "xyzw"]
+    if not all(n in imu.columns for n in names) or "orientation_covariance" not in imu.columns:
+        return None
+    q = [imu.columns[n] for n in names]
+    cov = imu.columns["orientation_covariance"]
+    published = cov[:, 0] != -1.0
+    norm = np.sqrt(sum(c * c for c in q))
+    ok = published & np.isfinite(norm) & (np.abs(norm - 1.0) < 1e-3)
+    if not ok.any():
+        return None
+    yaw = yaw_from_quat_xyzw(*(c[ok] for c in q))
+    first = float(yaw[0])
+    z = yaw if options.imu_orientation == ImuOrientation.ABSOLUTE else wrap_rad(yaw - first)
+    stated = covariance_element(imu, "orientation_covariance", _IMU_ELEMENTS, "z")
+    var = message_variances(
+        None if stated is None else stated[ok], options.imu_yaw_std_rad**2, int(ok.sum()), options
+    )
+    return t_ns[ok], np.asarray(z), var, first
+
+
 def _median_period_s(t_ns: np.ndarray) -> float:
     d = np.diff(t_ns)
     d = d[d > 0]
@@ -242,6 +358,8 @@ def prepare(
             parts_k.append(np.full(len(dt), kind, dtype=np.int64))
             parts_z.append(zk)
             parts_r.append(rk)
+    sources: dict[str, dict[str, Any]] = {}
+    twist_fusion = None
     if use_twist:
         assert wheel_odom is not None
         v = wheel_odom.column("twist.twist.linear.x")
@@ -249,11 +367,47 @@ def prepare(
         ok = np.isfinite(v) & np.isfinite(w)
         dropped["odom twist samples (non-finite)"] = int((~ok).sum())
         sv, sw = options.odom_twist_std
-        parts_t.append(wheel_odom.stamp_ns[ok].astype(np.int64))
-        parts_k.append(np.full(int(ok.sum()), Sensor.ODOM_TWIST, dtype=np.int64))
-        parts_z.append(np.column_stack([v[ok], w[ok]]))
-        parts_r.append(np.tile([sv**2, sw**2], (int(ok.sum()), 1)))
+        nt = len(v)
+        var_v = message_variances(
+            covariance_element(wheel_odom, "twist.covariance", _TWIST_ELEMENTS, "v"),
+            sv**2, nt, options,
+        )  # fmt: skip
+        var_w = message_variances(
+            covariance_element(wheel_odom, "twist.covariance", _TWIST_ELEMENTS, "omega"),
+            sw**2, nt, options,
+        )  # fmt: skip
+        sources["odom_speed"] = {"source": var_v.source, **var_v.counts}
+        sources["odom_yaw_rate"] = {"source": var_w.source, **var_w.counts}
+        twist_fusion = options.odom_twist_fusion
+        if twist_fusion == EncoderFusion.AUTO:
+            stated = var_v.counts["message"] + var_w.counts["message"] > 0
+            twist_fusion = EncoderFusion.COMPONENTS if stated else EncoderFusion.JOINT
+        if twist_fusion == EncoderFusion.JOINT and (
+            var_v.counts["not_measured"] or var_w.counts["not_measured"]
+        ):
+            raise UsageError(
+                f"{wheel_odom.topic}'s twist covariance says a component is not measured "
+                "(a variance >= 1e3), which a joint 2-dof twist measurement cannot leave out: "
+                "use odom_twist_fusion=components (or auto), or covariance=options."
+            )
+        if twist_fusion == EncoderFusion.JOINT:
+            parts_t.append(wheel_odom.stamp_ns[ok].astype(np.int64))
+            parts_k.append(np.full(int(ok.sum()), Sensor.ODOM_TWIST, dtype=np.int64))
+            parts_z.append(np.column_stack([v[ok], w[ok]]))
+            parts_r.append(np.column_stack([var_v.var[ok], var_w.var[ok]]))
+        else:
+            for kind, value, var in (
+                (Sensor.ODOM_SPEED, v, var_v),
+                (Sensor.ODOM_YAW_RATE, w, var_w),
+            ):
+                sel = ok & var.measured
+                m = int(sel.sum())
+                parts_t.append(wheel_odom.stamp_ns[sel].astype(np.int64))
+                parts_k.append(np.full(m, kind, dtype=np.int64))
+                parts_z.append(np.column_stack([value[sel], np.zeros(m)]))
+                parts_r.append(np.column_stack([var.var[sel], np.zeros(m)]))
     gyro_std = options.gyro_std_radps
+    yaw0 = None
     if imu is not None:
         g = imu.column("angular_velocity.z")
         if gyro_scale != 1.0:
@@ -264,13 +418,33 @@ def prepare(
             rate = 1.0 / _median_period_s(imu.stamp_ns)
             density = robot.sensors.imu.gyro_noise_density_radps_per_sqrthz if robot else 2.4e-4
             gyro_std = density * np.sqrt(rate)
-        t_imu = imu.stamp_ns[ok].astype(np.int64)
+        t_imu_all = imu.stamp_ns.astype(np.int64)
         if imu_offset_s != 0.0:
-            t_imu = t_imu - np.int64(round(imu_offset_s * 1e9))
-        parts_t.append(t_imu)
-        parts_k.append(np.full(int(ok.sum()), Sensor.GYRO, dtype=np.int64))
-        parts_z.append(np.column_stack([g[ok], np.zeros(int(ok.sum()))]))
-        parts_r.append(np.tile([gyro_std**2, 0.0], (int(ok.sum()), 1)))
+            t_imu_all = t_imu_all - np.int64(round(imu_offset_s * 1e9))
+        var_g = message_variances(
+            covariance_element(imu, "angular_velocity_covariance", _IMU_ELEMENTS, "z"),
+            gyro_std**2, len(g), options,
+        )  # fmt: skip
+        sources["gyro"] = {"source": var_g.source, **var_g.counts}
+        ok &= var_g.measured
+        m = int(ok.sum())
+        parts_t.append(t_imu_all[ok])
+        parts_k.append(np.full(m, Sensor.GYRO, dtype=np.int64))
+        parts_z.append(np.column_stack([g[ok], np.zeros(m)]))
+        if var_g.counts["message"]:
+            parts_r.append(np.column_stack([var_g.var[ok], np.zeros(m)]))
+        else:  # the options' one variance, as before the messages were read
+            parts_r.append(np.tile([gyro_std**2, 0.0], (m, 1)))
+        yaw_part = orientation_yaw(imu, t_imu_all, options)
+        if yaw_part is not None:
+            t_yaw, z_yaw, var_yaw, yaw0 = yaw_part
+            sources["imu_yaw"] = {"source": var_yaw.source, **var_yaw.counts}
+            sel = var_yaw.measured
+            m = int(sel.sum())
+            parts_t.append(t_yaw[sel])
+            parts_k.append(np.full(m, Sensor.IMU_YAW, dtype=np.int64))
+            parts_z.append(np.column_stack([z_yaw[sel], np.zeros(m)]))
+            parts_r.append(np.column_stack([var_yaw.var[sel], np.zeros(m)]))
     if not parts_t:
         raise UsageError("The EKF needs encoders or an odometry twist; the log has neither.")
     t = np.concatenate(parts_t)
@@ -306,6 +480,8 @@ def prepare(
     for idx in (idx_r, idx_t):
         if idx >= 0:
             x0[idx] = 1.0
+    if yaw0 is not None and options.imu_orientation == ImuOrientation.ABSOLUTE:
+        x0[State.YAW_RAD] = yaw0  # REP 103: the odom frame's initial yaw is the IMU's
     gate = [np.inf, np.inf]
     if options.gate_probability < 1.0:
         gate = [float(chi2_ppf(options.gate_probability, d)) for d in (1, 2)]
@@ -357,7 +533,12 @@ def prepare(
             else None
         ),
         "states": [s.name.lower() for s in setup.states],
+        "covariance": {"option": options.covariance, "sensors": sources},
     }
+    if twist_fusion is not None:
+        resolved["odom_twist_fusion"] = twist_fusion
+    if "imu_yaw" in sources:
+        resolved["imu_orientation"] = {"mode": options.imu_orientation, "initial_yaw_rad": yaw0}
     if (imu_offset_s, gyro_scale, wheel_factors) != (0.0, 1.0, (1.0, 1.0)):
         # a calibrated robot (or options): said only then, so other outputs stay as they were
         resolved["calibration"] = {

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from amr_tool.datasets.frames import wrap_rad
 from amr_tool.estimators.ekf_compiled import Param, Sensor, State
 from amr_tool.estimators.ekf_prepare import MEASUREMENT_DOF, Events, FilterSetup
 
@@ -111,6 +112,15 @@ def measure(setup: FilterSetup, kind: int, x: np.ndarray) -> tuple[np.ndarray, n
         H[0, State.V_MPS] = 1.0
         H[1, State.OMEGA_RADPS] = 1.0
         return np.array([x[State.V_MPS], x[State.OMEGA_RADPS]]), H
+    if kind in (Sensor.ODOM_SPEED, Sensor.ODOM_YAW_RATE, Sensor.IMU_YAW):
+        H = np.zeros((1, n))
+        state = {
+            Sensor.ODOM_SPEED: State.V_MPS,
+            Sensor.ODOM_YAW_RATE: State.OMEGA_RADPS,
+            Sensor.IMU_YAW: State.YAW_RAD,
+        }[Sensor(kind)]
+        H[0, state] = 1.0
+        return np.array([x[state]]), H
     r0, c0 = setup.params[Param.WHEEL_RADIUS_M], setup.params[Param.HALF_TRACK_M]
     # Unobserved radius scale: the encoders measure the nominal-radius speed v (the state).
     observed = setup.idx_radius >= 0 and setup.travel_scale_idx < 0
@@ -154,9 +164,17 @@ def gate_of(setup: FilterSetup, kind: int) -> float:
     p = setup.params
     if MEASUREMENT_DOF[Sensor(kind)] == 2:
         return float(p[Param.GATE_2DOF])
-    if kind in (Sensor.ENC_SPEED, Sensor.ENC_YAW_RATE):
-        return float(p[Param.GATE_ENC_1DOF])
-    return float(p[Param.GATE_1DOF])
+    if kind == Sensor.GYRO:
+        return float(p[Param.GATE_1DOF])
+    return float(p[Param.GATE_ENC_1DOF])  # the other 1-dof kinds: gate_probability at 1 dof
+
+
+def residual(kind: int, z: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """z - h; for the IMU yaw wrapped to [-pi, pi) (`datasets.frames.wrap_rad`)."""
+    y = z - h
+    if kind == Sensor.IMU_YAW:
+        y = wrap_rad(y)
+    return np.asarray(y)
 
 
 def wheel_fallback(setup: FilterSetup, kind: int, y: np.ndarray, S: np.ndarray) -> int:
@@ -211,7 +229,7 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         z = events.z[k, :m][:, None]
         R = np.diag(events.r_var[k, :m])
         h, H = measure(setup, kind, ekf.x[:, 0])
-        y = z - h[:, None]
+        y = residual(kind, z, h[:, None])
         S = H @ ekf.P @ H.T + R
         nis[k] = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
         rows = slice(0, m)
@@ -228,6 +246,7 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
                 R=R[rows, rows],
                 args=(kind, rows),
                 hx_args=(kind, rows),
+                residual=lambda a, b, kind=kind: residual(kind, a, b),
             )
         xs[k] = ekf.x[:, 0]
         Ps[k] = ekf.P

@@ -34,12 +34,18 @@ from amr_tool.estimators.sensor_frames import SensorFrame, imu_in_base, imu_moun
 # Odometry and Imu covariances are 0.7 GB of memory; the odometry's out-of-plane components
 # another ~40 MB). The robot is planar: yaw comes from the odometry's quaternion. The IMU's
 # three axes and its orientation are read: an IMU mounted rotated has base_link's yaw rate on
-# another axis (`estimators/sensor_frames.py` rotates them into base_link).
+# another axis (`estimators/sensor_frames.py` rotates them into base_link). Of the
+# covariances the EKF uses (`EkfOptions.covariance = "message"`) only the diagonal elements
+# it needs are read (`datasets/mcap/decode.element_subsets`): the twist's linear x and angular
+# z variances, and the diagonals of the IMU's angular-velocity and orientation covariances
+# (element 0 also says "absent" when it is -1).
+TWIST_VARIANCE_ELEMENTS = (0, 35)  # twist.covariance (6x6 row-major): var(v_x), var(omega_z)
+IMU_DIAGONAL_ELEMENTS = (0, 4, 8)  # a 3x3 row-major covariance's diagonal
 UNREAD_FIELDS = (
     "pose.covariance",
-    "twist.covariance",
-    "orientation_covariance",
-    "angular_velocity_covariance",
+    "twist.covariance[0,35]",
+    "orientation_covariance[0,4,8]",
+    "angular_velocity_covariance[0,4,8]",
     "linear_acceleration_covariance",
     "pose.pose.position.z",
     "twist.twist.linear.y",

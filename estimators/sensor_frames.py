@@ -153,6 +153,17 @@ def rotate_covariances(q_base_sensor_xyzw: np.ndarray, cov_sensor: np.ndarray) -
     return np.asarray(np.einsum("ij,njk,lk->nil", r, c, r).reshape(-1, 9))
 
 
+def rotate_diagonals(q_base_sensor_xyzw: np.ndarray, diag_sensor: np.ndarray) -> np.ndarray:
+    """Diagonals (N, 3) of covariances read as their diagonal only (the reader's
+    `element_subsets`), in base_link axes: diag(R diag(d) R^T)_i = sum_j R_ij^2 d_j (the
+    unread off-diagonal terms taken as zero). A row whose first element is -1 (absent) stays."""
+    r = frames.matrix_from_quat_xyzw(np.asarray(q_base_sensor_xyzw, dtype=float))
+    out = np.asarray(diag_sensor @ (r**2).T)
+    absent = diag_sensor[:, 0] == -1.0
+    out[absent] = diag_sensor[absent]
+    return out
+
+
 def base_orientation(q_world_sensor_xyzw: np.ndarray, q_base_sensor_xyzw: np.ndarray) -> np.ndarray:
     """Orientations (N, 4) xyzw of base_link in the world from the sensor frame's (N, 4):
     q_world_base = q_world_sensor * q_sensor_base, q_sensor_base = conj(q_base_sensor)."""
@@ -185,7 +196,8 @@ def imu_in_base(imu: TopicData, mount: SensorFrame) -> TopicData:
         columns.update({p: v[:, i] for i, p in enumerate(paths)})
     for name in _COVARIANCES:
         if name in columns:
-            columns[name] = rotate_covariances(q, columns[name])
+            c = columns[name]
+            columns[name] = rotate_diagonals(q, c) if c.shape[1] == 3 else rotate_covariances(q, c)
     if all(p in columns for p in _ORIENTATION):
         qs = np.column_stack([columns[p] for p in _ORIENTATION])
         qb = base_orientation(qs, q)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -23,13 +24,32 @@ from amr_tool.datasets.mcap.kernels import kernels
 from amr_tool.datasets.mcap.records import ChannelInfo, FileState
 
 
+@lru_cache(maxsize=64)
+def element_subsets(skip: frozenset[str]) -> dict[str, tuple[int, ...]]:
+    """The `name[i,j,...]` entries of a skip set: of array field `name` only elements i, j, ...
+    are read, in that order (e.g. "twist.covariance[0,35]": the diagonal's linear x and
+    angular z variances of a 6x6 row-major covariance, 2 of its 36 floats)."""
+    out = {}
+    for entry in skip:
+        if entry.endswith("]") and "[" in entry:
+            name, _, idx = entry[:-1].partition("[")
+            out[name] = tuple(int(i) for i in idx.split(",") if i.strip())
+    return out
+
+
+def _kept(c: Any, subsets: dict[str, tuple[int, ...]]) -> tuple[int, ...] | None:
+    """The elements of array column c read under `element_subsets`, None: all of them."""
+    idx = subsets.get(c.name) if c.is_array else None
+    return None if idx is None else tuple(i for i in idx if i < c.width)
+
+
 def _decode_rows(
     layout: Layout, rows: np.ndarray, skip: frozenset[str] = frozenset()
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Stamps (int64 ns) and float64 columns of (N, >= size) payload rows of one layout.
 
     skip : column names left out (not copied: an Odometry's two covariances are 72 of its 85
-        floats).
+        floats), and `element_subsets` entries (only some elements of an array read).
     """
     n = len(rows)
     stamp = np.ascontiguousarray(rows[:, 4:12])
@@ -37,8 +57,17 @@ def _decode_rows(
     nsec = stamp[:, 4:].copy().view("<u4")[:, 0].astype(np.int64)
     columns: dict[str, np.ndarray] = {}
     if skip:
+        subsets = element_subsets(skip)
         for c in layout.columns:
             if c.name in skip:
+                continue
+            kept = _kept(c, subsets)
+            if kept is not None:
+                part = np.empty((n, len(kept)))
+                for j, i in enumerate(kept):
+                    o = c.offset + 8 * i
+                    part[:, j] = np.ascontiguousarray(rows[:, o : o + 8]).view("<f8")[:, 0]
+                columns[c.name] = part
                 continue
             block = np.ascontiguousarray(rows[:, c.offset : c.offset + 8 * c.width])
             values = block.view("<f8").reshape(n, c.width)
@@ -89,11 +118,16 @@ def _decoded(
 
 def _layout_key(layout: Layout, skip: frozenset[str]) -> tuple[Any, ...]:
     """What a decoded part of `layout` carries besides its values: equal keys concatenate."""
+    subsets = element_subsets(skip)
     return (
         layout.msgtype,
         layout.strings,
         layout.names,
-        tuple((c.name, c.width, c.is_array) for c in layout.columns if c.name not in skip),
+        tuple(
+            (c.name, c.width, c.is_array, _kept(c, subsets))
+            for c in layout.columns
+            if c.name not in skip
+        ),
     )
 
 
@@ -113,22 +147,28 @@ class _Filled:
     log_time_ns: np.ndarray
     stamp_ns: np.ndarray
     columns: dict[str, np.ndarray]
+    subsets: dict[str, tuple[int, ...]] = field(default_factory=dict)
     n: int = 0
     open: bool = True
 
     @classmethod
     def empty(cls, layout: Layout, skip: frozenset[str], capacity: int) -> _Filled:
-        columns = {
-            c.name: np.empty((capacity, c.width) if c.is_array else capacity, dtype=np.float64)
-            for c in layout.columns
-            if c.name not in skip
-        }
+        subsets = element_subsets(skip)
+        columns = {}
+        for c in layout.columns:
+            if c.name in skip:
+                continue
+            kept = _kept(c, subsets)
+            width = c.width if kept is None else len(kept)
+            shape = (capacity, width) if c.is_array else (capacity,)
+            columns[c.name] = np.empty(shape, dtype=np.float64)
         return cls(
             key=_layout_key(layout, skip),
             layout=layout,
             log_time_ns=np.empty(capacity, dtype=np.int64),
             stamp_ns=np.empty(capacity, dtype=np.int64),
             columns=columns,
+            subsets=subsets,
         )
 
     def fits(self, key: tuple[Any, ...], n: int) -> bool:
@@ -145,6 +185,12 @@ class _Filled:
         for c in layout.columns:
             column = self.columns.get(c.name)
             if column is None or c.width == 0:
+                continue
+            kept = _kept(c, self.subsets)
+            if kept is not None:
+                for j, i in enumerate(kept):
+                    o = c.offset + 8 * i
+                    column[a:b, j] = rows[:, o : o + 8].view("<f8")[:, 0]
                 continue
             values = rows[:, c.offset : c.offset + 8 * c.width].view("<f8")
             column[a:b] = values if c.is_array else values[:, 0]
@@ -341,12 +387,19 @@ def assemble(
 ) -> TopicData:
     """Concatenate decoded parts of one topic in log-time order; mismatched shapes are dropped.
 
-    Columns named in `skip` are left out (the generic decoder's parts still carry them).
+    Columns named in `skip` are left out and its `element_subsets` applied (the generic
+    decoder's parts still carry them).
     """
     parts = [p for p in parts if len(p.log_time_ns)]
     if skip:
+        subsets = element_subsets(skip)
         for p in parts:
-            p.columns = {k: v for k, v in p.columns.items() if k not in skip}
+            columns = {k: v for k, v in p.columns.items() if k not in skip}
+            for k, idx in subsets.items():
+                v = columns.get(k)
+                if v is not None and v.ndim == 2 and v.shape[1] > max(idx, default=-1):
+                    columns[k] = v[:, list(idx)]
+            p.columns = columns
     if not parts:
         empty = np.zeros(0, dtype=np.int64)
         return TopicData(topic=topic, msgtype=msgtype, log_time_ns=empty, stamp_ns=empty)

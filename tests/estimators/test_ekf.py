@@ -316,7 +316,10 @@ def test_odometry_twist_mode_on_turtlebot3() -> None:
     inputs = dataclasses.replace(inputs, true_odom=inputs.wheel_odom)
     result = ekf.run(inputs)
     assert result.to_metrics()["config"]["mode"] == "odom_twist"
-    assert result.to_metrics()["rejected_by_gate"] == {"gyro": 0, "odom_twist": 0}
+    # The log states its twist and IMU covariances and publishes an orientation: the twist is
+    # fused as its two components and the IMU's yaw too (covariance "message", the default).
+    rejected = result.to_metrics()["rejected_by_gate"]
+    assert rejected == {"gyro": 0, "odom_speed": 0, "odom_yaw_rate": 0, "imu_yaw": 0}
     ate = result.to_metrics()["trajectory"]["ekf"]["ate"]["origin"]
     assert ate["samples"] > 4900
     assert ate["rmse_m"] < 0.03 and ate["rmse_yaw_rad"] < np.deg2rad(1.0)
