@@ -425,6 +425,8 @@ def assemble(
         columns = {k: v[order] for k, v in columns.items()}
     if msgtype in SPECS:  # stamped types: the same header stamp, log time and values
         log_t, stamp, columns = _drop_duplicates(topic, log_t, stamp, columns, state)
+    if skip:
+        columns = _constant_subsets(columns, element_subsets(skip))
     return TopicData(
         topic=topic,
         msgtype=msgtype,
@@ -435,6 +437,18 @@ def assemble(
         columns=columns,
         names=first.names,
     )
+
+
+def _constant_subsets(
+    columns: dict[str, np.ndarray], subsets: dict[str, tuple[int, ...]]
+) -> dict[str, np.ndarray]:
+    """Element-subset columns (N, k) whose rows all equal the first as a read-only broadcast of
+    that row (no memory per message): a covariance is most often one constant matrix."""
+    for k in subsets:
+        v = columns.get(k)
+        if v is not None and v.ndim == 2 and len(v) > 1 and bool((v == v[0]).all()):
+            columns[k] = np.broadcast_to(v[0].copy(), v.shape)
+    return columns
 
 
 def _drop_duplicates(

@@ -25,7 +25,8 @@ def test_covariance_elements_read_as_written(tmp_path: Path) -> None:
     rng = np.random.default_rng(8)
     n = 60
     twist_cov = rng.normal(size=(n, 36))
-    ocov, gcov = rng.normal(size=(n, 9)), rng.normal(size=(n, 9))
+    ocov = np.tile(rng.normal(size=9), (n, 1))  # one constant matrix: no memory per message
+    gcov = rng.normal(size=(n, 9))
     path = tmp_path / "cov.mcap"
     with open(path, "wb") as f:
         w = Ros2Writer(f, chunk_size=4096)
@@ -80,6 +81,8 @@ def test_covariance_elements_read_as_written(tmp_path: Path) -> None:
     np.testing.assert_array_equal(o.columns["twist.covariance"], twist_cov[:, [0, 35]])
     np.testing.assert_array_equal(i.columns["orientation_covariance"], ocov[:, [0, 4, 8]])
     np.testing.assert_array_equal(i.columns["angular_velocity_covariance"], gcov[:, [0, 4, 8]])
+    assert i.columns["orientation_covariance"].strides[0] == 0  # a broadcast of one row
+    assert i.columns["angular_velocity_covariance"].strides[0] > 0
     assert "pose.covariance" not in o.columns
     assert "linear_acceleration_covariance" not in i.columns
     full = read_log(path, [topics.WHEEL_ODOM], skip_fields=())
