@@ -408,6 +408,7 @@ def prepare(
                 parts_r.append(np.column_stack([var.var[sel], np.zeros(m)]))
     gyro_std = options.gyro_std_radps
     yaw0 = None
+    yaw0_var = 0.0
     if imu is not None:
         g = imu.column("angular_velocity.z")
         if gyro_scale != 1.0:
@@ -441,6 +442,10 @@ def prepare(
             sources["imu_yaw"] = {"source": var_yaw.source, **var_yaw.counts}
             sel = var_yaw.measured
             m = int(sel.sum())
+            if options.imu_orientation == ImuOrientation.ABSOLUTE:
+                # the first measured yaw and its variance: the prior's heading
+                yaw0 = float(z_yaw[sel][0]) if m else None
+                yaw0_var = float(var_yaw.var[sel][0]) if m else 0.0
             parts_t.append(t_yaw[sel])
             parts_k.append(np.full(m, Sensor.IMU_YAW, dtype=np.int64))
             parts_z.append(np.column_stack([z_yaw[sel], np.zeros(m)]))
@@ -481,7 +486,9 @@ def prepare(
         if idx >= 0:
             x0[idx] = 1.0
     if yaw0 is not None and options.imu_orientation == ImuOrientation.ABSOLUTE:
-        x0[State.YAW_RAD] = yaw0  # REP 103: the odom frame's initial yaw is the IMU's
+        # REP 103: the odom frame's initial yaw is the IMU's, as uncertain as that measurement
+        x0[State.YAW_RAD] = yaw0
+        std0[State.YAW_RAD] = max(std0[State.YAW_RAD], float(np.sqrt(yaw0_var)))
     gate = [np.inf, np.inf]
     if options.gate_probability < 1.0:
         gate = [float(chi2_ppf(options.gate_probability, d)) for d in (1, 2)]

@@ -99,8 +99,9 @@ def test_heading_follows_the_imu_orientation_and_the_speed_is_fused(inputs) -> N
 
 
 def test_relative_orientation_starts_the_heading_at_zero(inputs) -> None:
-    """Relative: the first orientation is yaw 0, so the estimate's heading is the true heading
-    minus the AHRS's first yaw (its initial offset is the same in both modes)."""
+    """Relative: the first orientation is yaw 0, so the estimate's heading is the absolute one
+    minus the AHRS's first yaw, up to the priors: absolute starts as uncertain as that first
+    yaw (its stated variance), relative at exactly 0."""
     first = yaw_from_quat_xyzw(*(inputs.imu.columns[f"orientation.{a}"][:1] for a in "xyzw"))[0]
     absolute = ekf.run(inputs)
     relative = ekf.run(inputs, options=EkfOptions(imu_orientation=ImuOrientation.RELATIVE))
@@ -108,4 +109,8 @@ def test_relative_orientation_starts_the_heading_at_zero(inputs) -> None:
     yr = relative.tables()["filter"]["yaw_rad"].to_numpy()
     assert absolute.to_metrics()["config"]["imu_orientation"]["initial_yaw_rad"] == first
     assert abs(ya[0] - first) < 1e-9 and abs(yr[0]) < 1e-9
-    np.testing.assert_allclose(wrap_rad(ya - yr - first), 0.0, atol=1e-6)
+    first_std = np.sqrt(inputs.imu.columns["orientation_covariance"][0, 2])
+    assert np.abs(wrap_rad(ya - yr - first)).max() < first_std
+    P0 = absolute.tables()["filter"]["yaw_rad_std"].to_numpy()[0]
+    assert P0 == pytest.approx(first_std, rel=0.05)  # the first update from that prior
+    assert relative.tables()["filter"]["yaw_rad_std"].to_numpy()[0] < 1e-4 * 1.001
