@@ -206,3 +206,16 @@ def test_compiled_equals_filterpy_reference_on_the_new_kinds() -> None:
     err = np.mod(x[:, State.YAW_RAD] - np.interp(ev.t_ns * 1e-9, t + 0.005, true_yaw) + np.pi,
                  2 * np.pi) - np.pi  # fmt: skip
     assert np.abs(err[50:]).max() < 0.05
+
+
+def test_a_joint_twist_cannot_leave_a_component_out() -> None:
+    """odom_twist_fusion = joint with a yaw rate stated not measured: a UsageError naming the
+    fix (components, or covariance=options), not a NaN from an infinite variance."""
+    from amr_tool.errors import UsageError
+    from amr_tool.estimators.ekf_options import EncoderFusion
+
+    odom = _odom(np.zeros(N), np.zeros(N), np.full(N, 1e-4), np.full(N, 1e6))
+    with pytest.raises(UsageError, match="odom_twist_fusion=components"):
+        _prep(odom, odom_twist_fusion=EncoderFusion.JOINT)
+    with pytest.raises(UsageError, match="covariance must be message or options"):
+        EkfOptions(covariance="both")  # type: ignore[arg-type]
