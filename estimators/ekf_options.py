@@ -135,6 +135,11 @@ class EkfOptions:
         (REP 103: the odom frame is ENU, so x points east); "relative": the first orientation
         is yaw zero (the heading starts at 0 as without orientation); "off": not fused.
     imu_yaw_std_rad : the yaw's noise when the message states none (a zero covariance).
+    imu_yaw_correlation_s : the orientation's error is correlated over this time (an AHRS's
+        offset and drift): each yaw sample's variance is multiplied by max(1, this / the
+        sample period), so a correlation time of samples weighs as one. 0 (default): every
+        sample independent, as robot_localization fuses them, which makes the heading
+        overconfident when the error is not white (docs/ESTIMATORS.md, "IMU orientation").
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
     imu_time_offset_s : the IMU's stamps are this late against the encoders' (the gyro is read
@@ -172,6 +177,7 @@ class EkfOptions:
     covariance_floor: float = 1e-9
     imu_orientation: ImuOrientation = ImuOrientation.ABSOLUTE
     imu_yaw_std_rad: float = 0.05
+    imu_yaw_correlation_s: float = 0.0
     right_joint: str | None = None
     left_joint: str | None = None
     imu_time_offset_s: float | None = None

@@ -256,6 +256,10 @@ def orientation_yaw(
     var = message_variances(
         None if stated is None else stated[ok], options.imu_yaw_std_rad**2, int(ok.sum()), options
     )
+    tau = options.imu_yaw_correlation_s
+    if tau > 0.0:  # one correlation time of samples carries the information of one sample
+        factor = max(1.0, tau / _median_period_s(imu.stamp_ns[ok]))
+        var = dataclasses.replace(var, var=var.var * factor)
     return t_ns[ok], np.asarray(z), var, first
 
 

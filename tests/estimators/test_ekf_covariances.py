@@ -219,3 +219,13 @@ def test_a_joint_twist_cannot_leave_a_component_out() -> None:
         _prep(odom, odom_twist_fusion=EncoderFusion.JOINT)
     with pytest.raises(UsageError, match="covariance must be message or options"):
         EkfOptions(covariance="both")  # type: ignore[arg-type]
+
+
+def test_a_correlation_time_scales_the_yaw_variance_by_the_samples_it_spans() -> None:
+    """imu_yaw_correlation_s = 0.5 at 100 Hz: each yaw variance times 50 (0.5 s / 10 ms), so
+    50 samples weigh as one; the gyro's variance is untouched."""
+    imu = _imu(np.full(N, 0.3), np.zeros(N), yaw_var=4e-4, gyro_var=1e-6)
+    odom = _odom(np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N))
+    ev = _prep(odom, imu, imu_yaw_correlation_s=0.5).events
+    np.testing.assert_allclose(ev.r_var[ev.kind == Sensor.IMU_YAW, 0], 4e-4 * 50, rtol=1e-12)
+    np.testing.assert_array_equal(ev.r_var[ev.kind == Sensor.GYRO, 0], np.full(N, 1e-6))
