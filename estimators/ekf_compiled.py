@@ -69,6 +69,7 @@ class Param(IntEnum):
     RADIUS_SCALE_PSD_1PS = 9
     GATE_ENC_1DOF = 10  # NIS gate of one encoder component (ENC_SPEED, ENC_YAW_RATE)
     WHEEL_FALLBACK = 11  # > 0: a gated 2-dof ENCODERS event fuses a wheel whose NIS is below it
+    FALLBACK_STREAK_S = 12  # the fallback only while the rejection streak is this young (s)
 
 
 # The layouts as plain ints: compile-time constants in the kernels.
@@ -82,7 +83,32 @@ _BIAS_PSD, _TRACK_PSD = int(Param.GYRO_BIAS_PSD_RAD2PS3), int(Param.TRACK_SCALE_
 _GATE_1DOF, _GATE_2DOF = int(Param.GATE_1DOF), int(Param.GATE_2DOF)
 _UNOBSERVED, _RADIUS_PSD = int(Param.RADIUS_UNOBSERVED), int(Param.RADIUS_SCALE_PSD_1PS)
 _GATE_ENC_1DOF, _WHEEL_FALLBACK = int(Param.GATE_ENC_1DOF), int(Param.WHEEL_FALLBACK)
+_STREAK_S = int(Param.FALLBACK_STREAK_S)
 ENCODERS = int(Sensor.ENCODERS)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _streak_age_s(
+    k: int, t_ns: np.ndarray, kind: np.ndarray, acc: np.ndarray, limit_s: float
+) -> float:
+    """Age (s) at event k of the streak of rejected ENCODERS events just before it (0.0 when
+    the last ENCODERS event was accepted), or inf once it is older than limit_s (> 0).
+
+    Walks back through `acc` (indexed by event and filled by the filter's earlier events, so
+    the same in every block of `ekf.run_lean`) to the last accepted ENCODERS event, stopping
+    at the first rejected one older than limit_s (no limit when limit_s <= 0)."""
+    limit_ns = limit_s * 1e9 if limit_s > 0.0 else np.inf
+    age_ns = 0.0
+    j = k - 1
+    while j >= 0:
+        if kind[j] == ENCODERS:
+            if acc[j]:
+                break
+            age_ns = float(t_ns[k] - t_ns[j])
+            if age_ns > limit_ns:
+                return np.inf
+        j -= 1
+    return age_ns * 1e-9
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -415,9 +441,16 @@ def filter_range(
         fuse = q <= gate
         if not fuse:
             acc[k] = False
-            if kind[k] == ENCODERS and params[_WHEEL_FALLBACK] > 0.0:
+            if (
+                kind[k] == ENCODERS
+                and params[_WHEEL_FALLBACK] > 0.0
+                and _streak_age_s(k, t_ns, kind, acc, params[_STREAK_S]) < np.inf
+            ):
                 # One wheel spinning or locked: fuse the other alone when it passes the
-                # fallback's 1-dof gate (the one with the smaller NIS when both do).
+                # fallback's 1-dof gate (the one with the smaller NIS when both do), and only
+                # early in a rejection streak: both wheels spinning for long let a wrong wheel
+                # through whenever its error crosses zero (docs/ESTIMATORS.md, "One-wheel
+                # fallback").
                 g1 = params[_WHEEL_FALLBACK]
                 q0 = y[0] * y[0] / S[0, 0]
                 q1 = y[1] * y[1] / S[1, 1]

@@ -13,6 +13,7 @@ from enum import StrEnum
 from typing import Any
 
 from amr_tool.errors import UsageError
+from amr_tool.estimators.tilt import TiltSource
 
 
 class RadiusScale(StrEnum):
@@ -92,12 +93,29 @@ class EkfOptions:
     encoder_wheel_fallback : joint only: when the 2-dof encoder measurement fails its gate
         (one wheel spinning past its grip or locked), fuse the wheel that passes its own
         1-dof gate alone, so the speed stays measured; the event still counts as rejected.
-        Off by default: on the loaded circles it cuts the ATE 30-fold, but when both wheels
-        spin (the reference `reverse`) the wheel it lets through now and then makes the
-        filter overconfident (NEES mean 2.9 -> 67; docs/ESTIMATORS.md).
+        On by default, limited to one wheel spinning (the conditions below): on
+        circle_loaded_noff it cuts the ATE 17-fold; unlimited, it made the filter
+        overconfident where both wheels spin (the reference `reverse`, NEES mean 2.9 -> 67;
+        docs/ESTIMATORS.md, "One-wheel fallback").
     wheel_fallback_gate_probability : that wheel's gate (chi-square, 1 dof). Tighter than the
         measurement gates: when both wheels spin, one passes a 3.9-sigma gate whenever its
         error crosses zero, and each such pass pulls the speed.
+    wheel_fallback_max_streak_s : the fallback fires only while the streak of rejected
+        encoder intervals is at most this old (s; 0: no limit). A wheel spinning alone is a
+        short event at the start of a streak; after it, both wheels have usually lost grip
+        (the reference `reverse` from 9.25 s), and a wheel that only crosses the prediction
+        would make the filter overconfident. 0.2 s: 0.1 s is too short for
+        circle_loaded_noff (ATE 0.27 m), 0.3 s lets `reverse`'s share of NEES inside its 95 %
+        band drop below the no-fallback figure.
+    tilt : roll and pitch for projecting the wheel (and odometry, gyro) motion onto the
+        horizontal plane (`estimators/tilt.py`): "auto" (default) the IMU orientation when the
+        log publishes one, else the accelerometer's gravity direction at low dynamics;
+        "orientation", "accelerometer", or "off" (level floor).
+    tilt_accel_tolerance_mps2, tilt_gyro_tolerance_radps : the accelerometer's low-dynamics
+        samples: | |f| - g | and |gyro| at most these.
+    tilt_path_tolerance_mps2 : and the wheels' acceleration along and across the path at most
+        this (a pitch error of about this / g rad).
+    tilt_time_constant_s : the accelerometer direction's low-pass time constant.
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
@@ -128,8 +146,14 @@ class EkfOptions:
     gyro_gate_probability: float | None = 1.0 - 1e-9
     encoder_fusion: EncoderFusion = EncoderFusion.AUTO
     encoder_yaw_slip_fraction: float = 10.0
-    encoder_wheel_fallback: bool = False
+    encoder_wheel_fallback: bool = True
     wheel_fallback_gate_probability: float = 0.99
+    wheel_fallback_max_streak_s: float = 0.2
+    tilt: TiltSource = TiltSource.AUTO
+    tilt_accel_tolerance_mps2: float = 0.3
+    tilt_gyro_tolerance_radps: float = 0.05
+    tilt_time_constant_s: float = 0.5
+    tilt_path_tolerance_mps2: float = 0.05
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None
     left_joint: str | None = None
@@ -178,6 +202,7 @@ class EkfOptions:
             ("radius_scale", RadiusScale),
             ("use_odom_twist", OdomTwistUse),
             ("encoder_fusion", EncoderFusion),
+            ("tilt", TiltSource),
         ):
             value = getattr(self, name)
             try:

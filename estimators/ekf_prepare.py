@@ -27,6 +27,7 @@ from amr_tool.estimators.ekf_options import (
     OdomTwistUse,
     RadiusScale,
 )
+from amr_tool.estimators.tilt import Tilt, tilt_of_imu
 
 MEASUREMENT_DOF = {
     Sensor.ENCODERS: 2,
@@ -143,6 +144,69 @@ def encoder_measurements(
     ]
 
 
+def project_wheel_rates(
+    rates: np.ndarray, var: np.ndarray, tilt: Tilt, t_ns: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Wheel rates (M, 2) rad/s (right, left) with per-wheel variance var (M,), projected onto
+    the horizontal plane at t_ns (M,) (`estimators/tilt.py`): the half sum (the speed) times
+    cos(pitch), the half difference (the yaw rate) times cos(roll) / cos(pitch).
+
+    Each projected rate's variance is var (cp^2 + kw^2) / 2; the small correlation the
+    projection gives the two wheels, var (cp^2 - kw^2) / 2 (-3 % of var at 10 deg of pitch),
+    is dropped, as the filter takes the wheels' noise as diagonal.
+    """
+    cp, kw = tilt.factors_at(t_ns)
+    half_sum = 0.5 * (rates[:, 0] + rates[:, 1]) * cp
+    half_diff = 0.5 * (rates[:, 0] - rates[:, 1]) * kw
+    out = np.column_stack([half_sum + half_diff, half_sum - half_diff])
+    return out, var * 0.5 * (cp**2 + kw**2)
+
+
+def _tilt(
+    imu: TopicData | None,
+    joint_states: TopicData | None,
+    wheel_odom: TopicData | None,
+    radius: float | None,
+    options: EkfOptions,
+) -> Tilt | None:
+    """Roll and pitch for the projection (`estimators/tilt.py`), the accelerometer's
+    low-dynamics test on the wheels' distance (the encoders', else the twist's integral)."""
+    path = None
+    if joint_states is not None and radius is not None:
+        inc = wheel_increments(
+            joint_states, right_joint=options.right_joint, left_joint=options.left_joint
+        )
+        ds = 0.5 * radius * (inc.dtheta_right_rad + inc.dtheta_left_rad)
+        path = (inc.t1_ns.astype(np.int64), np.cumsum(ds))
+    elif wheel_odom is not None:
+        t = wheel_odom.stamp_ns.astype(np.int64)
+        v = np.nan_to_num(wheel_odom.column("twist.twist.linear.x"))
+        ds = np.concatenate([[0.0], 0.5 * (v[1:] + v[:-1]) * np.diff(t) * 1e-9])
+        path = (t, np.cumsum(ds))
+    return tilt_of_imu(
+        imu,
+        options.tilt,
+        accel_tolerance_mps2=options.tilt_accel_tolerance_mps2,
+        gyro_tolerance_radps=options.tilt_gyro_tolerance_radps,
+        time_constant_s=options.tilt_time_constant_s,
+        path_tolerance_mps2=options.tilt_path_tolerance_mps2,
+        path=path,
+    )
+
+
+def tilt_summary(tilt: Tilt | None, options: EkfOptions) -> dict[str, Any] | None:
+    """What metrics.json says of the tilt projection (`estimators.ekf.config.tilt`)."""
+    if tilt is None:
+        return None
+    return {
+        "requested": str(options.tilt),
+        "source": tilt.source,
+        "used_fraction": round(tilt.used_fraction, 4),
+        "max_abs_pitch_deg": float(np.degrees(np.max(np.abs(tilt.pitch_rad)))),
+        "max_abs_roll_deg": float(np.degrees(np.max(np.abs(tilt.roll_rad)))),
+    }
+
+
 def _median_period_s(t_ns: np.ndarray) -> float:
     d = np.diff(t_ns)
     d = d[d > 0]
@@ -212,6 +276,9 @@ def prepare(
             "Encoder fusion needs the drive-wheel radius and half track: give --robot FILE, or "
             "--wheel-radius-m and --half-track-m (EKF options wheel_radius_m, half_track_m)."
         )
+    tilt = _tilt(
+        imu, joint_states if use_enc else None, wheel_odom if use_twist else None, radius, options
+    )
     parts_t: list[np.ndarray] = []
     parts_k: list[np.ndarray] = []
     parts_z: list[np.ndarray] = []
@@ -237,6 +304,8 @@ def prepare(
         var = encoder_rate_var(dt, counts, options.encoder_slip_std_radps)
         var = np.broadcast_to(var, dt.shape)
         t_mid = inc.t0_ns + (inc.t1_ns - inc.t0_ns) // 2
+        if tilt is not None:
+            z, var = project_wheel_rates(z, var, tilt, t_mid)
         for kind, zk, rk in encoder_measurements(z[:, 0], z[:, 1], var, options):
             parts_t.append(t_mid)
             parts_k.append(np.full(len(dt), kind, dtype=np.int64))
@@ -249,10 +318,15 @@ def prepare(
         ok = np.isfinite(v) & np.isfinite(w)
         dropped["odom twist samples (non-finite)"] = int((~ok).sum())
         sv, sw = options.odom_twist_std
-        parts_t.append(wheel_odom.stamp_ns[ok].astype(np.int64))
+        t_odom = wheel_odom.stamp_ns[ok].astype(np.int64)
+        cp, kw = tilt.factors_at(t_odom) if tilt is not None else (1.0, 1.0)
+        parts_t.append(t_odom)
         parts_k.append(np.full(int(ok.sum()), Sensor.ODOM_TWIST, dtype=np.int64))
-        parts_z.append(np.column_stack([v[ok], w[ok]]))
-        parts_r.append(np.tile([sv**2, sw**2], (int(ok.sum()), 1)))
+        parts_z.append(np.column_stack([v[ok] * cp, w[ok] * kw]))
+        r_twist = np.tile([sv**2, sw**2], (int(ok.sum()), 1))
+        if tilt is not None:
+            r_twist = r_twist * np.column_stack([cp**2, kw**2])
+        parts_r.append(r_twist)
     gyro_std = options.gyro_std_radps
     if imu is not None:
         g = imu.column("angular_velocity.z")
@@ -264,6 +338,8 @@ def prepare(
             rate = 1.0 / _median_period_s(imu.stamp_ns)
             density = robot.sensors.imu.gyro_noise_density_radps_per_sqrthz if robot else 2.4e-4
             gyro_std = density * np.sqrt(rate)
+        if tilt is not None:  # the body-z rate as the yaw rate (estimators/tilt.py)
+            g = g * tilt.factors_at(imu.stamp_ns.astype(np.int64))[1]
         t_imu = imu.stamp_ns[ok].astype(np.int64)
         if imu_offset_s != 0.0:
             t_imu = t_imu - np.int64(round(imu_offset_s * 1e9))
@@ -330,6 +406,7 @@ def prepare(
             if options.encoder_wheel_fallback
             else 0.0
         ),
+        Param.FALLBACK_STREAK_S: options.wheel_fallback_max_streak_s,
     }
     params = np.array([values[p] for p in Param])
     setup = FilterSetup(
@@ -357,6 +434,7 @@ def prepare(
             else None
         ),
         "states": [s.name.lower() for s in setup.states],
+        "tilt": tilt_summary(tilt, options),
     }
     if (imu_offset_s, gyro_scale, wheel_factors) != (0.0, 1.0, (1.0, 1.0)):
         # a calibrated robot (or options): said only then, so other outputs stay as they were

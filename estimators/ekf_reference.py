@@ -159,11 +159,27 @@ def gate_of(setup: FilterSetup, kind: int) -> float:
     return float(p[Param.GATE_1DOF])
 
 
-def wheel_fallback(setup: FilterSetup, kind: int, y: np.ndarray, S: np.ndarray) -> int:
+def streak_age_s(setup: FilterSetup, events: Events, accepted: np.ndarray, k: int) -> float:
+    """Age (s) at event k of the rejected ENCODERS events just before it (back to the last
+    accepted one; 0.0 when there are none), inf when older than `Param.FALLBACK_STREAK_S`."""
+    limit_s = float(setup.params[Param.FALLBACK_STREAK_S])
+    enc = np.flatnonzero(events.kind[:k] == Sensor.ENCODERS)
+    ok = enc[accepted[enc]]
+    streak = enc[enc > ok[-1]] if ok.size else enc
+    if not streak.size:
+        return 0.0
+    age = (int(events.t_ns[k]) - int(events.t_ns[streak[0]])) * 1e-9
+    return np.inf if limit_s > 0.0 and age > limit_s else age
+
+
+def wheel_fallback(
+    setup: FilterSetup, kind: int, y: np.ndarray, S: np.ndarray, young: bool = True
+) -> int:
     """For a gated 2-dof ENCODERS event: the wheel (0 right, 1 left) fused alone, the one
-    whose 1-dof NIS passes the fallback's gate (the smaller when both do), or -1 (none, or
-    no fallback)."""
-    if kind != Sensor.ENCODERS or not setup.params[Param.WHEEL_FALLBACK] > 0.0:
+    whose 1-dof NIS passes the fallback's gate (the smaller when both do), in a rejection
+    streak that is still young
+    (`streak_age_s` finite), or -1 (none, or no fallback)."""
+    if kind != Sensor.ENCODERS or not setup.params[Param.WHEEL_FALLBACK] > 0.0 or not young:
         return -1
     g1 = setup.params[Param.WHEEL_FALLBACK]
     q0, q1 = y[0] ** 2 / S[0, 0], y[1] ** 2 / S[1, 1]
@@ -217,7 +233,8 @@ def run_reference(events: Events, setup: FilterSetup) -> FilterRun:
         rows = slice(0, m)
         if nis[k] > gate_of(setup, kind):
             accepted[k] = False
-            pick = wheel_fallback(setup, kind, y[:, 0], S)
+            age = streak_age_s(setup, events, accepted, k) if kind == Sensor.ENCODERS else np.inf
+            pick = wheel_fallback(setup, kind, y[:, 0], S, age < np.inf)
             rows = slice(pick, pick + 1) if pick >= 0 else slice(0, 0)
         if rows.stop > rows.start:
             ekf.dim_z = rows.stop - rows.start

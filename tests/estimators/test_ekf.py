@@ -107,11 +107,12 @@ def test_compiled_equals_filterpy_reference(make_run) -> None:
     gyro = imu.columns["angular_velocity.z"].copy()
     gyro[100:110] += 1.0
     imu = dataclasses.replace(imu, columns={"angular_velocity.z": gyro})
-    # One wheel spinning for 0.1 s (the right one 2 rad/s fast): the joint gate's wheel fallback.
+    # One wheel spinning for 0.35 s (the right one 2 rad/s fast): the joint gate's wheel
+    # fallback, and past its 0.2 s streak limit the branch that stops it.
     js = run.inputs.joint_states
     assert js is not None
     pos = js.columns["position"].copy()
-    pos[:, 0] += 2.0 * np.clip(js.stamp_ns * 1e-9 - 2.0, 0.0, 0.1)
+    pos[:, 0] += 2.0 * np.clip(js.stamp_ns * 1e-9 - 2.0, 0.0, 0.35)
     js = dataclasses.replace(js, columns={"position": pos})
     run = dataclasses.replace(run, inputs=dataclasses.replace(run.inputs, imu=imu, joint_states=js))
     for options, odom in (

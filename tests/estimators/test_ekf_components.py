@@ -204,7 +204,12 @@ def test_one_spinning_wheel_leaves_the_speed_measured(make_run) -> None:
     spoiled = _with_positions(run, pos)
     err = {}
     for fallback in (True, False):
-        opts = _options(run, encoder_fusion=EncoderFusion.JOINT, encoder_wheel_fallback=fallback)
+        opts = _options(
+            run,
+            encoder_fusion=EncoderFusion.JOINT,
+            encoder_wheel_fallback=fallback,
+            wheel_fallback_max_streak_s=0.0,  # no streak limit: fused through the whole spin
+        )
         prep, x, _, _, _, acc = _filter(spoiled, opts)
         t = prep.events.t_ns * 1e-9
         inside = (t > 3.0) & (t < 3.4)
@@ -215,3 +220,41 @@ def test_one_spinning_wheel_leaves_the_speed_measured(make_run) -> None:
     # Measured 0.044 against 0.49 m/s: the first intervals of the spin pass the joint gate
     # (their innovation still small) and pull the speed before it trips.
     assert err[True] < 0.05 and err[True] < 0.1 * err[False], err
+
+
+def test_the_fallback_stops_once_the_rejection_streak_is_older_than_its_limit(make_run) -> None:
+    """Both wheels spinning for long (the reference `reverse`): the fallback fires only while
+    the streak of rejected encoder intervals is at most `wheel_fallback_max_streak_s` old.
+    Second derivation: the same run with every encoder interval older than that in the streak
+    made unusable (1e6 rad/s on both wheels: no gate and no wheel passes) gives the same
+    states, so those intervals were not fused; and the intervals inside the limit were (making
+    them unusable too changes the states)."""
+    run = make_run(8, 6.0, accel_psd=0.5, yaw_accel_psd=0.05, gyro_bias_radps=0.0)
+    js = run.inputs.joint_states
+    t_s = js.stamp_ns * 1e-9
+    pos = js.columns["position"].copy()
+    pos[:, 0] += 3.0 * np.clip(t_s - 3.0, 0.0, 0.6)  # the right wheel spins for 0.6 s
+    spoiled = _with_positions(run, pos)
+    opts = _options(run, encoder_fusion=EncoderFusion.JOINT)
+    assert opts.encoder_wheel_fallback and opts.wheel_fallback_max_streak_s == 0.2
+    prep, x, P, _, _, acc = _filter(spoiled, opts)
+    ev = prep.events
+    enc = np.flatnonzero((ev.kind == Sensor.ENCODERS) & ~acc)
+    start = ev.t_ns[enc[0]]
+    late = enc[(ev.t_ns[enc] - start) * 1e-9 > 0.2]
+    early = enc[(ev.t_ns[enc] - start) * 1e-9 <= 0.2]
+    assert late.size >= 30 and early.size >= 15
+
+    def unusable(rows: np.ndarray) -> tuple[np.ndarray, ...]:
+        z = ev.z.copy()
+        z[rows] = 1e6
+        s = prep.setup
+        return ekf_compiled.filter_loop(
+            ev.t_ns, ev.kind, z, ev.r_var, s.x0, s.P0, s.params, s.idx_radius, s.idx_track
+        )
+
+    x_late, P_late, *_ = unusable(late)
+    np.testing.assert_array_equal(x_late, x)
+    np.testing.assert_array_equal(P_late, P)
+    x_all, *_ = unusable(np.concatenate([early, late]))
+    assert np.abs(x_all[:, State.V_MPS] - x[:, State.V_MPS]).max() > 0.05
