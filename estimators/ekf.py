@@ -15,9 +15,13 @@ their rates of change); measurements are processed in stamp order:
 - gyro: angular_velocity.z = omega + bias;
 - odometry twist (`nav_msgs/Odometry`, when the log has no encoders): linear.x, angular.z.
 
-The accelerometer is not fused: with encoders at 100 Hz the speed is measured directly, and
-integrating a_x (noise ~0.03 m/s^2 per sample, an unestimated bias of ~0.02 m/s^2, lever-arm and
-tilt terms) adds no information the encoders lack while biasing v if its model is off.
+On a slope the wheel (or twist) speed and the yaw rates are first projected onto the horizontal
+plane with the IMU's roll and pitch (`estimators/tilt.py`, `EkfOptions.tilt`), so the planar
+pose is the projection of the 3-D path. The accelerometer is not fused as a measurement (its
+gravity direction only gives that tilt when the IMU publishes no orientation): with encoders
+at 100 Hz the speed is measured directly, and integrating a_x (noise ~0.03 m/s^2 per sample,
+an unestimated bias of ~0.02 m/s^2, lever-arm and tilt terms) adds no information the encoders
+lack while biasing v if its model is off.
 
 Every measurement is gated on its NIS (chi-square, `EkfOptions.gate_probability`) and rejected
 ones are counted. The backward Rauch-Tung-Striebel pass smooths the filter's posteriors over
