@@ -94,9 +94,11 @@ class EkfOptions:
         (one wheel spinning past its grip or locked), fuse the wheel that passes its own
         1-dof gate alone, so the speed stays measured; the event still counts as rejected.
         On by default, limited to one wheel spinning (the conditions below): on
-        circle_loaded_noff it cuts the ATE 17-fold; unlimited, it made the filter
+        circle_loaded_noff it cuts the ATE 15-fold; unlimited, it made the filter
         overconfident where both wheels spin (the reference `reverse`, NEES mean 2.9 -> 67;
-        docs/ESTIMATORS.md, "One-wheel fallback").
+        docs/ESTIMATORS.md, "One-wheel fallback"). The online EKF (`online_ekf.py`) runs each
+        control step's events as their own batch, which holds no earlier events: the streak
+        limit cannot see the streak there, so online the fallback is unlimited.
     wheel_fallback_gate_probability : that wheel's gate (chi-square, 1 dof). Tighter than the
         measurement gates: when both wheels spin, one passes a 3.9-sigma gate whenever its
         error crosses zero, and each such pass pulls the speed.
