@@ -118,6 +118,9 @@ class EkfOptions:
     tilt_path_tolerance_mps2 : and the wheels' acceleration along and across the path at most
         this (a pitch error of about this / g rad).
     tilt_time_constant_s : the accelerometer direction's low-pass time constant.
+    tilt_min_deg : no projection when roll and pitch stay below this over the whole log (a
+        level floor: 1 deg would change the speed by 0.015 %); level logs then keep their
+        figures exactly, and an EKF-in-the-loop log (the online EKF has no tilt) replays.
     use_odom_twist : "auto" (twist only when there are no encoders), "never" or "always".
     right_joint, left_joint : JointState names of the drive wheels; None: the amr-tool names, or
         the only joint names containing "right"/"left" and "wheel" (TurtleBot3 style).
@@ -156,6 +159,7 @@ class EkfOptions:
     tilt_gyro_tolerance_radps: float = 0.05
     tilt_time_constant_s: float = 0.5
     tilt_path_tolerance_mps2: float = 0.05
+    tilt_min_deg: float = 1.0
     use_odom_twist: OdomTwistUse = OdomTwistUse.AUTO
     right_joint: str | None = None
     left_joint: str | None = None

@@ -191,6 +191,7 @@ def _tilt(
         time_constant_s=options.tilt_time_constant_s,
         path_tolerance_mps2=options.tilt_path_tolerance_mps2,
         path=path,
+        min_tilt_rad=float(np.radians(options.tilt_min_deg)),
     )
 
 

@@ -190,13 +190,36 @@ def tilt_of_imu(
     time_constant_s: float,
     path_tolerance_mps2: float,
     path: tuple[np.ndarray, np.ndarray] | None = None,
+    min_tilt_rad: float = 0.0,
 ) -> Tilt | None:
     """Roll and pitch of base_link from an IMU topic already in base_link
     (`sensor_frames.imu_in_base`), or None: source off, no IMU, or no orientation and no
     three-axis accelerometer and gyro in the topic.
 
     path : (stamps (K,) int64 ns, distance travelled (K,) m) of the wheels, for the
-    accelerometer's low-dynamics test (`path_acceleration`); None: |f| and the gyro only."""
+    accelerometer's low-dynamics test (`path_acceleration`); None: |f| and the gyro only.
+    min_tilt_rad : None as well when roll and pitch stay below this over the whole log (a
+    level floor: the projection would change the speed by less than 1 - cos(min_tilt_rad)
+    and only add the estimate's noise)."""
+    tilt = _tilt_of_imu(
+        imu, source, accel_tolerance_mps2, gyro_tolerance_radps, time_constant_s,
+        path_tolerance_mps2, path,
+    )  # fmt: skip
+    if tilt is None or not tilt.roll_rad.size:
+        return None
+    largest = max(float(np.max(np.abs(tilt.roll_rad))), float(np.max(np.abs(tilt.pitch_rad))))
+    return tilt if largest >= min_tilt_rad else None
+
+
+def _tilt_of_imu(
+    imu: TopicData | None,
+    source: TiltSource,
+    accel_tolerance_mps2: float,
+    gyro_tolerance_radps: float,
+    time_constant_s: float,
+    path_tolerance_mps2: float,
+    path: tuple[np.ndarray, np.ndarray] | None,
+) -> Tilt | None:
     if imu is None or source == TiltSource.OFF or len(imu.stamp_ns) == 0:
         return None
     t = imu.stamp_ns.astype(np.int64)
