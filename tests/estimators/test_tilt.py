@@ -124,3 +124,20 @@ def test_projected_wheel_rates_give_the_horizontal_speed_and_heading_rate(slope_
     np.testing.assert_allclose(w_est[inner], yaw_rate[inner], rtol=1e-5)
     # the projection matters: the body speed is off by v (1 - cos slope) at the climb
     assert np.abs(v_true - v_b).max() > 0.9 * v_b * (1.0 - np.cos(np.radians(slope_deg)))
+
+
+def test_a_level_floor_gets_no_projection_below_the_minimum_tilt() -> None:
+    """Roll and pitch below min_tilt_rad over the whole log: None (nothing projected); a 3 deg
+    slope: projected."""
+    n = 400
+    t_ns = (np.arange(n) * 1e7).astype(np.int64)
+    rng = np.random.default_rng(3)
+    gyro = rng.normal(0.0, 0.002, size=(n, 3))
+    none = np.zeros((n, 4))
+    kw = {"accel_tolerance_mps2": 0.3, "gyro_tolerance_radps": 0.05, "time_constant_s": 0.5}
+    kw |= {"path_tolerance_mps2": 0.05, "min_tilt_rad": np.radians(1.0)}
+    for pitch_deg, projected in ((0.3, False), (3.0, True)):
+        R = Rotation.from_euler("ZYX", [[0.0, np.radians(pitch_deg), 0.0]] * n)
+        f = R.inv().apply(np.array([0.0, 0.0, GRAVITY_MPS2])) + rng.normal(0, 0.02, (n, 3))
+        tilt = tilt_of_imu(_imu(t_ns, f, gyro, none), TiltSource.AUTO, **kw)
+        assert (tilt is not None) == projected, pitch_deg
