@@ -58,7 +58,7 @@ def test_filter_and_smoother_ate_are_at_most_half_of_dead_reckonings(result) -> 
     tr = r.trajectory
     dr = tr["dead_reckoning"]["ate"]["origin"]["rmse_m"]
     assert dr > 1.0  # the spinning wheels' dead reckoning runs away (measured 6.8 m)
-    for name in ("ekf", "smoother"):  # measured 0.34 m each
+    for name in ("ekf", "smoother"):  # measured 0.335 m each (0.166 without the fallback)
         assert tr[name]["ate"]["origin"]["rmse_m"] <= 0.5 * dr, name
 
 
@@ -74,7 +74,7 @@ def test_slip_intervals_are_found_within_a_tenth_of_a_second_of_the_truth(result
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not met: 16 % (filter) and 24 % (smoother) of steps inside the band, NEES mean 34 "
+    reason="not met: 16 % (filter) and 24 % (smoother) of steps inside the band, NEES mean 39 "
     "for 5 dof; the first slipping intervals pass the gate and pull v before it trips "
     "(docs/ESTIMATORS.md, 'Slip patches')",
 )
