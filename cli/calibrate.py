@@ -42,7 +42,8 @@ from amr_tool.cli.options import output_dir_option, robot_option, topics_option
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
     help="Write the robot description with a [calibration] table of the calibrated values "
-    "(analyze --robot FILE then uses them).",
+    "(analyze --robot FILE then uses them); FILE ending in .urdf: a URDF snippet of the drive "
+    "wheel joints and links with the calibrated radii and effective track instead.",
 )
 @click.option("--window-s", type=float, default=0.5, show_default=True, help="Window length (s).")
 def calibrate(
@@ -104,11 +105,12 @@ def calibrate(
             f"{log} has no robot description: give the nominal geometry with --robot FILE, or "
             "--wheel-radius-m and --half-track-m (e.g. 0.033 and 0.1435 for a TurtleBot3)."
         )
-    if robot_out is not None and robot is None:
+    as_urdf = robot_out is not None and robot_out.suffix.lower() == ".urdf"
+    if robot_out is not None and robot is None and not as_urdf:
         raise UsageError(
             "--write-robot needs a robot description to add the calibration to, and this log "
             "has none: give --robot FILE, or use the calibrated_analysis.toml written to the "
-            "output directory (analyze --config FILE)."
+            "output directory (analyze --config FILE), or name a .urdf FILE for a URDF snippet."
         )
     inputs = rep.calibration_inputs(
         data,
@@ -145,10 +147,19 @@ def calibrate(
         if png is not None:
             od.write_bytes("calibration.png", png)
     if robot_out is not None:
-        assert robot is not None
-        calibrated = rep.calibrated_robot(robot, result, inputs)
+        if as_urdf:
+            text = rep.calibrated_urdf(
+                result,
+                inputs,
+                robot=robot,
+                right_joint=config.ekf_options.right_joint,
+                left_joint=config.ekf_options.left_joint,
+            )
+        else:
+            assert robot is not None
+            text = rep.calibrated_robot(robot, result, inputs).source
         with OutputDirectory(robot_out.parent, protect=[log]) as od:
-            od.write_bytes(robot_out.name, calibrated.source.encode())
+            od.write_bytes(robot_out.name, text.encode())
         click.echo(f"wrote {robot_out}")
     _print(result, ate)
     for line in result.warnings:

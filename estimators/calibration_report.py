@@ -215,6 +215,63 @@ def calibrated_robot(base: Robot, result: CalibrationResult, inputs: Calibration
     return dataclasses.replace(robot, source=to_toml(robot))
 
 
+def calibrated_urdf(
+    result: CalibrationResult,
+    inputs: CalibrationInputs,
+    *,
+    robot: Robot | None,
+    right_joint: str | None = None,
+    left_joint: str | None = None,
+) -> str:
+    """A URDF snippet of the drive wheels with the calibrated values: base_link, the two
+    continuous wheel joints at y = +-track / 2 (x, z from `robot`'s axle, else 0) and their
+    links, a cylinder of the calibrated radius each (length: the robot's wheel width, else
+    the radius / 2). Paste its joints' origins and the links' radii into the robot's URDF; the
+    effective track is the joints' separation along y. Joint names: the given ones, else
+    amr-tool's (right_wheel_joint, left_wheel_joint). Not a whole robot (no masses, casters)."""
+    from xml.sax.saxutils import quoteattr
+
+    from amr_tool.datasets.robot import DRIVE_WHEELS, mount_position_m
+
+    r_r, r_l, track = (float(v) for v in odometry_params(result, inputs))
+    names = {
+        "right": right_joint or topics.drive_joint(DRIVE_WHEELS[0]),
+        "left": left_joint or topics.drive_joint(DRIVE_WHEELS[1]),
+    }
+    name = robot.name if robot is not None else "calibrated"
+    lines = [
+        '<?xml version="1.0"?>',
+        "<!-- written by amr-tool calibrate: the drive wheels with the calibrated radii and the",
+        "     effective track (the joints' separation along y); merge into the robot's URDF -->",
+        f"<robot name={quoteattr(name + '_calibration')}>",
+        f"  <link name={quoteattr(topics.BASE_FRAME)}/>",
+    ]
+    for side, wheel, radius, sign in (
+        ("right", DRIVE_WHEELS[0], r_r, -1.0),
+        ("left", DRIVE_WHEELS[1], r_l, 1.0),
+    ):
+        x = z = 0.0
+        width = radius / 2
+        if robot is not None:
+            x, _, z = (float(v) for v in mount_position_m(robot, wheel))
+            width = robot.geometry.drive_wheel_width_m
+        link = wheel.label
+        geometry = f'<cylinder radius="{radius!r}" length="{width!r}"/>'
+        shape = f'<origin xyz="0 0 0" rpy="{np.pi / 2!r} 0 0"/><geometry>{geometry}</geometry>'
+        lines += [
+            f"  <link name={quoteattr(link)}>",
+            f"    <visual>{shape}</visual>",
+            f"    <collision>{shape}</collision>",
+            "  </link>",
+            f'  <joint name={quoteattr(names[side])} type="continuous">'
+            f'<parent link="{topics.BASE_FRAME}"/><child link={quoteattr(link)}/>'
+            f'<origin xyz="{x!r} {sign * track / 2!r} {z!r}" rpy="0 0 0"/>'
+            '<axis xyz="0 1 0"/></joint>',
+        ]
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
+
+
 def analysis_config_toml(result: CalibrationResult, inputs: CalibrationInputs) -> str:
     """An `analyze --config` file with the calibrated EKF geometry, for logs without a robot
     description (TurtleBot3): the mean radius, half the track, the gyro scale and IMU offset.

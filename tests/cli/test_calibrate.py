@@ -189,3 +189,48 @@ def test_unknown_reference_topic_is_one_paragraph(
     assert code == ExitCode.USAGE
     assert err.startswith("amr-tool: error: The log has no topic /nope to use as --reference")
     assert "/ground_truth/odom" in err and "Traceback" not in err
+
+
+def test_write_robot_urdf_snippet_has_the_calibrated_wheels(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--write-robot FILE.urdf: a URDF snippet whose wheel links' radii and joints' separation
+    along y are the true robot's (read with ElementTree, then with analyze's URDF reader)."""
+    import xml.etree.ElementTree as ET
+
+    from amr_tool.datasets.urdf_robot import parse_urdf
+
+    urdf = tmp_path / "wheels.urdf"
+    code, _, err = _run(
+        [
+            "calibrate",
+            str(logs["miscalibrated"]),
+            "--reference",
+            topics.TRUE_ODOM,
+            "-o",
+            str(tmp_path / "c"),
+            "--write-robot",
+            str(urdf),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    root = ET.fromstring(urdf.read_text())
+    radii = {
+        link.get("name"): float(link.find("collision/geometry/cylinder").get("radius"))  # type: ignore[union-attr]
+        for link in root.findall("link")
+        if link.find("collision") is not None
+    }
+    assert len(radii) == 2
+    for r in radii.values():
+        assert r == pytest.approx(TRUE_RADIUS, rel=0.002)
+    ys = {
+        j.get("name"): float(j.find("origin").get("xyz").split()[1])  # type: ignore[union-attr]
+        for j in root.findall("joint")
+    }
+    assert set(ys) == {"right_wheel_joint", "left_wheel_joint"}
+    assert ys["left_wheel_joint"] > 0 > ys["right_wheel_joint"]
+    assert ys["left_wheel_joint"] - ys["right_wheel_joint"] == pytest.approx(TRUE_TRACK, rel=0.005)
+    parsed = parse_urdf(urdf.read_text(), str(urdf))
+    assert parsed.wheel_separation_m == pytest.approx(TRUE_TRACK, rel=0.005)
+    assert parsed.wheel_radius_m == pytest.approx(TRUE_RADIUS, rel=0.002)
