@@ -68,11 +68,12 @@ def calibrate(
     gets a warning and no track estimate.
     """
     import dataclasses
+    import math
 
     from amr_tool.datasets import topics
     from amr_tool.datasets.mcap import read_log
     from amr_tool.datasets.outputs import OutputDirectory
-    from amr_tool.errors import UsageError
+    from amr_tool.errors import DamagedLogError, MissingTopicError, UsageError
     from amr_tool.estimators import calibration_report as rep
     from amr_tool.estimators.analysis import AnalysisConfig
     from amr_tool.estimators.analysis.pipeline import read_assigned
@@ -82,6 +83,9 @@ def calibrate(
 
     if not (window_s > 0.05):
         raise UsageError(f"--window-s must be more than 0.05 s (got {window_s}).")
+    for flag, value in (("--wheel-radius-m", wheel_radius_m), ("--half-track-m", half_track_m)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UsageError(f"{flag} must be a positive number of metres (got {value}).")
     config = AnalysisConfig.from_options(robot_file=robot_file, topics_file=topics_file)
     canonical = (topics.JOINT_STATES, topics.IMU, topics.WHEEL_ODOM)
     data, assignment = read_assigned(log, config, canonical=canonical)
@@ -91,10 +95,7 @@ def calibrate(
     actual = dict((c, a) for c, a, _ in assignment.entries)
     joint_states = data.get(actual.get(topics.JOINT_STATES, topics.JOINT_STATES))
     if joint_states is None:
-        raise UsageError(
-            f"{log} has no drive-wheel JointState (encoders), which calibration needs; name "
-            'it in a topic map (--topics FILE with [topics] "/joint_states" = "...").'
-        )
+        raise MissingTopicError(str(log), topics.JOINT_STATES, "calibration (the encoders)")
     imu = data.get(actual[topics.IMU]) if topics.IMU in actual else None
     wheel_odom = data.get(actual[topics.WHEEL_ODOM]) if topics.WHEEL_ODOM in actual else None
     robot = config.robot if config.robot is not None else robot_from_log(data)
@@ -165,6 +166,15 @@ def calibrate(
     for line in result.warnings:
         click.echo(f"warning (calibrate): {line}", err=True)
     click.echo(f"wrote {out}")
+    damage = [*data.warnings, *(w for w in more.warnings if w not in data.warnings)]
+    if data.damaged or more.damaged:
+        for line in damage:
+            click.echo(f"warning: {line}", err=True)
+        raise DamagedLogError(
+            f"Log {log} is damaged ({len(damage)} problems, listed above); the calibration in "
+            f"{out} covers the readable part only. Re-record or repair the log for a complete "
+            "calibration."
+        )
 
 
 def _print(result: object, ate: dict[str, object] | None) -> None:

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from amr_tool.errors import UsageError
+from amr_tool.errors import AmrToolError, UsageError
 
 PARAMS = (
     "right_radius_m",
@@ -389,20 +389,22 @@ def _coarse_offsets(
 
 
 def _check_inputs(inputs: CalibrationInputs, options: CalibrationOptions) -> None:
+    """AmrToolError (exit 4, the input cannot be used) when the log has too little to fit;
+    UsageError without a gyro and a reference (--reference fixes it)."""
     enc = inputs.encoders
     if len(enc.t_ns) < 10 or not np.all(np.diff(enc.t_ns) > 0):
-        raise UsageError(
+        raise AmrToolError(
             "Calibration needs at least 10 encoder samples with increasing stamps; the log's "
             "joint states have too few. Record a longer log with the wheel joint positions."
         )
     duration = (enc.t_ns[-1] - enc.t_ns[0]) * 1e-9
     if duration < 4 * options.window_s:
-        raise UsageError(
+        raise AmrToolError(
             f"The log's encoders span {duration:.2f} s, too short to calibrate from "
             f"(at least {4 * options.window_s:.1f} s, four windows); record a longer drive "
             "with turns both ways and straight runs."
         )
-    if inputs.gyro is None and inputs.reference is None:
+    if inputs.gyro is None and inputs.reference is None:  # an option can fix this one
         raise UsageError(
             "Calibration needs a gyro (sensor_msgs/Imu) or a pose reference besides the "
             "encoders; the log has neither. Give --reference TOPIC, or record the IMU."

@@ -41,6 +41,7 @@ class Env:
     kit: ModuleType
     base: dict[str, bytes]
     demo_key: str = "demo"
+    log_duration_s: float = 0.3  # of the logs `log` writes (calibrate needs more than 2 s)
 
     @property
     def demo(self) -> bytes:
@@ -56,6 +57,7 @@ class Env:
     def log(self, name: str, **kwargs: object) -> Path:
         path = self.tmp / "in" / name
         path.parent.mkdir(exist_ok=True)
+        kwargs.setdefault("duration_s", self.log_duration_s)
         return self.kit.write_log(path, **kwargs)  # type: ignore[no-any-return]
 
 
@@ -214,6 +216,7 @@ LOG_COMMANDS: dict[str, Callable[[Path, Env], list[str]]] = {
     "analyze": lambda p, env: ["analyze", str(p), "-o", str(env.tmp / "out")],
     "view": lambda p, env: ["view", str(p), "--no-open", "-o", str(env.tmp / "out.rrd")],
     "check": lambda p, env: ["check", str(p), "--expect", str(_expect(env))],
+    "calibrate": lambda p, env: ["calibrate", str(p), "-o", str(env.tmp / "cal")],
 }
 
 
@@ -306,6 +309,14 @@ ROBOT_COMMANDS: dict[str, Callable[[Path, Path, Env], list[str]]] = {
         str(r),
         "-o",
         str(env.tmp / "sim.mcap"),
+    ],
+    "calibrate --robot": lambda r, log, env: [
+        "calibrate",
+        str(log),
+        "--robot",
+        str(r),
+        "-o",
+        str(env.tmp / "cal"),
     ],
     "demo-log --robot": lambda r, log, env: [
         "demo-log",
@@ -702,7 +713,29 @@ def _option_cases() -> dict[str, tuple[str, Callable[[Path, Env], list[str]]]]:
     }
 
 
-OPTION_CASES = _option_cases()
+def _calibrate_option_cases() -> dict[str, tuple[str, Callable[[Path, Env], list[str]]]]:
+    def cal(*extra: str) -> Callable[[Path, Env], list[str]]:
+        return lambda log, env: ["calibrate", str(log), *extra, "-o", str(env.tmp / "cal")]
+
+    return {
+        "calibrate --reference unknown": (
+            "a reference topic the log lacks",
+            cal("--reference", "/nope"),
+        ),
+        "calibrate --reference not a pose": (
+            "a reference topic that is no pose (the IMU)",
+            cal("--reference", topics.IMU),
+        ),
+        "calibrate --window-s 0": ("a window of 0 s", cal("--window-s", "0")),
+        "calibrate --window-s nan": ("a NaN window", cal("--window-s", "nan")),
+        "calibrate --wheel-radius-m -1": (
+            "a negative nominal radius",
+            cal("--wheel-radius-m", "-1"),
+        ),
+    }
+
+
+OPTION_CASES = {**_option_cases(), **_calibrate_option_cases()}
 
 
 def _locked(env: Env) -> Path:
@@ -846,6 +879,21 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory, kit: ModuleType) -> bytes:
     return path.read_bytes()
 
 
+CALIBRATE_LOG_S = 6.0
+
+
+@pytest.fixture(scope="session")
+def calibrate_logs(tmp_path_factory: pytest.TempPathFactory, kit: ModuleType) -> dict[str, bytes]:
+    """The base logs at CALIBRATE_LOG_S (the stops log is 7 s already)."""
+    d = tmp_path_factory.mktemp("calibrate_base")
+    return {
+        "demo": kit.write_log(d / "demo.mcap", duration_s=CALIBRATE_LOG_S).read_bytes(),
+        "plain": kit.write_log(
+            d / "plain.mcap", duration_s=CALIBRATE_LOG_S, compression="none"
+        ).read_bytes(),
+    }
+
+
 @pytest.mark.parametrize(("command", "case"), LOG_PAIRS, ids=[f"{c}-{k}" for c, k in LOG_PAIRS])
 def test_log_case(
     command: str, case: str, env: Env, kit: ModuleType, request: pytest.FixtureRequest
@@ -856,6 +904,13 @@ def test_log_case(
             kit=kit,
             base={**env.base, "sim": request.getfixturevalue("sim_log")},
             demo_key="sim",
+        )
+    if command == "calibrate":  # the fit needs four 0.5 s windows: the same damage, 6 s logs
+        env = Env(
+            tmp=env.tmp,
+            kit=kit,
+            base={**env.base, **request.getfixturevalue("calibrate_logs")},
+            log_duration_s=CALIBRATE_LOG_S,
         )
     path = LOG_CASES[case][1](env)
     before = _sha(path)
@@ -870,6 +925,8 @@ def test_log_case(
             allowed = {2}  # a directory is a valid target; one without logs is a usage error
         if case == "schema_mismatch":
             allowed = {0}  # a rate check reads no payload, as info
+    if command == "calibrate" and case == "no_metadata":
+        allowed = {2}  # no nominal geometry to calibrate: the error names --robot and its options
     assert outcome.code in allowed, (command, case, outcome.code, outcome.stderr)
     _settle(f"{command} × {case}", kit, outcome, env, "log")
 
