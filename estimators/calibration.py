@@ -19,7 +19,10 @@ at encoder stamps; each window gives residuals in its start frame:
   the track by 0.1 %;
 - gyro: the gyro integrated over the window (gyro stamps = encoder time + IMU offset)
   minus bias * duration minus scale * dpsi, where dpsi is the reference's (with one) or the
-  encoders' (without).
+  encoders' (without);
+- wheel odometry (when its yaw rate is given): the same, its yaw rate integrated over the
+  window shifted by the odometry time offset, minus its yaw scale * dpsi (the driver's own
+  geometry scales its yaw: odometry_yaw_scale, fitted beside the offset).
 
 Each residual group is divided by its robust spread (1.4826 MAD of a first fit) and the fit is
 repeated with a soft-L1 loss, so slipping windows weigh less. Intervals are 1.96 sigma from
@@ -47,8 +50,11 @@ PARAMS = (
     "gyro_bias_radps",
     "imu_time_offset_s",
     "reference_time_offset_s",
+    "odometry_time_offset_s",
+    "odometry_yaw_scale",
 )
-_R, _L, _B, _KG, _BIAS, _DIMU, _DREF = range(len(PARAMS))
+_R, _L, _B, _KG, _BIAS, _DIMU, _DREF, _DODO, _KODO = range(len(PARAMS))
+_OFFSETS = (_DIMU, _DREF, _DODO)
 Z95 = 1.959963984540054
 
 # Relative (or absolute, for the bias and offsets) 1-sigma precision a parameter must reach
@@ -61,8 +67,10 @@ _PRECISION = {
     "gyro_bias_radps": 0.01,  # rad/s
     "imu_time_offset_s": 0.005,  # s
     "reference_time_offset_s": 0.005,
+    "odometry_time_offset_s": 0.005,
+    "odometry_yaw_scale": 0.01,
 }
-_RELATIVE = {"right_radius_m", "left_radius_m", "track_m", "gyro_scale"}
+_RELATIVE = {"right_radius_m", "left_radius_m", "track_m", "gyro_scale", "odometry_yaw_scale"}
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -80,7 +88,8 @@ class CalibrationInputs:
     encoders : right, left joint angles (N, 2) in rad.
     gyro : z angular velocity (M,) in rad/s, or None.
     reference : pose x_m, y_m, yaw_rad (K, 3) of base_link, yaw unwrapped, or None.
-    odom_omega : an odometry topic's yaw rate (J,) in rad/s (time offset only), or None.
+    odom_omega : an odometry topic's yaw rate (J,) in rad/s (its time offset and yaw scale), or
+        None.
     nominal_radius_m, nominal_track_m : the description's wheel radius and track (2 c).
     """
 
@@ -154,7 +163,7 @@ class CalibrationResult:
 
     mode : "reference" or "no_reference"; estimates : per parameter in `PARAMS` (and the
     derived ratios without a reference); free : the fitted parameters, in the order of
-    `correlation` (P, P); params : the full parameter vector (7,) used for odometry (nominal
+    `correlation` (P, P); params : the full parameter vector (9,) used for odometry (nominal
     where not identifiable); coarse_offsets_s : cross-correlation estimates per stream;
     residual_sigma : the robust spread per residual group (m or rad per window).
     """
@@ -286,6 +295,8 @@ class _Prepared:
     gyro_int: np.ndarray | None
     ref_t_s: np.ndarray | None
     ref: np.ndarray | None
+    odom_t_s: np.ndarray | None = None
+    odom_int: np.ndarray | None = None
 
 
 def _windows(t_s: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -320,6 +331,11 @@ def _residual_groups(p: np.ndarray, q: _Prepared, with_ref: bool) -> dict[str, n
         ga = np.interp(ta + p[_DIMU], q.gyro_t_s, q.gyro_int)
         gb = np.interp(tb + p[_DIMU], q.gyro_t_s, q.gyro_int)
         out["gyro_yaw_rad"] = (gb - ga) - p[_BIAS] * (tb - ta) - p[_KG] * yaw_truth
+    if q.odom_t_s is not None and q.odom_int is not None:
+        # the odometry's yaw rate: the driver's own geometry scales it (odometry_yaw_scale)
+        oa = np.interp(ta + p[_DODO], q.odom_t_s, q.odom_int)
+        ob = np.interp(tb + p[_DODO], q.odom_t_s, q.odom_int)
+        out["odometry_yaw_rad"] = (ob - oa) - p[_KODO] * yaw_truth
     return out
 
 
@@ -434,17 +450,26 @@ def calibrate(
     if inputs.reference is not None:
         ref_t = rel_s(inputs.reference.t_ns)
         ref = inputs.reference.values
-    q = _Prepared(t_enc, d[:, 0], d[:, 1], a, b, gyro_t, gyro_int, ref_t, ref)
+    odom_t = odom_int = None
+    if inputs.odom_omega is not None and coarse["odometry"] is not None:
+        odom_t = rel_s(inputs.odom_omega.t_ns)
+        odom_int = _cumulative_integral(odom_t, inputs.odom_omega.values)
+    q = _Prepared(t_enc, d[:, 0], d[:, 1], a, b, gyro_t, gyro_int, ref_t, ref, odom_t, odom_int)
 
     r0, b0 = inputs.nominal_radius_m, inputs.nominal_track_m
-    p0 = np.array([r0, r0, b0, 1.0, 0.0, coarse["imu"] or 0.0, coarse["reference"] or 0.0])
-    free = [_R, _L, _B, _KG, _BIAS, _DIMU, _DREF]
+    p0 = np.array(
+        [
+            *(r0, r0, b0, 1.0, 0.0),
+            *(coarse["imu"] or 0.0, coarse["reference"] or 0.0, coarse["odometry"] or 0.0, 1.0),
+        ]
+    )
+    free = [_R, _L, _B, _KG, _BIAS, _DIMU, _DREF, _DODO, _KODO]
     reasons: dict[int, str] = {}
     if not with_ref:
         # Without a pose reference nothing measures distance: only rR/b, rL/b and the gyro
         # scale's product with them. Fix the right radius (the distance scale) and the
         # gyro scale at nominal; the left radius and track then carry the ratios.
-        free = [_L, _B, _BIAS, _DIMU]
+        free = [_L, _B, _BIAS, _DIMU, _DODO, _KODO]
         reasons[_R] = "no pose reference: nothing measures the distance travelled"
         reasons[_KG] = (
             "no pose reference: gyro scale and track/radius enter only as their product; "
@@ -456,6 +481,14 @@ def calibrate(
             if i in free:
                 free.remove(i)
             reasons[i] = "the log has no gyro"
+    if odom_t is None:
+        for i in (_DODO, _KODO):
+            free.remove(i)
+            reasons[i] = (
+                "the log has no wheel odometry"
+                if inputs.odom_omega is None
+                else "the yaw rate does not vary enough to time the odometry"
+            )
     if coarse["imu"] is None and _DIMU in free:
         free.remove(_DIMU)
         reasons[_DIMU] = "the yaw rate does not vary enough to time the gyro"
@@ -474,7 +507,7 @@ def calibrate(
             "needed to tell the track and gyro scale from slip and bias)."
         )
         if max(ex.turned_left_rad, ex.turned_right_rad) < min_turn:
-            for i in (_B, _KG, _DIMU):
+            for i in (_B, _KG, _DIMU, _DODO, _KODO):
                 if i in free:
                     free.remove(i)
                     reasons[i] = "poor excitation: the log hardly turns"
@@ -520,7 +553,7 @@ def calibrate(
             half = Z95 * std[k]
             estimates[name] = Estimate(
                 name=name,
-                nominal=float(p0[i]) if i not in (_DIMU, _DREF) else 0.0,
+                nominal=float(p0[i]) if i not in _OFFSETS else 0.0,
                 value=float(p[i]),
                 ci95=(float(p[i] - half), float(p[i] + half)),
                 identifiable=True,
@@ -528,7 +561,7 @@ def calibrate(
         else:
             estimates[name] = Estimate(
                 name=name,
-                nominal=float(p0[i]) if i not in (_DIMU, _DREF) else 0.0,
+                nominal=float(p0[i]) if i not in _OFFSETS else 0.0,
                 value=None,
                 ci95=None,
                 identifiable=False,
@@ -610,12 +643,15 @@ def _fit(
     for k, i in enumerate(free):
         if i in (_R, _L, _B):
             lo[k], hi[k] = 0.5 * p0[i], 2.0 * p0[i]
-        elif i == _KG:
+        elif i in (_KG, _KODO):
             lo[k], hi[k] = 0.5, 2.0
-        elif i in (_DIMU, _DREF):
+        elif i in _OFFSETS:
             lo[k], hi[k] = p0[i] - 0.05, p0[i] + 0.05
     scale = np.array(
-        [1e-4 if i in (_R, _L) else 1e-3 if i in (_B, _KG, _DIMU, _DREF) else 1e-4 for i in free]
+        [
+            1e-4 if i in (_R, _L) else 1e-3 if i in (_B, _KG, _KODO, *_OFFSETS) else 1e-4
+            for i in free
+        ]
     )
 
     def fun(x: np.ndarray, sig: dict[str, float]) -> np.ndarray:

@@ -4,6 +4,8 @@ odometry); wheel angles, gyro and reference are generated here from the true par
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -174,3 +176,33 @@ def test_needs_a_gyro_or_a_reference() -> None:
     )
     with pytest.raises(UsageError, match="gyro"):
         calibrate(inputs)
+
+
+def _odometry_yaw_rate(*, delay_s: float, scale: float, duration_s: float = 40.0) -> Series:
+    """A driver's /odom yaw rate at 50 Hz: the true rate times `scale` (its own geometry),
+    stamped delay_s late, with 0.01 rad/s of noise."""
+    cfg = SyntheticConfig(duration_s=duration_s, profile="figure_eight", radius_m=1.0)
+    t = sample_times_s(50.0, duration_s)
+    w = integrate(make_profile(cfg), t - delay_s).omega_radps
+    noise = np.random.default_rng(5).normal(0.0, 0.01, len(t))
+    return Series(t_ns=np.round(t * 1e9).astype(np.int64), values=scale * w + noise)
+
+
+@pytest.mark.parametrize("reference", [True, False], ids=["reference", "no_reference"])
+def test_odometry_time_offset_with_its_interval(reference: bool) -> None:
+    """The wheel odometry's offset is fitted with the others (not only cross-correlated):
+    20 ms late, its yaw 1.05x the truth (a driver with the nominal track of a 1.05x robot)."""
+    series = _log(track=1.05 * TRACK_NOM, imu_delay_s=0.035)
+    inputs = _inputs(series, reference=reference)
+    odom = _odometry_yaw_rate(delay_s=0.020, scale=1.05)
+    res = calibrate(dataclasses.replace(inputs, odom_omega=odom))
+    e = res.estimates
+    est = e["odometry_time_offset_s"]
+    assert est.identifiable and est.value == pytest.approx(0.020, abs=0.002)
+    assert _covers(est, 0.020), est
+    assert e["imu_time_offset_s"].value == pytest.approx(0.035, abs=0.002)
+    if reference:  # against the true yaw; without a reference against the encoders' (1.05x)
+        assert e["odometry_yaw_scale"].value == pytest.approx(1.05, rel=0.005)
+        assert _covers(e["odometry_yaw_scale"], 1.05)
+    without = calibrate(inputs).estimates["odometry_time_offset_s"]
+    assert not without.identifiable and without.reason == "the log has no wheel odometry"
