@@ -93,9 +93,10 @@ def test_with_reference_radii_track_and_intervals(sim: dict) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the 95 % interval of the track ends 1.4 um (2e-6) above the configured truth: the "
-    "simulator's effective track is not exactly its URDF's (the nominal run calibrates to "
-    "+0.01 %), more than this interval's half width (docs/CALIBRATION.md)",
+    reason="the interval (+-72 um, +-0.01 %) misses the configured track by 1.4 um: the "
+    "simulator's own effective track is +0.01 to +0.02 % of its URDF's, from the drive wheels' "
+    "longitudinal creep that differs between the outer and inner wheel in turns (measured on "
+    "the nominal run; body roll, 0.03 mrad rms, contributes 1e-9): docs/CALIBRATION.md",
 )
 def test_with_reference_track_interval_covers_the_configured_track(sim: dict) -> None:
     lo, hi = sim["ref"]["estimates"]["track_m"]["ci95"]
@@ -143,9 +144,22 @@ def test_ekf_delay_correction_removes_the_delay_error(ekf_ate: dict[str, float])
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the smoother's ATE here is about 1.3 mm and moves by up to 30 % when the gyro is "
-    "shifted 0.1 ms (its 200 Hz stamps tie with the encoders' interval midpoints); the offset "
-    "estimate's own 95 % interval is +-0.4 ms, so 5 % is out of reach (docs/CALIBRATION.md)",
+    reason="the smoother's ATE here is 1.2 to 1.4 mm and grows by 16 to 25 % for a 0.1 ms "
+    "offset error (measured with the track scale held, where the order of equal-stamp updates "
+    "has no effect); 5 % needs the offset to about 0.04 ms, and "
+    "the estimate's own 95 % interval is +-0.42 ms (docs/CALIBRATION.md, 'The EKF after the "
+    "IMU-delay correction')",
 )
 def test_ekf_after_correction_within_5_percent_of_zero_delay(ekf_ate: dict[str, float]) -> None:
     assert ekf_ate["corrected"] == pytest.approx(ekf_ate["zero_delay"], rel=0.05)
+
+
+def test_ekf_delay_correction_removes_95_percent_of_the_delays_excess_ate(
+    ekf_ate: dict[str, float],
+) -> None:
+    """What the delay costs the EKF (uncorrected minus zero-delay ATE, about 28 mm here), the
+    estimated offset takes away to within 5 %: an offset 0.5 ms short already leaves 9 %
+    (docs/CALIBRATION.md)."""
+    excess = ekf_ate["uncorrected"] - ekf_ate["zero_delay"]
+    assert excess > 10 * ekf_ate["zero_delay"]  # the delay matters on this log
+    assert ekf_ate["corrected"] - ekf_ate["zero_delay"] <= 0.05 * excess
