@@ -25,7 +25,7 @@ from enum import IntEnum
 import numba
 import numpy as np
 
-from amr_tool.sim.control import DIAGNOSTIC_COLUMNS, ControllerConfig
+from amr_tool.sim.control import DIAGNOSTIC_COLUMNS, ControllerConfig, ControllerState
 from amr_tool.sim.fuzzy import build_table
 from amr_tool.sim.model import ModelParams
 
@@ -58,6 +58,38 @@ class Scalar(IntEnum):
     TABLE_LO = 22
     TABLE_HI = 23
     TABLE_INV_STEP = 24
+
+
+class State(IntEnum):
+    """Layout of the kernel's state array: `sim.control.ControllerState`'s fields in order
+    (saturated as 0.0 or 1.0)."""
+
+    T_S = 0
+    INTEGRAL_V_M = 1
+    INTEGRAL_OMEGA_RAD = 2
+    V_CMD_MPS = 3
+    OMEGA_CMD_RADPS = 4
+    TAU1_NM = 5
+    TAU2_NM = 6
+    SATURATED = 7
+    V_MPS = 8
+    OMEGA_RADPS = 9
+    FX_N = 10
+    NZ_NM = 11
+
+
+def state_array(state: ControllerState) -> np.ndarray:
+    """A `ControllerState` as the kernel's (len(State),) float64 state array."""
+    return np.array(
+        [float(v) for v in state], dtype=np.float64
+    )  # the bool saturated becomes 0.0 / 1.0
+
+
+def state_of(array: np.ndarray) -> ControllerState:
+    """The kernel's state array back as a `ControllerState` (the same floats)."""
+    values = array.tolist()
+    values[State.SATURATED] = values[State.SATURATED] != 0.0
+    return ControllerState._make(values)
 
 
 class Flag(IntEnum):
@@ -182,6 +214,7 @@ def _kernel(
     have_forces: bool,
     torques: np.ndarray,
     diags: np.ndarray,
+    state: np.ndarray,
 ) -> tuple[int, int]:
     two_pi = 2.0 * math.pi
     k1, k2, k3, k4 = sc[0], sc[1], sc[2], sc[3]
@@ -197,19 +230,11 @@ def _kernel(
     fuzzy = flags[3] != 0
     n_table = table.shape[0]
 
-    # ControllerState: initial_state()
-    st_t = math.nan
-    st_iv = 0.0
-    st_iw = 0.0
-    st_vc = 0.0
-    st_wc = 0.0
-    st_tau1 = 0.0
-    st_tau2 = 0.0
-    st_sat = False
-    st_v = math.nan
-    st_w = math.nan
-    st_fx = 0.0
-    st_nz = 0.0
+    # ControllerState in `State` order (saturated as 0.0 / 1.0); written back at the end
+    st_t, st_iv, st_iw, st_vc, st_wc = state[0], state[1], state[2], state[3], state[4]
+    st_tau1, st_tau2, st_sat = state[5], state[6], state[7] != 0.0
+    st_v, st_w, st_fx, st_nz = state[8], state[9], state[10], state[11]
+    failed, code = -1, 0
 
     for i in range(t_s.shape[0]):
         t = t_s[i]
@@ -220,7 +245,8 @@ def _kernel(
 
         # kinematic level, eq. 5.4 (Kanayama 1990's body-frame error)
         if math.isinf(yaw):
-            return i, 1
+            failed, code = i, 1
+            break
         c = math.cos(yaw)
         s = math.sin(yaw)
         dx = ref_x - x
@@ -229,7 +255,8 @@ def _kernel(
         e_y = c * dy - s * dx
         diff = ref_yaw - yaw
         if math.isinf(diff):
-            return i, 1
+            failed, code = i, 1
+            break
         e_yaw = diff if math.isnan(diff) else _remainder(diff, two_pi)
         v_cmd = v_r * math.cos(e_yaw) + k1 * e_x
         w_cmd = w_r + v_r * (k2 * e_y + k3 * math.sin(e_yaw))
@@ -267,7 +294,8 @@ def _kernel(
             else:
                 pos = (e_v - t_lo) * t_inv
                 if math.isnan(pos):
-                    return i, 2
+                    failed, code = i, 2
+                    break
                 j = int(pos)
                 if j >= n_table - 1:
                     k5 = table[n_table - 1]
@@ -370,7 +398,10 @@ def _kernel(
         diags[12, i] = 0.5 * r * fx + r / d * nz
         diags[13, i] = 0.5 * r * fx - r / d * nz
         diags[14, i], diags[15, i] = tau1, tau2
-    return -1, 0
+    state[0], state[1], state[2], state[3], state[4] = st_t, st_iv, st_iw, st_vc, st_wc
+    state[5], state[6], state[7] = st_tau1, st_tau2, 1.0 if st_sat else 0.0
+    state[8], state[9], state[10], state[11] = st_v, st_w, st_fx, st_nz
+    return failed, code
 
 
 def replay_torques(
@@ -427,7 +458,78 @@ def replay_torques(
         have_forces,
         torques,
         diags,
+        state_array(ControllerState()),
     )
     if code != _OK:
         raise ValueError(f"controller step {index} (t = {t_s[index]!r} s): {_ERRORS[code]}")
     return torques, diags.T
+
+
+class CompiledStep:
+    """`sim.control.controller_step` one step at a time through the compiled kernel: the
+    simulate loop's controller (about a third of the Python step's time, the same floats).
+
+    Carries the controller state between calls as the kernel's state array (`state`, in
+    `State` order; `initial_state` to start). The inputs are copied into one-row buffers of
+    fixed types, so every call runs the one compiled specialisation `amr-tool precompile`
+    caches.
+    """
+
+    def __init__(self, config: ControllerConfig, params: ModelParams) -> None:
+        self.arrays = controller_arrays(config, params)
+        self._use_torques = bool(config.com_from_mount_torques and config.force_feedback)
+        self.state = state_array(ControllerState())
+        self._t = np.zeros(1)
+        self._pose = np.zeros((1, 3))
+        self._twist = np.zeros((1, 2))
+        self._forces = np.zeros((1, 6, 3))
+        self._mtorques = np.zeros((1 if self._use_torques else 0, 6, 3))
+        self._ref = np.zeros((1, 7))
+        self._torques = np.zeros((1, 2))
+        self._diags = np.zeros((N_DIAGNOSTICS, 1))
+
+    def step(
+        self,
+        t_s: float,
+        pose_xy_yaw: np.ndarray,
+        twist_v_w: np.ndarray,
+        mount_force_n: np.ndarray,
+        ref_row: np.ndarray,
+        mount_torque_nm: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, list[float]]:
+        """One step of `controller_step` with the mount forces given (6, 3) and, when the
+        config has `com_from_mount_torques` with force feedback, the mount torques (6, 3).
+
+        Returns the clipped torques (2,) [right, left] in N m and the step's diagnostics as
+        floats in `DIAGNOSTIC_COLUMNS` order. Where `controller_step` raises, raises
+        ValueError and leaves `state` as it was before the step.
+        """
+        self._t[0] = t_s
+        self._pose[0] = pose_xy_yaw
+        self._twist[0] = twist_v_w
+        self._forces[0] = mount_force_n
+        if self._use_torques:
+            if mount_torque_nm is None:
+                raise ValueError("com_from_mount_torques needs the mount torques (6, 3)")
+            self._mtorques[0] = mount_torque_nm
+        self._ref[0] = ref_row
+        a = self.arrays
+        _, code = _kernel(
+            self._t,
+            self._pose,
+            self._twist,
+            self._forces,
+            self._mtorques,
+            self._ref,
+            a.scalars,
+            a.flags,
+            a.mount_xy_m,
+            a.k5_table,
+            True,
+            self._torques,
+            self._diags,
+            self.state,
+        )
+        if code != _OK:
+            raise ValueError(f"controller step at t = {t_s!r} s: {_ERRORS[code]}")
+        return self._torques[0].copy(), self._diags[:, 0].tolist()

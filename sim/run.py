@@ -390,7 +390,10 @@ _ARRAY_FIELDS = tuple(
 class ClosedLoop:
     """Adapter from `sim.control.controller_step` to the loop's ``step`` call.
 
-    Keeps the controller state and the diagnostics of every step (`diagnostics`).
+    Keeps the controller state and the diagnostics of every step (`diagnostics`). A
+    `ControllerConfig` runs through the compiled step (`sim.control_compiled.CompiledStep`,
+    the same floats as `controller_step`: tests/sim/test_control_compiled.py); a step the
+    kernel refuses (where `controller_step` raises) and any other config run the Python step.
     """
 
     def __init__(self, config: Any, robot: Robot) -> None:
@@ -401,8 +404,34 @@ class ClosedLoop:
         self.config = config
         self.rate_hz = float(config.rate_hz)
         self.params = ModelParams.from_robot(robot)
-        self.state = control.initial_state(config)
         self.diagnostics: list[Any] = []
+        self._compiled: Any = None
+        self._state = control.initial_state(config)
+        if isinstance(config, control.ControllerConfig):
+            from amr_tool.sim.control_compiled import CompiledStep
+
+            try:
+                self._compiled = CompiledStep(config, self.params)
+            except ValueError:  # no mounts for force feedback: the Python step says why
+                self._compiled = None
+
+    @property
+    def state(self) -> Any:
+        """The `sim.control.ControllerState` after the last step."""
+        if self._compiled is not None:
+            from amr_tool.sim.control_compiled import state_of
+
+            return state_of(self._compiled.state)
+        return self._state
+
+    @state.setter
+    def state(self, value: Any) -> None:
+        if self._compiled is not None:
+            from amr_tool.sim.control_compiled import state_array
+
+            self._compiled.state[:] = state_array(value)
+        else:
+            self._state = value
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.config.to_dict())
@@ -419,7 +448,22 @@ class ClosedLoop:
         """One step; the mount torques reach the controller only if its config asks for
         them (`ControllerConfig.com_from_mount_torques`)."""
         use_torques = getattr(self.config, "com_from_mount_torques", False)
-        torques, self.state, diag = self._control.controller_step(
+        compiled = self._compiled
+        if (
+            compiled is not None
+            and mount_force_n is not None
+            and (mount_torque_nm is not None or not use_torques)
+        ):
+            try:
+                torques_nm, diag = compiled.step(
+                    t_s, pose_xy_yaw, twist_v_w, mount_force_n, ref_row, mount_torque_nm
+                )
+            except ValueError:
+                pass  # the Python step below raises controller_step's own error
+            else:
+                self.diagnostics.append(self._control.ControllerDiagnostics._make(diag))
+                return torques_nm
+        torques, state, diag = self._control.controller_step(
             t_s,
             (float(pose_xy_yaw[0]), float(pose_xy_yaw[1]), float(pose_xy_yaw[2])),
             (float(twist_v_w[0]), float(twist_v_w[1])),
@@ -430,5 +474,6 @@ class ClosedLoop:
             self.params,
             mount_torques_nm=mount_torque_nm if use_torques else None,
         )
+        self.state = state
         self.diagnostics.append(diag)
         return np.asarray(torques, dtype=np.float64)

@@ -16,6 +16,7 @@ from amr_tool.datasets.robot import Payload, thesis_robot
 from amr_tool.sim import control
 from amr_tool.sim.control_compiled import (
     N_DIAGNOSTICS,
+    CompiledStep,
     controller_arrays,
     replay_torques,
 )
@@ -220,3 +221,106 @@ def test_force_feedback_without_mount_positions_is_refused():
     with pytest.raises(ValueError, match="mount_xy_m"):
         controller_arrays(control.ControllerConfig(), bare)
     controller_arrays(control.ControllerConfig(force_feedback=False), bare)
+
+
+def closed_loop_run(t_s, pose, twist, forces, mtorques, ref, config, params, *, fallback):
+    """The simulate loop's controller (`ClosedLoop`, compiled steps) over the inputs: torques
+    (n, 2), diagnostics (n, 16), the state after each step (n, 12), or (step, error text).
+    fallback False: the Python step must not run (every step went through the kernel)."""
+    from types import SimpleNamespace
+
+    from amr_tool.sim.run import ClosedLoop
+
+    loop = ClosedLoop(config, ROBOT)
+    loop.params = params  # the model the steps use (the Python fallback reads this one)
+    loop._compiled = CompiledStep(config, params)
+    if not fallback:
+
+        def refuse(*args, **kwargs):
+            raise AssertionError("the Python controller_step ran")
+
+        loop._control = SimpleNamespace(
+            ControllerDiagnostics=control.ControllerDiagnostics, controller_step=refuse
+        )
+    n = t_s.shape[0]
+    torques = np.empty((n, 2))
+    states = np.empty((n, len(control.ControllerState._fields)))
+    for i in range(n):
+        try:
+            torques[i] = loop.step(
+                float(t_s[i]), pose[i], twist[i], forces[i].copy(), ref[i], mtorques[i].copy()
+            )
+        except ValueError as exc:
+            return None, None, None, (i, str(exc))
+        states[i] = [float(v) for v in loop.state]
+    diags = np.array([tuple(d) for d in loop.diagnostics], dtype=np.float64)
+    return torques, diags, states, None
+
+
+def python_states(t_s, pose, twist, forces, mtorques, ref, config, params):
+    """The Python `controller_step`'s state after each step, (n, 12) floats."""
+    state = control.initial_state(config)
+    out = []
+    for i in range(t_s.shape[0]):
+        _, state, _ = control.controller_step(
+            float(t_s[i]),
+            tuple(float(v) for v in pose[i]),
+            tuple(float(v) for v in twist[i]),
+            forces[i],
+            reference_sample(float(t_s[i]), ref[i]),
+            state,
+            config,
+            params,
+            mount_torques_nm=mtorques[i] if config.com_from_mount_torques else None,
+        )
+        out.append([float(v) for v in state])
+    return np.array(out)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    config=configs,
+    params=params_st,
+    seed=st.integers(0, 2**32 - 1),
+    nan_rate=st.sampled_from([0.0, 0.0, 0.01]),
+)
+def test_the_simulate_loops_compiled_steps_equal_the_python_controller_bit_for_bit(
+    config, params, seed, nan_rate
+):
+    # One kernel call per step, the state carried in between through its array: the
+    # torques, diagnostics and state after every step are the Python step's bits.
+    rng = np.random.default_rng(seed)
+    t_s, pose, twist, forces, mtorques, ref = make_inputs(rng, 150, params, nan_rate=nan_rate)
+    want_tau, want_diag, want_err = python_loop(
+        t_s, pose, twist, forces, mtorques, ref, config, params
+    )
+    assert want_err is None
+    tau, diag, states, err = closed_loop_run(
+        t_s, pose, twist, forces, mtorques, ref, config, params, fallback=False
+    )
+    assert err is None
+    assert_bitwise(tau, want_tau)
+    assert_bitwise(diag, want_diag)
+    assert_bitwise(states, python_states(t_s, pose, twist, forces, mtorques, ref, config, params))
+
+
+@pytest.mark.parametrize("k5", ["fuzzy", 1.5])
+def test_the_simulate_loop_raises_the_python_controllers_error(k5):
+    # Where controller_step raises, the loop's step raises the same error at the same step
+    # (the kernel refuses, the Python step runs from the kernel's state and raises).
+    rng = np.random.default_rng(12)
+    config = control.ControllerConfig(k5=k5)
+    t_s, pose, twist, forces, mtorques, ref = make_inputs(rng, 60, UNLOADED, nan_rate=0.0)
+    nan_twist = twist.copy()
+    nan_twist[40, 0] = np.nan
+    inf_yaw = pose.copy()
+    inf_yaw[25, 2] = np.inf
+    for p, tw in ((pose, nan_twist), (inf_yaw, twist)):
+        want_tau, want_diag, want = python_loop(t_s, p, tw, forces, mtorques, ref, config, UNLOADED)
+        tau, diag, _, got = closed_loop_run(
+            t_s, p, tw, forces, mtorques, ref, config, UNLOADED, fallback=True
+        )
+        assert got == want
+        if want is None:
+            assert_bitwise(tau, want_tau)
+            assert_bitwise(diag, want_diag)
