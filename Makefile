@@ -14,8 +14,8 @@ $(BIN)/python:
 
 # -qq: pip prints errors only. setuptools' editable install always prints an information notice
 # about its import hook (not a problem of this project); -qq keeps the set-up output to errors.
-# precompile: numba compiles analyze's kernels once here (about 30 s) instead of in the first
-# analyze (docs/PERFORMANCE.md, "First run").
+# precompile: numba compiles analyze's and simulate's kernels once here (about 40 s) instead of
+# in the first analyze or simulate (docs/PERFORMANCE.md, "First run").
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -qq -e .
 	$(BIN)/amr-tool precompile

@@ -1,6 +1,6 @@
-"""`amr-tool precompile`: fill numba's on-disk cache with the kernels `analyze` runs, once per
-install, so that the first analysis a user runs does not compile them (docs/PERFORMANCE.md,
-"First run")."""
+"""`amr-tool precompile`: fill numba's on-disk cache with the kernels `analyze` and `simulate`
+run, once per install, so that the first analysis or simulation a user runs does not compile
+them (docs/PERFORMANCE.md, "First run")."""
 
 from __future__ import annotations
 
@@ -24,11 +24,14 @@ REFERENCE_LOG = Path(amr_tool.datasets.__file__).parent / "reference" / "circle_
     help="The log to analyse (default: the bundled reference log circle_loaded_ff.mcap).",
 )
 def precompile(log: Path | None) -> None:
-    """Compile the numba kernels `analyze` runs into numba's cache (about 30 s on 2 cores).
+    """Compile the numba kernels `analyze` and `simulate` run into numba's cache (about 40 s
+    on 2 cores).
 
     Run it once after installing, or when building a container or CI image: otherwise the
-    first `analyze` of every new install compiles them itself. It analyses a bundled
-    reference log, with its recording, into a temporary directory that is then removed.
+    first `analyze` or `simulate` of every new install compiles them itself. It analyses a
+    bundled reference log, with its recording, and simulates a tenth of a second of the
+    closed-loop circle (the world's readouts and the compiled controller step), into a
+    temporary directory that is then removed.
 
     \b
     The cache is where numba puts it: NUMBA_CACHE_DIR when set; otherwise __pycache__
@@ -50,10 +53,30 @@ def precompile(log: Path | None) -> None:
             rrd=Path(tmp) / "recording.rrd",
             progress=lambda message: None,
         )
+        _simulate_briefly(Path(tmp) / "simulate.mcap")
     ran = [name for name, result in analysis.results.items() if result.skipped is None]
     skipped = [name for name, result in analysis.results.items() if result.skipped is not None]
     click.echo(
-        f"precompiled the kernels of {', '.join(ran)} and the recording in "
+        f"precompiled the kernels of {', '.join(ran)}, the recording and simulate in "
         f"{time.perf_counter() - t0:.1f} s ({path.name})"
         + (f"; not of {', '.join(skipped)} (skipped on this log)" if skipped else "")
+    )
+
+
+def _simulate_briefly(out_path: Path) -> None:
+    """0.1 s of the closed-loop circle with force feedback: every kernel a `simulate` runs
+    (the world's readouts, `sim.control_compiled.CompiledStep`'s specialisation, the log
+    writer's), with the argument types of every run."""
+    from amr_tool.datasets.robot import thesis_robot
+    from amr_tool.sim.control import ControllerConfig
+    from amr_tool.sim.run import simulate
+    from amr_tool.sim.scenarios import scenario
+
+    simulate(
+        scenario("circle"),
+        thesis_robot(),
+        ControllerConfig(),
+        duration_s=0.1,
+        seed=0,
+        out_path=out_path,
     )

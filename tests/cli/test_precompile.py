@@ -1,4 +1,5 @@
-"""`amr-tool precompile`: analyze's kernels compiled over the bundled reference log."""
+"""`amr-tool precompile`: analyze's kernels compiled over the bundled reference log, and
+simulate's over a short run."""
 
 from __future__ import annotations
 
@@ -16,11 +17,18 @@ def test_precompile_runs_every_estimator_and_leaves_nothing_behind(
 ) -> None:
     assert REFERENCE_LOG.is_file()  # bundled with the package (a data file)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    from amr_tool.sim.control_compiled import CompiledStep
+
+    steps = []
+    step = CompiledStep.step
+    monkeypatch.setattr(CompiledStep, "step", lambda self, *a: steps.append(1) or step(self, *a))
     main(["precompile"])
     out = capsys.readouterr().out
     # Every estimator ran, so every estimator's kernels went through numba's cache.
-    for name in ("ekf", "com", "dissipative", "caster", "replay"):
+    for name in ("ekf", "com", "dissipative", "caster", "replay", "simulate"):
         assert name in out.split(" in ")[0], out
+    # a closed-loop simulate ran its controller through the compiled step (0.1 s at 100 Hz)
+    assert len(steps) == 11
     assert "skipped" not in out
     assert list(tmp_path.iterdir()) == []  # its temporary analysis is removed
 
