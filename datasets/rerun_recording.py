@@ -37,6 +37,7 @@ from __future__ import annotations
 import os
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +82,10 @@ from amr_tool.datasets.robot import (
 )
 
 TIMELINE = "time"
+# Rows per `send_columns` call, and calls between flushes of the stream to its file: what the
+# export holds beyond its inputs is one part (and a few queued), however long the log.
+CHUNK_ROWS = 32_768
+FLUSH_EVERY_PARTS = 16
 
 
 def write_recording(
@@ -139,6 +144,7 @@ class _Logger:
         self.rec = rec
         self.entities: set[str] = set()
         self.values = 0
+        self.parts = 0  # send_columns calls
         self.dropped: dict[str, int] = {}
         # the floor in base_link
         if inputs.robot is not None:
@@ -170,17 +176,34 @@ class _Logger:
         self.entities.add(entity)
 
     def columns(
-        self, entity: str, t_ns: np.ndarray, columns: rr.ComponentColumnList, n_values: int
+        self,
+        entity: str,
+        t_ns: np.ndarray,
+        make: Callable[..., rr.ComponentColumnList],
+        n_values: int,
+        /,
+        **arrays: np.ndarray,
     ) -> None:
+        """`make(**arrays)` over time on `entity`, sent `CHUNK_ROWS` rows at a time.
+
+        arrays : one row per stamp of `t_ns` (sliced together). The SDK's arrow copies, and
+        its queue towards the file, then hold one part, not the whole log (`send_columns` of a
+        whole hour held each entity's copy at once).
+        """
         if len(t_ns) == 0:
             return
         rel = (np.asarray(t_ns, dtype=np.int64) - self.t0_ns).astype("timedelta64[ns]")
-        rr.send_columns(
-            entity,
-            indexes=[rr.TimeColumn(TIMELINE, duration=rel)],
-            columns=columns,
-            recording=self.rec,
-        )
+        for start in range(0, len(rel), CHUNK_ROWS):
+            part = slice(start, start + CHUNK_ROWS)
+            rr.send_columns(
+                entity,
+                indexes=[rr.TimeColumn(TIMELINE, duration=rel[part])],
+                columns=make(**{name: a[part] for name, a in arrays.items()}),
+                recording=self.rec,
+            )
+            self.parts += 1
+            if self.parts % FLUSH_EVERY_PARTS == 0:
+                self.rec.flush()  # the writer catches up: what is queued stays bounded
         self.entities.add(entity)
         self.values += n_values
 
@@ -213,7 +236,7 @@ class _Logger:
             t_ns, values = t_ns[rows], values[rows]
         lines = rr.SeriesLines(names=names, colors=colors, widths=widths or [1.5] * len(names))
         self.static(entity, lines)
-        self.columns(entity, t_ns, rr.Scalars.columns(scalars=values), values.size)
+        self.columns(entity, t_ns, rr.Scalars.columns, values.size, scalars=values)
 
     # -- the recording --
     def panels(self) -> list[str]:
@@ -265,8 +288,10 @@ class _Logger:
             self.columns(
                 "world/robot",
                 df["t_ns"].to_numpy(dtype=np.int64),
-                rr.Transform3D.columns(translation=translation, quaternion=quat_xyzw_from_yaw(yaw)),
+                rr.Transform3D.columns,
                 3 * len(df),
+                translation=translation,
+                quaternion=quat_xyzw_from_yaw(yaw),
             )
         else:
             self.static("world/robot", rr.Transform3D(translation=[0, 0, body.axle_height_m]))
@@ -334,8 +359,9 @@ class _Logger:
                 self.columns(
                     f"{base}/spin",
                     t[rows],
-                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[rows], 1)),  # about y
+                    rr.Transform3D.columns,
                     rows.size,
+                    quaternion=_axis_quat_xyzw(angle[rows], 1),  # about y
                 )
 
     def log_floor(self) -> None:
@@ -377,8 +403,10 @@ class _Logger:
             self.columns(
                 f"world/poses/{name}",
                 t,
-                rr.Arrows3D.columns(origins=origins, vectors=heading),
+                rr.Arrows3D.columns,
                 3 * len(t),
+                origins=origins,
+                vectors=heading,
             )
 
     def log_robot(self) -> None:
@@ -394,8 +422,10 @@ class _Logger:
             self.columns(
                 "world/robot",
                 df["t_ns"].to_numpy(dtype=np.int64),
-                rr.Transform3D.columns(translation=translation, quaternion=quat_xyzw_from_yaw(yaw)),
+                rr.Transform3D.columns,
                 3 * len(df),
+                translation=translation,
+                quaternion=quat_xyzw_from_yaw(yaw),
             )
         else:  # a static robot at the origin, so the scene still shows it
             self.static(
@@ -453,8 +483,9 @@ class _Logger:
                 self.columns(
                     f"{base}/spin",
                     t[rows],
-                    rr.Transform3D.columns(quaternion=_axis_quat_xyzw(angle[rows], 1)),  # about y
+                    rr.Transform3D.columns,
                     rows.size,
+                    quaternion=_axis_quat_xyzw(angle[rows], 1),  # about y
                 )
 
     def log_casters(self) -> None:
@@ -494,8 +525,9 @@ class _Logger:
                 self.columns(
                     f"{base}/swivel",
                     t[rows],
-                    rr.Transform3D.columns(quaternion=quat_xyzw_from_yaw(angle[rows])),  # about z
+                    rr.Transform3D.columns,
                     rows.size,
+                    quaternion=quat_xyzw_from_yaw(angle[rows]),  # about z
                 )
             for k, (name, frame) in enumerate(i.caster_angles.items()):
                 if caster_column(wheel) in frame:
@@ -565,8 +597,12 @@ class _Logger:
         self.static(
             entity, rr.Arrows3D.from_fields(origins=origins, colors=[color], radii=[radius])
         )
-        columns = rr.Arrows3D.columns(vectors=vectors.reshape(n * k, 3)).partition(np.full(n, k))
-        self.columns(entity, t_ns, columns, n * k)
+
+        def make(vectors: np.ndarray) -> rr.ComponentColumnList:
+            m = vectors.shape[0]
+            return rr.Arrows3D.columns(vectors=vectors.reshape(m * k, 3)).partition(np.full(m, k))
+
+        self.columns(entity, t_ns, make, n * k, vectors=vectors)
 
     def log_com(self) -> None:
         i = self.inputs
@@ -638,8 +674,9 @@ class _Logger:
             self.columns(
                 entity,
                 t,
-                rr.Points3D.columns(positions=np.stack([x, y, np.full_like(x, z)], axis=1)),
+                rr.Points3D.columns,
                 2 * x.size,
+                positions=np.stack([x, y, np.full_like(x, z)], axis=1),
             )
         if not with_cov:
             return
@@ -652,12 +689,11 @@ class _Logger:
         self.columns(
             "support/com/ellipse",
             t,
-            rr.Ellipsoids3D.columns(
-                centers=np.stack([x, y, np.zeros_like(x)], axis=1),
-                half_sizes=np.c_[half, np.full(len(half), 1e-4)],
-                quaternions=quat_xyzw_from_yaw(angle),
-            ),
+            rr.Ellipsoids3D.columns,
             5 * x.size,
+            centers=np.stack([x, y, np.zeros_like(x)], axis=1),
+            half_sizes=np.c_[half, np.full(len(half), 1e-4)],
+            quaternions=quat_xyzw_from_yaw(angle),
         )
 
     def log_series(self) -> None:

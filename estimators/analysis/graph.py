@@ -18,7 +18,9 @@ The runner (`run_graph`) keeps an hour-long analysis within two cores and about 
   (the EKF keeps both cores busy) and raised the peak memory;
 - it holds the only reference to the inputs and, before each estimator, lets go of every
   topic that neither it nor a later one reads (the caster reads three of fourteen: an hour's
-  mount and contact wrenches alone are 0.26 GB);
+  mount and contact wrenches alone are 0.26 GB); the root gets its own topics only, so the
+  ones no estimator reads (the true contact wrenches, the reference) go once `on_start` has
+  taken its part, before the root's peak;
 - `on_result` sees each result as soon as it exists and returns the one to keep (analyze
   queues the tables for writing and keeps the result without them).
 """
@@ -374,9 +376,12 @@ def run_graph(
     timing: dict[str, float] = {}
     say(f"{root.name}: {root.activity} (on a worker thread) ...")
     with ThreadPoolExecutor(1, thread_name_prefix=f"amr-tool-{root.name}") as pool:
-        future = pool.submit(_timed, root.run, inputs, Upstream())
+        # the root sees only its own topics, so that those read by no estimator (an hour's
+        # true contact wrenches: 0.14 GB) go once `on_start` has taken its part of them
+        future = pool.submit(_timed, root.run, release(inputs, root.reads), Upstream())
         if on_start is not None:
             on_start(inputs)
+        inputs = release(inputs, root.reads.union(*(n.reads for n in graph.estimators)))
         for node in graph.estimators:
             node.prepare(inputs)
         root_result, timing[root.name] = future.result()

@@ -492,3 +492,34 @@ def test_support_view_labels_are_short_and_the_com_points_unlabelled(
     assert "Points3D:labels" not in entities["support/com/estimate"].components
     assert "Points3D:labels" in entities["world/robot/com/true"].static_components
     assert "green true, red estimate" in rrec.SUPPORT_VIEW_NAME
+
+
+def test_parts_of_a_few_rows_show_the_same_data_as_one_part(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The export sends each entity in parts of `CHUNK_ROWS` rows (its memory then does not
+    grow with the log): read back, every entity has the same stamps and values as when each
+    is sent whole, only in more chunks."""
+    inputs = _inputs(100)
+    rrec.write_recording(tmp_path / "whole.rrd", inputs, recording_id="r")
+    monkeypatch.setattr(rrec, "CHUNK_ROWS", 7)
+    monkeypatch.setattr(rrec, "FLUSH_EVERY_PARTS", 3)
+    rrec.write_recording(tmp_path / "parts.rrd", inputs, recording_id="r")
+    whole, parts = _read(tmp_path / "whole.rrd"), _read(tmp_path / "parts.rrd")
+    assert set(whole) == set(parts)
+    temporal = [e for e, d in whole.items() if d.time_ns]
+    assert "world/robot" in temporal and "plots/forces/vertical_loads" in temporal
+    for entity in temporal:
+        a, b = whole[entity], parts[entity]
+        np.testing.assert_array_equal(np.sort(a.times()), np.sort(b.times()), err_msg=entity)
+        assert len(b.time_ns) > len(a.time_ns), entity  # more chunks: the parts were sent
+        order_a = np.argsort(a.times(), kind="stable")
+        order_b = np.argsort(b.times(), kind="stable")
+        assert set(a.components) == set(b.components), entity
+        for component in a.components:
+            va, vb = a.values(component), b.values(component)
+            np.testing.assert_array_equal(va[order_a], vb[order_b], err_msg=f"{entity} {component}")
+    for entity, d in whole.items():  # the static parts are sent once, as before
+        if entity.startswith("__"):
+            continue  # the recording's properties: its start time differs
+        assert d.static_components == parts[entity].static_components, entity

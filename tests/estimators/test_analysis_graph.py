@@ -155,6 +155,35 @@ def test_topics_are_let_go_of_once_no_later_estimator_reads_them() -> None:
     assert c.seen[0][0] == {"true_casters"}
 
 
+def _present(inputs: AnalysisInputs) -> frozenset[str]:
+    return frozenset(n for n in TOPIC_FIELDS if getattr(inputs, n) not in (None, {}))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _Preparing(_Fake):
+    prepared: list[frozenset[str]] = field(default_factory=list)
+
+    def prepare(self, inputs: AnalysisInputs) -> None:
+        self.prepared.append(_present(inputs))
+
+
+def test_the_root_gets_its_topics_and_those_no_estimator_reads_go_after_on_start() -> None:
+    """on_start (the recording) sees every topic; the root only its own; from then on, the
+    runner holds only what some estimator reads (true_contacts and reference: nobody)."""
+    root = _FakeRoot(name=EstimatorName.EKF, reads=frozenset({"joint_states", "imu"}))
+    a = _Preparing(name=EstimatorName.COM, reads=frozenset({"imu", "mount_wrenches"}))
+    started: list[frozenset[str]] = []
+    run_graph(
+        _full_inputs,
+        Graph(root=root, estimators=(a,)),
+        on_start=lambda inputs: started.append(_present(inputs)),
+    )
+    assert started == [frozenset(TOPIC_FIELDS)]
+    assert root.seen[0][0] == {"joint_states", "imu"}
+    assert a.prepared == [{"joint_states", "imu", "mount_wrenches"}]
+    assert a.seen[0][0] == {"imu", "mount_wrenches"}
+
+
 def test_release_keeps_metadata_and_empties_topics_to_their_defaults() -> None:
     inputs = dataclasses.replace(_full_inputs(), scenario={"name": "circle"}, run={"seed": "1"})
     slim = release(inputs, frozenset({"imu"}))
