@@ -704,10 +704,15 @@ class _Logger:
                 continue
             bound = [c.endswith(BOUND_SUFFIXES) for c in names]
             plain = np.cumsum([not b for b in bound]) - 1
+            t_ns = df["t_ns"].to_numpy(dtype=np.int64)
+            rows = self.scene_rows(t_ns, plot=True)
+            # the plotted rows, column by column: no float copy of the whole frame first (an
+            # hour's NIS and NEES panels have a million rows; `scalars` keeps these rows)
+            values = np.column_stack([df[c].to_numpy(dtype=np.float64)[rows] for c in names])
             self.scalars(
                 f"plots/{path}",
-                df["t_ns"].to_numpy(dtype=np.int64),
-                df[names].to_numpy(dtype=np.float64),
+                t_ns[rows],
+                values,
                 names,
                 [
                     BOUND_COLOR if b else PALETTE[p % len(PALETTE)]
