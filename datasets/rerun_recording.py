@@ -2,8 +2,8 @@
 
 An .rrd is an output format, so it lives in the data layer. It takes plain arrays and
 DataFrames in `RecordingInputs` (datasets/recording_inputs.py) and logs them in bulk
-(`send_columns`, one call per entity), with a blueprint built in code so the recording opens
-laid out. What needs no rerun lives beside it: the inputs, the geometry drawn
+(`send_columns`, each entity in parts of `CHUNK_ROWS` rows), with a blueprint built in code
+so the recording opens laid out. What needs no rerun lives beside it: the inputs, the geometry drawn
 (datasets/recording_geometry.py) and the viewer program (datasets/rerun_viewer.py).
 
 Entity tree (stable; documented in docs/VIEWER.md). Every 3D space is z up, metres.
