@@ -768,28 +768,29 @@ def _blueprint(inputs: RecordingInputs, panels: list[str]) -> rrb.Blueprint:
             eye_up=[0.0, 1.0, 0.0],
         ),
     )
-    polygon = support_polygon_m(inputs.robot)
-    mid = (polygon.min(axis=0) + polygon.max(axis=0)) / 2
-    support = rrb.Spatial3DView(
-        origin="support",
-        name=SUPPORT_VIEW_NAME,
-        eye_controls=rrb.EyeControls3D(
-            # straight down from 1.6x the polygon's longest side (at least 1 m): the polygon
-            # fills about two thirds of the panel, the wheel labels stay apart
-            position=[mid[0], mid[1], max(1.0, 1.6 * float(np.ptp(polygon, axis=0).max()))],
-            look_target=[mid[0], mid[1], 0.0],
-            eye_up=[1.0, 0.0, 0.0],
-        ),
-    )
     tabs: dict[str, list[rrb.TimeSeriesView]] = {}
     for panel in panels:
         tab, _, rest = panel.partition("/")
         tabs.setdefault(tab, []).append(
             rrb.TimeSeriesView(origin=f"plots/{panel}", name=rest.replace("/", " "))
         )
-    spatial = rrb.Vertical(scene, rrb.Horizontal(top_down, support), row_shares=[3, 2])
     if inputs.robot is None:  # a plain body: no support polygon or CoM to show
         spatial = rrb.Vertical(scene, top_down, row_shares=[3, 2])
+    else:
+        polygon = support_polygon_m(inputs.robot)
+        mid = (polygon.min(axis=0) + polygon.max(axis=0)) / 2
+        support = rrb.Spatial3DView(
+            origin="support",
+            name=SUPPORT_VIEW_NAME,
+            eye_controls=rrb.EyeControls3D(
+                # straight down from 1.6x the polygon's longest side (at least 1 m): the polygon
+                # fills about two thirds of the panel, the wheel labels stay apart
+                position=[mid[0], mid[1], max(1.0, 1.6 * float(np.ptp(polygon, axis=0).max()))],
+                look_target=[mid[0], mid[1], 0.0],
+                eye_up=[1.0, 0.0, 0.0],
+            ),
+        )
+        spatial = rrb.Vertical(scene, rrb.Horizontal(top_down, support), row_shares=[3, 2])
     if not tabs:
         return rrb.Blueprint(spatial, collapse_panels=False)
     plots = rrb.Tabs(*(rrb.Vertical(*views, name=tab) for tab, views in tabs.items()))
