@@ -88,15 +88,16 @@ def published_orientation(imu: TopicData) -> np.ndarray | None:
 
     A writer that does not publish an orientation leaves it at the identity or at zero, with
     orientation_covariance[0] = -1 (REP 145); the reader skips the covariances, so a topic
-    whose every quaternion is exactly the identity or zero counts as not publishing, as does
-    one with a non-finite or non-unit quaternion.
+    whose every quaternion is exactly the same counts as not publishing (the placeholder, also
+    after `sensor_frames.imu_in_base` has turned it by the IMU's mount; a real orientation
+    carries noise), as does one with a non-finite or non-unit quaternion.
     """
     if not all(c in imu.columns for c in _QUAT) or len(imu.stamp_ns) == 0:
         return None
     q = np.column_stack([imu.column(c) for c in _QUAT])
     identity = np.all(q == np.array([0.0, 0.0, 0.0, 1.0]), axis=1)
     zero = np.all(q == 0.0, axis=1)
-    if np.all(identity | zero):
+    if np.all(identity | zero) or np.all(q == q[0]):
         return None
     norm = np.linalg.norm(q, axis=1)
     if not np.all(np.isfinite(norm) & (np.abs(norm - 1.0) < 1e-3)):

@@ -78,16 +78,21 @@ def test_accelerometer_gives_roll_and_pitch_at_rest_and_ignores_accelerating_sam
 def test_orientation_is_used_when_published_and_an_identity_placeholder_is_not() -> None:
     n = 50
     t_ns = (np.arange(n) * 1e7).astype(np.int64)
-    q = Rotation.from_euler("ZYX", [[1.0, np.radians(-10.0), np.radians(2.0)]] * n).as_quat()
+    pitch = np.radians(-10.0) + np.random.default_rng(2).normal(0.0, 0.005, n)  # AHRS noise
+    euler = np.column_stack([np.ones(n), pitch, np.full(n, np.radians(2.0))])
+    q = Rotation.from_euler("ZYX", euler).as_quat()
     f = np.tile([0.0, 0.0, GRAVITY_MPS2], (n, 1))  # a level accelerometer: disagrees on purpose
     gyro = np.zeros((n, 3))
     kw = {"accel_tolerance_mps2": 0.3, "gyro_tolerance_radps": 0.05, "time_constant_s": 0.5}
     kw["path_tolerance_mps2"] = 0.05
     tilt = tilt_of_imu(_imu(t_ns, f, gyro, q), TiltSource.AUTO, **kw)
     assert tilt is not None and tilt.source == "orientation"
-    np.testing.assert_allclose(tilt.pitch_rad, np.radians(-10.0), atol=1e-12)
+    np.testing.assert_allclose(tilt.pitch_rad, pitch, atol=1e-12)
     placeholder = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
     assert published_orientation(_imu(t_ns, f, gyro, placeholder)) is None
+    # the placeholder turned into base_link by a rotated mount (roll +90, yaw -90) is constant
+    turned = np.tile(Rotation.from_euler("xyz", [np.pi / 2, 0.0, -np.pi / 2]).as_quat(), (n, 1))
+    assert published_orientation(_imu(t_ns, f, gyro, turned)) is None
     tilt = tilt_of_imu(_imu(t_ns, f, gyro, placeholder), TiltSource.AUTO, **kw)
     assert tilt is not None and tilt.source == "accelerometer"
     np.testing.assert_allclose(tilt.pitch_rad, 0.0, atol=1e-12)
