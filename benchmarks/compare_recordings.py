@@ -56,6 +56,21 @@ def _temporal(entry: dict[str, Any]) -> tuple[np.ndarray, dict[str, list[Any]]]:
     return times[order], {n: [v[i] for i in order] for n, v in components.items()}
 
 
+def _same(x: list[Any], y: list[Any]) -> bool:
+    """Two components' rows equal, NaN equal to NaN (a float NaN never equals itself, so a
+    plain list comparison reports every NaN-holding series as changed)."""
+    if len(x) != len(y):
+        return False
+    for u, v in zip(x, y, strict=True):
+        a, b = np.asarray(u), np.asarray(v)
+        if a.dtype.kind in "fc" and b.dtype.kind in "fc":
+            if not np.array_equal(a, b, equal_nan=True):
+                return False
+        elif u != v:
+            return False
+    return True
+
+
 def differences(old: Path, new: Path) -> tuple[list[str], int, int]:
     """Lines on what differs; the number of entities and of temporal rows compared."""
     a, b = _read(old), _read(new)
@@ -71,8 +86,8 @@ def differences(old: Path, new: Path) -> tuple[list[str], int, int]:
         if not np.array_equal(ta, tb):
             lines.append(f"{entity}: stamps differ ({len(ta)} against {len(tb)} rows)")
             continue
-        if ca != cb:
-            changed = sorted(n for n in set(ca) | set(cb) if ca.get(n) != cb.get(n))
+        changed = sorted(n for n in set(ca) | set(cb) if not _same(ca.get(n, []), cb.get(n, [])))
+        if changed:
             lines.append(f"{entity}: values differ in {', '.join(changed)}")
     return lines, len(set(a) & set(b)), rows
 

@@ -37,7 +37,7 @@ from __future__ import annotations
 import os
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -273,28 +273,75 @@ class _Logger:
             self.log_com()
         self.log_series()
 
+    def log_robot_pose(self, height_m: float) -> None:
+        """world/robot: the chosen pose source's planar pose at the axle height `height_m`, or
+        a static robot at the origin without one (the scene still shows it)."""
+        i = self.inputs
+        source = i.chosen_pose_source
+        if source is None:
+            self.static("world/robot", rr.Transform3D(translation=[0.0, 0.0, height_m]))
+            return
+        df = i.trajectories[source]
+        xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
+        ok = self.finite("world/robot", np.isfinite(xyz).all(axis=1))
+        df = df.iloc[self.scene_rows(df["t_ns"].to_numpy(dtype=np.int64), ok)]
+        x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
+        translation = np.stack([x, y, np.full_like(x, height_m)], axis=1)
+        self.columns(
+            "world/robot",
+            df["t_ns"].to_numpy(dtype=np.int64),
+            rr.Transform3D.columns,
+            3 * len(df),
+            translation=translation,
+            quaternion=quat_xyzw_from_yaw(yaw),
+        )
+
+    def log_drive_wheels(
+        self, mounts_m: Sequence[Sequence[float]], radius_m: float, width_m: float
+    ) -> None:
+        """The two drive wheels (`DRIVE_WHEELS` order, axles at `mounts_m` in base_link): a
+        tyre and a spoke each, spun by the encoders' angles when the log has them."""
+        i = self.inputs
+        wheel_q = [_axis_quat_xyzw(np.array([np.pi / 2]), 0)[0]]  # cylinder axis z -> y
+        for wheel, at in zip(DRIVE_WHEELS, mounts_m, strict=True):
+            base = f"world/robot/{wheel.label}"
+            self.static(base, rr.Transform3D(translation=list(at)))
+            self.static(
+                f"{base}/spin/tire",
+                rr.Cylinders3D(
+                    lengths=[width_m],
+                    radii=[radius_m],
+                    quaternions=wheel_q,
+                    colors=[(40, 40, 40)],
+                    fill_mode="solid",
+                ),
+            )
+            self.static(
+                f"{base}/spin/spoke",
+                rr.Boxes3D(
+                    centers=[[0, 0, 0.5 * radius_m]],
+                    sizes=[[0.02, 1.1 * width_m, 0.9 * radius_m]],
+                    colors=[(230, 200, 40)],
+                    fill_mode="solid",
+                ),
+            )
+            column = drive_column(wheel)
+            if i.wheel_angles is not None and column in i.wheel_angles:
+                angle = i.wheel_angles[column].to_numpy(dtype=np.float64)
+                t = i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)
+                rows = self.scene_rows(t, self.finite(f"{base}/spin", np.isfinite(angle)))
+                self.columns(
+                    f"{base}/spin",
+                    t[rows],
+                    rr.Transform3D.columns,
+                    rows.size,
+                    quaternion=_axis_quat_xyzw(angle[rows], 1),  # about y
+                )
+
     def log_body(self, body: PlainBody) -> None:
         """A robot without a six-mount description: its solids and two spinning wheels, moved
         by the pose source (no casters, forces, support polygon or true CoM to show)."""
-        i = self.inputs
-        source = i.chosen_pose_source
-        if source is not None:
-            df = i.trajectories[source]
-            xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
-            ok = self.finite("world/robot", np.isfinite(xyz).all(axis=1))
-            df = df.iloc[self.scene_rows(df["t_ns"].to_numpy(dtype=np.int64), ok)]
-            x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
-            translation = np.stack([x, y, np.full_like(x, body.axle_height_m)], axis=1)
-            self.columns(
-                "world/robot",
-                df["t_ns"].to_numpy(dtype=np.int64),
-                rr.Transform3D.columns,
-                3 * len(df),
-                translation=translation,
-                quaternion=quat_xyzw_from_yaw(yaw),
-            )
-        else:
-            self.static("world/robot", rr.Transform3D(translation=[0, 0, body.axle_height_m]))
+        self.log_robot_pose(body.axle_height_m)
         for kind, plural in (("box", "boxes"), ("cylinder", "cylinders"), ("sphere", "spheres")):
             shapes = [sh for sh in body.shapes if sh.kind == kind]
             if not shapes:
@@ -325,44 +372,9 @@ class _Logger:
                     fill_mode="solid",
                 )
             self.static(entity, archetype)
-        wheel_q = [_axis_quat_xyzw(np.array([np.pi / 2]), 0)[0]]  # cylinder axis z -> y
-        for wheel, at in (
-            (DRIVE_WHEELS[0], body.right_wheel_m),
-            (DRIVE_WHEELS[1], body.left_wheel_m),
-        ):
-            base = f"world/robot/{wheel.label}"
-            self.static(base, rr.Transform3D(translation=list(at)))
-            self.static(
-                f"{base}/spin/tire",
-                rr.Cylinders3D(
-                    lengths=[body.wheel_width_m],
-                    radii=[body.wheel_radius_m],
-                    quaternions=wheel_q,
-                    colors=[(40, 40, 40)],
-                    fill_mode="solid",
-                ),
-            )
-            self.static(
-                f"{base}/spin/spoke",
-                rr.Boxes3D(
-                    centers=[[0, 0, 0.5 * body.wheel_radius_m]],
-                    sizes=[[0.02, 1.1 * body.wheel_width_m, 0.9 * body.wheel_radius_m]],
-                    colors=[(230, 200, 40)],
-                    fill_mode="solid",
-                ),
-            )
-            column = drive_column(wheel)
-            if i.wheel_angles is not None and column in i.wheel_angles:
-                angle = i.wheel_angles[column].to_numpy(dtype=np.float64)
-                t = i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)
-                rows = self.scene_rows(t, self.finite(f"{base}/spin", np.isfinite(angle)))
-                self.columns(
-                    f"{base}/spin",
-                    t[rows],
-                    rr.Transform3D.columns,
-                    rows.size,
-                    quaternion=_axis_quat_xyzw(angle[rows], 1),  # about y
-                )
+        self.log_drive_wheels(
+            (body.right_wheel_m, body.left_wheel_m), body.wheel_radius_m, body.wheel_width_m
+        )
 
     def log_floor(self) -> None:
         low_m, high_m = trajectory_bounds_m(self.inputs.trajectories)
@@ -411,26 +423,7 @@ class _Logger:
 
     def log_robot(self) -> None:
         i, g = self.inputs, self.inputs.robot.geometry
-        source = i.chosen_pose_source
-        if source is not None:
-            df = i.trajectories[source]
-            xyz = df[list(TRAJECTORY_COLUMNS[1:])].to_numpy(dtype=float)
-            ok = self.finite("world/robot", np.isfinite(xyz).all(axis=1))
-            df = df.iloc[self.scene_rows(df["t_ns"].to_numpy(dtype=np.int64), ok)]
-            x, y, yaw = (df[c].to_numpy(dtype=np.float64) for c in TRAJECTORY_COLUMNS[1:])
-            translation = np.stack([x, y, np.full_like(x, g.drive_wheel_radius_m)], axis=1)
-            self.columns(
-                "world/robot",
-                df["t_ns"].to_numpy(dtype=np.int64),
-                rr.Transform3D.columns,
-                3 * len(df),
-                translation=translation,
-                quaternion=quat_xyzw_from_yaw(yaw),
-            )
-        else:  # a static robot at the origin, so the scene still shows it
-            self.static(
-                "world/robot", rr.Transform3D(translation=[0.0, 0.0, g.drive_wheel_radius_m])
-            )
+        self.log_robot_pose(g.drive_wheel_radius_m)
         self.static(
             "world/robot/chassis",
             rr.Boxes3D(
@@ -452,41 +445,11 @@ class _Logger:
                     labels=[f"{payload.mass_kg:g} kg"],
                 ),
             )
-        wheel_q = [_axis_quat_xyzw(np.array([np.pi / 2]), 0)[0]]  # cylinder axis z -> y
-        for wheel in DRIVE_WHEELS:
-            base = f"world/robot/{wheel.label}"
-            self.static(base, rr.Transform3D(translation=mount_position_m(i.robot, wheel)))
-            self.static(
-                f"{base}/spin/tire",
-                rr.Cylinders3D(
-                    lengths=[g.drive_wheel_width_m],
-                    radii=[g.drive_wheel_radius_m],
-                    quaternions=wheel_q,
-                    colors=[(40, 40, 40)],
-                    fill_mode="solid",
-                ),
-            )
-            self.static(
-                f"{base}/spin/spoke",
-                rr.Boxes3D(
-                    centers=[[0, 0, 0.5 * g.drive_wheel_radius_m]],
-                    sizes=[[0.02, 1.1 * g.drive_wheel_width_m, 0.9 * g.drive_wheel_radius_m]],
-                    colors=[(230, 200, 40)],
-                    fill_mode="solid",
-                ),
-            )
-            column = drive_column(wheel)
-            if i.wheel_angles is not None and column in i.wheel_angles:
-                angle = i.wheel_angles[column].to_numpy(dtype=np.float64)
-                t = i.wheel_angles["t_ns"].to_numpy(dtype=np.int64)
-                rows = self.scene_rows(t, self.finite(f"{base}/spin", np.isfinite(angle)))
-                self.columns(
-                    f"{base}/spin",
-                    t[rows],
-                    rr.Transform3D.columns,
-                    rows.size,
-                    quaternion=_axis_quat_xyzw(angle[rows], 1),  # about y
-                )
+        self.log_drive_wheels(
+            [mount_position_m(i.robot, w) for w in DRIVE_WHEELS],
+            g.drive_wheel_radius_m,
+            g.drive_wheel_width_m,
+        )
 
     def log_casters(self) -> None:
         i, g = self.inputs, self.inputs.robot.geometry
