@@ -48,8 +48,11 @@ def _distance_m(inputs) -> float:
 def test_planar_ate_on_a_5_degree_ramp_is_within_1_percent_of_the_distance(inputs, source) -> None:
     dist = _distance_m(inputs)
     assert dist > 0.5
-    tilted = ekf.run(inputs, options=EkfOptions(tilt=source), threads=1)
-    level = ekf.run(inputs, options=EkfOptions(tilt="off"), threads=1)
+    # The AHRS's yaw is not fused here: the projection is what is tested, and the simulated
+    # AHRS's correlated yaw error (fused as white noise, docs/ESTIMATORS.md "IMU orientation")
+    # adds about 1 mm to both runs, more than the 5 deg slope's whole effect.
+    tilted = ekf.run(inputs, options=EkfOptions(tilt=source, imu_orientation="off"), threads=1)
+    level = ekf.run(inputs, options=EkfOptions(tilt="off", imu_orientation="off"), threads=1)
     assert tilted.to_metrics()["config"]["tilt"]["source"] == source
     ate = {
         name: r.trajectory["smoother"]["ate"]["origin"]["rmse_m"]
