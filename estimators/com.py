@@ -155,7 +155,21 @@ def estimate_com(
         sol2, cov2 = solve([0, 1], b - a[:, 2] * c_z)
         sensed = np.array([sol2[0], sol2[1], c_z])
         sensed_std = np.array([np.sqrt(cov2[0, 0]), np.sqrt(cov2[1, 1]), np.nan])
-    masses = s_n[:, 2] / GRAVITY_MPS2
+    return _estimate(robot, sensed, sensed_std, s_n[:, 2], height_observed=height_observed)
+
+
+def _estimate(
+    robot: Robot,
+    sensed: np.ndarray,
+    sensed_std: np.ndarray,
+    sensed_fz_n: np.ndarray,
+    *,
+    height_observed: bool,
+) -> ComEstimate:
+    """The whole robot's CoM from the sensed bodies' CoM `sensed` (3,) m with its std (3,) and
+    the sensed vertical load of each of the K windows `sensed_fz_n` (K,) N."""
+    k = sensed_fz_n.size
+    masses = sensed_fz_n / GRAVITY_MPS2
     m_s = float(masses.mean())
     m_s_std = float(masses.std(ddof=1) / np.sqrt(k)) if k > 1 else float("nan")
     whole, total = _sensed_to_whole(robot, sensed, m_s)
@@ -255,21 +269,7 @@ def forces_only_at_rest(
         if n_w > 1
         else [np.nan] * 3
     )
-    masses = per_window[:, 2] / GRAVITY_MPS2
-    m_s = float(masses.mean())
-    whole, total = _sensed_to_whole(robot, sensed, m_s)
-    unloaded = total_mass_kg(robot.with_payload(None))
-    return ComEstimate(
-        com_m=whole,
-        com_std_m=sensed_std * m_s / total,
-        sensed_com_m=sensed,
-        sensed_mass_kg=m_s,
-        sensed_mass_std_kg=float(masses.std(ddof=1) / np.sqrt(n_w)) if n_w > 1 else float("nan"),
-        total_mass_kg=total,
-        payload_mass_kg=total - unloaded,
-        height_observed=False,
-        n_windows=n_w,
-    )
+    return _estimate(robot, sensed, sensed_std, per_window[:, 2], height_observed=False)
 
 
 def _truth_mean(true_com: TopicData | None, t0_ns: int, t1_ns: int) -> np.ndarray | None:

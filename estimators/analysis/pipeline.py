@@ -211,8 +211,8 @@ def read_inputs(
     if (
         urdf is None
         and config.robot is None
-        and robot_from_log(data) is None
         and has_robot_description_topic(data.topic_types)
+        and robot_from_log(data) is None
     ):
         # before the inputs: the URDF's IMU link is one of the IMU mount's sources
         from amr_tool.datasets.mcap import first_string
