@@ -7,6 +7,7 @@ The file (docs/ARCHITECTURE.md, "The analysis configuration file"):
     only = ["ekf", "com"]              # default: every estimator
     reference_ekf = false              # the filterpy reference EKF instead of the compiled one
     reference = "/amcl_pose"           # the trajectory metrics' reference pose topic (--reference)
+    reference_time_offset_s = 0.057    # its stamps minus the encoders' clock, s
     align = ["origin", "se2"]          # the ATE's alignments: none, origin, se2 (--align)
     strict_frames = false              # a sensor frame without transform is an error
 
